@@ -1,0 +1,331 @@
+"""Batched, multi-rate Crazyflie simulator: physics + firmware stack.
+
+The compiled core, :func:`advance`, steps ``N`` vehicles for ``n_ticks`` physics
+ticks under a held radio setpoint ``(N, 4)``.  One tick is one fixed RK4 step of
+``1/physics_hz`` seconds.  At the start of tick ``k`` (global count) the
+attitude loop runs if ``k % attitude_div == 0`` and the rate loop + mixer if
+``k % rate_div == 0``; the motor command is held (zero-order hold) until the
+next rate update.  Vehicle ``i`` only ever reads and writes row ``i``, so a batch
+of ``N`` gives, bit for bit, what ``N`` separate runs give; the parallel and the
+serial kernels share the per-vehicle code.
+
+Physics rate: 500 Hz by default (RK4, the rate loop's own rate); the step-size
+convergence test and ``bench`` show that 1000 Hz changes tracking RMS by far less
+than 1 %.
+
+:class:`Simulator` is the thin object layer users hold; it knows nothing about
+trackers: it takes setpoints and returns states.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit, prange
+
+from . import dynamics as dyn
+from . import firmware as fwm
+from .params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
+
+
+class ExitStatus(enum.IntEnum):
+    """Per-vehicle termination reason (stored as int8 in ``Simulator.status``)."""
+
+    FLYING = 0
+    CRASHED = 1  # touched the ground faster than ``crash_speed_m_s``; frozen there
+    NONFINITE = 2  # the state became NaN/inf (diverged); frozen at the last finite state
+
+
+@njit(cache=True)
+def _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status,
+                 counts, work, log_x, log_cmd, do_log):
+    if status[i] != 0:
+        if do_log:
+            for k in range(n_ticks):
+                for j in range(dyn.N_INTEGRATED):
+                    log_x[k, i, j] = X[i, j]
+                for j in range(4):
+                    log_cmd[k, i, j] = sp[i, j]
+        return
+    s = X[i]
+    f = fw[i]
+    spi = sp[i]
+    w = work[i]
+    pwm_max = P[dyn.P_PWM_MAX]
+    backup = w[5]
+    for k in range(n_ticks):
+        tick = tick0 + k
+        if tick % att_div == 0:
+            fwm.attitude_update(s, f, spi, G)
+            counts[i, 0] += 1
+        if tick % rate_div == 0:
+            fwm.rate_update(s, f, spi, G, pwm_max)
+            counts[i, 1] += 1
+        for j in range(dyn.N_INTEGRATED):
+            backup[j] = s[j]
+        dyn.rk4_step(s, f[fwm.FW_PWM1:fwm.FW_PWM4 + 1], dt, P, w)
+        finite = True
+        for j in range(dyn.N_INTEGRATED):
+            if not np.isfinite(s[j]):
+                finite = False
+        if not finite:
+            for j in range(dyn.N_INTEGRATED):
+                s[j] = backup[j]
+            status[i] = 2
+        elif dyn.ground_contact(s, P):
+            status[i] = 1
+        if do_log:
+            for j in range(dyn.N_INTEGRATED):
+                log_x[k, i, j] = s[j]
+            for j in range(4):
+                log_cmd[k, i, j] = spi[j]
+        if status[i] != 0:
+            if do_log:
+                for kk in range(k + 1, n_ticks):
+                    for j in range(dyn.N_INTEGRATED):
+                        log_x[kk, i, j] = s[j]
+                    for j in range(4):
+                        log_cmd[kk, i, j] = spi[j]
+            return
+
+
+@njit(cache=True, parallel=True)
+def _advance_parallel(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status,
+                      counts, work, log_x, log_cmd, do_log):
+    for i in prange(X.shape[0]):
+        _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status,
+                     counts, work, log_x, log_cmd, do_log)
+
+
+@njit(cache=True)
+def _advance_serial(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status,
+                    counts, work, log_x, log_cmd, do_log):
+    for i in range(X.shape[0]):
+        _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status,
+                     counts, work, log_x, log_cmd, do_log)
+
+
+PARALLEL_MIN_BATCH = 8  # below this the thread launch costs more than it saves
+
+_NO_LOG_X = np.zeros((0, 0, dyn.N_INTEGRATED))
+_NO_LOG_CMD = np.zeros((0, 0, 4))
+
+
+def advance(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status, counts, work,
+            log_x=None, log_cmd=None):
+    """Step all vehicles ``n_ticks`` physics ticks in place (see module doc).
+
+    Arrays: ``X (N, 16)`` state + actual motor PWM, ``fw (N, N_FW)``, ``sp (N, 4)``,
+    ``status (N,) int8``, ``counts (N, 2) int64`` (attitude, rate updates),
+    ``work (N, 6, 16)``; optional ``log_x (n_ticks, N, 16)``, ``log_cmd (n_ticks, N, 4)``.
+    """
+    do_log = log_x is not None
+    if not do_log:
+        log_x, log_cmd = _NO_LOG_X, _NO_LOG_CMD
+    kern = _advance_parallel if X.shape[0] >= PARALLEL_MIN_BATCH else _advance_serial
+    kern(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status, counts, work,
+         log_x, log_cmd, do_log)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimConfig:
+    """Loop rates and robustness hooks, validated at construction.
+
+    ========================  =====  ==============================================
+    physics_hz                Hz     fixed RK4 step rate, a multiple of the firmware
+                                     rate and attitude loop rates (default 500)
+    control_hz                Hz     outer (tracking) loop, VICON rate §3.2.1 (100)
+    position_noise_m          m      std of Gaussian noise on observed position (0)
+    velocity_noise_m_s        m/s    std of noise on observed velocity (0)
+    attitude_noise_rad        rad    std of noise on observed Euler angles (0)
+    rate_noise_rad_s          rad/s  std of noise on observed body rates (0)
+    latency_steps             1      setpoints reach the vehicle this many control
+                                     periods late (0)
+    ========================  =====  ==============================================
+    """
+
+    physics_hz: int = 500
+    control_hz: int = 100
+    params: CrazyflieParams = field(default=CRAZYFLIE)
+    gains: FirmwareGains = field(default=FIRMWARE)
+    position_noise_m: float = 0.0
+    velocity_noise_m_s: float = 0.0
+    attitude_noise_rad: float = 0.0
+    rate_noise_rad_s: float = 0.0
+    latency_steps: int = 0
+
+    def __post_init__(self) -> None:
+        g = self.gains
+        for name in ("physics_hz", "control_hz", "latency_steps"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
+                raise ValueError(f"SimConfig.{name}: must be an integer, got {v!r}")
+        if self.physics_hz < g.rate_hz or self.physics_hz % g.rate_hz:
+            raise ValueError(f"SimConfig.physics_hz: must be a multiple of the rate loop's "
+                             f"{g.rate_hz} Hz, got {self.physics_hz}")
+        if self.physics_hz % g.attitude_hz:
+            raise ValueError(f"SimConfig.physics_hz: must be a multiple of the attitude loop's "
+                             f"{g.attitude_hz} Hz, got {self.physics_hz}")
+        if self.control_hz <= 0 or self.physics_hz % self.control_hz:
+            raise ValueError(f"SimConfig.control_hz: must divide physics_hz={self.physics_hz}, "
+                             f"got {self.control_hz}")
+        if self.latency_steps < 0:
+            raise ValueError(f"SimConfig.latency_steps: must be >= 0, got {self.latency_steps}")
+        for name in ("position_noise_m", "velocity_noise_m_s", "attitude_noise_rad",
+                     "rate_noise_rad_s"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"SimConfig.{name}: must be finite and >= 0, got {v}")
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.physics_hz
+
+    @property
+    def control_dt_s(self) -> float:
+        return 1.0 / self.control_hz
+
+    @property
+    def ticks_per_control(self) -> int:
+        return self.physics_hz // self.control_hz
+
+    @property
+    def noisy(self) -> bool:
+        return (self.position_noise_m > 0 or self.velocity_noise_m_s > 0
+                or self.attitude_noise_rad > 0 or self.rate_noise_rad_s > 0)
+
+
+class Simulator:
+    """N Crazyflies with their firmware stacks; one code path for any N >= 1.
+
+    ``step(setpoint)`` advances one control period under the radio setpoint
+    ``(N, 4)`` (see :mod:`agiletrack.firmware`) and returns the observed state
+    ``(N, 12)``.  Noise (if configured) draws from ``numpy.random.Generator``
+    seeded by ``seed``; the true state is :attr:`state`.
+    """
+
+    def __init__(self, n: int, config: SimConfig | None = None, *, seed=None):
+        if not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"Simulator: number of vehicles must be an integer >= 1, got {n!r}")
+        self.n = int(n)
+        self.config = config if config is not None else SimConfig()
+        c = self.config
+        self._P = dyn.pack_params(c.params)
+        self._G = fwm.pack_gains(c.gains)
+        self._att_div = c.physics_hz // c.gains.attitude_hz
+        self._rate_div = c.physics_hz // c.gains.rate_hz
+        self._X = np.zeros((self.n, dyn.N_INTEGRATED))
+        self._fw = np.zeros((self.n, fwm.N_FW))
+        self._sp = np.zeros((self.n, fwm.N_SETPOINT))
+        self._work = np.zeros((self.n, 6, dyn.N_INTEGRATED))
+        self.status = np.zeros(self.n, dtype=np.int8)
+        self.counts = np.zeros((self.n, 2), dtype=np.int64)
+        self.tick = 0
+        self._rng = np.random.Generator(np.random.PCG64(seed))
+        self._pending: list[np.ndarray] = []
+        self.reset()
+
+    # ---------------------------------------------------------------- state
+    @property
+    def state(self) -> np.ndarray:
+        """True state ``(N, 12)`` (a view; do not modify)."""
+        return self._X[:, :dyn.N_STATE]
+
+    @property
+    def motor_pwm(self) -> np.ndarray:
+        """Actual (lagged) motor PWM ``(N, 4)``."""
+        return self._X[:, dyn.N_STATE:]
+
+    @property
+    def motor_rpm(self) -> np.ndarray:
+        pwm = self.motor_pwm
+        P = self._P
+        rpm = P[dyn.P_RPM_A] * pwm + P[dyn.P_RPM_B]
+        return np.where(pwm < P[dyn.P_MOTOR_OFF], 0.0, rpm)
+
+    @property
+    def setpoint(self) -> np.ndarray:
+        """Setpoint in force ``(N, 4)``."""
+        return self._sp
+
+    @property
+    def t_s(self) -> float:
+        return self.tick / self.config.physics_hz
+
+    def reset(self, position_m=None, yaw_rad=None) -> np.ndarray:
+        """Hover at rest at ``position_m`` ``(N, 3)`` (default (0, 0, 1) m): motors
+        at hover PWM, every integrator zero, clock at 0.  Returns the observation."""
+        pos = np.zeros((self.n, 3)) if position_m is None else np.asarray(position_m, float)
+        if position_m is None:
+            pos[:, 2] = 1.0
+        if pos.shape != (self.n, 3) or not np.all(np.isfinite(pos)):
+            raise ValueError(f"Simulator.reset: position_m must be finite with shape ({self.n}, 3)")
+        self._X[:] = 0.0
+        self._X[:, 0:3] = pos
+        if yaw_rad is not None:
+            self._X[:, 8] = yaw_rad
+        hover = self.config.params.hover_pwm
+        self._X[:, dyn.N_STATE:] = hover
+        self._fw[:] = 0.0
+        self._fw[:, fwm.FW_PWM1:fwm.FW_PWM4 + 1] = hover
+        self._sp[:] = 0.0
+        self._sp[:, 3] = hover
+        self.status[:] = ExitStatus.FLYING
+        self.counts[:] = 0
+        self.tick = 0
+        self._pending = [self._sp.copy() for _ in range(self.config.latency_steps)]
+        return self.observe()
+
+    def set_state(self, state: np.ndarray) -> None:
+        """Overwrite the rigid-body state ``(N, 12)`` (tests, scenarios)."""
+        state = np.asarray(state, float)
+        if state.shape != (self.n, dyn.N_STATE):
+            raise ValueError(f"Simulator.set_state: expected shape ({self.n}, 12), got {state.shape}")
+        self._X[:, :dyn.N_STATE] = state
+
+    def set_motor_pwm(self, pwm: np.ndarray) -> None:
+        """Overwrite the actual motor PWM ``(N, 4)`` and the held command."""
+        pwm = np.broadcast_to(np.asarray(pwm, float), (self.n, 4))
+        self._X[:, dyn.N_STATE:] = pwm
+        self._fw[:, fwm.FW_PWM1:fwm.FW_PWM4 + 1] = pwm
+
+    def observe(self) -> np.ndarray:
+        """What the tracking controller sees: the state plus configured noise."""
+        obs = self.state.copy()
+        c = self.config
+        if c.noisy:
+            r = self._rng
+            obs[:, 0:3] += c.position_noise_m * r.standard_normal((self.n, 3))
+            obs[:, 3:6] += c.velocity_noise_m_s * r.standard_normal((self.n, 3))
+            obs[:, 6:9] += c.attitude_noise_rad * r.standard_normal((self.n, 3))
+            obs[:, 9:12] += c.rate_noise_rad_s * r.standard_normal((self.n, 3))
+        return obs
+
+    # ---------------------------------------------------------------- stepping
+    def step(self, setpoint: np.ndarray, *, log: bool = False):
+        """Advance one control period under ``setpoint`` ``(N, 4)``.
+
+        Returns the observation ``(N, 12)``; with ``log=True`` returns
+        ``(observation, log_x (ticks, N, 16), log_cmd (ticks, N, 4))`` holding
+        every physics tick's state, actual motor PWM and setpoint in force.
+        """
+        sp = np.asarray(setpoint, dtype=float)
+        if sp.shape != (self.n, fwm.N_SETPOINT):
+            raise ValueError(f"Simulator.step: setpoint must have shape ({self.n}, 4), got {sp.shape}")
+        if self._pending:
+            self._pending.append(sp.copy())
+            sp = self._pending.pop(0)
+        self._sp[:] = sp
+        n_ticks = self.config.ticks_per_control
+        log_x = log_cmd = None
+        if log:
+            log_x = np.empty((n_ticks, self.n, dyn.N_INTEGRATED))
+            log_cmd = np.empty((n_ticks, self.n, fwm.N_SETPOINT))
+        advance(self._X, self._fw, self._sp, self.tick, n_ticks, self.config.dt_s,
+                self._att_div, self._rate_div, self._P, self._G, self.status, self.counts,
+                self._work, log_x, log_cmd)
+        self.tick += n_ticks
+        obs = self.observe()
+        return (obs, log_x, log_cmd) if log else obs
