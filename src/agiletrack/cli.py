@@ -1,0 +1,315 @@
+"""The ``agiletrack`` command line: parses, calls library functions, prints.
+
+Every verb that prints results accepts ``--json`` and then prints exactly one
+JSON document on stdout.  Errors: one line on stderr, non-zero exit (2 for bad
+input, 1 for an infeasible trajectory in ``trajectory check``), no traceback
+(set ``AGILETRACK_DEBUG=1`` to see one for an unexpected error).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import click
+
+
+def _emit_json(doc) -> None:
+    click.echo(json.dumps(doc, indent=1, default=_json_default))
+
+
+def _json_default(o):
+    import numpy as np
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
+
+
+def _console():
+    from rich.console import Console
+    return Console(stderr=True)
+
+
+def _print_table(title, rows, console=None) -> None:
+    from rich.table import Table
+    console = console or __import__("rich.console", fromlist=["Console"]).Console()
+    t = Table(title=title)
+    for i, h in enumerate(rows[0]):
+        t.add_column(h, justify="left" if i == 0 else "right")
+    for r in rows[1:]:
+        t.add_row(*[str(c) for c in r])
+    console.print(t)
+
+
+def _positive_int(ctx, param, value):
+    if value is not None and value < 1:
+        raise click.BadParameter(f"must be a positive integer, got {value}")
+    return value
+
+
+def _load_checked(path: str, allow_infeasible: bool):
+    """Load a trajectory file; refuse it if infeasible unless allowed."""
+    from .trajectory import TrajectoryError, check_feasibility, load_trajectory
+    traj = load_trajectory(path)
+    rep = check_feasibility(traj)
+    if not rep.feasible and not allow_infeasible:
+        raise TrajectoryError(path, "trajectory",
+                              f"infeasible: {rep.first_violation} "
+                              "(time-scale it, or pass --allow-infeasible)")
+    return traj, rep
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="agiletrack")
+def cli():
+    """High-speed trajectory tracking for the Crazyflie 2.1: simulator, firmware
+    attitude stack, B-spline trajectories, trackers and their comparison."""
+
+
+# ---------------------------------------------------------------- limits
+@cli.command()
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def limits(as_json):
+    """The vehicle's derived limits (thesis §2.1, §2.3.2), computed from the parameters."""
+    from .params import CRAZYFLIE as p
+    doc = {
+        "hover_rpm": p.hover_rpm, "hover_pwm": p.hover_pwm,
+        "weight_n": p.weight_n, "max_thrust_n": p.max_thrust_n,
+        "motor_max_thrust_n": p.motor_max_thrust_n,
+        "max_forward_speed_m_s": p.max_forward_speed_m_s,
+        "max_climb_rate_m_s": p.max_climb_rate_m_s,
+        "max_climb_rate_thesis_printed_m_s": 2.96,
+        "a_max_at_rest_m_s2": p.a_max_m_s2(0.0), "a_max_at_0_7_m_s_m_s2": p.a_max_m_s2(0.7),
+    }
+    if as_json:
+        _emit_json(doc)
+        return
+    rows = [["limit", "value", "unit"],
+            ["hover RPM (per motor)", f"{doc['hover_rpm']:.0f}", "rpm"],
+            ["hover PWM (per motor)", f"{doc['hover_pwm']:.0f}", "pwm"],
+            ["weight", f"{doc['weight_n']:.4f}", "N"],
+            ["T_max (Table 2.2, feasibility)", f"{doc['max_thrust_n']:.5f}", "N"],
+            ["motor thrust at full PWM", f"{doc['motor_max_thrust_n']:.4f}", "N"],
+            ["max forward speed (Eq. 2.28b)", f"{doc['max_forward_speed_m_s']:.2f}", "m/s"],
+            ["max climb rate (Eq. 2.28a)*", f"{doc['max_climb_rate_m_s']:.2f}", "m/s"],
+            ["a_max at rest (Fig. 2.5)", f"{doc['a_max_at_rest_m_s2']:.2f}", "m/s^2"],
+            ["a_max at 0.7 m/s", f"{doc['a_max_at_0_7_m_s_m_s2']:.2f}", "m/s^2"]]
+    _print_table("Crazyflie 2.1 derived limits", rows)
+    click.echo("* the thesis prints 2.96 m/s; Table 2.2 gives 4.19 m/s through Eq. 2.28a.")
+
+
+# ---------------------------------------------------------------- trajectory
+@cli.group()
+def trajectory():
+    """Make, check and plot trajectory files (agiletrack.bspline/1 JSON, or CSV t,x,y,z)."""
+
+
+@trajectory.command("random")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the thesis distribution.")
+@click.option("--out", "out", type=click.Path(dir_okay=False), default=None,
+              help="Write the trajectory here (JSON); default: trajectory-SEED.json")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def trajectory_random(seed, out, as_json):
+    """A random trajectory from the thesis distribution (SPEC §3)."""
+    from .trajectory import check_feasibility, thesis_trajectory
+    if seed < 0:
+        raise click.BadParameter(f"must be >= 0, got {seed}", param_hint="--seed")
+    traj = thesis_trajectory(seed)
+    out = out or f"trajectory-{seed}.json"
+    traj.save(out)
+    rep = check_feasibility(traj)
+    doc = {"file": out, "seed": seed, "duration_s": traj.duration_s, **rep.to_dict()}
+    if as_json:
+        _emit_json(doc)
+    else:
+        click.echo(f"wrote {out}: {traj.duration_s:.2f} s, peak horizontal speed "
+                   f"{rep.peak_horizontal_speed_m_s:.2f} m/s, peak acceleration "
+                   f"{rep.peak_horizontal_accel_m_s2:.2f} m/s^2 "
+                   f"({100 * rep.peak_accel_ratio:.0f} % of a_max(v))")
+
+
+@trajectory.command("check")
+@click.argument("file", type=str)
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def trajectory_check(file, as_json):
+    """Check a trajectory's feasibility; exit 1 naming the first violated constraint."""
+    from .trajectory import check_feasibility, load_trajectory
+    traj = load_trajectory(file)
+    rep = check_feasibility(traj)
+    doc = {"file": file, "duration_s": traj.duration_s, **rep.to_dict()}
+    if as_json:
+        _emit_json(doc)
+    elif rep.feasible:
+        click.echo(f"{file}: feasible ({traj.duration_s:.2f} s, peak acceleration "
+                   f"{100 * rep.peak_accel_ratio:.0f} % of a_max(v))")
+    if not rep.feasible:
+        click.echo(f"{file}: infeasible: {rep.first_violation}", err=True)
+        return 1
+    return 0
+
+
+@trajectory.command("show")
+@click.argument("file", type=str)
+@click.option("--out", type=click.Path(dir_okay=False), default=None,
+              help="PNG to write; default: FILE with .png")
+def trajectory_show(file, out):
+    """Plot a trajectory: top view, speed and acceleration against the limits (PNG)."""
+    from . import plots
+    from .params import CRAZYFLIE
+    from .trajectory import load_trajectory
+    traj = load_trajectory(file)
+    out = out or os.path.splitext(file)[0] + ".png"
+    plots.trajectory_figure(traj, CRAZYFLIE, out)
+    click.echo(f"wrote {out}")
+
+
+# ---------------------------------------------------------------- track
+def _sim_config(physics_hz, control_hz):
+    from .sim import SimConfig
+    return SimConfig(physics_hz=physics_hz, control_hz=control_hz)
+
+
+@cli.command()
+@click.option("--trajectory", "traj_file", required=True, help="Trajectory file (JSON or CSV).")
+@click.option("--controller", default="pid", show_default=True, help="Tracker name.")
+@click.option("--log", "log_file", type=click.Path(dir_okay=False), default=None,
+              help="Write a CSV log, one row per physics step.")
+@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-track",
+              show_default=True, help="Folder for metrics.json and tracking.png.")
+@click.option("--no-figure", is_flag=True, help="Skip the PNG.")
+@click.option("--allow-infeasible", is_flag=True, help="Fly an infeasible trajectory anyway.")
+@click.option("--physics-hz", type=int, default=500, show_default=True)
+@click.option("--control-hz", type=int, default=100, show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, physics_hz,
+          control_hz, as_json):
+    """Fly one trajectory with one controller: metrics, a tracking figure, a log."""
+    from pathlib import Path
+
+    from ._io import write_text
+    from .controllers import make_controller
+    from .evaluate import run_batch, write_log_csv
+    ctrl = make_controller(controller)
+    cfg = _sim_config(physics_hz, control_hz)
+    traj, _ = _load_checked(traj_file, allow_infeasible)
+    res = run_batch(ctrl, [traj], cfg, record=[0], log=log_file is not None)
+    doc = res.run_metrics(0)
+    doc["trajectory"] = traj_file
+    outp = Path(out)
+    write_text(outp / "metrics.json", json.dumps(doc, indent=1))
+    if not no_figure:
+        from . import plots
+        plots.tracking_figure({controller: res.recording}, outp / "tracking.png")
+    if log_file:
+        write_log_csv(res.log, log_file, cfg.params)
+    if as_json:
+        _emit_json(doc)
+        return
+    r = doc["rms"]
+    rows = [["metric", "value"]] + [[k, f"{v:.3f}"] for k, v in r.items()] + [
+        ["max_pos_error_cm", f"{doc['max_pos_error_cm']:.3f}"],
+        ["crashed", str(doc["crashed"])], ["out_of_bounds", str(doc["out_of_bounds"])],
+        ["ref_peak_accel_m_s2", f"{doc['ref_peak_accel_m_s2']:.3f}"],
+        ["ref_peak_speed_m_s", f"{doc['ref_peak_speed_m_s']:.3f}"],
+        ["control_ms mean / p99", f"{doc['control_ms']['mean']:.4f} / {doc['control_ms']['p99']:.4f}"]]
+    _print_table(f"{controller} on {traj_file}", rows)
+    click.echo(f"wrote {outp / 'metrics.json'}" + ("" if no_figure else f", {outp / 'tracking.png'}")
+               + (f", {log_file}" if log_file else ""))
+
+
+# ---------------------------------------------------------------- compare
+@cli.command()
+@click.option("--controllers", default=None,
+              help="Comma-separated tracker names (default: all available).")
+@click.option("--n", "n", type=int, default=None, callback=_positive_int,
+              help="Runs of the thesis suite (default 50; 500 for the thesis protocol).")
+@click.option("--seed", type=int, default=0, show_default=True, help="First seed of the suite.")
+@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-report",
+              show_default=True, help="Report folder.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def compare(controllers, n, seed, out, as_json):
+    """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1)."""
+    from .controllers import CONTROLLERS
+    from .report import DEFAULT_N, run_comparison
+    names = [c.strip() for c in controllers.split(",") if c.strip()] if controllers \
+        else sorted(CONTROLLERS)
+    for name in names:
+        if name not in CONTROLLERS:
+            raise click.BadParameter(f"unknown controller {name!r}; choose from: "
+                                     f"{', '.join(sorted(CONTROLLERS))}", param_hint="--controllers")
+    if seed < 0:
+        raise click.BadParameter(f"must be >= 0, got {seed}", param_hint="--seed")
+    n = n or DEFAULT_N
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    with Progress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
+                  console=_console(), transient=True) as bar:
+        tasks = {}
+
+        def progress(name, done, total):
+            if name not in tasks:
+                tasks[name] = bar.add_task(f"{name} x {n} runs", total=total)
+            bar.update(tasks[name], completed=done)
+        doc = run_comparison(names, n=n, seed=seed, out=out, progress=progress)
+    if as_json:
+        _emit_json(doc)
+        return
+    _print_table(f"RMS over {n} runs of the thesis suite (seeds {seed}..{seed + n - 1})",
+                 doc["table"])
+    click.echo(f"report written to {out}/ (summary.md, summary.csv, metrics.json, "
+               "tracking.png, rms_distribution.png)")
+
+
+# ---------------------------------------------------------------- bench
+@cli.command()
+@click.option("--quick", is_flag=True, help="Skip the 500-run comparison timing.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def bench(quick, as_json):
+    """Performance benchmark: simulator vehicle-steps/s, comparison wall time."""
+    from .bench import run_bench
+    con = _console()
+    doc = run_bench(quick=quick, progress=lambda label: con.print(f"[dim]bench: {label}[/dim]"))
+    if as_json:
+        _emit_json(doc)
+        return
+    rows = [["figure", "value"]]
+    for b, v in doc["sim_steps_per_s"].items():
+        rows.append([f"simulator, batch {b} [vehicle-steps/s]", f"{v:,.0f}"])
+    rows.append(["10 s flight, batch 1 [ms]", f"{doc['flight_10s_batch1_ms']:.1f}"])
+    rows.append(["compare --n 500 [s]", "-" if doc["compare_500_s"] is None
+                 else f"{doc['compare_500_s']:.1f}"])
+    m = doc["machine"]
+    _print_table(f"agiletrack bench ({m['cpu_count']} CPUs, python {m['python']}, "
+                 f"numpy {m['numpy']}, numba {m['numba']})", rows)
+
+
+# ---------------------------------------------------------------- entry point
+def main(argv=None) -> None:
+    """Console entry point: one-line errors, never a traceback."""
+    from .trajectory import TrajectoryError
+    try:
+        rv = cli.main(args=argv, prog_name="agiletrack", standalone_mode=False)
+    except click.exceptions.Exit as e:
+        sys.exit(e.exit_code)
+    except click.exceptions.Abort:
+        click.echo("agiletrack: aborted", err=True)
+        sys.exit(130)
+    except click.ClickException as e:
+        click.echo(f"agiletrack: error: {e.format_message()}".replace("\n", " "), err=True)
+        sys.exit(2)
+    except (TrajectoryError, ValueError, OSError) as e:
+        click.echo(f"agiletrack: error: {e}".replace("\n", " "), err=True)
+        sys.exit(2)
+    except Exception as e:  # noqa: BLE001 - the contract is one line, never a traceback
+        if os.environ.get("AGILETRACK_DEBUG"):
+            raise
+        click.echo(f"agiletrack: internal error: {type(e).__name__}: {e} "
+                   "(set AGILETRACK_DEBUG=1 for the traceback)".replace("\n", " "), err=True)
+        sys.exit(3)
+    sys.exit(rv if isinstance(rv, int) else 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

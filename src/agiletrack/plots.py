@@ -1,0 +1,97 @@
+"""Figures (matplotlib, imported lazily; the library itself never plots)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._io import atomic_path
+
+
+def _plt():
+    try:
+        import matplotlib
+    except ImportError as e:  # pragma: no cover - matplotlib is a core dependency
+        raise RuntimeError("figures need matplotlib: pip install matplotlib") from e
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, path) -> None:
+    with atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    fig.clf()
+
+
+def trajectory_figure(traj, params, path, dt_s: float = 0.01) -> None:
+    """Top view of the path, and speed / horizontal acceleration against the limits."""
+    plt = _plt()
+    t = np.arange(traj.t_start_s, traj.t_end_s + 0.5 * dt_s, dt_s)
+    pos = traj.evaluate(t, 0)
+    vel = traj.evaluate(t, 1)
+    acc = traj.evaluate(t, 2)
+    vh = np.linalg.norm(vel[:, :2], axis=1)
+    ah = np.linalg.norm(acc[:, :2], axis=1)
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4.2))
+    ax[0].plot(pos[:, 0], pos[:, 1], "b-")
+    ax[0].plot(traj.control_points_m[:, 0], traj.control_points_m[:, 1], "k.--", lw=0.6,
+               label="control points")
+    ax[0].set(xlabel="x [m]", ylabel="y [m]", title="path (top view)", aspect="equal")
+    ax[0].legend(loc="best", fontsize=8)
+    ax[1].plot(t, vh, label="horizontal speed")
+    ax[1].plot(t, vel[:, 2], label="climb rate")
+    ax[1].axhline(params.max_forward_speed_m_s, color="r", ls="--", label="max forward speed")
+    ax[1].axhline(params.max_climb_rate_m_s, color="m", ls=":", label="max climb rate")
+    ax[1].set(xlabel="t [s]", ylabel="[m/s]", title="speed")
+    ax[1].legend(fontsize=8)
+    ax[2].plot(t, ah, label="horizontal acceleration")
+    ax[2].plot(t, params.a_max_m_s2(vh), "r--", label="a_max(v)")
+    ax[2].set(xlabel="t [s]", ylabel="[m/s^2]", title="acceleration")
+    ax[2].legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def tracking_figure(recordings: dict, path, vehicle: int = 0) -> None:
+    """Thesis Fig. 4.3/4.4 layout: one row per controller: position and velocity
+    errors over time, x- and y-axis tracking.  ``recordings``: name -> recording."""
+    plt = _plt()
+    rows = len(recordings)
+    fig, ax = plt.subplots(rows, 4, figsize=(17, 3.3 * rows), squeeze=False)
+    for row, (name, rec) in enumerate(recordings.items()):
+        t = rec["t_s"]
+        x = rec["state"][:, vehicle]
+        rp = rec["ref_pos_m"][:, vehicle]
+        rv = rec["ref_vel_m_s"][:, vehicle]
+        ax[row, 0].plot(t, 100 * (rp[:, 0] - x[:, 0]), label="x")
+        ax[row, 0].plot(t, 100 * (rp[:, 1] - x[:, 1]), label="y")
+        ax[row, 0].set(ylabel="error [cm]", title=f"{name}: position error")
+        ax[row, 1].plot(t, 100 * (rv[:, 0] - x[:, 3]), label="vx")
+        ax[row, 1].plot(t, 100 * (rv[:, 1] - x[:, 4]), label="vy")
+        ax[row, 1].set(ylabel="error [cm/s]", title=f"{name}: velocity error")
+        for col, axis in ((2, 0), (3, 1)):
+            ax[row, col].plot(t, rp[:, axis], "b-", label="reference")
+            ax[row, col].plot(t, x[:, axis], "r--", label="flown")
+            ax[row, col].set(ylabel=f"{'xy'[axis]} [m]", title=f"{name}: {'xy'[axis]}-axis tracking")
+        for a in ax[row]:
+            a.set_xlabel("t [s]")
+            a.legend(fontsize=8)
+            a.grid(alpha=0.3)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def rms_distribution_figure(results: dict, path) -> None:
+    """Box plot of per-run 3-D position RMS per controller.  ``results``: name -> BatchResult."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(results), 4))
+    names = list(results)
+    ax.boxplot([results[n].pos_rms_cm for n in names], showfliers=True)
+    ax.set_xticks(range(1, len(names) + 1), names)
+    ax.set(ylabel="position RMS per run [cm]", title="RMS across runs")
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)

@@ -1,0 +1,118 @@
+"""The Monte Carlo comparison (thesis Tables 4.2 / 5.1) and its report folder."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+
+import numpy as np
+
+from ._io import write_text
+from .controllers import make_controller
+from .evaluate import run_batch
+from .sim import SimConfig
+from .trajectory import thesis_suite
+
+# Thesis Tables 4.2 and 5.1 (simulation RMS); velocities converted from m/s to cm/s.
+THESIS_RMS = {
+    "LQR": {"x_cm": 35.4, "y_cm": 33.1, "vx_cm_s": 114.0, "vy_cm_s": 104.0},
+    "LQI": {"x_cm": 21.0, "y_cm": 20.0, "vx_cm_s": 60.0, "vy_cm_s": 65.0},
+    "DRL (PPO)": {"x_cm": 2.5, "y_cm": 5.8, "vx_cm_s": 25.0, "vy_cm_s": 16.0},
+    "Cross-entropy": {"x_cm": 3.1, "y_cm": 3.6, "vx_cm_s": 10.5, "vy_cm_s": 15.5},
+}
+TABLE_ROWS = (("x_cm", "|P_x - x| [cm]"), ("y_cm", "|P_y - y| [cm]"),
+              ("vx_cm_s", "|dP_x - u| [cm/s]"), ("vy_cm_s", "|dP_y - v| [cm/s]"),
+              ("pos_cm", "3-D position [cm]"))
+DEFAULT_N = 50  # runs in the default comparison (about a minute on 2 cores)
+REPRESENTATIVE_RUN = 0  # which run of the suite the tracking figure shows
+
+
+def comparison_table(summaries: dict) -> list[list[str]]:
+    """Rows of the side-by-side table: ours (mean over runs) then the thesis's."""
+    header = ["RMS (mean over runs)"] + [f"{n} (ours)" for n in summaries] + \
+        [f"{n} (thesis)" for n in THESIS_RMS]
+    rows = [header]
+    for key, label in TABLE_ROWS:
+        row = [label] + [f"{s['rms'][key]:.2f}" for s in summaries.values()]
+        row += [f"{t[key]:g}" if key in t else "-" for t in THESIS_RMS.values()]
+        rows.append(row)
+    rows.append(["crashed / out of bounds"] + [f"{s['crashed']} / {s['out_of_bounds']}"
+                                               for s in summaries.values()]
+                + ["-"] * len(THESIS_RMS))
+    return rows
+
+
+def _markdown(rows, n, seed) -> str:
+    out = io.StringIO()
+    out.write(f"# agiletrack comparison: {n} runs of the thesis suite, seeds {seed}..{seed + n - 1}\n\n")
+    out.write("| " + " | ".join(rows[0]) + " |\n")
+    out.write("|" + "---|" * len(rows[0]) + "\n")
+    for r in rows[1:]:
+        out.write("| " + " | ".join(r) + " |\n")
+    out.write("\nOurs: mean of the per-run RMS. Thesis: Tables 4.2 and 5.1 (simulation).\n")
+    return out.getvalue()
+
+
+def _csv(summaries) -> str:
+    out = io.StringIO()
+    w = csv.writer(out)
+    keys = ["x_cm", "y_cm", "z_cm", "vx_cm_s", "vy_cm_s", "vz_cm_s", "pos_cm"]
+    w.writerow(["controller", "n_runs", *[f"rms_{k}_mean" for k in keys],
+                *[f"rms_{k}_median" for k in keys], *[f"rms_{k}_p95" for k in keys],
+                "max_pos_error_cm", "crashed", "out_of_bounds", "control_ms_mean",
+                "control_ms_p99"])
+    for s in summaries.values():
+        st = s["rms_stats"]
+        w.writerow([s["controller"], s["n_runs"], *[f"{s['rms'][k]:.4f}" for k in keys],
+                    *[f"{st[k]['median']:.4f}" for k in keys],
+                    *[f"{st[k]['p95']:.4f}" for k in keys],
+                    f"{s['max_pos_error_cm']:.4f}", s["crashed"], s["out_of_bounds"],
+                    f"{s['control_ms']['mean']:.5f}", f"{s['control_ms']['p99']:.5f}"])
+    return out.getvalue()
+
+
+def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
+                   config: SimConfig | None = None, progress=None) -> dict:
+    """Fly each controller on runs ``seed .. seed+n-1`` of the thesis suite.
+
+    Writes the report folder ``out`` (if given): ``summary.md``, ``summary.csv``,
+    ``metrics.json``, ``tracking.png`` (Fig. 4.3/4.4 layout, run
+    ``REPRESENTATIVE_RUN``), ``rms_distribution.png``.  ``progress(name, done,
+    total)`` is called as runs advance.  Returns the metrics document.
+    """
+    if not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"--n: must be a positive integer, got {n!r}")
+    names = list(controllers)
+    ctrls = [make_controller(name) for name in names]  # unknown names fail before any work
+    trajs = thesis_suite(n, first_seed=seed)
+    rep = min(REPRESENTATIVE_RUN, n - 1)
+    results = {}
+    for name, ctrl in zip(names, ctrls):
+        cb = None if progress is None else (lambda d, t, name=name: progress(name, d, t))
+        results[name] = run_batch(ctrl, trajs, config, record=[rep], progress=cb)
+    summaries = {name: r.summary() for name, r in results.items()}
+    doc = {
+        "suite": {"name": "thesis", "n": n, "first_seed": seed},
+        "thesis_rms": THESIS_RMS,
+        "controllers": {
+            name: {**summaries[name],
+                   "runs": [results[name].run_metrics(i) | {"seed": seed + i} for i in range(n)]}
+            for name in names},
+    }
+    table = comparison_table(summaries)
+    doc["table"] = table
+    if out is not None:
+        from . import plots  # lazy: matplotlib only when a report is written
+        from pathlib import Path
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_text(out / "summary.md", _markdown(table, n, seed))
+        write_text(out / "summary.csv", _csv(summaries))
+        write_text(out / "metrics.json", json.dumps(doc, indent=1))
+        plots.tracking_figure({k: r.recording for k, r in results.items()},
+                              out / "tracking.png", vehicle=0)
+        plots.rms_distribution_figure(results, out / "rms_distribution.png")
+    for r in results.values():
+        r.recording = None
+    return doc
