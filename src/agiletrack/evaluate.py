@@ -137,12 +137,14 @@ def _record(rec, k, x, r, sp) -> None:
 
 
 def run_batch(controller: Controller, trajectories, config: SimConfig | None = None, *,
-              seed=None, record=None, log: bool = False,
+              seed=None, record=None, log: bool = False, start_offset_m=None,
               progress=None) -> BatchResult:
     """Fly ``controller`` on every trajectory at once (vehicle ``i`` on trajectory ``i``).
 
     ``record``: vehicle indices whose time series to keep (``None``: none); the
-    recording's vehicle axis follows that list.
+    recording's vehicle axis follows that list.  ``start_offset_m`` ``(N, 3)``
+    (or ``(3,)``) displaces the hover start from each trajectory's first point
+    (initial-error studies); default none.
 
     ``progress``, if given, is called as ``progress(done_steps, total_steps)``.
     """
@@ -159,6 +161,8 @@ def run_batch(controller: Controller, trajectories, config: SimConfig | None = N
 
     sim = Simulator(n, config, seed=seed)
     start = np.stack([tr.evaluate(tr.t_start_s, 0)[0] for tr in trajs])
+    if start_offset_m is not None:
+        start = start + np.broadcast_to(np.asarray(start_offset_m, dtype=float), start.shape)
     sim.reset(start, yaw)
     controller.reset(n, config)
 
