@@ -8,8 +8,7 @@ import pytest
 from agiletrack import dynamics as dyn
 from agiletrack import firmware as fwm
 from agiletrack.params import CRAZYFLIE
-from agiletrack.setpoints import (AltitudeHold, from_thrust_attitude, pwm_to_thrust,
-                                  thrust_to_pwm)
+from agiletrack.setpoints import AltitudeHold, from_thrust_attitude, pwm_to_thrust, thrust_to_pwm
 from agiletrack.sim import SimConfig, Simulator
 
 P = dyn.pack_params(CRAZYFLIE)

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from agiletrack.params import CRAZYFLIE, ALTITUDE, FIRMWARE, CrazyflieParams, describe
+from agiletrack.params import ALTITUDE, CRAZYFLIE, FIRMWARE, CrazyflieParams, describe
 
 
 def test_hover_rpm_and_pwm():

@@ -14,9 +14,21 @@ from hypothesis import strategies as st
 
 from agiletrack.params import CRAZYFLIE
 from agiletrack.trajectory import (
-    DEGREE, FORMAT_TAG, THESIS_ALTITUDE_M, THESIS_BOX_M, Constraint, FeasibilityReport,
-    Trajectory, TrajectoryError, Violation, check_feasibility, load_trajectory,
-    scale_to_feasible, thesis_suite, thesis_trajectory)
+    DEGREE,
+    FORMAT_TAG,
+    THESIS_ALTITUDE_M,
+    THESIS_BOX_M,
+    Constraint,
+    FeasibilityReport,
+    Trajectory,
+    TrajectoryError,
+    Violation,
+    check_feasibility,
+    load_trajectory,
+    scale_to_feasible,
+    thesis_suite,
+    thesis_trajectory,
+)
 
 
 # ------------------------------------------------------------------ helpers

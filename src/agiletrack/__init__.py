@@ -24,7 +24,7 @@ _LAZY = {
     "run_batch": "evaluate",
 }
 
-__all__ = ["__version__", *_LAZY]
+__all__ = ["__version__", *sorted(_LAZY)]  # noqa: PLE0604
 
 
 def __getattr__(name: str):

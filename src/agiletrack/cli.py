@@ -302,7 +302,7 @@ def main(argv=None) -> None:
     except (TrajectoryError, ValueError, OSError) as e:
         click.echo(f"agiletrack: error: {e}".replace("\n", " "), err=True)
         sys.exit(2)
-    except Exception as e:  # noqa: BLE001 - the contract is one line, never a traceback
+    except Exception as e:
         if os.environ.get("AGILETRACK_DEBUG"):
             raise
         click.echo(f"agiletrack: internal error: {type(e).__name__}: {e} "

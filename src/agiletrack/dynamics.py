@@ -210,6 +210,5 @@ def ground_contact(s, P):
     s[2] = 0.0
     for i in (3, 4, 6, 7, 9, 10, 11):
         s[i] = 0.0
-    if s[5] < 0.0:
-        s[5] = 0.0
+    s[5] = max(s[5], 0.0)
     return speed > P[P_CRASH_SPEED]

@@ -154,7 +154,7 @@ def run_batch(controller: Controller, trajectories, config: SimConfig | None = N
         raise ValueError("run_batch: need at least one trajectory")
     config = config if config is not None else SimConfig()
     dt = config.control_dt_s
-    n_steps_i = np.array([int(math.floor(tr.duration_s / dt + 1e-9)) for tr in trajs])
+    n_steps_i = np.array([math.floor(tr.duration_s / dt + 1e-9) for tr in trajs])
     n_steps = int(n_steps_i.max()) + 1  # samples k = 0..max, inclusive of the end
     yaw = np.array([tr.yaw_rad for tr in trajs], dtype=float)
     boxes = np.stack([bounds_box(tr) for tr in trajs])  # (N, 2, 3)

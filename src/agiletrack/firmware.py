@@ -80,7 +80,7 @@ def pack_gains(gains: FirmwareGains = FIRMWARE) -> np.ndarray:
 
 @njit(cache=True, inline="always")
 def _clip(x, lo, hi):
-    return lo if x < lo else (hi if x > hi else x)
+    return lo if x < lo else (min(x, hi))
 
 
 @njit(cache=True)

@@ -103,8 +103,9 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
     table = comparison_table(summaries)
     doc["table"] = table
     if out is not None:
-        from . import plots  # lazy: matplotlib only when a report is written
         from pathlib import Path
+
+        from . import plots  # lazy: matplotlib only when a report is written
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         write_text(out / "summary.md", _markdown(table, n, seed))

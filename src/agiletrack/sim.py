@@ -161,7 +161,7 @@ class SimConfig:
         for name in ("physics_hz", "control_hz", "latency_steps"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
-                raise ValueError(f"SimConfig.{name}: must be an integer, got {v!r}")
+                raise ValueError(f"SimConfig.{name}: must be an integer, got {v!r}")  # noqa: TRY004
         if self.physics_hz < g.rate_hz or self.physics_hz % g.rate_hz:
             raise ValueError(f"SimConfig.physics_hz: must be a multiple of the rate loop's "
                              f"{g.rate_hz} Hz, got {self.physics_hz}")

@@ -22,8 +22,6 @@ import io
 import json
 import math
 import numbers
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,13 +31,24 @@ from scipy.interpolate import BSpline, make_lsq_spline
 from agiletrack.params import CRAZYFLIE, CrazyflieParams
 
 __all__ = [
-    "FORMAT_TAG", "DEGREE", "SAMPLE_DT_S",
-    "THESIS_ALTITUDE_M", "THESIS_BOX_M", "THESIS_N_WAYPOINTS",
-    "THESIS_NOMINAL_DURATION_S", "THESIS_RATIO_RANGE",
-    "TrajectoryError", "Trajectory", "load_trajectory",
-    "Constraint", "Violation", "FeasibilityReport",
-    "check_feasibility", "scale_to_feasible",
-    "thesis_trajectory", "thesis_suite",
+    "DEGREE",
+    "FORMAT_TAG",
+    "SAMPLE_DT_S",
+    "THESIS_ALTITUDE_M",
+    "THESIS_BOX_M",
+    "THESIS_NOMINAL_DURATION_S",
+    "THESIS_N_WAYPOINTS",
+    "THESIS_RATIO_RANGE",
+    "Constraint",
+    "FeasibilityReport",
+    "Trajectory",
+    "TrajectoryError",
+    "Violation",
+    "check_feasibility",
+    "load_trajectory",
+    "scale_to_feasible",
+    "thesis_suite",
+    "thesis_trajectory",
 ]
 
 FORMAT_TAG = "agiletrack.bspline/1"
@@ -125,8 +134,17 @@ class Trajectory:
     times (Eq. 2.23), interior knots strictly increasing (C^4).  Immutable.
     """
 
-    __slots__ = ("knots_s", "control_points_m", "degree", "yaw_rad", "source",
-                 "_splines", "_t0", "_t1", "_basis")
+    __slots__ = (
+        "_basis",
+        "_splines",
+        "_t0",
+        "_t1",
+        "control_points_m",
+        "degree",
+        "knots_s",
+        "source",
+        "yaw_rad",
+    )
 
     def __init__(self, knots_s, control_points_m, *, degree=DEGREE, yaw_rad=0.0,
                  source="<memory>"):
@@ -143,7 +161,7 @@ class Trajectory:
         if knots.size >= 2 and np.any(np.diff(knots) < 0):
             i = int(np.flatnonzero(np.diff(knots) < 0)[0])
             raise TrajectoryError(src, "knots", f"decreasing at index {i + 1} "
-                                  f"({knots[i + 1]!r} < {knots[i]!r})")
+                                  f"({float(knots[i + 1]):g} < {float(knots[i]):g})")
 
         cp = _float_array(control_points_m, src, "control_points", "control points")
         if cp.ndim != 2 or cp.shape[1] != 3:
@@ -253,7 +271,7 @@ class Trajectory:
         return self._basis(self._times(t_s), nu=order)
 
     # --------------------------------------------------------- time scaling
-    def time_scaled(self, factor) -> "Trajectory":
+    def time_scaled(self, factor) -> Trajectory:
         """Stretch time by ``factor``: knots ``t0 + (u - t0) * factor``, same
         control points; velocity scales 1/factor, acceleration 1/factor^2."""
         if not _is_real(factor) or not math.isfinite(float(factor)) or not factor > 0:
@@ -271,7 +289,7 @@ class Trajectory:
                 "yaw": self.yaw_rad}
 
     @classmethod
-    def from_dict(cls, d, source="<memory>") -> "Trajectory":
+    def from_dict(cls, d, source="<memory>") -> Trajectory:
         """Build from a file document (SPEC §7); ``yaw`` is optional (default 0).
         Unknown keys are ignored."""
         src = str(source)
@@ -302,28 +320,15 @@ class Trajectory:
         return cls(knots, cps, degree=degree, yaw_rad=yaw, source=src)
 
     def save(self, path) -> None:
-        """Write the JSON file atomically (temporary file + ``os.replace``)."""
-        path = Path(path)
-        text = json.dumps(self.to_dict(), allow_nan=False) + "\n"
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
-                                   dir=str(path.parent) if str(path.parent) else ".")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
+        """Write the JSON file atomically (temporary file + rename), creating
+        the parent folder if needed."""
+        from agiletrack._io import write_text
+        write_text(path, json.dumps(self.to_dict(), allow_nan=False) + "\n")
 
     # ---------------------------------------------------------------- fitting
     @classmethod
     def fit_samples(cls, t_s, pos_m, n_control_points=None,
-                    source="<memory>") -> "Trajectory":
+                    source="<memory>") -> Trajectory:
         """Least-squares degree-5 fit of samples (T,), (T, 3) on a clamped
         uniform knot vector (Eq. 2.23).  Default ``n_control_points``: about one
         per 0.25 s, at least 6, at most T // 2 (never more than T)."""

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..params import ALTITUDE, CRAZYFLIE, AltitudeGains
+from ..params import ALTITUDE, AltitudeGains
 from ..setpoints import AltitudeHold, from_attitude_altitude
 from ..sim import SimConfig
 from .base import Controller, Reference
@@ -38,7 +38,7 @@ class PIDGains:
     tilt_limit_deg: float = _g(
         40.0, "deg", "decision: the firmware's 20 deg rpLimit cannot fly the thesis's "
         "7 m/s^2 references (35 deg of tilt); raised to 40")
-    altitude: AltitudeGains = _g(ALTITUDE, "", "params.AltitudeGains")
+    altitude: AltitudeGains = _g(ALTITUDE, "", "params.AltitudeGains")  # noqa: RUF009 (frozen)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
