@@ -333,20 +333,13 @@ def test_random_out_folder_holds_only_the_file(tmp_path):
     assert rc == 0, err
 
 
-@pytest.mark.xfail(strict=True, reason="bug: Trajectory.save does not create the parent "
-                   "folder (atomic_path does) and the error names its temporary file")
 def test_random_out_missing_folder(tmp_path):
     rc, out, err = run("trajectory", "random", "--seed", 3, "--out", "new/t.json",
                        cwd=tmp_path)
-    if rc == 0:
-        assert [p.name for p in (tmp_path / "new").iterdir()] == ["t.json"]
-    else:
-        line = assert_clean_error(rc, out, err, "new/t.json")
-        assert ".tmp" not in line
+    assert rc == 0, err
+    assert [p.name for p in (tmp_path / "new").iterdir()] == ["t.json"]
 
 
-@pytest.mark.xfail(strict=True, reason="bug: files are written through mkstemp (mode 0600) "
-                   "and keep that mode after os.replace, ignoring the umask")
 def test_written_files_respect_umask(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
@@ -355,8 +348,6 @@ def test_written_files_respect_umask(tmp_path):
     assert stat.S_IMODE((tmp_path / "t.json").stat().st_mode) == 0o666 & ~mask
 
 
-@pytest.mark.xfail(strict=True, reason="bug: the 'decreasing knots' message prints numpy "
-                   "reprs, e.g. '(np.float64(1.89) < np.float64(2.84))'")
 def test_decreasing_knots_message_plain_numbers(files, tmp_path):
     name = copy_in(files["decreasing"], tmp_path)
     rc, out, err = run("trajectory", "check", name, cwd=tmp_path)
