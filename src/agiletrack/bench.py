@@ -11,6 +11,9 @@ from __future__ import annotations
 import os
 import platform
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -52,24 +55,59 @@ def compare_seconds(n: int = 500, controllers=None) -> dict:
     from .controllers import CONTROLLERS
     from .report import run_comparison
     names = list(controllers) if controllers else sorted(CONTROLLERS)
-    t0 = time.perf_counter()
-    run_comparison(names, n=n)
-    return {"seconds": time.perf_counter() - t0, "controllers": names, "n": n}
+    with tempfile.TemporaryDirectory() as out:
+        t0 = time.perf_counter()
+        run_comparison(names, n=n, out=out)  # the whole job, report folder included
+        seconds = time.perf_counter() - t0
+    return {"seconds": seconds, "controllers": names, "n": n}
+
+
+_MEMORY_SCRIPT = """
+import resource, sys
+from agiletrack.controllers import make_controller
+from agiletrack.evaluate import run_batch
+from agiletrack.trajectory import thesis_suite
+n, seconds = int(sys.argv[1]), float(sys.argv[2])
+base = thesis_suite(50)
+trajs = [base[i % 50].time_scaled(seconds / base[i % 50].duration_s) for i in range(n)]
+res = run_batch(make_controller("pid"), trajs)
+assert res.n == n
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+"""
+
+
+def memory_peak_mib(n: int = 10_000, seconds: float = 10.0) -> float:
+    """Peak resident memory [MiB] of a fresh process that flies ``n`` vehicles for
+    ``seconds`` with ``pid`` and computes their metrics (no per-step logs)."""
+    out = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT, str(n), str(seconds)],
+                         capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def machine() -> dict:
     import numba
-    return {"cpu_count": os.cpu_count(), "python": platform.python_version(),
+    return {"cpu_count": os.cpu_count(), "cpu_model": _cpu_model(),
+            "python": platform.python_version(),
             "numpy": np.__version__, "numba": numba.__version__,
             "numba_threads": numba.get_num_threads(), "machine": platform.machine(),
-            "processor": platform.processor() or platform.machine(),
             "system": platform.system()}
 
 
 def run_bench(*, quick: bool = False, progress=None) -> dict:
     """All benchmark figures as one JSON-able document.
 
-    ``quick`` skips the 500-run comparison.  ``progress(label)`` is called
+    ``quick`` skips the 500-run comparison and the 10 000-vehicle memory run.  ``progress(label)`` is called
     before each part.
     """
     out = {"sim_steps_per_s": {}, "sim_steps_per_s_spread": {}}
@@ -85,12 +123,16 @@ def run_bench(*, quick: bool = False, progress=None) -> dict:
     out["env_steps_per_s"] = None  # the RL environment is not implemented yet
     if quick:
         out["compare_500_s"] = None
+        out["memory_10k_vehicles_10s_peak_mib"] = None
     else:
         if progress:
             progress("compare --n 500")
         c = compare_seconds(500)
         out["compare_500_s"] = c["seconds"]
         out["compare_500_controllers"] = c["controllers"]
+        if progress:
+            progress("memory: 10 000 vehicles, 10 s")
+        out["memory_10k_vehicles_10s_peak_mib"] = memory_peak_mib()
     out["physics_hz"] = cfg.physics_hz
     out["control_hz"] = cfg.control_hz
     out["machine"] = machine()

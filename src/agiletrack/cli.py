@@ -280,6 +280,8 @@ def bench(quick, as_json):
     rows.append(["10 s flight, batch 1 [ms]", f"{doc['flight_10s_batch1_ms']:.1f}"])
     rows.append(["compare --n 500 [s]", "-" if doc["compare_500_s"] is None
                  else f"{doc['compare_500_s']:.1f}"])
+    mem = doc["memory_10k_vehicles_10s_peak_mib"]
+    rows.append(["10 000 vehicles x 10 s, peak memory [MiB]", "-" if mem is None else f"{mem:.0f}"])
     m = doc["machine"]
     _print_table(f"agiletrack bench ({m['cpu_count']} CPUs, python {m['python']}, "
                  f"numpy {m['numpy']}, numba {m['numba']})", rows)
