@@ -118,13 +118,11 @@ class BatchResult:
 
 
 def _sample_refs(trajs, t_rel: np.ndarray) -> np.ndarray:
-    """Reference ``(S, N, 4, 3)`` (pos, vel, acc, jerk) at times
+    """Reference ``(S, N, 5, 3)`` (pos, vel, acc, jerk, snap) at times
     ``t_start + t_rel`` (``(S,)``, clamped to each span by the trajectory)."""
-    out = np.empty((t_rel.shape[0], len(trajs), 4, 3))
+    out = np.empty((t_rel.shape[0], len(trajs), 5, 3))
     for i, tr in enumerate(trajs):
-        t = tr.t_start_s + t_rel
-        for order in range(4):
-            out[:, i, order, :] = tr.evaluate(t, order)
+        out[:, i] = tr.evaluate_all(tr.t_start_s + t_rel)
     return out
 
 
@@ -212,7 +210,7 @@ def run_batch(controller: Controller, trajectories, config: SimConfig | None = N
             break
 
         ref = Reference(t_s=k * dt, pos_m=r[:, 0], vel_m_s=r[:, 1], acc_m_s2=r[:, 2],
-                        jerk_m_s3=r[:, 3], yaw_rad=yaw)
+                        jerk_m_s3=r[:, 3], snap_m_s4=r[:, 4], yaw_rad=yaw)
         t0 = time.perf_counter()
         sp = controller(obs, ref)
         ctrl_ms[k] = (time.perf_counter() - t0) * 1e3 / n

@@ -3,20 +3,33 @@
 
 from __future__ import annotations
 
+import functools
+
 from .base import Controller, Reference
+from .geometric import GeometricController
+from .lqi import LQIController
+from .lqr import LQRController
 from .pid import PIDController
 
-CONTROLLERS: dict[str, type[Controller]] = {
-    PIDController.name: PIDController,
+# name -> factory; "-thesis" variants are the thesis-literal presets
+CONTROLLERS = {
+    "pid": PIDController,
+    "lqr": LQRController,
+    "lqi": LQIController,
+    "geometric": GeometricController,
+    "lqr-thesis": functools.partial(LQRController, "thesis"),
+    "lqi-thesis": functools.partial(LQIController, "thesis"),
 }
 
 
 def make_controller(name: str, **kwargs) -> Controller:
     """A new controller by name; unknown names raise ``ValueError`` listing the choices."""
-    cls = CONTROLLERS.get(name)
-    if cls is None:
+    factory = CONTROLLERS.get(name)
+    if factory is None:
         raise ValueError(f"unknown controller {name!r}; choose from: {', '.join(sorted(CONTROLLERS))}")
-    return cls(**kwargs)
+    ctrl = factory(**kwargs)
+    ctrl.name = name
+    return ctrl
 
 
 __all__ = ["CONTROLLERS", "Controller", "Reference", "make_controller"]

@@ -21,7 +21,8 @@ from ..sim import SimConfig
 class Reference:
     """Flat-output reference at one control step (Eq. 3.12), batch-first.
 
-    ``pos_m, vel_m_s, acc_m_s2, jerk_m_s3`` are ``(N, 3)``; ``yaw_rad`` ``(N,)``.
+    ``pos_m, vel_m_s, acc_m_s2, jerk_m_s3, snap_m_s4`` are ``(N, 3)``; ``yaw_rad``
+    ``(N,)`` (constant per trajectory, so the reference yaw rate is zero).
     """
 
     t_s: float
@@ -29,6 +30,7 @@ class Reference:
     vel_m_s: np.ndarray
     acc_m_s2: np.ndarray
     jerk_m_s3: np.ndarray
+    snap_m_s4: np.ndarray
     yaw_rad: np.ndarray
 
 

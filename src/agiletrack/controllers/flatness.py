@@ -1,0 +1,75 @@
+"""Differential-flatness pieces shared by the LQR, LQI and geometric trackers (thesis §3.1).
+
+- :func:`f_p`: Eq. 3.4, the acceleration ``u_p = R_b^i(psi, theta, phi) [0, 0, T/m]``.
+- :func:`f_p_inverse`: Eq. 3.7, 3.9, 3.10, ``u_p -> (T, phi, theta)`` for a yaw ``psi``.
+- :func:`yaw_rate_command`: Eq. 3.11, ``r = psi_dot cos(theta) cos(phi) - theta_dot sin(phi)``.
+- :func:`lqr_gain`: the continuous algebraic Riccati equation (scipy) and its gain.
+- :func:`bryson`: Bryson's rule, ``diag(1 / max_i^2)``.
+
+All functions are batch-first: ``(N, 3)`` accelerations, ``(N,)`` angles.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def f_p(thrust_n, phi_rad, theta_rad, psi_rad, mass_kg: float) -> np.ndarray:
+    """Eq. 3.4: ``(N, 3)`` acceleration produced by thrust ``T`` at attitude (phi, theta, psi)
+    (the third column of ``R_b^o`` = third row of Eq. 2.2's ``R_o^b``, times ``T/m``)."""
+    cph, sph = np.cos(phi_rad), np.sin(phi_rad)
+    cth, sth = np.cos(theta_rad), np.sin(theta_rad)
+    cps, sps = np.cos(psi_rad), np.sin(psi_rad)
+    b3 = np.stack([cph * sth * cps + sph * sps, cph * sth * sps - sph * cps, cph * cth], axis=-1)
+    return b3 * (np.asarray(thrust_n, dtype=float) / mass_kg)[..., None]
+
+
+def f_p_inverse(u_p, psi_rad, mass_kg: float):
+    """Eq. 3.7, 3.9, 3.10: ``(T, phi, theta)`` that produce acceleration ``u_p`` (``(N, 3)``,
+    gravity included, i.e. ``u_p = a + g e_z``) at yaw ``psi``.
+
+    ``z = R(psi)^T u_p m / T`` (Eq. 3.8, the yaw rotation taking ``u_p`` into the yaw-aligned
+    frame); ``phi = asin(-z_2)``, ``theta = atan2(z_1, z_3)`` (the quadrant-safe form of Eq. 3.10).
+    """
+    u_p = np.asarray(u_p, dtype=float)
+    norm = np.linalg.norm(u_p, axis=-1)
+    thrust = mass_kg * norm
+    safe = np.where(norm > 0, norm, 1.0)
+    c, s = np.cos(psi_rad), np.sin(psi_rad)
+    z1 = (c * u_p[..., 0] + s * u_p[..., 1]) / safe
+    z2 = (-s * u_p[..., 0] + c * u_p[..., 1]) / safe
+    z3 = u_p[..., 2] / safe
+    phi = np.arcsin(np.clip(-z2, -1.0, 1.0))
+    theta = np.arctan2(z1, z3)
+    return thrust, phi, theta
+
+
+def yaw_rate_command(psi_dot_rad_s, phi_rad, theta_rad, theta_dot_rad_s=0.0) -> np.ndarray:
+    """Eq. 3.11: body yaw rate ``r`` that realises the Euler yaw rate ``psi_dot``."""
+    return (psi_dot_rad_s * np.cos(theta_rad) * np.cos(phi_rad)
+            - theta_dot_rad_s * np.sin(phi_rad))
+
+
+def bryson(max_values) -> np.ndarray:
+    """Bryson's rule: ``diag(1 / max_i^2)`` for the largest acceptable value of each entry."""
+    m = np.asarray(max_values, dtype=float)
+    if np.any(~np.isfinite(m)) or np.any(m <= 0):
+        raise ValueError(f"Bryson's rule needs finite positive maxima, got {m.tolist()}")
+    return np.diag(1.0 / m ** 2)
+
+
+def lqr_gain(A, B, Q, R):
+    """``K = R^-1 B^T P`` with ``P`` solving ``A^T P + P A - P B R^-1 B^T P + Q = 0``.
+
+    Returns ``(K, P)``.
+    """
+    from scipy.linalg import solve_continuous_are
+    P = solve_continuous_are(A, B, Q, R)
+    K = np.linalg.solve(R, B.T @ P)
+    return K, P
+
+
+def riccati_residual(A, B, Q, R, P) -> float:
+    """Max-abs residual of the continuous algebraic Riccati equation, relative to ``|Q|``."""
+    res = A.T @ P + P @ A - P @ B @ np.linalg.solve(R, B.T @ P) + Q
+    return float(np.max(np.abs(res)) / max(np.max(np.abs(Q)), 1e-300))

@@ -1,0 +1,39 @@
+"""``lqi``: differential-flatness LQI tracker (thesis §3.2).
+
+The LQR design of :mod:`~agiletrack.controllers.lqr` with the integral of the
+position error appended to the state (Eq. 3.17), the augmented model Eq. 3.18,
+``u = u^r + u~`` (Eq. 3.19) and ``u~ = -K X~`` from the Riccati equation of
+Eq. 3.20 with Bryson's-rule weights.
+
+Anti-windup: an integral advances only while the command is not saturated
+(tilt or thrust limit: conditional integration), and each integral is clamped to
+``integral_limit_m_s``, so saturation cannot wind the integrators up.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..sim import SimConfig
+from .base import Reference
+from .lqr import LQRController
+
+
+class LQIController(LQRController):
+    name = "lqi"
+    integral = True
+
+    def reset(self, n: int, config: SimConfig) -> None:
+        super().reset(n, config)
+        self.integral_m_s = np.zeros((n, 3))
+        self.saturated = np.zeros(n, dtype=bool)
+
+    def __call__(self, state, ref: Reference) -> np.ndarray:
+        e = self.error_state(state, ref)
+        lim = self.config.integral_limit_m_s
+        grow = ~self.saturated
+        self.integral_m_s[grow] = np.clip(self.integral_m_s[grow] + e[grow, 0:3] * self.dt_s,
+                                          -lim, lim)
+        x = np.concatenate([e, self.integral_m_s], axis=1)
+        u = self.feed_forward(ref) - x @ self.K.T
+        return self.command(state, u)
