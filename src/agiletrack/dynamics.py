@@ -49,13 +49,19 @@ N_INTEGRATED = N_STATE + N_MOTOR  # RK4 integrates the rigid body and the motor 
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r")
 
 (P_MASS, P_G, P_IXX, P_IYY, P_IZZ, P_ARM, P_CT, P_CD, P_DRAG_K, P_RPM_A, P_RPM_B,
- P_POLE, P_PWM_MAX, P_MOTOR_OFF, P_CRASH_SPEED) = range(15)
-N_PARAMS = 15
+ P_POLE, P_PWM_MAX, P_MOTOR_OFF, P_CRASH_SPEED, P_FX, P_FY, P_FZ) = range(18)
+N_PARAMS = 18
 
 
-def pack_params(params: CrazyflieParams = CRAZYFLIE) -> np.ndarray:
-    """Flat parameter array for the compiled kernels."""
+def pack_params(params: CrazyflieParams = CRAZYFLIE, disturbance_force_n=(0.0, 0.0, 0.0)
+                ) -> np.ndarray:
+    """Flat parameter array for the compiled kernels.
+
+    ``disturbance_force_n``: a constant external force in the inertial frame [N]
+    (wind, a tether; robustness studies), zero by default.
+    """
     p = np.empty(N_PARAMS)
+    p[P_FX:P_FZ + 1] = disturbance_force_n
     p[P_MASS] = params.mass_kg
     p[P_G] = params.gravity_m_s2
     p[P_IXX] = params.ixx_kg_m2
@@ -141,10 +147,10 @@ def derivatives(s, pwm_cmd, P, out):
     out[0] = vx
     out[1] = vy
     out[2] = vz
-    # Eq. 2.6 applied to Eq. 2.3: inertial acceleration = R_b^o F^b/m - g e_z
-    out[3] = (r00 * fx + r10 * fy + r20 * fz) / m
-    out[4] = (r01 * fx + r11 * fy + r21 * fz) / m
-    out[5] = (r02 * fx + r12 * fy + r22 * fz) / m - P[P_G]
+    # Eq. 2.6 applied to Eq. 2.3: inertial acceleration = (R_b^o F^b + F_ext)/m - g e_z
+    out[3] = (r00 * fx + r10 * fy + r20 * fz + P[P_FX]) / m
+    out[4] = (r01 * fx + r11 * fy + r21 * fz + P[P_FY]) / m
+    out[5] = (r02 * fx + r12 * fy + r22 * fz + P[P_FZ]) / m - P[P_G]
 
     # Eq. 2.10 Euler kinematics
     tth = sth / cth

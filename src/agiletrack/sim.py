@@ -143,6 +143,7 @@ class SimConfig:
     rate_noise_rad_s          rad/s  std of noise on observed body rates (0)
     latency_steps             1      setpoints reach the vehicle this many control
                                      periods late (0)
+    disturbance_force_n       N      constant external force, inertial frame (0)
     ========================  =====  ==============================================
     """
 
@@ -155,8 +156,13 @@ class SimConfig:
     attitude_noise_rad: float = 0.0
     rate_noise_rad_s: float = 0.0
     latency_steps: int = 0
+    disturbance_force_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
+        f = np.asarray(self.disturbance_force_n, dtype=float)
+        if f.shape != (3,) or not np.all(np.isfinite(f)):
+            raise ValueError(f"SimConfig.disturbance_force_n: must be 3 finite numbers, "
+                             f"got {self.disturbance_force_n!r}")
         g = self.gains
         for name in ("physics_hz", "control_hz", "latency_steps"):
             v = getattr(self, name)
@@ -212,7 +218,7 @@ class Simulator:
         self.n = int(n)
         self.config = config if config is not None else SimConfig()
         c = self.config
-        self._P = dyn.pack_params(c.params)
+        self._P = dyn.pack_params(c.params, c.disturbance_force_n)
         self._G = fwm.pack_gains(c.gains)
         self._att_div = c.physics_hz // c.gains.attitude_hz
         self._rate_div = c.physics_hz // c.gains.rate_hz

@@ -3,13 +3,15 @@
 A classical tracker a control engineer would pick today, on the same attitude
 interface as the others: the desired force direction from a PD(+I) law on the
 position and velocity errors plus the flat-output feed-forward (thesis ref. [2],
-Faessler et al., differential flatness with drag), the thrust projected on the
-current body z axis (as in Lee et al.'s SE(3) controller), and the attitude
+Faessler et al., differential flatness with drag), the thrust chosen for the
+measured attitude (as Lee et al.'s SE(3) controller projects it), and the attitude
 and thrust from the inverse map of Eq. 3.7-3.10:
 
 ``f = a_r + tau_1 j_r + tau_2 s_r + (k/m) v_r|v_r| + Kp e_p + Kd e_v + Ki int e_p + g e_z``
 
-``T = m f . b_3``, ``(phi, theta)`` from ``f`` (Eq. 3.9-3.10), yaw rate by a P law.
+``T = m f_z / b_3z`` (vertical balance at the measured attitude; ``m f . b_3``
+and Eq. 3.7's ``m |f|`` are options), ``(phi, theta)`` from ``f`` (Eq. 3.9-3.10),
+yaw rate by a P law.
 
 - ``(k/m) v_r|v_r|`` is the body-drag feed-forward (Eq. 2.5, taken per inertial axis);
 - ``tau_1 j_r + tau_2 s_r`` inverts the firmware attitude loop's lag (a 10 deg step
@@ -20,6 +22,7 @@ and thrust from the inverse map of Eq. 3.7-3.10:
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 from dataclasses import dataclass
 
@@ -31,9 +34,20 @@ from .base import Controller, Reference
 from .flatness import f_p, f_p_inverse
 
 
+class ThrustMode(enum.Enum):
+    PROJECT = "project"
+    NORM = "norm"
+    VERTICAL = "vertical"
+
+
 @dataclass(frozen=True, kw_only=True)
 class GeometricConfig:
     """Gains of the geometric tracker.
+
+    Defaults from a sweep on validation seeds 10000..10019 (not the 500-run
+    suite): kp {6..28}, kd {5..25}, ki {0, 5}, lead {0.25..0.35} s, lead2
+    {0..0.02} s^2, each thrust mode; the vertical-balance thrust won (z error
+    0.2 cm against 1.3 cm projected), and the optimum is flat around it.
 
     =====================  =======  ===============================================
     kp_1_s2                1/s^2    position gain
@@ -45,21 +59,31 @@ class GeometricConfig:
     drag_feedforward       1        1 to add the body-drag feed-forward, 0 not
     yaw_kp_1_s             1/s      yaw-error gain to the yaw-rate command
     tilt_limit_deg         deg      commanded tilt is clipped here
+    thrust                 -        how the collective thrust is chosen:
+                                    ``ThrustMode.PROJECT`` ``T = m f . b_3``,
+                                    ``NORM`` ``T = m |f|`` (Eq. 3.7), ``VERTICAL``
+                                    ``T = m f_z / b_3z`` (exact vertical balance
+                                    at the measured attitude)
     =====================  =======  ===============================================
     """
 
-    kp_1_s2: float = 6.0
-    kd_1_s: float = 5.0
-    ki_1_s3: float = 0.0
+    kp_1_s2: float = 14.0
+    kd_1_s: float = 21.0
+    ki_1_s3: float = 5.0
     integral_limit_m_s: float = 0.2
-    lead_s: float = 0.3
-    lead2_s2: float = 0.02
+    lead_s: float = 0.28
+    lead2_s2: float = 0.01
     drag_feedforward: float = 1.0
     yaw_kp_1_s: float = 2.0
-    tilt_limit_deg: float = 60.0
+    tilt_limit_deg: float = 45.0
+    thrust: ThrustMode = ThrustMode.VERTICAL
 
     def __post_init__(self) -> None:
+        if not isinstance(self.thrust, ThrustMode):
+            raise ValueError(f"GeometricConfig.thrust: must be a ThrustMode, got {self.thrust!r}")
         for f in dataclasses.fields(self):
+            if f.name == "thrust":
+                continue
             v = getattr(self, f.name)
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"GeometricConfig.{f.name}: must be finite and >= 0, got {v}")
@@ -101,7 +125,12 @@ class GeometricController(Controller):
         _, phi, theta = f_p_inverse(f, state[:, 8], p.mass_kg)
         b3 = f_p(np.full(state.shape[0], p.mass_kg), state[:, 6], state[:, 7], state[:, 8],
                  p.mass_kg)
-        thrust = p.mass_kg * np.maximum(np.sum(f * b3, axis=1), 0.0)
+        if c.thrust is ThrustMode.PROJECT:
+            thrust = p.mass_kg * np.maximum(np.sum(f * b3, axis=1), 0.0)
+        elif c.thrust is ThrustMode.NORM:
+            thrust = p.mass_kg * np.linalg.norm(f, axis=1)
+        else:
+            thrust = p.mass_kg * f[:, 2] / np.maximum(b3[:, 2], 0.5)
         self.saturated |= thrust > p.motor_max_thrust_n
         yaw_err = np.angle(np.exp(1j * (ref.yaw_rad - state[:, 8])))
         return from_thrust_attitude(thrust, phi, theta, c.yaw_kp_1_s * yaw_err, p)

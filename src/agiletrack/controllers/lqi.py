@@ -16,12 +16,13 @@ import numpy as np
 
 from ..sim import SimConfig
 from .base import Reference
-from .lqr import LQRController
+from .lqr import LQI_TUNED, LQR_THESIS, LQRController
 
 
 class LQIController(LQRController):
     name = "lqi"
     integral = True
+    presets = {"thesis": LQR_THESIS, "tuned": LQI_TUNED}
 
     def reset(self, n: int, config: SimConfig) -> None:
         super().reset(n, config)

@@ -9,14 +9,13 @@ acceleration.  The reference ``X^r`` and feed-forward ``u^r = [a_r + g e_z, psi_
 (Eq. 3.16); the command ``u = u^r + u~`` is mapped back to ``[T, phi, theta, r]`` by
 Eq. 3.7, 3.9-3.11 and sent as the radio setpoint.
 
-Two presets (:data:`LQR_THESIS`, :data:`LQR_TUNED`):
+Two presets (:data:`LQR_THESIS`, :data:`LQR_TUNED`; LQI adds :data:`LQI_TUNED`):
 
 - ``thesis``: Bryson's rule as literally as the thesis allows.  It names no maxima,
-  so we take them from the thesis's own scenario: 0.2 m of position error (the
-  20 cm circle of §3.1.3), 1 m/s of velocity error, 10 deg of yaw, and the
-  vehicle's acceleration limit ``a_max(0)`` = 7.11 m/s^2 as the largest input; no
-  compensation of the inner loop (the Eq. 3.3 assumption that the attitude is
-  reached at once).
+  so the errors get unit maxima (1 m, 1 m/s, 1 m s for LQI's integrals; 10 deg of
+  yaw) and the inputs the vehicle's acceleration limit ``a_max(0)`` = 7.11 m/s^2
+  (90 deg/s of yaw rate); no compensation of the inner loop (the Eq. 3.3
+  assumption that the attitude is reached at once).
 - ``tuned`` (the default ``lqr``): maxima chosen by a sweep on validation seeds
   (not the 500-run suite), and a lead on the feed-forward that inverts the
   firmware attitude loop's lag: ``u^r = a_r + tau_1 j_r + tau_2 s_r + g e_z`` with
@@ -57,16 +56,16 @@ class LQRConfig:
     ==========================  =======  ==========================================
     """
 
-    max_pos_error_m: float = 0.2
+    max_pos_error_m: float = 1.0
     max_vel_error_m_s: float = 1.0
     max_yaw_error_rad: float = math.radians(10.0)
-    max_int_error_m_s: float = 0.1
+    max_int_error_m_s: float = 1.0
     max_accel_m_s2: float = 7.11
     max_yaw_rate_rad_s: float = math.radians(90.0)
     integral_limit_m_s: float = 0.5
     lead_s: float = 0.0
     lead2_s2: float = 0.0
-    tilt_limit_deg: float = 60.0
+    tilt_limit_deg: float = 45.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -80,10 +79,18 @@ class LQRConfig:
             raise ValueError(f"LQRConfig.tilt_limit_deg: must be < 90, got {self.tilt_limit_deg}")
 
 
+# Thesis-literal: unit maxima on the errors (the thesis names none), the vehicle's
+# a_max(0) = 7.11 m/s^2 on the acceleration inputs, no inner-loop compensation.
 LQR_THESIS = LQRConfig()
-LQR_TUNED = LQRConfig(max_pos_error_m=0.05, max_vel_error_m_s=0.5, lead_s=0.35, lead2_s2=0.02)
-
-PRESETS = {"thesis": LQR_THESIS, "tuned": LQR_TUNED}
+# Tuned by a sweep on validation seeds 10000..10019 (README): max position error
+# {0.25..2} m, velocity {0.5..2} m/s, acceleration {2..30} m/s^2, lead {0..0.4} s,
+# lead2 {0..0.04} s^2; the chosen point sits inside the stable region (higher
+# acceleration maxima, i.e. stiffer gains, tracked a little better on the sweep
+# but lost stability on some trajectories).
+LQR_TUNED = LQRConfig(max_vel_error_m_s=0.5, lead_s=0.3, lead2_s2=0.02)
+# LQI: the same, plus the integral maximum (sweep {0.2..5} m s; smaller values
+# destabilise the loop through the slow attitude response).
+LQI_TUNED = dataclasses.replace(LQR_TUNED, max_int_error_m_s=5.0)
 
 
 def flat_model(integral: bool = False):
@@ -105,12 +112,14 @@ class LQRController(Controller):
 
     name = "lqr"
     integral = False
+    presets = {"thesis": LQR_THESIS, "tuned": LQR_TUNED}
 
     def __init__(self, config: LQRConfig | str = "tuned"):
         if isinstance(config, str):
-            if config not in PRESETS:
-                raise ValueError(f"unknown preset {config!r}; choose from: {', '.join(PRESETS)}")
-            config = PRESETS[config]
+            if config not in self.presets:
+                raise ValueError(f"unknown preset {config!r}; choose from: "
+                                 f"{', '.join(self.presets)}")
+            config = self.presets[config]
         self.config = config
         self.A, self.B = flat_model(self.integral)
         self.Q, self.R = self.weights()
