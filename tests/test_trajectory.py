@@ -117,8 +117,15 @@ def test_evaluate_shapes_clamping_and_reference():
     assert traj.evaluate(0.3).shape == (1, 3)
     assert traj.evaluate(np.array([0.1, 0.2, 0.3]), 2).shape == (3, 3)
     np.testing.assert_array_equal(traj.evaluate(traj.t_start_s - 5.0), traj.evaluate(traj.t_start_s))
-    np.testing.assert_array_equal(traj.evaluate(traj.t_end_s + 5.0, 1),
-                                  traj.evaluate(traj.t_end_s, 1))
+    np.testing.assert_array_equal(traj.evaluate(traj.t_end_s + 5.0),
+                                  traj.evaluate(traj.t_end_s))
+    # outside the span the reference holds still: every derivative is zero,
+    # although jerk and snap of a clamped spline are not zero at its ends
+    assert np.any(traj.evaluate(traj.t_end_s, 3) != 0.0)
+    for order in range(1, 5):
+        assert np.all(traj.evaluate(traj.t_end_s + 1e-9, order) == 0.0)
+        assert np.all(traj.evaluate(traj.t_start_s - 1.0, order) == 0.0)
+        assert np.all(traj.evaluate_all(traj.t_end_s + 2.0)[:, order] == 0.0)
     t = np.linspace(traj.t_start_s, traj.t_end_s, 17)
     ref = traj.reference(t)
     allv = traj.evaluate_all(t)

@@ -234,32 +234,41 @@ class Trajectory:
             raise ValueError(f"t_s must be a scalar or a 1-D array, got shape {t.shape}")
         if np.isnan(t).any():
             raise ValueError("t_s contains NaN")
-        return np.clip(t, self._t0, self._t1)
+        return t
+
+    def _eval(self, order: int, t: np.ndarray) -> np.ndarray:
+        """Outside the span the reference holds its end point: position clamped,
+        every derivative zero (a clamped spline's jerk and snap are not zero at
+        its ends, and a tracker that feeds them forward must not keep them)."""
+        out = self._splines[order](np.clip(t, self._t0, self._t1))
+        if order > 0:
+            out[(t < self._t0) | (t > self._t1)] = 0.0
+        return out
 
     def evaluate(self, t_s, order: int = 0) -> np.ndarray:
-        """``P^(order)(t)`` (Eq. 2.19, 2.24), (T, 3); t clamped to the span.
+        """``P^(order)(t)`` (Eq. 2.19, 2.24), (T, 3).  Outside the span the
+        reference holds: position at the nearer end, derivatives zero.
 
         order 0..4: position [m], velocity [m/s], acceleration [m/s^2],
         jerk [m/s^3], snap [m/s^4].  A scalar t gives shape (1, 3).
         """
         if not _is_int(order) or not 0 <= order <= 4:
             raise ValueError(f"order must be an integer in 0..4, got {order!r}")
-        return self._splines[order](self._times(t_s))
+        return self._eval(order, self._times(t_s))
 
     def evaluate_all(self, t_s) -> np.ndarray:
         """Position..snap stacked: (T, 5, 3), index 1 is order (Eq. 2.24)."""
         t = self._times(t_s)
         out = np.empty((t.shape[0], 5, 3))
-        for k, s in enumerate(self._splines):
-            out[:, k, :] = s(t)
+        for k in range(5):
+            out[:, k, :] = self._eval(k, t)
         return out
 
     def reference(self, t_s) -> dict:
         """Reference dict: ``pos_m, vel_m_s, acc_m_s2, jerk_m_s3, snap_m_s4``, each (T, 3)."""
         t = self._times(t_s)
-        s = self._splines
-        return {"pos_m": s[0](t), "vel_m_s": s[1](t), "acc_m_s2": s[2](t),
-                "jerk_m_s3": s[3](t), "snap_m_s4": s[4](t)}
+        keys = ("pos_m", "vel_m_s", "acc_m_s2", "jerk_m_s3", "snap_m_s4")
+        return {key: self._eval(k, t) for k, key in enumerate(keys)}
 
     def basis_matrix(self, t_s, order: int = 0) -> np.ndarray:
         """``B^(order)_{i,5}(t)`` (Eq. 2.20-2.21, 2.24) as (T, n):
@@ -268,7 +277,11 @@ class Trajectory:
             raise ValueError(f"order must be an integer in 0..4, got {order!r}")
         if self._basis is None:
             self._basis = BSpline(self.knots_s, np.eye(self.n_control_points), self.degree)
-        return self._basis(self._times(t_s), nu=order)
+        t = self._times(t_s)
+        out = self._basis(np.clip(t, self._t0, self._t1), nu=order)
+        if order > 0:
+            out[(t < self._t0) | (t > self._t1)] = 0.0
+        return out
 
     # --------------------------------------------------------- time scaling
     def time_scaled(self, factor) -> Trajectory:

@@ -44,10 +44,13 @@ class ThrustMode(enum.Enum):
 class GeometricConfig:
     """Gains of the geometric tracker.
 
-    Defaults from a sweep on validation seeds 10000..10019 (not the 500-run
-    suite): kp {6..28}, kd {5..25}, ki {0, 5}, lead {0.25..0.35} s, lead2
-    {0..0.02} s^2, each thrust mode; the vertical-balance thrust won (z error
-    0.2 cm against 1.3 cm projected), and the optimum is flat around it.
+    Defaults from sweeps on validation seeds 10000..10099 (not the 500-run
+    suite): kp {2..28}, kd {2..25}, ki {0, 3, 5}, lead {0.25..0.35} s, lead2
+    {0..0.02} s^2, each thrust mode, keeping only points whose hover start 0.3 m
+    off the reference settles to 1 mm (stiffer ones, e.g. kp 14 / kd 21, track a
+    3-6 s trajectory well but are unstable at hover through the slow attitude
+    loop).  The vertical-balance thrust won (z error 0.2 cm against 1.3 cm
+    projected); an integral (ki 2-3) did not improve tracking and slowed settling.
 
     =====================  =======  ===============================================
     kp_1_s2                1/s^2    position gain
@@ -67,11 +70,11 @@ class GeometricConfig:
     =====================  =======  ===============================================
     """
 
-    kp_1_s2: float = 14.0
-    kd_1_s: float = 21.0
-    ki_1_s3: float = 5.0
+    kp_1_s2: float = 10.0
+    kd_1_s: float = 14.0
+    ki_1_s3: float = 0.0
     integral_limit_m_s: float = 0.2
-    lead_s: float = 0.28
+    lead_s: float = 0.3
     lead2_s2: float = 0.01
     drag_feedforward: float = 1.0
     yaw_kp_1_s: float = 2.0

@@ -6,8 +6,10 @@ position error appended to the state (Eq. 3.17), the augmented model Eq. 3.18,
 Eq. 3.20 with Bryson's-rule weights.
 
 Anti-windup: an integral advances only while the command is not saturated
-(tilt or thrust limit: conditional integration), and each integral is clamped to
-``integral_limit_m_s``, so saturation cannot wind the integrators up.
+(tilt or thrust limit: conditional integration) and while that axis's position
+error is inside ``integral_zone_m`` (integral separation: a large transient,
+such as a start far from the reference, does not charge the slow integral
+mode), and each integral is clamped to ``integral_limit_m_s``.
 """
 
 from __future__ import annotations
@@ -32,9 +34,9 @@ class LQIController(LQRController):
     def __call__(self, state, ref: Reference) -> np.ndarray:
         e = self.error_state(state, ref)
         lim = self.config.integral_limit_m_s
-        grow = ~self.saturated
-        self.integral_m_s[grow] = np.clip(self.integral_m_s[grow] + e[grow, 0:3] * self.dt_s,
-                                          -lim, lim)
+        grow = ~self.saturated[:, None] & (np.abs(e[:, 0:3]) < self.config.integral_zone_m)
+        self.integral_m_s = np.where(
+            grow, np.clip(self.integral_m_s + e[:, 0:3] * self.dt_s, -lim, lim), self.integral_m_s)
         x = np.concatenate([e, self.integral_m_s], axis=1)
         u = self.feed_forward(ref) - x @ self.K.T
         return self.command(state, u)

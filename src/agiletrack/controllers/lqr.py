@@ -50,6 +50,8 @@ class LQRConfig:
     max_accel_m_s2              m/s^2    largest acceptable feedback acceleration
     max_yaw_rate_rad_s          rad/s    largest acceptable feedback yaw rate
     integral_limit_m_s          m s      anti-windup clamp on each integral (LQI)
+    integral_zone_m             m        an axis integrates only while its position
+                                         error is inside this band (LQI)
     lead_s                      s        feed-forward lead on the jerk (tau_1)
     lead2_s2                    s^2      feed-forward lead on the snap (tau_2)
     tilt_limit_deg              deg      commanded tilt is clipped here
@@ -63,6 +65,7 @@ class LQRConfig:
     max_accel_m_s2: float = 7.11
     max_yaw_rate_rad_s: float = math.radians(90.0)
     integral_limit_m_s: float = 0.5
+    integral_zone_m: float = 0.1
     lead_s: float = 0.0
     lead2_s2: float = 0.0
     tilt_limit_deg: float = 45.0
@@ -70,8 +73,8 @@ class LQRConfig:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            positive = f.name.startswith("max_") or f.name in ("tilt_limit_deg",
-                                                               "integral_limit_m_s")
+            positive = f.name.startswith("max_") or f.name in (
+                "tilt_limit_deg", "integral_limit_m_s", "integral_zone_m")
             if not math.isfinite(v) or v < 0 or (positive and v == 0):
                 raise ValueError(f"LQRConfig.{f.name}: must be finite and "
                                  f"{'> 0' if positive else '>= 0'}, got {v}")
@@ -82,14 +85,16 @@ class LQRConfig:
 # Thesis-literal: unit maxima on the errors (the thesis names none), the vehicle's
 # a_max(0) = 7.11 m/s^2 on the acceleration inputs, no inner-loop compensation.
 LQR_THESIS = LQRConfig()
-# Tuned by a sweep on validation seeds 10000..10019 (README): max position error
-# {0.25..2} m, velocity {0.5..2} m/s, acceleration {2..30} m/s^2, lead {0..0.4} s,
-# lead2 {0..0.04} s^2; the chosen point sits inside the stable region (higher
-# acceleration maxima, i.e. stiffer gains, tracked a little better on the sweep
-# but lost stability on some trajectories).
-LQR_TUNED = LQRConfig(max_vel_error_m_s=0.5, lead_s=0.3, lead2_s2=0.02)
-# LQI: the same, plus the integral maximum (sweep {0.2..5} m s; smaller values
-# destabilise the loop through the slow attitude response).
+# Tuned by sweeps on validation seeds 10000..10099 (never the 500-run suite):
+# max position error {0.25..2} m, velocity {0.5..2} m/s, acceleration {2..30}
+# m/s^2, lead {0..0.4} s, lead2 {0..0.04} s^2; only points whose hover start
+# 0.3 m off the reference settles to 1 mm count (a 3-6 s trajectory hides a slowly
+# growing instability, and stiffer gains than these have one through the slow
+# attitude loop).
+LQR_TUNED = LQRConfig(max_accel_m_s2=12.0, lead_s=0.3, lead2_s2=0.01)
+# LQI: the same, plus the integral maximum (sweep {0.2..5} m s; a stiffer integral
+# loses stability through the slow attitude response, this one leaves a slow
+# integral mode: a 0.3 m start offset is at 1.5 mm after 20 s).
 LQI_TUNED = dataclasses.replace(LQR_TUNED, max_int_error_m_s=5.0)
 
 
