@@ -20,7 +20,7 @@ class OpenLoopHover(Controller):
     """Ignores the reference: holds the hover setpoint."""
     name = "openloop"
 
-    def reset(self, n, config):
+    def reset(self, n, config, trajectories=None):
         self.n = n
 
     def __call__(self, state, ref):

@@ -50,6 +50,21 @@ def sim_steps_per_s(batch: int, repeats: int = 5, config: SimConfig | None = Non
     return {"median": statistics.median(rates), "min": min(rates), "max": max(rates)}
 
 
+def cem_solve_ms(config=None, seed: int = 0) -> dict:
+    """Wall time of one ``cem`` control step (solve + compensator + altitude PID)
+    for one vehicle (serial kernel, one core), over a whole thesis trajectory
+    after a warm-up flight; median and 99th percentile [ms]."""
+    from .controllers.cem import CEMController
+    from .evaluate import run_batch
+    from .trajectory import thesis_trajectory
+    traj = thesis_trajectory(seed)
+    run_batch(CEMController(config), [traj])  # warm-up: compile or load the kernels
+    res = run_batch(CEMController(config), [traj])
+    c = res.control_ms
+    return {"median": float(np.median(c)), "p99": float(np.percentile(c, 99)),
+            "steps": int(c.size)}
+
+
 def compare_seconds(n: int = 500, controllers=None) -> dict:
     """Wall seconds of the comparison on ``n`` runs for the given controllers."""
     from .controllers import CONTROLLERS
@@ -119,7 +134,9 @@ def run_bench(*, quick: bool = False, progress=None) -> dict:
         out["sim_steps_per_s_spread"][str(batch)] = r
     cfg = SimConfig()
     out["flight_10s_batch1_ms"] = 1e3 * 10.0 * cfg.physics_hz / out["sim_steps_per_s"]["1"]
-    out["cem_solve_ms"] = None  # the cem controller is not implemented yet
+    if progress:
+        progress("cem solve time")
+    out["cem_solve_ms"] = cem_solve_ms()
     out["env_steps_per_s"] = None  # the RL environment is not implemented yet
     if quick:
         out["compare_500_s"] = None

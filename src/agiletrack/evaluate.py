@@ -162,7 +162,7 @@ def run_batch(controller: Controller, trajectories, config: SimConfig | None = N
     if start_offset_m is not None:
         start = start + np.broadcast_to(np.asarray(start_offset_m, dtype=float), start.shape)
     sim.reset(start, yaw)
-    controller.reset(n, config)
+    controller.reset(n, config, trajs)
 
     sq = np.zeros((n, 6))
     count = np.zeros(n)

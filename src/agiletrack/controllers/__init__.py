@@ -6,6 +6,7 @@ from __future__ import annotations
 import functools
 
 from .base import Controller, Reference
+from .cem import CEMController
 from .geometric import GeometricController
 from .lqi import LQIController
 from .lqr import LQRController
@@ -17,6 +18,7 @@ CONTROLLERS = {
     "lqr": LQRController,
     "lqi": LQIController,
     "geometric": GeometricController,
+    "cem": CEMController,
     "lqr-thesis": functools.partial(LQRController, "thesis"),
     "lqi-thesis": functools.partial(LQIController, "thesis"),
 }

@@ -1,6 +1,7 @@
 """The one interface every tracking controller implements.
 
-A controller is reset once per batch, then called once per control step with
+A controller is reset once per batch (with the trajectories it will fly, for
+trackers that look ahead), then called once per control step with
 the observed state ``(N, 12)`` and the reference sampled at that step; it returns
 the radio setpoint ``(N, 4)`` (``[roll_deg, pitch_deg, yawrate_deg_s,
 thrust_pwm]``, see :mod:`agiletrack.firmware`), ready for the simulator or for
@@ -40,8 +41,9 @@ class Controller(abc.ABC):
     name: str = ""
 
     @abc.abstractmethod
-    def reset(self, n: int, config: SimConfig) -> None:
-        """Prepare for ``n`` vehicles under ``config`` (clears all integrators)."""
+    def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
+        """Prepare for ``n`` vehicles under ``config`` (clears all integrators);
+        ``trajectories`` (length ``n``) is the whole reference, for look-ahead."""
 
     @abc.abstractmethod
     def __call__(self, state: np.ndarray, ref: Reference) -> np.ndarray:

@@ -101,7 +101,7 @@ class GeometricController(Controller):
     def __init__(self, config: GeometricConfig | None = None):
         self.config = config if config is not None else GeometricConfig()
 
-    def reset(self, n: int, config: SimConfig) -> None:
+    def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
         self.params = config.params
         self.dt_s = config.control_dt_s
         self.integral_m_s = np.zeros((n, 3))

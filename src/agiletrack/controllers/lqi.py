@@ -26,8 +26,8 @@ class LQIController(LQRController):
     integral = True
     presets = {"thesis": LQR_THESIS, "tuned": LQI_TUNED}
 
-    def reset(self, n: int, config: SimConfig) -> None:
-        super().reset(n, config)
+    def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
+        super().reset(n, config, trajectories)
         self.integral_m_s = np.zeros((n, 3))
         self.saturated = np.zeros(n, dtype=bool)
 

@@ -137,7 +137,7 @@ class LQRController(Controller):
             maxima += [c.max_int_error_m_s] * 3
         return bryson(maxima), bryson([c.max_accel_m_s2] * 3 + [c.max_yaw_rate_rad_s])
 
-    def reset(self, n: int, config: SimConfig) -> None:
+    def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
         self.params = config.params
         self.dt_s = config.control_dt_s
         self.n = n

@@ -53,7 +53,7 @@ class PIDController(Controller):
     def __init__(self, gains: PIDGains | None = None):
         self.gains = gains if gains is not None else PIDGains()
 
-    def reset(self, n: int, config: SimConfig) -> None:
+    def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
         self.dt_s = config.control_dt_s
         self.integral_m = np.zeros((n, 2))
         self.hold = AltitudeHold(n, dt_s=self.dt_s, gains=self.gains.altitude,
