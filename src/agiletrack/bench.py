@@ -50,6 +50,23 @@ def sim_steps_per_s(batch: int, repeats: int = 5, config: SimConfig | None = Non
     return {"median": statistics.median(rates), "min": min(rates), "max": max(rates)}
 
 
+_CEM_SCRIPT = """
+import json, sys
+from agiletrack.bench import cem_solve_ms
+print(json.dumps(cem_solve_ms()))
+"""
+
+
+def cem_solve_ms_one_core() -> dict:
+    """:func:`cem_solve_ms` at the default settings in a fresh process limited to one
+    thread (``NUMBA_NUM_THREADS=1``): real time on one core, nothing else running."""
+    import json
+    env = dict(os.environ, NUMBA_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", _CEM_SCRIPT], capture_output=True, text=True,
+                         check=True, env=env)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def cem_solve_ms(config=None, seed: int = 0) -> dict:
     """Wall time of one ``cem`` control step (solve + compensator + altitude PID)
     for one vehicle (serial kernel, one core), over a whole thesis trajectory
@@ -136,7 +153,7 @@ def run_bench(*, quick: bool = False, progress=None) -> dict:
     out["flight_10s_batch1_ms"] = 1e3 * 10.0 * cfg.physics_hz / out["sim_steps_per_s"]["1"]
     if progress:
         progress("cem solve time")
-    out["cem_solve_ms"] = cem_solve_ms()
+    out["cem_solve_ms"] = cem_solve_ms_one_core()
     out["env_steps_per_s"] = None  # the RL environment is not implemented yet
     if quick:
         out["compare_500_s"] = None

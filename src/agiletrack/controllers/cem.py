@@ -64,8 +64,12 @@ class CEMModel(enum.Enum):
 
 @dataclass(frozen=True, kw_only=True)
 class CEMConfig:
-    """Every parameter of the cross-entropy tracker (defaults chosen by the sweep in
-    the README; the solve-time/RMS trade-off is `agiletrack bench`'s and the README's).
+    """Every parameter of the cross-entropy tracker.
+
+    Defaults chosen by sweeps on validation seeds 10000..10029 (README): one
+    parameter at a time around a first guess, then combinations.  The velocity
+    weight is the one departure from Eq. 5.1: equal weights (w_v = 1) give
+    1.26 / 1.63 cm there, w_v = 0.1 gives 0.53 / 0.68 cm (and 2.2 / 2.6 cm/s).
 
     =====================  ======  ================================================
     horizon_steps          1       control steps looked ahead (0.4 s at 100 Hz)
@@ -76,12 +80,13 @@ class CEMConfig:
     std_init_deg           deg     sampling standard deviation at each step's start
     std_floor_deg          deg     variance floor
     smoothing              1       new mean = s * elite mean + (1 - s) * old mean
-    vel_weight             s^2     w_v, weight of velocity errors (Eq. 5.1: 1)
+    vel_weight             s^2     w_v, weight of velocity errors (Eq. 5.1: 1; 0.1)
     smooth_weight          1/rad^2 w_du, weight of command changes between steps
     tilt_limit_deg         deg     commands are clipped here
     comp_kp_rad_per_m      rad/m   compensator: proportional gain on position error
     comp_ki_rad_per_m_s    rad/(m s) compensator: integral gain
-    comp_limit_deg         deg     compensator output clamp
+    comp_limit_deg         deg     compensator output clamp (and its integral's)
+    comp_zone_m            m       the integral runs only while |error| < this
     model                  -       CEMModel.REDUCED or CEMModel.FULL
     seed                   1       seed of the sampling
     =====================  ======  ================================================
@@ -92,15 +97,16 @@ class CEMConfig:
     samples: int = 48
     elites: int = 6
     iterations: int = 3
-    std_init_deg: float = 4.0
+    std_init_deg: float = 8.0
     std_floor_deg: float = 0.3
     smoothing: float = 0.9
-    vel_weight: float = 1.0
+    vel_weight: float = 0.1
     smooth_weight: float = 0.0
     tilt_limit_deg: float = 45.0
     comp_kp_rad_per_m: float = 0.0
-    comp_ki_rad_per_m_s: float = 0.3
+    comp_ki_rad_per_m_s: float = 1.0
     comp_limit_deg: float = 5.0
+    comp_zone_m: float = 0.1
     model: CEMModel = CEMModel.REDUCED
     seed: int = 0
 
@@ -568,12 +574,17 @@ class CEMController(Controller):
         u = self.solve(state)
         # Fig. 5.1 compensator: PI on the measured position error, in the yaw frame
         e = ref.pos_m[:, 0:2] - state[:, 0:2]
-        self.integral_m_s += e * self.dt_s
+        lim = math.radians(c.comp_limit_deg)
+        if c.comp_ki_rad_per_m_s > 0:
+            # anti-windup: integrate only near the reference, and never past the clamp
+            i_lim = lim / c.comp_ki_rad_per_m_s
+            grow = np.abs(e) < c.comp_zone_m
+            self.integral_m_s = np.where(
+                grow, np.clip(self.integral_m_s + e * self.dt_s, -i_lim, i_lim), self.integral_m_s)
         corr = c.comp_kp_rad_per_m * e + c.comp_ki_rad_per_m_s * self.integral_m_s
         psi = state[:, 8]
         fwd = np.cos(psi) * corr[:, 0] + np.sin(psi) * corr[:, 1]
         left = -np.sin(psi) * corr[:, 0] + np.cos(psi) * corr[:, 1]
-        lim = math.radians(c.comp_limit_deg)
         tilt = math.radians(c.tilt_limit_deg)
         phi = np.clip(u[:, 0] + np.clip(-left, -lim, lim), -tilt, tilt)
         theta = np.clip(u[:, 1] + np.clip(fwd, -lim, lim), -tilt, tilt)
