@@ -82,6 +82,39 @@ def cem_solve_ms(config=None, seed: int = 0) -> dict:
             "steps": int(c.size)}
 
 
+TRADEOFF_SAMPLES = (16, 32, 48, 96, 192)
+TRADEOFF_HORIZONS = (20, 40, 60)
+TRADEOFF_SEEDS = (10000, 30)  # validation trajectories: first seed, count
+
+
+def cem_tradeoff(samples=TRADEOFF_SAMPLES, horizons=TRADEOFF_HORIZONS, seeds=TRADEOFF_SEEDS,
+                 progress=None) -> list[dict]:
+    """RMS against solve time for ``cem`` over sample counts and horizons (the
+    other settings at their defaults; knots every 5 steps, elites 1/8 of the
+    samples).  RMS on validation trajectories; time per step for one vehicle on
+    one core (:func:`cem_solve_ms`).  One row per point."""
+    import dataclasses
+
+    from .controllers.cem import CEMConfig, CEMController
+    from .evaluate import run_batch
+    from .trajectory import thesis_suite
+    trajs = thesis_suite(seeds[1], first_seed=seeds[0])
+    rows = []
+    for S in samples:
+        for H in horizons:
+            cfg = dataclasses.replace(CEMConfig(), samples=S, horizon_steps=H,
+                                      n_knots=max(3, H // 5 + 1), elites=max(2, S // 8))
+            if progress:
+                progress(f"cem samples {S}, horizon {H}")
+            s = run_batch(CEMController(cfg), trajs).summary()
+            t = cem_solve_ms(cfg)
+            rows.append({"samples": S, "horizon_steps": H, "x_cm": s["rms"]["x_cm"],
+                         "y_cm": s["rms"]["y_cm"], "vx_cm_s": s["rms"]["vx_cm_s"],
+                         "vy_cm_s": s["rms"]["vy_cm_s"], "pos_cm": s["rms"]["pos_cm"],
+                         "solve_ms_median": t["median"], "solve_ms_p99": t["p99"]})
+    return rows
+
+
 def compare_seconds(n: int = 500, controllers=None) -> dict:
     """Wall seconds of the comparison on ``n`` runs for the given controllers."""
     from .controllers import CONTROLLERS

@@ -167,6 +167,20 @@ def trajectory_show(file, out):
 
 
 # ---------------------------------------------------------------- track
+def _plant_config(mass_scale: float, drag_scale: float):
+    """SimConfig whose plant differs from the nominal vehicle by the given factors."""
+    import dataclasses
+
+    from .params import CRAZYFLIE
+    from .sim import SimConfig
+    for name, v in (("--mass-scale", mass_scale), ("--drag-scale", drag_scale)):
+        if not (v > 0 and v < float("inf")):
+            raise click.BadParameter(f"must be a positive number, got {v}", param_hint=name)
+    plant = dataclasses.replace(CRAZYFLIE, mass_kg=CRAZYFLIE.mass_kg * mass_scale,
+                                effective_area_m2=CRAZYFLIE.effective_area_m2 * drag_scale)
+    return SimConfig(params=plant)
+
+
 def _sim_config(physics_hz, control_hz):
     from .sim import SimConfig
     return SimConfig(physics_hz=physics_hz, control_hz=control_hz)
@@ -229,8 +243,12 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
 @click.option("--seed", type=int, default=0, show_default=True, help="First seed of the suite.")
 @click.option("--out", type=click.Path(file_okay=False), default="agiletrack-report",
               show_default=True, help="Report folder.")
+@click.option("--mass-scale", type=float, default=1.0, show_default=True,
+              help="Plant mass = nominal x this (trackers keep the nominal model).")
+@click.option("--drag-scale", type=float, default=1.0, show_default=True,
+              help="Plant body drag = nominal x this (trackers keep the nominal model).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def compare(controllers, n, seed, out, as_json):
+def compare(controllers, n, seed, out, mass_scale, drag_scale, as_json):
     """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1)."""
     from .controllers import CONTROLLERS
     from .report import DEFAULT_N, run_comparison
@@ -252,7 +270,8 @@ def compare(controllers, n, seed, out, as_json):
             if name not in tasks:
                 tasks[name] = bar.add_task(f"{name} x {n} runs", total=total)
             bar.update(tasks[name], completed=done)
-        doc = run_comparison(names, n=n, seed=seed, out=out, progress=progress)
+        doc = run_comparison(names, n=n, seed=seed, out=out, progress=progress,
+                             config=_plant_config(mass_scale, drag_scale))
     if as_json:
         _emit_json(doc)
         return
@@ -264,12 +283,19 @@ def compare(controllers, n, seed, out, as_json):
 
 # ---------------------------------------------------------------- bench
 @cli.command()
-@click.option("--quick", is_flag=True, help="Skip the 500-run comparison timing.")
+@click.option("--quick", is_flag=True, help="Skip the 500-run comparison and memory runs.")
+@click.option("--cem-tradeoff", is_flag=True,
+              help="Instead: sweep cem's samples and horizon (RMS against solve time).")
+@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-bench",
+              show_default=True, help="Folder for the --cem-tradeoff table and figure.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def bench(quick, as_json):
-    """Performance benchmark: simulator vehicle-steps/s, comparison wall time."""
-    from .bench import run_bench
+def bench(quick, cem_tradeoff, out, as_json):
+    """Performance benchmark: simulator vehicle-steps/s, cem solve time, comparison wall time."""
     con = _console()
+    if cem_tradeoff:
+        _bench_cem_tradeoff(out, as_json, con)
+        return
+    from .bench import run_bench
     doc = run_bench(quick=quick, progress=lambda label: con.print(f"[dim]bench: {label}[/dim]"))
     if as_json:
         _emit_json(doc)
@@ -278,6 +304,9 @@ def bench(quick, as_json):
     for b, v in doc["sim_steps_per_s"].items():
         rows.append([f"simulator, batch {b} [vehicle-steps/s]", f"{v:,.0f}"])
     rows.append(["10 s flight, batch 1 [ms]", f"{doc['flight_10s_batch1_ms']:.1f}"])
+    cem = doc["cem_solve_ms"]
+    rows.append(["cem solve, one vehicle, one core [ms] median / p99",
+                 f"{cem['median']:.3f} / {cem['p99']:.3f}"])
     rows.append(["compare --n 500 [s]", "-" if doc["compare_500_s"] is None
                  else f"{doc['compare_500_s']:.1f}"])
     mem = doc["memory_10k_vehicles_10s_peak_mib"]
@@ -285,6 +314,29 @@ def bench(quick, as_json):
     m = doc["machine"]
     _print_table(f"agiletrack bench ({m['cpu_count']} CPUs, python {m['python']}, "
                  f"numpy {m['numpy']}, numba {m['numba']})", rows)
+
+
+def _bench_cem_tradeoff(out, as_json, con) -> None:
+    from pathlib import Path
+
+    from . import plots
+    from ._io import write_text
+    from .bench import cem_tradeoff
+    rows = cem_tradeoff(progress=lambda label: con.print(f"[dim]bench: {label}[/dim]"))
+    outp = Path(out)
+    write_text(outp / "cem_tradeoff.json", json.dumps(rows, indent=1))
+    plots.cem_tradeoff_figure(rows, outp / "cem_tradeoff.png")
+    if as_json:
+        _emit_json(rows)
+        return
+    table = [["samples", "horizon", "x [cm]", "y [cm]", "vx [cm/s]", "vy [cm/s]",
+              "solve ms median", "solve ms p99"]]
+    for r in rows:
+        table.append([r["samples"], r["horizon_steps"], f"{r['x_cm']:.2f}", f"{r['y_cm']:.2f}",
+                      f"{r['vx_cm_s']:.1f}", f"{r['vy_cm_s']:.1f}", f"{r['solve_ms_median']:.3f}",
+                      f"{r['solve_ms_p99']:.3f}"])
+    _print_table("cem: RMS against solve time", table)
+    click.echo(f"wrote {outp / 'cem_tradeoff.json'}, {outp / 'cem_tradeoff.png'}")
 
 
 # ---------------------------------------------------------------- entry point

@@ -96,3 +96,25 @@ def rms_distribution_figure(results: dict, path) -> None:
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)
+
+
+def cem_tradeoff_figure(rows, path) -> None:
+    """Position RMS against solve time, one line per horizon, points by sample count."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for H in sorted({r["horizon_steps"] for r in rows}):
+        pts = sorted((r for r in rows if r["horizon_steps"] == H), key=lambda r: r["samples"])
+        ax.plot([r["solve_ms_median"] for r in pts], [np.hypot(r["x_cm"], r["y_cm"]) for r in pts],
+                "o-", label=f"horizon {H} steps ({H / 100:.1f} s)")
+        for r in pts:
+            ax.annotate(str(r["samples"]), (r["solve_ms_median"], np.hypot(r["x_cm"], r["y_cm"])),
+                        textcoords="offset points", xytext=(4, 4), fontsize=7)
+    ax.set(xlabel="solve time per control step, one vehicle, one core [ms] (median)",
+           ylabel="horizontal position RMS [cm]", title="cem: accuracy against solve time "
+           "(labels: samples)")
+    ax.set_xscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)

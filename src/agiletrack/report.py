@@ -11,6 +11,7 @@ import numpy as np
 from ._io import write_text
 from .controllers import make_controller
 from .evaluate import run_batch
+from .params import CRAZYFLIE
 from .sim import SimConfig
 from .trajectory import thesis_suite
 
@@ -92,8 +93,12 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
         cb = None if progress is None else (lambda d, t, name=name: progress(name, d, t))
         results[name] = run_batch(ctrl, trajs, config, record=[rep], progress=cb)
     summaries = {name: r.summary() for name, r in results.items()}
+    cfg = config if config is not None else SimConfig()
+    nominal = CRAZYFLIE
     doc = {
         "suite": {"name": "thesis", "n": n, "first_seed": seed},
+        "plant": {"mass_scale": cfg.params.mass_kg / nominal.mass_kg,
+                  "drag_scale": cfg.params.drag_k_kg_m / nominal.drag_k_kg_m},
         "thesis_rms": THESIS_RMS,
         "controllers": {
             name: {**summaries[name],

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..params import CRAZYFLIE, CrazyflieParams
 from ..sim import SimConfig
 
 
@@ -36,9 +37,15 @@ class Reference:
 
 
 class Controller(abc.ABC):
-    """Base class of trackers; subclasses set ``name`` and implement both methods."""
+    """Base class of trackers; subclasses set ``name`` and implement both methods.
+
+    ``model_params`` is the vehicle a tracker *believes* in (nominal Crazyflie by
+    default), never the simulated plant's ``SimConfig.params``: a robustness
+    study varies the plant and keeps the trackers' models nominal.
+    """
 
     name: str = ""
+    model_params: CrazyflieParams = CRAZYFLIE
 
     @abc.abstractmethod
     def reset(self, n: int, config: SimConfig, trajectories=None) -> None:

@@ -102,7 +102,7 @@ class GeometricController(Controller):
         self.config = config if config is not None else GeometricConfig()
 
     def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
-        self.params = config.params
+        self.params = self.model_params
         self.dt_s = config.control_dt_s
         self.integral_m_s = np.zeros((n, 3))
         self.saturated = np.zeros(n, dtype=bool)

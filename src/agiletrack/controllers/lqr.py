@@ -138,7 +138,7 @@ class LQRController(Controller):
         return bryson(maxima), bryson([c.max_accel_m_s2] * 3 + [c.max_yaw_rate_rad_s])
 
     def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
-        self.params = config.params
+        self.params = self.model_params
         self.dt_s = config.control_dt_s
         self.n = n
         self.theta_prev = None
