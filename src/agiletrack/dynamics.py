@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from numba import njit
 
 from .params import CRAZYFLIE, CrazyflieParams
@@ -49,8 +50,9 @@ N_INTEGRATED = N_STATE + N_MOTOR  # RK4 integrates the rigid body and the motor 
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r")
 
 (P_MASS, P_G, P_IXX, P_IYY, P_IZZ, P_ARM, P_CT, P_CD, P_DRAG_K, P_RPM_A, P_RPM_B,
- P_POLE, P_PWM_MAX, P_MOTOR_OFF, P_CRASH_SPEED, P_FX, P_FY, P_FZ) = range(18)
-N_PARAMS = 18
+ P_POLE, P_PWM_MAX, P_MOTOR_OFF, P_CRASH_SPEED, P_FX, P_FY, P_FZ,
+ P_INV_MASS, P_INV_IXX, P_INV_IYY, P_INV_IZZ, P_LEVER) = range(23)
+N_PARAMS = 23
 
 
 def pack_params(params: CrazyflieParams = CRAZYFLIE, disturbance_force_n=(0.0, 0.0, 0.0)
@@ -77,6 +79,12 @@ def pack_params(params: CrazyflieParams = CRAZYFLIE, disturbance_force_n=(0.0, 0
     p[P_PWM_MAX] = params.pwm_max
     p[P_MOTOR_OFF] = params.motor_off_pwm
     p[P_CRASH_SPEED] = params.crash_speed_m_s
+    # derived once here so the hot loop multiplies instead of dividing
+    p[P_INV_MASS] = 1.0 / params.mass_kg
+    p[P_INV_IXX] = 1.0 / params.ixx_kg_m2
+    p[P_INV_IYY] = 1.0 / params.iyy_kg_m2
+    p[P_INV_IZZ] = 1.0 / params.izz_kg_m2
+    p[P_LEVER] = params.arm_length_m * params.thrust_coef_n_rpm2 / math.sqrt(2.0)  # Eq. 2.9
     return p
 
 
@@ -143,32 +151,33 @@ def derivatives(s, pwm_cmd, P, out):
     fy = -k * v * abs(v)
     fz = ct * (w1 + w2 + w3 + w4) - k * w * abs(w)
 
-    m = P[P_MASS]
+    inv_m = P[P_INV_MASS]
     out[0] = vx
     out[1] = vy
     out[2] = vz
     # Eq. 2.6 applied to Eq. 2.3: inertial acceleration = (R_b^o F^b + F_ext)/m - g e_z
-    out[3] = (r00 * fx + r10 * fy + r20 * fz + P[P_FX]) / m
-    out[4] = (r01 * fx + r11 * fy + r21 * fz + P[P_FY]) / m
-    out[5] = (r02 * fx + r12 * fy + r22 * fz + P[P_FZ]) / m - P[P_G]
+    out[3] = (r00 * fx + r10 * fy + r20 * fz + P[P_FX]) * inv_m
+    out[4] = (r01 * fx + r11 * fy + r21 * fz + P[P_FY]) * inv_m
+    out[5] = (r02 * fx + r12 * fy + r22 * fz + P[P_FZ]) * inv_m - P[P_G]
 
     # Eq. 2.10 Euler kinematics
-    tth = sth / cth
-    out[6] = p + (sph * q + cph * r) * tth
+    inv_cth = 1.0 / cth
+    yaw_term = (sph * q + cph * r) * inv_cth
+    out[6] = p + yaw_term * sth
     out[7] = cph * q - sph * r
-    out[8] = (sph * q + cph * r) / cth
+    out[8] = yaw_term
 
     # Eq. 2.9 moments, Eq. 2.7-2.8 Euler's equations with diagonal inertia
-    lever = P[P_ARM] * ct / math.sqrt(2.0)
+    lever = P[P_LEVER]
     mx = lever * (-w1 - w2 + w3 + w4)
     my = lever * (-w1 + w2 + w3 - w4)
     mz = P[P_CD] * (-w1 + w2 - w3 + w4)
     ixx = P[P_IXX]
     iyy = P[P_IYY]
     izz = P[P_IZZ]
-    out[9] = (mx + (iyy - izz) * q * r) / ixx
-    out[10] = (my + (izz - ixx) * r * p) / iyy
-    out[11] = (mz + (ixx - iyy) * p * q) / izz
+    out[9] = (mx + (iyy - izz) * q * r) * P[P_INV_IXX]
+    out[10] = (my + (izz - ixx) * r * p) * P[P_INV_IYY]
+    out[11] = (mz + (ixx - iyy) * p * q) * P[P_INV_IZZ]
 
     # Eq. 2.12 first-order motor lag on the PWM
     pole = P[P_POLE]

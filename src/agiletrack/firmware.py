@@ -46,6 +46,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from numba import njit
 
 from .params import FIRMWARE, FirmwareGains

@@ -23,6 +23,7 @@ import enum
 from dataclasses import dataclass, field
 
 import numpy as np
+from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from numba import njit, prange
 
 from . import dynamics as dyn

@@ -45,6 +45,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from .. import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from numba import njit, prange
 
 from .. import dynamics as dyn

@@ -1,0 +1,37 @@
+"""Where compiled kernels are cached.
+
+numba's on-disk cache checks the source file of each cached function, not of
+the functions it calls in other modules: after an edit to ``dynamics.py`` alone,
+a cached ``sim`` kernel would keep running the old dynamics next to freshly
+compiled ones.  So the cache lives in a folder keyed by a hash of every kernel
+module's source: any change to any of them starts a fresh cache.  The folder is
+``$NUMBA_CACHE_DIR`` if set, else the user cache directory
+(``$XDG_CACHE_HOME`` or ``~/.cache``), under ``agiletrack/numba-<hash>``.
+
+Import this module before any ``@njit(cache=True)`` decorator runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numba
+
+KERNEL_MODULES = ("dynamics.py", "firmware.py", "sim.py", "controllers/cem.py")
+
+
+def _cache_dir() -> str:
+    here = Path(__file__).parent
+    h = hashlib.sha256()
+    for name in KERNEL_MODULES:
+        h.update((here / name).read_bytes())
+    h.update(numba.__version__.encode())
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "agiletrack")
+    return os.path.join(base, f"numba-{h.hexdigest()[:16]}")
+
+
+numba.config.CACHE_DIR = _cache_dir()
