@@ -281,6 +281,67 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, as_json):
                "tracking.png, rms_distribution.png)")
 
 
+# ---------------------------------------------------------------- swarm
+def _point(value: str, hint: str):
+    try:
+        pt = [float(v) for v in value.split(",")]
+    except ValueError:
+        pt = []
+    if len(pt) != 3:
+        raise click.BadParameter(f"must be X,Y,Z in metres, got {value!r}", param_hint=hint)
+    return pt
+
+
+@cli.command()
+@click.option("--n", "n", type=int, default=3, show_default=True, help="Number of vehicles.")
+@click.option("--controller", default="lqi", show_default=True, help="Tracker name.")
+@click.option("--meeting-point", default="2.0,2.0,1.0", show_default=True,
+              help="Centre of the 20 cm circle, X,Y,Z [m].")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the start layout.")
+@click.option("--min-gap", type=float, default=1.0, show_default=True,
+              help="Least time between two passes [s].")
+@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-swarm",
+              show_default=True, help="Folder for report.json and the figures.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def swarm(n, controller, meeting_point, seed, min_gap, out, as_json):
+    """Time-synchronised pass of N vehicles through a 20 cm circle (thesis §3.1.3)."""
+    from pathlib import Path
+
+    from . import plots
+    from ._io import write_text
+    from .controllers import make_controller
+    from .swarm import fly, make_scenario
+    if n < 1:
+        raise click.BadParameter(f"must be >= 1, got {n}", param_hint="--n")
+    if seed < 0:
+        raise click.BadParameter(f"must be >= 0, got {seed}", param_hint="--seed")
+    ctrl = make_controller(controller)
+    scenario = make_scenario(n, _point(meeting_point, "--meeting-point"), seed=seed)
+    report = fly(ctrl, scenario, min_gap_s=min_gap)
+    outp = Path(out)
+    plots.swarm_figures(report, outp / "top_view.png", outp / "xyz.png")
+    doc = {k: v for k, v in report.items() if k != "recording"}
+    write_text(outp / "report.json", json.dumps(doc, indent=1))
+    if as_json:
+        _emit_json(doc)
+        return
+    rows = [["vehicle", "priority", "planned [s]", "actual [s]", "error [s]", "pass [cm]",
+             "in circle", "knot scale"]]
+    for v in doc["vehicles"]:
+        rows.append([v["vehicle"], v["priority"], f"{v['planned_time_s']:.0f}",
+                     f"{v['actual_time_s']:.3f}", f"{v['timing_error_s']:.3f}",
+                     f"{100 * v['pass_distance_m']:.1f}", "yes" if v["inside_circle"] else "NO",
+                     f"{v['knot_scale']:.2f}"])
+    _print_table(f"{controller}: {n} vehicles through {doc['meeting_point_m']}", rows)
+    sep = doc["min_separation_m"]
+    click.echo(f"mean timing error {doc['mean_timing_error_s']:.3f} s (max "
+               f"{doc['max_timing_error_s']:.3f} s); every pass in the circle: "
+               f"{'yes' if doc['all_inside_circle'] else 'NO'}; minimum separation "
+               f"{'-' if sep is None else f'{sep:.2f} m'}; conflicts predicted before / after "
+               f"scheduling: {len(doc['conflicts_before'])} / {len(doc['conflicts_after'])}")
+    click.echo(f"wrote {outp / 'report.json'}, {outp / 'top_view.png'}, {outp / 'xyz.png'}")
+
+
 # ---------------------------------------------------------------- bench
 @cli.command()
 @click.option("--quick", is_flag=True, help="Skip the 500-run comparison and memory runs.")

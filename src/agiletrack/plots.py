@@ -118,3 +118,42 @@ def cem_tradeoff_figure(rows, path) -> None:
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)
+
+
+def swarm_figures(report: dict, top_path, xyz_path) -> None:
+    """Thesis Fig. 3.5-3.6: top view of the flown paths with the virtual circle, and
+    x/y/z against time per vehicle with the planned meeting times."""
+    plt = _plt()
+    rec = report["recording"]
+    t = rec["t_s"]
+    pos = rec["state"][:, :, 0:3]
+    ref = rec["ref_pos_m"]
+    m = np.asarray(report["meeting_point_m"])
+    n = pos.shape[1]
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    for i in range(n):
+        line, = ax.plot(pos[:, i, 0], pos[:, i, 1], "-", lw=1.2, label=f"vehicle {i}")
+        ax.plot(ref[:, i, 0], ref[:, i, 1], ":", color=line.get_color(), lw=0.8)
+        ax.plot(pos[0, i, 0], pos[0, i, 1], "o", color=line.get_color())
+    circ = plt.Circle((m[0], m[1]), report["circle_radius_m"], fill=False, color="k", lw=1.5)
+    ax.add_patch(circ)
+    ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal",
+           title=f"{report['controller']}: {n} vehicles through the 20 cm circle "
+           "(dotted: reference)")
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    _save(fig, top_path)
+    plt.close(fig)
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
+    for k, name in enumerate("xyz"):
+        for i in range(n):
+            axes[k].plot(t, pos[:, i, k], lw=1.0)
+        axes[k].axhline(m[k], color="k", ls="--", lw=0.8)
+        for v in report["vehicles"]:
+            axes[k].axvline(v["planned_time_s"], color="0.7", lw=0.6)
+        axes[k].set_ylabel(f"{name} [m]")
+    axes[2].set_xlabel("t [s] (grey: planned meeting times; dashed: meeting point)")
+    axes[0].set_title(f"{report['controller']}: x, y, z of every vehicle")
+    fig.tight_layout()
+    _save(fig, xyz_path)
+    plt.close(fig)
