@@ -540,14 +540,20 @@ class FeasibilityReport:
         return out
 
 
-def _sample_times(traj: Trajectory, dt_s: float) -> np.ndarray:
-    n = int(math.ceil(traj.duration_s / dt_s - 1e-9)) + 1
-    return np.linspace(traj.t_start_s, traj.t_end_s, max(n, 2))
+def _sample_times(traj: Trajectory, dt_s: float, window=None) -> np.ndarray:
+    t0, t1 = traj.t_start_s, traj.t_end_s
+    if window is not None:
+        t0, t1 = max(t0, float(window[0])), min(t1, float(window[1]))
+        if t1 <= t0:
+            return np.array([t0])
+    n = int(math.ceil((t1 - t0) / dt_s - 1e-9)) + 1
+    return np.linspace(t0, t1, max(n, 2))
 
 
 def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
-                      dt_s: float = SAMPLE_DT_S) -> FeasibilityReport:
-    """Check §2.3.2 / SPEC §3 on a uniform grid (endpoints included, step <= dt):
+                      dt_s: float = SAMPLE_DT_S, window=None) -> FeasibilityReport:
+    """Check §2.3.2 / SPEC §3 on a uniform grid (endpoints included, step <= dt),
+    over the whole span or only ``window = (t0, t1)`` (a local re-plan):
 
     - horizontal speed ``|v_xy| <= v_max`` (Eq. 2.28b);
     - climb rate ``v_z <= v_climb`` (Eq. 2.28a; descent unconstrained);
@@ -557,7 +563,7 @@ def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
     """
     if not _is_real(dt_s) or not math.isfinite(dt_s) or not dt_s > 0:
         raise ValueError(f"dt_s must be finite and > 0, got {dt_s!r}")
-    t_all = _sample_times(traj, float(dt_s))
+    t_all = _sample_times(traj, float(dt_s), window)
     m, g, k = params.mass_kg, params.gravity_m_s2, params.drag_k_kg_m
     limits = (params.max_forward_speed_m_s, params.max_climb_rate_m_s, None, params.max_thrust_n)
     peaks = np.full(7, -np.inf)
