@@ -342,6 +342,54 @@ def swarm(n, controller, meeting_point, seed, min_gap, out, as_json):
     click.echo(f"wrote {outp / 'report.json'}, {outp / 'top_view.png'}, {outp / 'xyz.png'}")
 
 
+# ---------------------------------------------------------------- avoid
+@cli.command()
+@click.option("--trials", type=int, default=10, show_default=True, help="Seeded obstacle fields.")
+@click.option("--controller", default="lqi", show_default=True, help="Tracker name.")
+@click.option("--density", type=float, default=1.2, show_default=True,
+              help="Obstacles per m^2 between start and goal.")
+@click.option("--seed", type=int, default=0, show_default=True, help="First seed.")
+@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-avoid",
+              show_default=True, help="Folder for report.json and the figure.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def avoid(trials, controller, density, seed, out, as_json):
+    """Collision avoidance through a random obstacle field with a 1 m, 20 deg sensor (§3.2.1)."""
+    from pathlib import Path
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from . import plots
+    from ._io import write_text
+    from .avoid import AvoidConfig, run_trial, run_trials
+    from .controllers import make_controller
+    if trials < 1:
+        raise click.BadParameter(f"must be a positive integer, got {trials}", param_hint="--trials")
+    if seed < 0:
+        raise click.BadParameter(f"must be >= 0, got {seed}", param_hint="--seed")
+    make_controller(controller)  # unknown names fail before any work
+    cfg = AvoidConfig(density_per_m2=density)
+    with Progress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
+                  console=_console(), transient=True) as bar:
+        task = bar.add_task(f"avoid x {trials} trials", total=trials)
+        doc = run_trials(lambda: make_controller(controller), trials, cfg, first_seed=seed,
+                         progress=lambda d, t: bar.update(task, completed=d))
+    doc["controller"] = controller
+    outp = Path(out)
+    write_text(outp / "report.json", json.dumps(doc, indent=1))
+    shown = run_trial(make_controller(controller), cfg, seed, record=True)
+    plots.avoid_figure(shown, outp / "avoid.png")
+    if as_json:
+        _emit_json(doc)
+        return
+    click.echo(f"{controller}: success {100 * doc['success_rate']:.0f} % of {trials} "
+               f"({doc['collisions']} collisions, {doc['crashes']} crashes); peak speed "
+               f"{doc['peak_speed_m_s']:.2f} m/s, peak acceleration {doc['peak_accel_m_s2']:.1f} "
+               f"m/s^2 (thesis flight: 3.74 m/s, 7.8 m/s^2); re-planner per call median "
+               f"{doc['planner_ms_median']:.3f} ms, worst trial's p99 "
+               f"{doc['planner_ms_p99_worst']:.2f} ms")
+    click.echo(f"wrote {outp / 'report.json'}, {outp / 'avoid.png'}")
+
+
 # ---------------------------------------------------------------- bench
 @cli.command()
 @click.option("--quick", is_flag=True, help="Skip the 500-run comparison and memory runs.")

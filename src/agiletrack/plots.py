@@ -157,3 +157,28 @@ def swarm_figures(report: dict, top_path, xyz_path) -> None:
     fig.tight_layout()
     _save(fig, xyz_path)
     plt.close(fig)
+
+
+def avoid_figure(trial: dict, path) -> None:
+    """Thesis Fig. 3.11: initial straight line, re-planned reference, flown path, obstacles
+    (seen ones filled)."""
+    plt = _plt()
+    rec = trial["recording"]
+    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    obs = rec["obstacles"]
+    known = set(rec["known"])
+    for i, c in enumerate(obs.centers_m):
+        ax.add_patch(plt.Circle(c, obs.radius_m, color="r", alpha=0.9 if i in known else 0.3))
+    t0 = np.linspace(rec["initial"].t_start_s, rec["initial"].t_end_s, 400)
+    p0 = rec["initial"].evaluate(t0)
+    ax.plot(p0[:, 0], p0[:, 1], color="purple", lw=1.0, label="initial straight line")
+    ax.plot(rec["ref_m"][:, 0], rec["ref_m"][:, 1], "g-", lw=1.2, label="reference (re-planned)")
+    ax.plot(rec["state"][:, 0], rec["state"][:, 1], color="orange", lw=1.2, ls="--",
+            label="flown")
+    ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal",
+           title=f"seed {trial['seed']}: {'success' if trial['success'] else 'FAILED'}, "
+           f"min clearance {100 * trial['min_clearance_m']:.0f} cm")
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
