@@ -3,8 +3,16 @@
 import numpy as np
 import pytest
 
-from agiletrack.avoid import (AvoidConfig, ObstacleField, Planner, check_field, make_field,
-                              run_trial, sense, straight_line)
+from agiletrack.avoid import (
+    AvoidConfig,
+    ObstacleField,
+    Planner,
+    check_field,
+    make_field,
+    run_trial,
+    sense,
+    straight_line,
+)
 from agiletrack.controllers import make_controller
 from agiletrack.trajectory import check_feasibility
 

@@ -8,8 +8,14 @@ import numpy as np
 import pytest
 
 from agiletrack.controllers import make_controller
-from agiletrack.controllers.cem import (ARX_ORDER, CEMConfig, CEMController, CEMModel,
-                                        identify_attitude_response, predict_reduced)
+from agiletrack.controllers.cem import (
+    ARX_ORDER,
+    CEMConfig,
+    CEMController,
+    CEMModel,
+    identify_attitude_response,
+    predict_reduced,
+)
 from agiletrack.evaluate import run_batch
 from agiletrack.params import CRAZYFLIE
 from agiletrack.setpoints import AltitudeHold, from_attitude_altitude

@@ -44,7 +44,7 @@ def _env() -> dict:
 
 def run(*args, cwd) -> tuple[int, str, str]:
     """``agiletrack ARGS...`` in ``cwd``; returns (exit code, stdout, stderr)."""
-    p = subprocess.run([sys.executable, "-m", "agiletrack.cli", *map(str, args)],
+    p = subprocess.run([sys.executable, "-m", "agiletrack.cli", *map(str, args)], check=False,
                        cwd=cwd, capture_output=True, text=True, timeout=TIMEOUT_S, env=_env())
     return p.returncode, p.stdout, p.stderr
 
@@ -203,7 +203,7 @@ def test_track_log_csv(tracked, files):
     np.testing.assert_allclose(np.diff(t), PHYSICS_DT_S, atol=1e-6)
     # one row per physics step over the flown control steps (the trajectory's span)
     duration = files["doc"]["knots"][-1] - files["doc"]["knots"][0]
-    steps = int(math.floor(duration / CONTROL_DT_S + 1e-9)) * round(CONTROL_DT_S / PHYSICS_DT_S)
+    steps = math.floor(duration / CONTROL_DT_S + 1e-9) * round(CONTROL_DT_S / PHYSICS_DT_S)
     assert data.shape[0] == steps
     assert t[0] == pytest.approx(PHYSICS_DT_S)
     assert abs(t[-1] - duration) < CONTROL_DT_S
@@ -334,7 +334,7 @@ def test_random_out_folder_holds_only_the_file(tmp_path):
 
 
 def test_random_out_missing_folder(tmp_path):
-    rc, out, err = run("trajectory", "random", "--seed", 3, "--out", "new/t.json",
+    rc, _out, err = run("trajectory", "random", "--seed", 3, "--out", "new/t.json",
                        cwd=tmp_path)
     assert rc == 0, err
     assert [p.name for p in (tmp_path / "new").iterdir()] == ["t.json"]
@@ -385,7 +385,7 @@ def test_compare_report(tmp_path):
 def test_import_is_light(tmp_path):
     code = ("import agiletrack, sys; print(sorted(m for m in sys.modules "
             "if m.split('.')[0] in ('torch','matplotlib','numba','scipy')))")
-    p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+    p = subprocess.run([sys.executable, "-c", code], check=False, cwd=tmp_path, capture_output=True,
                        text=True, timeout=TIMEOUT_S, env=_env())
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "[]"
@@ -396,7 +396,7 @@ def test_console_script_help_is_fast(tmp_path):
     if not script.exists():
         pytest.skip("console script not installed next to this interpreter")
     t0 = time.perf_counter()
-    p = subprocess.run([str(script), "--help"], cwd=tmp_path, capture_output=True, text=True,
+    p = subprocess.run([str(script), "--help"], check=False, cwd=tmp_path, capture_output=True, text=True,
                        timeout=TIMEOUT_S, env=_env())
     wall = time.perf_counter() - t0
     assert p.returncode == 0, p.stderr

@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from agiletrack.controllers import CONTROLLERS, make_controller
-from agiletrack.controllers.flatness import (bryson, f_p, f_p_inverse, lqr_gain,
-                                             riccati_residual)
+from agiletrack.controllers.flatness import bryson, f_p, f_p_inverse, lqr_gain, riccati_residual
 from agiletrack.controllers.geometric import GeometricConfig
 from agiletrack.controllers.lqi import LQIController
 from agiletrack.controllers.lqr import LQRConfig, LQRController, flat_model

@@ -22,7 +22,7 @@ def deriv(s16, cmd=None):
 def integrate(s16, cmd, seconds, dt=1e-3, params=P):
     s = np.array(s16, float)
     work = np.zeros((5, 16))
-    for _ in range(int(round(seconds / dt))):
+    for _ in range(round(seconds / dt)):
         dyn.rk4_step(s, np.asarray(cmd, float), dt, params, work)
     return s
 

@@ -39,7 +39,7 @@ def test_positive_roll_rate_command_gives_positive_p():
 
 
 def test_positive_pitch_rate_command_gives_positive_q():
-    pwm, dw = mixed_moments(q_d=20.0)
+    _pwm, dw = mixed_moments(q_d=20.0)
     assert dw[1] > 0 and abs(dw[0]) < 1e-9 * dw[1]
 
 
@@ -51,7 +51,7 @@ def test_cflib_yaw_rate_is_clockwise_positive():
 def fly(setpoint, seconds, config=None):
     sim = Simulator(1, config)
     sp = np.array([setpoint], float)
-    for _ in range(int(round(seconds * sim.config.control_hz))):
+    for _ in range(round(seconds * sim.config.control_hz)):
         sim.step(sp)
     return sim
 

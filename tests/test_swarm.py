@@ -4,9 +4,17 @@ import numpy as np
 import pytest
 
 from agiletrack.controllers import make_controller
-from agiletrack.swarm import (CIRCLE_RADIUS_M, MIN_SEPARATION_M, altitude_levels, fly,
-                              make_scenario, passing_time, path_through, predict_conflicts,
-                              schedule)
+from agiletrack.swarm import (
+    CIRCLE_RADIUS_M,
+    MIN_SEPARATION_M,
+    altitude_levels,
+    fly,
+    make_scenario,
+    passing_time,
+    path_through,
+    predict_conflicts,
+    schedule,
+)
 from agiletrack.trajectory import check_feasibility
 
 

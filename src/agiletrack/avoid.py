@@ -102,7 +102,7 @@ def make_field(config: AvoidConfig, seed: int) -> ObstacleField:
     lo = np.array(START_M)
     hi = np.array(GOAL_M)
     area = float(np.prod(hi - lo))
-    n = int(round(config.density_per_m2 * area))
+    n = round(config.density_per_m2 * area)
     rng = np.random.Generator(np.random.PCG64(seed))
     pts = []
     tries = 0
@@ -302,7 +302,7 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
     sim.reset(start)
     controller.reset(1, sim_config, [traj0])
     dt = sim_config.control_dt_s
-    n_steps = int(math.ceil((traj0.t_end_s + HOLD_S) / dt))
+    n_steps = math.ceil((traj0.t_end_s + HOLD_S) / dt)
     obs = sim.observe()
     states = np.empty((n_steps + 1, 12))
     refs = np.empty((n_steps + 1, 3))
@@ -336,7 +336,7 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
     out = {
         "seed": seed, "success": bool(not crashed and not collided and end_err < GOAL_TOLERANCE_M),
         "collided": collided, "crashed": crashed, "goal_error_m": end_err,
-        "min_clearance_m": min_clear, "n_obstacles": int(len(obstacles.centers_m)),
+        "min_clearance_m": min_clear, "n_obstacles": len(obstacles.centers_m),
         "n_seen": len(planner.known), "replans": planner.replans,
         "peak_speed_m_s": float(np.max(np.linalg.norm(v[:, 0:2], axis=1))),
         "peak_accel_m_s2": float(np.max(np.linalg.norm(acc[:, 0:2], axis=1))) if len(acc) else 0.0,

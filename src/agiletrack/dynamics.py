@@ -38,9 +38,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from numba import njit
 
+from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from .params import CRAZYFLIE, CrazyflieParams
 
 N_STATE = 12

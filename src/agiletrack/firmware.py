@@ -46,9 +46,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from numba import njit
 
+from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from .params import FIRMWARE, FirmwareGains
 
 SETPOINT_NAMES = ("roll_deg", "pitch_deg", "yawrate_deg_s", "thrust_pwm")

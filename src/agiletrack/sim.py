@@ -23,9 +23,9 @@ import enum
 from dataclasses import dataclass, field
 
 import numpy as np
-from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from numba import njit, prange
 
+from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from . import dynamics as dyn
 from . import firmware as fwm
 from .params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains

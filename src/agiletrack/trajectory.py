@@ -365,7 +365,7 @@ class Trajectory:
             raise TrajectoryError(src, "t", f"must be strictly increasing (sample {bad[0] + 1})")
         duration = float(t[-1] - t[0])
         if n_control_points is None:
-            n = int(round(duration / FIT_SECONDS_PER_CONTROL_POINT)) + 1
+            n = round(duration / FIT_SECONDS_PER_CONTROL_POINT) + 1
             n = min(max(n, _FIT_MIN_CONTROL_POINTS), max(n_samples // 2, _FIT_MIN_CONTROL_POINTS))
         else:
             if not _is_int(n_control_points):
@@ -546,7 +546,7 @@ def _sample_times(traj: Trajectory, dt_s: float, window=None) -> np.ndarray:
         t0, t1 = max(t0, float(window[0])), min(t1, float(window[1]))
         if t1 <= t0:
             return np.array([t0])
-    n = int(math.ceil((t1 - t0) / dt_s - 1e-9)) + 1
+    n = math.ceil((t1 - t0) / dt_s - 1e-9) + 1
     return np.linspace(t0, t1, max(n, 2))
 
 

@@ -45,9 +45,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from .. import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from numba import njit, prange
 
+from .. import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from .. import dynamics as dyn
 from .. import firmware as fwm
 from ..params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
@@ -116,7 +116,7 @@ class CEMConfig:
         for name in ints:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
-                raise ValueError(f"CEMConfig.{name}: must be an integer, got {v!r}")
+                raise ValueError(f"CEMConfig.{name}: must be an integer, got {v!r}")  # noqa: TRY004
         if self.horizon_steps < 1:
             raise ValueError(f"CEMConfig.horizon_steps: must be >= 1, got {self.horizon_steps}")
         if not 2 <= self.n_knots <= self.horizon_steps + 1:
@@ -143,7 +143,7 @@ class CEMConfig:
         if not 0 < self.tilt_limit_deg < 90:
             raise ValueError(f"CEMConfig.tilt_limit_deg: must be in (0, 90), got {self.tilt_limit_deg}")
         if not isinstance(self.model, CEMModel):
-            raise ValueError(f"CEMConfig.model: must be a CEMModel, got {self.model!r}")
+            raise ValueError(f"CEMConfig.model: must be a CEMModel, got {self.model!r}")  # noqa: TRY004
 
 
 # ------------------------------------------------------------ identification
@@ -476,7 +476,7 @@ class CEMController(Controller):
         # reference (pos x, y, vel x, y) at every control step, padded by the horizon
         self.trajs = list(trajectories)
         longest = max(tr.duration_s for tr in self.trajs)
-        self.n_ref = int(math.floor(longest / self.dt_s + 1e-9)) + H + 2
+        self.n_ref = math.floor(longest / self.dt_s + 1e-9) + H + 2
         self.ref_table = np.empty((n, self.n_ref, 4))
         self.ff_table = np.empty((n, self.n_ref, 2))
         k = np.arange(self.n_ref) * self.dt_s
@@ -541,7 +541,7 @@ class CEMController(Controller):
         i1 = np.minimum(i0 + 1, K - 1)
         f = (pos - i0)[None, :, None]
         new = old[:, i0] + f * (old[:, i1] - old[:, i0])
-        tail = np.minimum(self.step_index + int(round(self.knot_steps[-1])), self.n_ref - 1)
+        tail = np.minimum(self.step_index + int(round(self.knot_steps[-1])), self.n_ref - 1)  # noqa: RUF046 (numpy float)
         new[:, K - 1] = self.ff_table[:, tail]
         self.mean = new
 

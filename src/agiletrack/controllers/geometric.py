@@ -83,7 +83,7 @@ class GeometricConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.thrust, ThrustMode):
-            raise ValueError(f"GeometricConfig.thrust: must be a ThrustMode, got {self.thrust!r}")
+            raise ValueError(f"GeometricConfig.thrust: must be a ThrustMode, got {self.thrust!r}")  # noqa: TRY004
         for f in dataclasses.fields(self):
             if f.name == "thrust":
                 continue

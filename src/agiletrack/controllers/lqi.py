@@ -14,6 +14,8 @@ mode), and each integral is clamped to ``integral_limit_m_s``.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
 from ..sim import SimConfig
@@ -24,7 +26,7 @@ from .lqr import LQI_TUNED, LQR_THESIS, LQRController
 class LQIController(LQRController):
     name = "lqi"
     integral = True
-    presets = {"thesis": LQR_THESIS, "tuned": LQI_TUNED}
+    presets: ClassVar[dict] = {"thesis": LQR_THESIS, "tuned": LQI_TUNED}
 
     def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
         super().reset(n, config, trajectories)

@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -117,7 +118,7 @@ class LQRController(Controller):
 
     name = "lqr"
     integral = False
-    presets = {"thesis": LQR_THESIS, "tuned": LQR_TUNED}
+    presets: ClassVar[dict] = {"thesis": LQR_THESIS, "tuned": LQR_TUNED}
 
     def __init__(self, config: LQRConfig | str = "tuned"):
         if isinstance(config, str):
