@@ -38,6 +38,8 @@ GOAL_M = (3.5, 3.5)
 ALTITUDE_M = 1.0
 GOAL_TOLERANCE_M = 0.1  # success: within this of the goal at the end
 HOLD_S = 1.0  # simulated hover after the reference ends
+PLANNER_FEASIBILITY_DT_S = 5e-3  # the re-planner checks its segment on a 5 ms grid (speed)
+MAX_REPLANS_PER_CALL = 1
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -56,6 +58,7 @@ class AvoidConfig:
     window_s                s       half-width of the re-planned segment
     insert_spacing_s        s       spacing of the control points added there
     peak_accel_ratio        1       initial line: peak acceleration / a_max(v)
+    look_ahead_s            s       the sensor points at the reference this far ahead
     ======================  ======  ==============================================
     """
 
@@ -70,11 +73,12 @@ class AvoidConfig:
     window_s: float = 0.9
     insert_spacing_s: float = 0.3
     peak_accel_ratio: float = 0.5
+    look_ahead_s: float = 0.8
 
     def __post_init__(self) -> None:
         for name in ("density_per_m2", "obstacle_radius_m", "vehicle_radius_m", "keepout_m",
                      "sensor_range_m", "sensor_fov_deg", "margin_m", "freeze_s", "window_s",
-                     "insert_spacing_s", "peak_accel_ratio"):
+                     "insert_spacing_s", "peak_accel_ratio", "look_ahead_s"):
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"AvoidConfig.{name}: must be finite and >= 0, got {v}")
@@ -218,14 +222,16 @@ class Planner:
         obstacle.  Returns whether the reference changed."""
         t0 = time.perf_counter()
         c = self.config
-        heading = vel_xy if np.linalg.norm(vel_xy) > 0.05 else (
-            self.trajectory.evaluate(t_s + 0.1)[0, 0:2] - np.asarray(pos_xy))
+        # the sensor looks where the vehicle is going: along the planned path ahead
+        heading = self.trajectory.evaluate(t_s + c.look_ahead_s)[0, 0:2] - np.asarray(pos_xy)
+        if np.linalg.norm(heading) < 0.02:
+            heading = np.asarray(vel_xy, float)
         for i in sense(pos_xy, heading, self.obstacles, c.sensor_range_m, c.sensor_fov_deg):
             self.known.add(int(i))
         changed = False
         need = c.contact_m + c.margin_m
         t_free = t_s + c.freeze_s
-        for _ in range(4):  # a few obstacles in a row
+        for _ in range(MAX_REPLANS_PER_CALL):  # the next call (10 ms later) takes the rest
             d, t_c = self._clearance(self.trajectory, t_free, self.known)
             if d >= need:
                 break
@@ -256,8 +262,9 @@ class Planner:
         movable = j[(sup_lo >= t_free) & (sup_hi <= tr.t_end_s) & (sup_hi > lo) & (sup_lo < hi)]
         if movable.size == 0:
             return None
-        basis = BSpline(knots, np.eye(n), DEGREE)(np.array([t_c]))[0]
-        w = basis[movable] / max(basis[movable].max(), 1e-12)
+        basis_m = BSpline(knots, np.eye(n)[:, movable], DEGREE)  # movable basis functions only
+        b_c = basis_m(np.array([t_c]))[0]
+        w = b_c / max(b_c.max(), 1e-12)
         w = np.sqrt(np.clip(w, 0.0, 1.0))  # wider bump than the basis itself
         p_c = spl(t_c)[0:2]
         v_c = spl.derivative(1)(t_c)[0:2]
@@ -269,7 +276,7 @@ class Planner:
         k = int(np.argmin(np.linalg.norm(near - p_c, axis=1)))
         away = -1.0 if (near[k] - p_c) @ normal > 0 else 1.0
         t_seg = np.arange(seg_lo, seg_hi, 0.01)
-        basis_seg = BSpline(knots, np.eye(n), DEGREE)(t_seg)[:, movable]  # (T, M)
+        basis_seg = basis_m(t_seg)  # (T, M)
         base_xy = spl(t_seg)[:, 0:2]
         bump = basis_seg @ w  # lateral profile of a unit move
         for side in (away, -away):
@@ -282,7 +289,8 @@ class Planner:
                 cp = spl.c.copy()
                 cp[movable, 0:2] += (side * delta * w)[:, None] * normal
                 cand = Trajectory(knots, cp, yaw_rad=tr.yaw_rad)
-                if check_feasibility(cand, self.params, window=(seg_lo, seg_hi)).feasible:
+                if check_feasibility(cand, self.params, dt_s=PLANNER_FEASIBILITY_DT_S,
+                                     window=(seg_lo, seg_hi)).feasible:
                     return cand
                 break  # farther out on this side only gets less feasible
         return None
