@@ -39,6 +39,20 @@ class ExitStatus(enum.IntEnum):
     NONFINITE = 2  # the state became NaN/inf (diverged); frozen at the last finite state
 
 
+@njit(cache=True, inline="always")
+def tick_once(s, f, sp, tick, dt, att_div, rate_div, P, G, work):
+    """One physics tick of one vehicle: the firmware loops due at ``tick``, then one
+    RK4 step under the held motor command.  Returns (attitude ran, rate ran)."""
+    att = tick % att_div == 0
+    rate = tick % rate_div == 0
+    if att:
+        fwm.attitude_update(s, f, sp, G)
+    if rate:
+        fwm.rate_update(s, f, sp, G, P[dyn.P_PWM_MAX])
+    dyn.rk4_step(s, f[fwm.FW_PWM1:fwm.FW_PWM4 + 1], dt, P, work)
+    return att, rate
+
+
 @njit(cache=True)
 def _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status,
                  counts, work, log_x, log_cmd, do_log):
@@ -54,19 +68,15 @@ def _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, stat
     f = fw[i]
     spi = sp[i]
     w = work[i]
-    pwm_max = P[dyn.P_PWM_MAX]
     backup = w[5]
     for k in range(n_ticks):
-        tick = tick0 + k
-        if tick % att_div == 0:
-            fwm.attitude_update(s, f, spi, G)
-            counts[i, 0] += 1
-        if tick % rate_div == 0:
-            fwm.rate_update(s, f, spi, G, pwm_max)
-            counts[i, 1] += 1
         for j in range(dyn.N_INTEGRATED):
             backup[j] = s[j]
-        dyn.rk4_step(s, f[fwm.FW_PWM1:fwm.FW_PWM4 + 1], dt, P, w)
+        att, rate = tick_once(s, f, spi, tick0 + k, dt, att_div, rate_div, P, G, w)
+        if att:
+            counts[i, 0] += 1
+        if rate:
+            counts[i, 1] += 1
         finite = True
         for j in range(dyn.N_INTEGRATED):
             if not np.isfinite(s[j]):

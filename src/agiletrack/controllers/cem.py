@@ -52,7 +52,7 @@ from .. import dynamics as dyn
 from .. import firmware as fwm
 from ..params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
 from ..setpoints import AltitudeHold, from_attitude_altitude
-from ..sim import SimConfig, Simulator
+from ..sim import SimConfig, Simulator, tick_once
 from .base import Controller, Reference
 
 ARX_ORDER = 4  # past angles and commands in the identified attitude model
@@ -281,6 +281,16 @@ def predict_reduced(x0, hist_y, hist_u, psi, commands, dt, g, drag_c, a_arx, b_a
     return out
 
 
+@njit(cache=True, inline="always")
+def _stage_cost(ref_j, px, py, vx, vy, w_v):
+    """Eq. 5.1 at one horizon step (velocity errors weighted by ``w_v``)."""
+    ex = ref_j[0] - px
+    ey = ref_j[1] - py
+    evx = ref_j[2] - vx
+    evy = ref_j[3] - vy
+    return 0.5 * (ex * ex + ey * ey + w_v * (evx * evx + evy * evy))
+
+
 @njit(cache=True)
 def _cost_reduced(plan, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, a_arx, b_arx,
                   w_v, w_du, u_prev):
@@ -299,11 +309,7 @@ def _cost_reduced(plan, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, a_
         cost += w_du * (du0 * du0 + du1 * du1)
         lu0, lu1 = c0, c1
         _model_step(st, y, u, c0, c1, cps, sps, g, drag_c, a_arx, b_arx, dt)
-        ex = ref[j, 0] - st[0]
-        ey = ref[j, 1] - st[1]
-        evx = ref[j, 2] - st[2]
-        evy = ref[j, 3] - st[3]
-        cost += 0.5 * (ex * ex + ey * ey + w_v * (evx * evx + evy * evy))
+        cost += _stage_cost(ref[j], st[0], st[1], st[2], st[3], w_v)
     return cost
 
 
@@ -320,7 +326,6 @@ def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_d
     sp[3] = sp_alt[3]
     cost = 0.0
     lu0, lu1 = u_prev[0], u_prev[1]
-    pwm_max = P[dyn.P_PWM_MAX]
     tick = tick0
     for j in range(H):
         c0, c1 = _plan_at(plan, j, spacing)
@@ -330,18 +335,10 @@ def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_d
         lu0, lu1 = c0, c1
         sp[0] = c0 * fwm.RAD2DEG
         sp[1] = c1 * fwm.RAD2DEG
-        for k in range(n_ticks):
-            if tick % att_div == 0:
-                fwm.attitude_update(s, f, sp, G)
-            if tick % rate_div == 0:
-                fwm.rate_update(s, f, sp, G, pwm_max)
-            dyn.rk4_step(s, f[fwm.FW_PWM1:fwm.FW_PWM4 + 1], dt, P, work)
+        for _ in range(n_ticks):
+            tick_once(s, f, sp, tick, dt, att_div, rate_div, P, G, work)
             tick += 1
-        ex = ref[j, 0] - s[0]
-        ey = ref[j, 1] - s[1]
-        evx = ref[j, 2] - s[3]
-        evy = ref[j, 3] - s[4]
-        cost += 0.5 * (ex * ex + ey * ey + w_v * (evx * evx + evy * evy))
+        cost += _stage_cost(ref[j], s[0], s[1], s[3], s[4], w_v)
     return cost
 
 
