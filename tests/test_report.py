@@ -42,4 +42,11 @@ def test_compare_refuses_bad_n_and_names(tmp_path):
         run_comparison(["pid"], n=0)
     with pytest.raises(ValueError, match="unknown controller"):
         run_comparison(["pid", "nope"], n=2, out=tmp_path)
+    with pytest.raises(ValueError, match="no controller"):
+        run_comparison([], n=2, out=tmp_path)
     assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_duplicate_controller_names_run_once():
+    doc = run_comparison(["pid", "pid"], n=1)
+    assert list(doc["controllers"]) == ["pid"]

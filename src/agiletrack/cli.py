@@ -252,8 +252,10 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, as_json):
     """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1)."""
     from .controllers import CONTROLLERS
     from .report import DEFAULT_N, run_comparison
-    names = [c.strip() for c in controllers.split(",") if c.strip()] if controllers \
-        else sorted(CONTROLLERS)
+    names = list(dict.fromkeys(c.strip() for c in controllers.split(",") if c.strip())) \
+        if controllers is not None else sorted(CONTROLLERS)  # duplicates dropped, order kept
+    if not names:
+        raise click.BadParameter("no controller given", param_hint="--controllers")
     for name in names:
         if name not in CONTROLLERS:
             raise click.BadParameter(f"unknown controller {name!r}; choose from: "

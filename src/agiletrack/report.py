@@ -84,7 +84,9 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
     """
     if not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"--n: must be a positive integer, got {n!r}")
-    names = list(controllers)
+    names = list(dict.fromkeys(controllers))
+    if not names:
+        raise ValueError("--controllers: no controller given")
     ctrls = [make_controller(name) for name in names]  # unknown names fail before any work
     trajs = thesis_suite(n, first_seed=seed)
     rep = min(REPRESENTATIVE_RUN, n - 1)
@@ -113,12 +115,13 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
         from . import plots  # lazy: matplotlib only when a report is written
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        write_text(out / "summary.md", _markdown(table, n, seed))
-        write_text(out / "summary.csv", _csv(summaries))
-        write_text(out / "metrics.json", json.dumps(doc, indent=1))
+        # figures first: if one fails, no text file claims a complete report
         plots.tracking_figure({k: r.recording for k, r in results.items()},
                               out / "tracking.png", vehicle=0)
         plots.rms_distribution_figure(results, out / "rms_distribution.png")
+        write_text(out / "summary.md", _markdown(table, n, seed))
+        write_text(out / "summary.csv", _csv(summaries))
+        write_text(out / "metrics.json", json.dumps(doc, indent=1))
     for r in results.values():
         r.recording = None
     return doc
