@@ -88,6 +88,10 @@ class CEMConfig:
     comp_ki_rad_per_m_s    rad/(m s) compensator: integral gain
     comp_limit_deg         deg     compensator output clamp (and its integral's)
     comp_zone_m            m       the integral runs only while |error| < this
+    box_xy_m               m       flight box (x_lo, y_lo, x_hi, y_hi): the thesis's §4.2
+    box_margin_m           m       predicted positions closer than this to a wall cost
+    box_weight             1/m^2   weight of the squared excursion past that inner box
+                                   (a state constraint as a penalty; 0 disables it)
     model                  -       CEMModel.REDUCED or CEMModel.FULL
     seed                   1       seed of the sampling
     =====================  ======  ================================================
@@ -108,6 +112,9 @@ class CEMConfig:
     comp_ki_rad_per_m_s: float = 1.0
     comp_limit_deg: float = 5.0
     comp_zone_m: float = 0.1
+    box_xy_m: tuple[float, float, float, float] = (0.0, 0.0, 4.0, 4.0)
+    box_margin_m: float = 0.01
+    box_weight: float = 1000.0
     model: CEMModel = CEMModel.REDUCED
     seed: int = 0
 
@@ -130,8 +137,13 @@ class CEMConfig:
             raise ValueError(f"CEMConfig.iterations: must be >= 1, got {self.iterations}")
         if self.seed < 0:
             raise ValueError(f"CEMConfig.seed: must be >= 0, got {self.seed}")
+        box = self.box_xy_m
+        if (len(box) != 4 or not all(math.isfinite(v) for v in box)
+                or box[2] - box[0] <= 2 * self.box_margin_m or box[3] - box[1] <= 2 * self.box_margin_m):
+            raise ValueError(f"CEMConfig.box_xy_m: must be (x_lo, y_lo, x_hi, y_hi) with room "
+                             f"inside the margin, got {box!r}")
         for f in dataclasses.fields(self):
-            if f.name in ints or f.name == "model":
+            if f.name in ints or f.name in ("model", "box_xy_m"):
                 continue
             v = getattr(self, f.name)
             if not math.isfinite(v) or v < 0:
@@ -282,18 +294,21 @@ def predict_reduced(x0, hist_y, hist_u, psi, commands, dt, g, drag_c, a_arx, b_a
 
 
 @njit(cache=True, inline="always")
-def _stage_cost(ref_j, px, py, vx, vy, w_v):
-    """Eq. 5.1 at one horizon step (velocity errors weighted by ``w_v``)."""
+def _stage_cost(ref_j, px, py, vx, vy, w_v, box):
+    """Eq. 5.1 at one horizon step (velocity errors weighted by ``w_v``), plus the
+    flight-box penalty ``box[0] * (distance past the inner box box[1:5])^2``."""
     ex = ref_j[0] - px
     ey = ref_j[1] - py
     evx = ref_j[2] - vx
     evy = ref_j[3] - vy
-    return 0.5 * (ex * ex + ey * ey + w_v * (evx * evx + evy * evy))
+    out = (max(box[1] - px, 0.0) ** 2 + max(px - box[3], 0.0) ** 2
+           + max(box[2] - py, 0.0) ** 2 + max(py - box[4], 0.0) ** 2)
+    return 0.5 * (ex * ex + ey * ey + w_v * (evx * evx + evy * evy)) + box[0] * out
 
 
 @njit(cache=True)
 def _cost_reduced(plan, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, a_arx, b_arx,
-                  w_v, w_du, u_prev):
+                  w_v, w_du, u_prev, box):
     """Eq. 5.1 summed over the horizon for one plan on the reduced model."""
     st = x0.copy()
     y = hist_y.copy()
@@ -309,13 +324,13 @@ def _cost_reduced(plan, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, a_
         cost += w_du * (du0 * du0 + du1 * du1)
         lu0, lu1 = c0, c1
         _model_step(st, y, u, c0, c1, cps, sps, g, drag_c, a_arx, b_arx, dt)
-        cost += _stage_cost(ref[j], st[0], st[1], st[2], st[3], w_v)
+        cost += _stage_cost(ref[j], st[0], st[1], st[2], st[3], w_v, box)
     return cost
 
 
 @njit(cache=True)
 def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_div, tick0, P, G,
-               w_v, w_du, u_prev, s, f, sp, work):
+               w_v, w_du, u_prev, s, f, sp, work, box):
     """Eq. 5.1 summed over the horizon on the simulator itself (one plan)."""
     H = ref.shape[0]
     for i in range(X0.shape[0]):
@@ -338,7 +353,7 @@ def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_d
         for _ in range(n_ticks):
             tick_once(s, f, sp, tick, dt, att_div, rate_div, P, G, work)
             tick += 1
-        cost += _stage_cost(ref[j], s[0], s[1], s[3], s[4], w_v)
+        cost += _stage_cost(ref[j], s[0], s[1], s[3], s[4], w_v, box)
     return cost
 
 
@@ -364,6 +379,7 @@ def _solve_one(v, mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, t
     lim = reals[8]
     alpha = reals[9]
     dt_phys = reals[10]
+    box = reals[11:16]
     K = mean.shape[1]
     m = mean[v]
     std = np.full((K, 2), std0)
@@ -390,10 +406,10 @@ def _solve_one(v, mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, t
             if full:
                 cost[smp] = _cost_full(plans[smp], X0, fw0, sp_alt, ref, spacing, n_ticks,
                                        dt_phys, att_div, rate_div, tick0, P, G, w_v, w_du,
-                                       u_prev, s, f, sp, work)
+                                       u_prev, s, f, sp, work, box)
             else:
                 cost[smp] = _cost_reduced(plans[smp], x0, hist_y, hist_u, psi, ref, spacing,
-                                          dt, g, drag_c, a_arx, b_arx, w_v, w_du, u_prev)
+                                          dt, g, drag_c, a_arx, b_arx, w_v, w_du, u_prev, box)
         order = np.argsort(cost)
         if cost[order[0]] < best_cost:
             best_cost = cost[order[0]]
@@ -514,7 +530,9 @@ class CEMController(Controller):
         self._reals = np.array([self.spacing, self.dt_s, p.gravity_m_s2, drag_c, c.vel_weight,
                                 c.smooth_weight, math.radians(c.std_init_deg),
                                 math.radians(c.std_floor_deg), math.radians(c.tilt_limit_deg),
-                                c.smoothing, config.dt_s])
+                                c.smoothing, config.dt_s, c.box_weight,
+                                c.box_xy_m[0] + c.box_margin_m, c.box_xy_m[1] + c.box_margin_m,
+                                c.box_xy_m[2] - c.box_margin_m, c.box_xy_m[3] - c.box_margin_m])
         # shadow state of the vehicle for the FULL model (motors, firmware integrators)
         self._full = c.model is CEMModel.FULL
         self._shadow = Simulator(n, SimConfig(params=p, gains=self.model_gains,
