@@ -139,3 +139,17 @@ def test_compensator_keeps_rms_within_twice_nominal_under_model_error():
                                 effective_area_m2=1.5 * CRAZYFLIE.effective_area_m2)
     off = run_batch(CEMController(), trajs, SimConfig(params=plant)).summary()["rms"]["pos_cm"]
     assert off < 2.0 * nominal, (off, nominal)
+
+
+def test_flight_box_constraint_keeps_a_wall_hugging_run_inside():
+    from agiletrack.trajectory import thesis_trajectory
+    traj = thesis_trajectory(330)  # its reference passes 0.3 mm from the x = 0 wall
+    inside = run_batch(CEMController(), [traj])
+    free = run_batch(CEMController(CEMConfig(box_weight=0.0)), [traj])
+    assert not inside.out_of_bounds[0]
+    assert free.out_of_bounds[0]  # without the constraint the same optimiser crosses it
+
+
+def test_box_must_leave_room_inside_the_margin():
+    with pytest.raises(ValueError, match="box_xy_m"):
+        CEMConfig(box_xy_m=(0.0, 0.0, 0.01, 4.0))
