@@ -302,12 +302,6 @@ class Simulator:
             raise ValueError(f"Simulator.set_state: expected shape ({self.n}, 12), got {state.shape}")
         self._X[:, :dyn.N_STATE] = state
 
-    def set_motor_pwm(self, pwm: np.ndarray) -> None:
-        """Overwrite the actual motor PWM ``(N, 4)`` and the held command."""
-        pwm = np.broadcast_to(np.asarray(pwm, float), (self.n, 4))
-        self._X[:, dyn.N_STATE:] = pwm
-        self._fw[:, fwm.FW_PWM1:fwm.FW_PWM4 + 1] = pwm
-
     def observe(self) -> np.ndarray:
         """What the tracking controller sees: the state plus configured noise."""
         obs = self.state.copy()

@@ -535,6 +535,7 @@ class CEMController(Controller):
                                 c.box_xy_m[2] - c.box_margin_m, c.box_xy_m[3] - c.box_margin_m])
         # shadow state of the vehicle for the FULL model (motors, firmware integrators)
         self._full = c.model is CEMModel.FULL
+        self._no_full = (np.zeros((n, dyn.N_INTEGRATED)), np.zeros((n, fwm.N_FW)), np.zeros((n, 4)))
         self._shadow = Simulator(n, SimConfig(params=p, gains=self.model_gains,
                                               physics_hz=config.physics_hz,
                                               control_hz=config.control_hz))
@@ -573,9 +574,12 @@ class CEMController(Controller):
         ref = np.ascontiguousarray(self.ref_table[:, idx])
         x0 = np.ascontiguousarray(state[:, [0, 1, 3, 4]])
         psi = np.ascontiguousarray(state[:, 8])
-        X0 = np.concatenate([state, self._shadow.motor_pwm], axis=1)
-        fw0 = self._shadow._fw.copy()
-        sp_alt = self._shadow.setpoint.copy()
+        if self._full:  # the full model starts from the shadow motor and firmware state
+            X0 = np.concatenate([state, self._shadow.motor_pwm], axis=1)
+            fw0 = self._shadow._fw.copy()
+            sp_alt = self._shadow.setpoint.copy()
+        else:  # unused by the reduced model: allocated once at reset
+            X0, fw0, sp_alt = self._no_full
         keys = _step_keys(c.seed, k, self.n)
         kern = _solve_batch_parallel if self.n >= self.PARALLEL_MIN_BATCH else _solve_batch_serial
         kern(self.mean, x0, self.hist_y, self.hist_u, psi, ref, self.u_prev, X0, fw0, sp_alt,
