@@ -32,6 +32,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from ..params import CRAZYFLIE
 from ..setpoints import from_thrust_attitude
 from ..sim import SimConfig
 from .base import Controller, Reference
@@ -63,7 +64,7 @@ class LQRConfig:
     max_vel_error_m_s: float = 1.0
     max_yaw_error_rad: float = math.radians(10.0)
     max_int_error_m_s: float = 1.0
-    max_accel_m_s2: float = 7.11
+    max_accel_m_s2: float = CRAZYFLIE.a_max_m_s2(0.0)  # the vehicle's limit, computed
     max_yaw_rate_rad_s: float = math.radians(90.0)
     integral_limit_m_s: float = 0.5
     integral_zone_m: float = 0.1
