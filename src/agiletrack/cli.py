@@ -302,10 +302,18 @@ def _point(value: str, hint: str):
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the start layout.")
 @click.option("--min-gap", type=float, default=1.0, show_default=True,
               help="Least time between two passes [s].")
+@click.option("--timing", type=click.Choice(["tracker", "reference"]), default="tracker",
+              show_default=True, help="Put each vehicle's predicted flown crossing on its slot "
+              "(tracker), or its reference's crossing, as the thesis does (reference).")
+@click.option("--mass-scale", type=float, default=1.0, show_default=True,
+              help="Flown plant mass = nominal x this (the timing prediction keeps the nominal).")
+@click.option("--drag-scale", type=float, default=1.0, show_default=True,
+              help="Flown plant body drag = nominal x this (prediction: nominal).")
 @click.option("--out", type=click.Path(file_okay=False), default="agiletrack-swarm",
               show_default=True, help="Folder for report.json and the figures.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def swarm(n, controller, meeting_point, seed, min_gap, out, as_json):
+def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_scale, out,
+          as_json):
     """Time-synchronised pass of N vehicles through a 20 cm circle (thesis §3.1.3)."""
     from pathlib import Path
 
@@ -319,7 +327,8 @@ def swarm(n, controller, meeting_point, seed, min_gap, out, as_json):
         raise click.BadParameter(f"must be >= 0, got {seed}", param_hint="--seed")
     ctrl = make_controller(controller)
     scenario = make_scenario(n, _point(meeting_point, "--meeting-point"), seed=seed)
-    report = fly(ctrl, scenario, min_gap_s=min_gap)
+    plant = _plant_config(mass_scale, drag_scale)
+    report = fly(ctrl, scenario, min_gap_s=min_gap, timing=timing, config=plant)
     outp = Path(out)
     plots.swarm_figures(report, outp / "top_view.png", outp / "xyz.png")
     doc = {k: v for k, v in report.items() if k != "recording"}
@@ -327,14 +336,16 @@ def swarm(n, controller, meeting_point, seed, min_gap, out, as_json):
     if as_json:
         _emit_json(doc)
         return
-    rows = [["vehicle", "priority", "planned [s]", "actual [s]", "error [s]", "pass [cm]",
-             "in circle", "knot scale"]]
+    rows = [["vehicle", "priority", "planned [s]", "reference [s]", "actual [s]", "error [s]",
+             "pass [cm]", "in circle", "knot scale"]]
     for v in doc["vehicles"]:
         rows.append([v["vehicle"], v["priority"], f"{v['planned_time_s']:.0f}",
-                     f"{v['actual_time_s']:.3f}", f"{v['timing_error_s']:.3f}",
+                     f"{v['reference_time_s']:.3f}", f"{v['actual_time_s']:.3f}",
+                     f"{v['timing_error_s']:.3f}",
                      f"{100 * v['pass_distance_m']:.1f}", "yes" if v["inside_circle"] else "NO",
                      f"{v['knot_scale']:.2f}"])
-    _print_table(f"{controller}: {n} vehicles through {doc['meeting_point_m']}", rows)
+    _print_table(f"{controller}: {n} vehicles through {doc['meeting_point_m']} "
+                 f"({timing} timing)", rows)
     sep = doc["min_separation_m"]
     click.echo(f"mean timing error {doc['mean_timing_error_s']:.3f} s (max "
                f"{doc['max_timing_error_s']:.3f} s); every pass in the circle: "

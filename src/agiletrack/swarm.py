@@ -10,6 +10,13 @@ earliest integer second at which it can pass the meeting point at least
 exactly then (:func:`schedule`).  Stretching only slows a trajectory, so it stays
 feasible; velocities scale by ``1/s`` and accelerations by ``1/s^2``.
 
+Timing (:func:`compensate_lag`): a tracker passes the point later than its
+reference does (``pid``, with no acceleration feed-forward, by 0.07-0.2 s).  By
+default each vehicle predicts its own crossing with a closed-loop simulation of
+its tracker on the nominal model and re-stretches its own knot vector so that the
+predicted *flown* crossing falls on its slot (``timing="tracker"``);
+``timing="reference"`` is the thesis-literal plan (the reference crosses on the slot).
+
 Scenario (:func:`make_scenario`): vehicles start on a circle around the meeting
 point at directions spread evenly over 180 degrees (plus a seeded jitter) and
 radii spread between ``radius_min_m`` and ``radius_max_m`` (so priorities are
@@ -151,6 +158,8 @@ class Schedule:
     slot_time_s: np.ndarray  # (N,) planned (integer) time at the meeting point
     scale: np.ndarray  # (N,) knot-vector stretch applied
     trajectories: list  # scheduled trajectories
+    reference_time_s: np.ndarray | None = None  # (N,) reference at the point (default: slot)
+    predicted_time_s: np.ndarray | None = None  # (N,) predicted flown crossing (tracker timing)
 
 
 def _min_distance(a: Trajectory, others, dt_s: float = 0.01) -> float:
@@ -212,12 +221,90 @@ def schedule(trajectories, meeting_point_m, min_gap_s: float = 1.0,
                     trajectories=scheduled)
 
 
+def flown_passing(t_s: np.ndarray, pos_m: np.ndarray, point_m) -> tuple[np.ndarray, np.ndarray]:
+    """Time [s] and distance [m] of each flown path's closest approach to a point:
+    ``pos_m (T, N, 3)`` sampled at ``t_s (T,)``; sub-step time and distance from
+    a parabola through the squared distances of the three samples around the minimum."""
+    d = np.linalg.norm(pos_m - np.asarray(point_m, float), axis=2)  # (T, N)
+    k = np.argmin(d, axis=0)
+    cols = np.arange(d.shape[1])
+    t_act = t_s[k].astype(float)
+    inner = (k > 0) & (k < len(t_s) - 1)
+    km, kp = np.clip(k - 1, 0, None), np.clip(k + 1, None, len(t_s) - 1)
+    d0, d1, d2 = d[km, cols] ** 2, d[k, cols] ** 2, d[kp, cols] ** 2
+    den = d0 - 2 * d1 + d2
+    ok = inner & (den > 0)
+    dt = t_s[1] - t_s[0] if len(t_s) > 1 else 0.0
+    t_act[ok] += 0.5 * dt * (d0[ok] - d2[ok]) / den[ok]
+    d_sq = d1.copy()
+    d_sq[ok] -= (d2[ok] - d0[ok]) ** 2 / (8.0 * den[ok])
+    return t_act, np.sqrt(np.maximum(d_sq, 0.0))
+
+
+LAG_TOLERANCE_S = 5e-3  # stop once every predicted crossing is this close to its slot
+LAG_ITERATIONS = 4  # predictions at most (pid, 3 vehicles: worst 185, 26, 3 ms: done at the 3rd)
+
+
+def compensate_lag(controller, sched: Schedule, meeting_point_m, *,
+                   config: SimConfig | None = None, iterations: int = LAG_ITERATIONS,
+                   params: CrazyflieParams = CRAZYFLIE) -> Schedule:
+    """Tracker timing (module doc): each vehicle simulates its own tracker on its
+    scheduled reference (one batch, nominal model ``config``), and moves its
+    reference's crossing earlier by the predicted lag, re-stretching its own knot
+    vector; repeated (the lag depends on the stretch) until every predicted
+    crossing is within ``LAG_TOLERANCE_S`` of its slot, or ``iterations``
+    predictions were made.  ``predicted_time_s`` is the last prediction, of the
+    returned trajectories.  A stretch that would make a path infeasible is not
+    taken (that vehicle keeps its last feasible one)."""
+    from .trajectory import check_feasibility
+    m = np.asarray(meeting_point_m, float)
+    n = len(sched.trajectories)
+    base = sched.trajectories
+    t0 = np.array([tr.t_start_s for tr in base])
+    t_ref = sched.slot_time_s.astype(float).copy()  # the references' crossing times
+    scale = np.ones(n)  # relative to the scheduled trajectories
+    trajs = list(base)
+    predicted = None
+    iterations = max(int(iterations), 1)
+    for it in range(iterations):
+        res = run_batch(controller, trajs, config, record=list(range(n)))
+        rec = res.recording
+        predicted, _ = flown_passing(rec["t_s"], rec["state"][:, :, 0:3], m)
+        err = predicted - sched.slot_time_s
+        if np.max(np.abs(err)) < LAG_TOLERANCE_S or it == iterations - 1:
+            break
+        for i in range(n):
+            target = t_ref[i] - err[i]
+            f = (target - t0[i]) / (sched.slot_time_s[i] - t0[i])
+            if not f > 0:
+                continue
+            cand = base[i].time_scaled(float(f))
+            if check_feasibility(cand, params).feasible:
+                t_ref[i], scale[i], trajs[i] = target, f, cand
+    return Schedule(priority=sched.priority, nominal_time_s=sched.nominal_time_s,
+                    slot_time_s=sched.slot_time_s, scale=sched.scale * scale,
+                    trajectories=trajs, reference_time_s=t_ref, predicted_time_s=predicted)
+
+
+TIMINGS = ("tracker", "reference")
+
+
 def fly(controller, scenario: SwarmScenario, *, min_gap_s: float = 1.0,
-        config: SimConfig | None = None) -> dict:
+        config: SimConfig | None = None, timing: str = "tracker",
+        predict_config: SimConfig | None = None) -> dict:
     """Schedule and fly the scenario as one batch; per-vehicle report (JSON-able)
-    plus the recording for figures under ``"recording"``."""
+    plus the recording for figures under ``"recording"``.  ``timing``: see the
+    module doc; the prediction uses ``predict_config`` (default: the nominal
+    :class:`SimConfig`), the flight ``config``."""
+    if timing not in TIMINGS:
+        raise ValueError(f"timing: must be one of {', '.join(TIMINGS)}, got {timing!r}")
     sched = schedule(scenario.trajectories, scenario.meeting_point_m, min_gap_s)
-    return fly_schedule(controller, scenario, sched, min_gap_s=min_gap_s, config=config)
+    if timing == "tracker":
+        sched = compensate_lag(controller, sched, scenario.meeting_point_m,
+                               config=predict_config)
+    rep = fly_schedule(controller, scenario, sched, min_gap_s=min_gap_s, config=config)
+    rep["timing"] = timing
+    return rep
 
 
 def fly_schedule(controller, scenario: SwarmScenario, sched: Schedule, *,
@@ -229,25 +316,20 @@ def fly_schedule(controller, scenario: SwarmScenario, sched: Schedule, *,
     m = scenario.meeting_point_m
     pos = rec["state"][:, :, 0:3]  # (T, N, 3)
     t = rec["t_s"]
+    t_act, d_pass = flown_passing(t, pos, m)
+    t_ref = sched.slot_time_s if sched.reference_time_s is None else sched.reference_time_s
     vehicles = []
     for i in range(n):
-        d = np.linalg.norm(pos[:, i] - m, axis=1)
-        k = int(np.argmin(d))
-        # sub-step closest approach: parabola through the three samples around the minimum
-        t_act = t[k]
-        if 0 < k < len(t) - 1:
-            d0, d1, d2 = d[k - 1] ** 2, d[k] ** 2, d[k + 1] ** 2
-            den = d0 - 2 * d1 + d2
-            if den > 0:
-                t_act = t[k] + 0.5 * (t[1] - t[0]) * (d0 - d2) / den
         vehicles.append({
             "vehicle": i, "priority": int(sched.priority[i]),
             "start_m": scenario.starts_m[i].tolist(),
             "nominal_time_s": float(sched.nominal_time_s[i]),
-            "planned_time_s": float(sched.slot_time_s[i]), "actual_time_s": float(t_act),
-            "timing_error_s": float(abs(t_act - sched.slot_time_s[i])),
-            "pass_distance_m": float(d[k]),
-            "inside_circle": bool(d[k] <= CIRCLE_RADIUS_M),
+            "planned_time_s": float(sched.slot_time_s[i]),
+            "reference_time_s": float(t_ref[i]),
+            "actual_time_s": float(t_act[i]),
+            "timing_error_s": float(abs(t_act[i] - sched.slot_time_s[i])),
+            "pass_distance_m": float(d_pass[i]),
+            "inside_circle": bool(d_pass[i] <= CIRCLE_RADIUS_M),
             "knot_scale": float(sched.scale[i]),
             "rms_pos_cm": float(res.pos_rms_cm[i]), "crashed": bool(res.crashed[i]),
         })
