@@ -71,3 +71,110 @@ def test_same_seed_same_episode():
     assert ia == ib and np.array_equal(oa, ob)
     act = np.array([0.3, -0.2], dtype=np.float32)
     assert np.array_equal(a.step(act)[0], b.step(act)[0])
+
+
+# ---------------------------------------------------------------- variants, vector env
+from agiletrack.rl import (
+    TRAIN_SEED_MIN,
+    TrackingVectorEnv,
+    corrected_reward,
+)
+from agiletrack.sim import Simulator
+
+
+def test_feedforward_variant_passes_the_checker():
+    check_env(TrackingEnv(observation="feedforward", reward="corrected", pool_size=4),
+              skip_render_check=True)
+
+
+def test_corrected_reward_is_the_printed_one_plus_ten_and_positive():
+    rng = np.random.Generator(np.random.PCG64(1))
+    p, v, a = rng.normal(size=(50, 2)), rng.normal(size=(50, 2)), rng.normal(size=(50, 2))
+    assert np.allclose(corrected_reward(p, v, a), thesis_reward(p, v, a) + 10.0, rtol=0, atol=1e-12)
+    assert np.all(corrected_reward(p, v, a) >= 0)
+    z = np.zeros((1, 2))
+    assert corrected_reward(z, z, z)[0] == 10.0  # perfect tracking: the maximum
+
+
+def test_unknown_variants_fail_at_construction():
+    with pytest.raises(ValueError, match="observation: unknown variant 'nope'"):
+        TrackingEnv(observation="nope")
+    with pytest.raises(ValueError, match="reward: unknown variant"):
+        TrackingVectorEnv(2, reward="nope")
+    with pytest.raises(ValueError, match="num_envs"):
+        TrackingVectorEnv(0)
+
+
+def test_training_trajectories_avoid_the_suite_and_validation_seeds():
+    env = TrackingEnv()
+    for s in range(5):
+        _, info = env.reset(seed=s)
+        assert info["trajectory_seed"] >= TRAIN_SEED_MIN
+
+
+@pytest.mark.parametrize("observation", ["thesis", "feedforward"])
+def test_vector_vehicle_k_equals_the_single_env_with_seed_plus_k(observation):
+    n, seed = 4, 21
+    venv = TrackingVectorEnv(n, observation=observation, reward="corrected", pool_size=6)
+    singles = [TrackingEnv(observation=observation, reward="corrected", pool_size=6)
+               for _ in range(n)]
+    ov, iv = venv.reset(seed=seed)
+    for k, e in enumerate(singles):
+        o, info = e.reset(seed=seed + k)
+        assert np.array_equal(ov[k], o) and info["trajectory_seed"] == iv["trajectory_seed"][k]
+    rng = np.random.Generator(np.random.PCG64(0))
+    episodes = 0
+    for t in range(500):
+        # hard pushes in changing directions: vehicles leave the box and autoreset
+        act = np.clip(rng.normal(0.0, 0.3, (n, 2)) + (0.9 if (t // 120) % 2 else -0.9), -1, 1)
+        act = act.astype(np.float32)
+        ov, rv, tv, trv, info = venv.step(act)
+        for k, e in enumerate(singles):
+            o, r, te, tr, _ = e.step(act[k])
+            if te or tr:
+                episodes += 1
+                assert info["_final_obs"][k] and np.array_equal(info["final_obs"][k], o)
+                o, _ = e.reset()
+            assert np.array_equal(ov[k], o), (t, k)
+            assert r == rv[k] and te == tv[k] and tr == trv[k]
+    assert episodes >= n  # the comparison crossed autoresets
+
+
+def test_vector_env_contract():
+    venv = TrackingVectorEnv(3, observation="feedforward", pool_size=3)
+    assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+    obs, _ = venv.reset(seed=0)
+    assert obs.shape == (3, 16) and obs.dtype == np.float32
+    assert venv.observation_space.contains(obs)
+    obs, rew, term, trunc, _ = venv.step(venv.action_space.sample())
+    assert rew.shape == term.shape == trunc.shape == (3,)
+
+
+def test_environment_state_round_trip_continues_exactly():
+    a = TrackingVectorEnv(3, observation="feedforward", reward="corrected", pool_size=5)
+    a.reset(seed=4)
+    act = np.full((3, 2), 0.2, dtype=np.float32)
+    for _ in range(30):
+        a.step(act)
+    snap = a.get_state()
+    b = TrackingVectorEnv(3, observation="feedforward", reward="corrected", pool_size=5)
+    b.set_state(snap)
+    for _ in range(200):
+        oa, ra, *_ = a.step(act)
+        ob, rb, *_ = b.step(act)
+        assert np.array_equal(oa, ob) and np.array_equal(ra, rb)
+
+
+def test_simulator_vehicle_reset_mid_run_equals_a_fresh_simulator():
+    # vehicle 1 reset after an odd number of ticks is in the fresh firmware phase
+    sim = Simulator(2)
+    fresh = Simulator(1)
+    sp = np.array([[5.0, -3.0, 10.0, 47000.0]] * 2)
+    for _ in range(3):
+        sim.step(sp)
+    sim.reset_vehicles([1], np.array([[1.0, 2.0, 1.0]]))
+    fresh.reset(np.array([[1.0, 2.0, 1.0]]))
+    for _ in range(40):
+        x = sim.step(sp)
+        y = fresh.step(sp[:1])
+        assert np.array_equal(x[1], y[0])

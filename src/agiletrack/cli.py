@@ -50,6 +50,16 @@ def _positive_int(ctx, param, value):
     return value
 
 
+def _policy_option(controller: str, policy) -> dict:
+    """``--policy`` becomes the ppo factory's argument; for other trackers it is an error."""
+    if policy is None:
+        return {}
+    if controller != "ppo":
+        raise click.BadParameter(f"only the ppo controller takes a policy, not {controller!r}",
+                                 param_hint="--policy")
+    return {"policy": policy}
+
+
 def _load_checked(path: str, allow_infeasible: bool):
     """Load a trajectory file; refuse it if infeasible unless allowed."""
     from .trajectory import TrajectoryError, check_feasibility, load_trajectory
@@ -197,16 +207,18 @@ def _sim_config(physics_hz, control_hz):
 @click.option("--allow-infeasible", is_flag=True, help="Fly an infeasible trajectory anyway.")
 @click.option("--physics-hz", type=int, default=500, show_default=True)
 @click.option("--control-hz", type=int, default=100, show_default=True)
+@click.option("--policy", type=str, default=None,
+              help="ppo only: a policy .npz of your own (default: the shipped one).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, physics_hz,
-          control_hz, as_json):
+          control_hz, policy, as_json):
     """Fly one trajectory with one controller: metrics, a tracking figure, a log."""
     from pathlib import Path
 
     from ._io import write_text
     from .controllers import make_controller
     from .evaluate import run_batch, write_log_csv
-    ctrl = make_controller(controller)
+    ctrl = make_controller(controller, **_policy_option(controller, policy))
     cfg = _sim_config(physics_hz, control_hz)
     traj, _ = _load_checked(traj_file, allow_infeasible)
     res = run_batch(ctrl, [traj], cfg, record=[0], log=log_file is not None)
@@ -247,8 +259,10 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
               help="Plant mass = nominal x this (trackers keep the nominal model).")
 @click.option("--drag-scale", type=float, default=1.0, show_default=True,
               help="Plant body drag = nominal x this (trackers keep the nominal model).")
+@click.option("--policy", type=str, default=None,
+              help="Policy .npz for ppo (default: the shipped one).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def compare(controllers, n, seed, out, mass_scale, drag_scale, as_json):
+def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, as_json):
     """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1)."""
     from .controllers import CONTROLLERS
     from .report import DEFAULT_N, run_comparison
@@ -273,7 +287,8 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, as_json):
                 tasks[name] = bar.add_task(f"{name} x {n} runs", total=total)
             bar.update(tasks[name], completed=done)
         doc = run_comparison(names, n=n, seed=seed, out=out, progress=progress,
-                             config=_plant_config(mass_scale, drag_scale))
+                             config=_plant_config(mass_scale, drag_scale),
+                             controller_options={"ppo": _policy_option("ppo", policy)})
     if as_json:
         _emit_json(doc)
         return
@@ -403,6 +418,94 @@ def avoid(trials, controller, density, seed, out, as_json):
     click.echo(f"wrote {outp / 'report.json'}, {outp / 'avoid.png'}")
 
 
+# ---------------------------------------------------------------- train
+@cli.group()
+def train():
+    """Train a learning tracker (needs the 'train' extra: torch, stable-baselines3)."""
+
+
+@train.command("ppo")
+@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-train",
+              show_default=True, help="Folder for checkpoints, curve and policies.")
+@click.option("--steps", type=int, default=None, callback=_positive_int,
+              help="Total vehicle-steps (default: the config's, 12 000 000).")
+@click.option("--resume", is_flag=True, help="Continue from the newest checkpoint in --out.")
+@click.option("--observation", type=click.Choice(["feedforward", "thesis"]), default=None,
+              help="Observation variant (default feedforward).")
+@click.option("--reward", type=click.Choice(["corrected", "thesis"]), default=None,
+              help="Reward variant (default corrected).")
+@click.option("--n-envs", type=int, default=None, callback=_positive_int,
+              help="Vehicles in the vector environment (default 256).")
+@click.option("--eval-every", type=int, default=None, callback=_positive_int,
+              help="Validation and checkpoint interval in steps (default 500 000).")
+@click.option("--pool-size", type=int, default=None, callback=_positive_int,
+              help="Training trajectories in the pool (default 4096).")
+@click.option("--n-validation", type=int, default=None, callback=_positive_int,
+              help="Validation trajectories (default 64).")
+@click.option("--seed", type=int, default=None, help="Seed (default 0).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document at the end.")
+def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_size,
+              n_validation, seed, as_json):
+    """PPO on the thesis trajectory distribution (thesis §4), with validation curve and
+    checkpoints; writes best_policy.npz, policy.npz, curve.csv and curve.png."""
+    from pathlib import Path
+
+    from .train import PPOTrainConfig, latest_checkpoint, require_torch
+    from .train import train as run_training
+    given = {k: v for k, v in (("observation", observation), ("reward", reward),
+                               ("n_envs", n_envs), ("eval_every_steps", eval_every),
+                               ("pool_size", pool_size), ("n_validation", n_validation),
+                               ("seed", seed)) if v is not None}
+    if resume and given:
+        raise click.BadParameter("a resumed run keeps its configuration; only --steps may "
+                                 "change", param_hint="--resume")
+    cfg = None if resume else PPOTrainConfig(**given)
+    if resume:
+        latest_checkpoint(out)  # no checkpoint: one line before anything starts
+    require_torch()
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+    con = _console()
+    with Progress(TextColumn("ppo"), BarColumn(), TextColumn("{task.completed:,.0f} steps"),
+                  TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[val]}"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=con) as bar:
+        task = bar.add_task("ppo", total=None, rate="", val="")
+        state = {}
+
+        def progress(done, total, record):
+            import time
+            now = time.perf_counter()
+            if "t0" not in state:
+                state["t0"], state["s0"] = now, done
+            rate = (done - state["s0"]) / max(now - state["t0"], 1e-9)
+            last = record["curve"][-1] if record["curve"] else None
+            val = "" if last is None else f"val x {last['x_cm']:.2f} y {last['y_cm']:.2f} cm"
+            bar.update(task, total=total, completed=done, rate=f"{rate:,.0f} steps/s", val=val)
+        record = run_training(cfg, out, resume=resume, total_steps=steps, progress=progress)
+    from . import plots
+    outp = Path(out)
+    plots.training_curve_figure(record["curve"], outp / "curve.png")
+    if as_json:
+        _emit_json(record)
+        return
+    best = record["best"]
+    _print_table(f"ppo: {record['steps']:,} steps in {record['wall_s']:.0f} s", [
+        ["validation (mean RMS)", "x [cm]", "y [cm]", "vx [cm/s]", "vy [cm/s]", "crash/OOB"],
+        ["final"] + [f"{record['curve'][-1][k]:.2f}" for k in ("x_cm", "y_cm", "vx_cm_s",
+                                                                "vy_cm_s")]
+        + [f"{record['curve'][-1]['crashed']}/{record['curve'][-1]['out_of_bounds']}"],
+        [f"best (step {best['steps']:,})"] + [f"{best[k]:.2f}" for k in ("x_cm", "y_cm",
+                                                                        "vx_cm_s", "vy_cm_s")]
+        + [f"{best['crashed']}/{best['out_of_bounds']}"]])
+    click.echo(f"wrote {outp / 'best_policy.npz'}, {outp / 'policy.npz'}, {outp / 'curve.csv'}, "
+               f"{outp / 'curve.png'}, {outp / 'checkpoints'}/")
+
+
 # ---------------------------------------------------------------- bench
 @cli.command()
 @click.option("--quick", is_flag=True, help="Skip the 500-run comparison and memory runs.")
@@ -512,7 +615,7 @@ def sitl(port, host, n, start_xy, spacing_m, duration_s, pose_loss_after_s, pose
                     ("--pose-offset-after-s", pose_offset_after_s)):
         if v is not None and not (0 <= v < float("inf")):
             raise click.BadParameter(f"must be a number >= 0, got {v}", param_hint=name)
-    out = click.get_text_stream("stderr") if as_json else click.get_text_stream("stdout")
+    out = sys.stderr if as_json else sys.stdout
 
     def say(text):
         out.write(text + "\n")
@@ -571,6 +674,8 @@ def sitl(port, host, n, start_xy, spacing_m, duration_s, pose_loss_after_s, pose
               help="Hover before and after the trajectory.")
 @click.option("--transit-controller", default="lqi", show_default=True,
               help="Tracker for take-off, move, landing and descents.")
+@click.option("--transit-speed-m-s", type=float, default=0.75, show_default=True,
+              help="Peak speed of the take-off, move and landing legs.")
 @click.option("--velocity-tau-s", type=float, default=0.0, show_default=True,
               help="Time constant of the velocity low-pass filter.")
 @click.option("--connect-timeout-s", type=float, default=5.0, show_default=True)
@@ -582,8 +687,8 @@ def sitl(port, host, n, start_xy, spacing_m, duration_s, pose_loss_after_s, pose
               show_default=True, help="Folder for metrics.json.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thrust_pwm,
-        pose_timeout_s, descent_speed_m_s, hold_s, transit_controller, velocity_tau_s,
-        connect_timeout_s, dry_run, allow_infeasible, log_file, out, as_json):
+        pose_timeout_s, descent_speed_m_s, hold_s, transit_controller, transit_speed_m_s,
+        velocity_tau_s, connect_timeout_s, dry_run, allow_infeasible, log_file, out, as_json):
     """Fly a trajectory on a Crazyflie (or the sitl) through cflib: take off, track, land."""
     import signal
     from pathlib import Path
@@ -605,11 +710,15 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
     env = fl.SafetyEnvelope(geofence=fl.Geofence.parse(geofence), max_tilt_deg=max_tilt_deg,
                             max_thrust_pwm=max_thrust_pwm, pose_timeout_s=pose_timeout_s,
                             descent_speed_m_s=descent_speed_m_s)
+    if not (transit_speed_m_s > 0 and transit_speed_m_s < float("inf")):
+        raise click.BadParameter(f"must be > 0, got {transit_speed_m_s}",
+                                 param_hint="--transit-speed-m-s")
     opts = fl.FlightOptions(hold_s=hold_s, transit_controller=transit_controller,
+                            transit_speed_m_s=transit_speed_m_s,
                             velocity_tau_s=velocity_tau_s, dry_run=dry_run)
     fl.PoseEstimator(velocity_tau_s)  # validates the time constant
     fl.check_trajectory_in_fence(traj, env.geofence, SimConfig().control_dt_s)
-    err = click.get_text_stream("stderr")
+    err = sys.stderr
 
     def say(text):
         err.write(text + "\n")
@@ -693,7 +802,7 @@ def main(argv=None) -> None:
     except click.ClickException as e:
         click.echo(f"agiletrack: error: {e.format_message()}".replace("\n", " "), err=True)
         sys.exit(2)
-    except (TrajectoryError, ValueError, OSError) as e:
+    except (TrajectoryError, ValueError, OSError, ImportError) as e:
         click.echo(f"agiletrack: error: {e}".replace("\n", " "), err=True)
         sys.exit(2)
     except Exception as e:

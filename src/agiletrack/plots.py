@@ -182,3 +182,24 @@ def avoid_figure(trial: dict, path) -> None:
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)
+
+
+def training_curve_figure(curve: list[dict], path) -> None:
+    """Validation RMS against training steps and against wall time (``train ppo``)."""
+    plt = _plt()
+    steps = np.array([r["steps"] for r in curve], dtype=float)
+    wall = np.array([r["wall_s"] for r in curve], dtype=float)
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.2))
+    for key, label in (("x_cm", "x [cm]"), ("y_cm", "y [cm]"), ("vx_cm_s", "vx [cm/s]"),
+                       ("vy_cm_s", "vy [cm/s]")):
+        v = np.array([r[key] for r in curve], dtype=float)
+        ax[0].plot(steps / 1e6, v, ".-", label=label)
+        ax[1].plot(wall / 60.0, v, ".-", label=label)
+    ax[0].set(xlabel="training steps [millions]", ylabel="validation RMS (mean over runs)",
+              yscale="log", title="validation RMS against steps")
+    ax[1].set(xlabel="wall time [min]", yscale="log", title="against wall time")
+    for a in ax:
+        a.grid(True, which="both", lw=0.3)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)

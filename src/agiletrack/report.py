@@ -74,20 +74,24 @@ def _csv(summaries) -> str:
 
 
 def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
-                   config: SimConfig | None = None, progress=None) -> dict:
+                   config: SimConfig | None = None, progress=None,
+                   controller_options: dict | None = None) -> dict:
     """Fly each controller on runs ``seed .. seed+n-1`` of the thesis suite.
 
     Writes the report folder ``out`` (if given): ``summary.md``, ``summary.csv``,
     ``metrics.json``, ``tracking.png`` (Fig. 4.3/4.4 layout, run
     ``REPRESENTATIVE_RUN``), ``rms_distribution.png``.  ``progress(name, done,
-    total)`` is called as runs advance.  Returns the metrics document.
+    total)`` is called as runs advance.  ``controller_options`` maps a name to
+    keyword arguments of its factory (``{"ppo": {"policy": path}}``).  Returns
+    the metrics document.
     """
     if not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"--n: must be a positive integer, got {n!r}")
     names = list(dict.fromkeys(controllers))
     if not names:
         raise ValueError("--controllers: no controller given")
-    ctrls = [make_controller(name) for name in names]  # unknown names fail before any work
+    opts = controller_options or {}
+    ctrls = [make_controller(name, **opts.get(name, {})) for name in names]  # fail before work
     trajs = thesis_suite(n, first_seed=seed)
     rep = min(REPRESENTATIVE_RUN, n - 1)
     results = {}

@@ -1,25 +1,41 @@
-"""Reinforcement-learning environment of the thesis's PPO tracker (§4), Gymnasium API.
+"""Reinforcement-learning environments of the thesis's PPO tracker (§4), Gymnasium API.
 
-:class:`TrackingEnv` is one vehicle on the batched simulator (N = 1), one
-trajectory of the thesis distribution per episode, altitude by the altitude PID.
+:class:`TrackingEnv` is one vehicle (``gymnasium.Env``, registered as
+``agiletrack/Tracking-v0``); :class:`TrackingVectorEnv` is ``N`` vehicles stepped
+by the compiled simulator in one call (``gymnasium.vector.VectorEnv``, same-step
+autoreset).  Both share one core, so vehicle ``k`` of a vector environment reset
+with ``seed`` is, step for step, the single environment reset with ``seed + k``
+(Gymnasium's convention for sub-environment seeds).
 
-**Action** ``Box(-1, 1, (2,))``: ``[phi_cmd, theta_cmd]`` scaled by
-``ACTION_SCALE_DEG`` (30 deg), sent as the roll/pitch of the radio setpoint.
+Each episode flies one trajectory of the "thesis" distribution, drawn from the
+vehicle's own generator from *training* seeds ``>= TRAIN_SEED_MIN`` (the 500-run
+suite is seeds 0..499, validation 10000..), either fresh (``pool_size=None``) or
+from a pool of the first ``pool_size`` training trajectories; altitude by the altitude PID
+(:class:`~agiletrack.setpoints.AltitudeHold`) on the reference's z.
 
-**Observation** (Eq. 4.3, ``Box(-inf, inf, (9,))``, SI units):
-``[P_x - x, P_y - y, dP_x - vx, dP_y - vy, A(t-1) - A(t-2) (2), x, y, z]``: position
-errors [m], velocity errors [m/s], the change between the last two actions [rad],
-and the position [m].
+**Action** ``Box(-1, 1, (2,))``: ``[phi_cmd, theta_cmd]`` times
+``ACTION_SCALE_DEG`` (40 deg; ``a_max(0)`` = 7.1 m/s^2 needs 36 deg of tilt), sent
+as the roll/pitch of the radio setpoint; clipped to the box.
 
-Registered as ``agiletrack/Tracking-v0`` (``gymnasium.make``).  A batched
-vector environment and training are not built yet.
+**Observation** (``ObservationMode``):
 
-**Reward** (Eq. 4.4 with Table 4.1, as printed):
-``R = 2 sum_{i=1..5} (exp(-alpha_i |Omega_i|) - 1)`` with ``Omega_1,2`` the position
-errors in cm, ``Omega_3,4`` the velocity errors in cm/s and ``Omega_5`` the norm of
-the action change in deg/s; ``alpha = (0.027, 0.027, 0.0085, 0.0085, 4)``.  As
-printed it is never positive, which contradicts Table 4.1's "positive reward when"
-column; this is the thesis-faithful variant (``reward="thesis"``).
+- ``thesis`` (Eq. 4.3, 9 values, SI): ``[P_x - x, P_y - y, dP_x - vx, dP_y - vy,
+  A(t-1) - A(t-2) (2, rad), x, y, z]``.
+- ``feedforward`` (16 values, scaled by ``FF_SCALE``, horizontal vectors in the
+  vehicle's yaw frame): position error (2), velocity error (2), reference
+  acceleration now, 0.1 s and 0.2 s ahead (6), roll and pitch (2), roll and
+  pitch rates (2), previous action (2).  The look-ahead is what the attitude
+  loop's 0.24 s lag asks for; the yaw frame makes the policy yaw-invariant.
+
+**Reward** (``RewardMode``, Eq. 4.4 with Table 4.1; ``Omega_1,2`` the position
+errors in cm, ``Omega_3,4`` the velocity errors in cm/s, ``Omega_5`` the norm of
+the action change in deg/s; ``alpha = (0.027, 0.027, 0.0085, 0.0085, 4)``):
+
+- ``thesis``: ``R = 2 sum_i (exp(-alpha_i |Omega_i|) - 1)`` as printed: never
+  positive, against Table 4.1's "positive reward when" column; leaving the box
+  (-100 once) then pays better than flying on badly.
+- ``corrected``: ``R = 2 sum_i exp(-alpha_i |Omega_i|)`` (0..10), positive as
+  Table 4.1 says: staying in the box is always worth more than leaving it.
 
 **Episode end**: *terminated* with reward -100 when the vehicle leaves
 0 < x < 4, 0 < y < 4, 0 < z < 2 m (§4.2) or crashes; *truncated* when the
@@ -28,22 +44,53 @@ trajectory's span ends.
 
 from __future__ import annotations
 
+import enum
+import functools
 import math
 from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
 
 from .evaluate import THESIS_BOX_M
 from .setpoints import AltitudeHold, from_attitude_altitude
 from .sim import ExitStatus, SimConfig, Simulator
 from .trajectory import thesis_trajectory
 
-ACTION_SCALE_DEG = 30.0  # action 1.0 commands this tilt
+ACTION_SCALE_DEG = 40.0  # action 1.0 commands this tilt
 ALPHA = np.array([0.027, 0.027, 0.0085, 0.0085, 4.0])  # Table 4.1
 OUT_OF_BOX_REWARD = -100.0  # §4.2
 M_TO_CM = 100.0
-MAX_SEED = 2 ** 31 - 1  # trajectory seeds drawn per episode
+TRAIN_SEED_MIN = 1_000_000  # training trajectories never overlap the suite or validation
+MAX_SEED = 2 ** 31 - 1
+LOOKAHEAD_S = (0.1, 0.2)  # feedforward observation: reference acceleration this far ahead
+#: feedforward observation divisors: pos err [m], vel err [m/s], acc [m/s^2],
+#: tilt [rad], rates [rad/s], previous action [1]
+FF_SCALE = np.array([0.1, 0.1, 0.5, 0.5, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 0.5, 0.5, 5.0, 5.0,
+                     1.0, 1.0])
+
+
+class ObservationMode(enum.Enum):
+    THESIS = "thesis"
+    FEEDFORWARD = "feedforward"
+
+
+class RewardMode(enum.Enum):
+    THESIS = "thesis"
+    CORRECTED = "corrected"
+
+
+OBS_SIZE = {ObservationMode.THESIS: 9, ObservationMode.FEEDFORWARD: 16}
+
+
+def _mode(enum_cls, value, field: str):
+    try:
+        return enum_cls(value.value if isinstance(value, enum.Enum) else value)
+    except ValueError:
+        choices = ", ".join(m.value for m in enum_cls)
+        raise ValueError(f"{field}: unknown variant {value!r}; choose from: {choices}") from None
 
 
 def thesis_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
@@ -56,73 +103,303 @@ def thesis_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
     return 2.0 * np.sum(np.exp(-ALPHA * omega) - 1.0, axis=1)
 
 
+def corrected_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
+    """Eq. 4.4 without the ``-1`` (``(N,)``, 0..10): positive as Table 4.1 says."""
+    return thesis_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) + 2.0 * ALPHA.shape[0]
+
+
+def reference_table(traj, dt_s: float, n_steps: int) -> np.ndarray:
+    """Position, velocity, acceleration ``(n_steps, 3, 3)`` at ``t_start + k dt``
+    (held still past the span's end, as the trajectory defines it)."""
+    return traj.evaluate_all(traj.t_start_s + np.arange(n_steps) * dt_s)[:, 0:3]
+
+
+def lookahead_steps(control_dt_s: float) -> tuple[int, ...]:
+    return tuple(round(s / control_dt_s) for s in LOOKAHEAD_S)
+
+
+def observe(mode: ObservationMode, state, ref_now, acc_ahead, a1, a2) -> np.ndarray:
+    """The policy's observation ``(N, d)`` float32.
+
+    ``state (N, 12)``, ``ref_now (N, 3, 3)`` (pos, vel, acc), ``acc_ahead (N, L, 3)``
+    (reference acceleration at the look-ahead times), ``a1``/``a2 (N, 2)`` the
+    previous two actions [rad]."""
+    n = state.shape[0]
+    ep = ref_now[:, 0, 0:2] - state[:, 0:2]
+    ev = ref_now[:, 1, 0:2] - state[:, 3:5]
+    if mode is ObservationMode.THESIS:
+        obs = np.empty((n, 9), dtype=np.float32)
+        obs[:, 0:2] = ep
+        obs[:, 2:4] = ev
+        obs[:, 4:6] = a1 - a2
+        obs[:, 6:9] = state[:, 0:3]
+        return obs
+    c, s = np.cos(state[:, 8]), np.sin(state[:, 8])
+
+    def yaw_frame(v):
+        return np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
+
+    feats = np.concatenate(
+        [yaw_frame(ep), yaw_frame(ev), yaw_frame(ref_now[:, 2])]
+        + [yaw_frame(acc_ahead[:, j]) for j in range(acc_ahead.shape[1])]
+        + [state[:, 6:8], state[:, 9:11], a1 / math.radians(ACTION_SCALE_DEG)], axis=1)
+    return (feats / FF_SCALE).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=4)
+def training_pool(size: int) -> tuple:
+    """The first ``size`` training trajectories, seeds ``TRAIN_SEED_MIN + j``
+    (generating one costs ~3 ms, evaluating it ~0.3 ms: a pool keeps a large
+    batch's resets cheap)."""
+    return tuple(thesis_trajectory(TRAIN_SEED_MIN + j) for j in range(size))
+
+
+class _Core:
+    """``N`` vehicles, each with its own generator, trajectory and episode clock."""
+
+    def __init__(self, n: int, config: SimConfig, observation, reward, pool_size=None,
+                 parallel=None):
+        if pool_size is not None and (not isinstance(pool_size, (int, np.integer))
+                                      or pool_size < 1):
+            raise ValueError(f"pool_size: must be None or an integer >= 1, got {pool_size!r}")
+        self.pool = training_pool(int(pool_size)) if pool_size else None
+        self.n = n
+        self.config = config
+        self.obs_mode = _mode(ObservationMode, observation, "observation")
+        self.reward_mode = _mode(RewardMode, reward, "reward")
+        self.sim = Simulator(n, config, parallel=parallel)
+        self.hold = AltitudeHold(n, dt_s=config.control_dt_s)
+        self.scale_rad = math.radians(ACTION_SCALE_DEG)
+        self.ahead = lookahead_steps(config.control_dt_s)
+        self.rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
+        self.traj_seed = np.zeros(n, dtype=np.int64)
+        self.trajs: list = [None] * n
+        self.table = np.zeros((n, 1, 3, 3))
+        self.n_steps = np.zeros(n, dtype=np.int64)
+        self.k = np.zeros(n, dtype=np.int64)
+        self.a1 = np.zeros((n, 2))
+        self.a2 = np.zeros((n, 2))
+        self.state = self.sim.observe()
+
+    def seed(self, i: int, seed) -> None:
+        self.rngs[i] = seeding.np_random(seed)[0]
+
+    def reset_vehicles(self, idx, trajectories=None) -> None:
+        dt = self.config.control_dt_s
+        extra = max(self.ahead) + 1
+        starts = np.empty((len(idx), 3))
+        yaws = np.empty(len(idx))
+        for j, i in enumerate(idx):
+            if self.pool is not None:
+                seed = TRAIN_SEED_MIN + int(self.rngs[i].integers(len(self.pool)))
+                traj = self.pool[seed - TRAIN_SEED_MIN]
+            else:
+                seed = int(self.rngs[i].integers(TRAIN_SEED_MIN, MAX_SEED))
+                traj = thesis_trajectory(seed)
+            if trajectories is not None:
+                traj = trajectories[j]
+            self.traj_seed[i] = seed
+            self.trajs[i] = traj
+            n_steps = math.floor(traj.duration_s / dt + 1e-9)
+            tab = reference_table(traj, dt, n_steps + extra)
+            if tab.shape[0] > self.table.shape[1]:
+                grown = np.zeros((self.n, tab.shape[0], 3, 3))
+                grown[:, :self.table.shape[1]] = self.table
+                self.table = grown
+            self.table[i, :tab.shape[0]] = tab
+            self.table[i, tab.shape[0]:] = tab[-1]
+            self.n_steps[i] = n_steps
+            starts[j] = tab[0, 0]
+            yaws[j] = traj.yaw_rad
+        idx = np.asarray(idx, dtype=np.int64)
+        self.sim.reset_vehicles(idx, starts, yaws)
+        self.hold.integral_m_s[idx] = 0.0
+        self.k[idx] = 0
+        self.a1[idx] = 0.0
+        self.a2[idx] = 0.0
+        self.state[idx] = self.sim.observe()[idx]
+
+    def _refs(self):
+        rows = np.arange(self.n)
+        now = self.table[rows, self.k]
+        ahead = np.stack([self.table[rows, self.k + a, 2] for a in self.ahead], axis=1)
+        return now, ahead
+
+    def observe(self) -> np.ndarray:
+        now, ahead = self._refs()
+        return observe(self.obs_mode, self.state, now, ahead, self.a1, self.a2)
+
+    def step(self, action):
+        a = np.clip(np.asarray(action, dtype=float).reshape(self.n, 2), -1.0, 1.0) * self.scale_rad
+        now, _ = self._refs()
+        sp = from_attitude_altitude(a[:, 0], a[:, 1], self.state, self.hold, now[:, 0, 2],
+                                    now[:, 1, 2], now[:, 2, 2])
+        self.state = self.sim.step(sp)
+        self.a2, self.a1 = self.a1, a
+        self.k += 1
+        now, _ = self._refs()
+        x = self.state
+        ep = now[:, 0, 0:2] - x[:, 0:2]
+        ev = now[:, 1, 0:2] - x[:, 3:5]
+        rate = (self.a1 - self.a2) / self.config.control_dt_s
+        fn = thesis_reward if self.reward_mode is RewardMode.THESIS else corrected_reward
+        reward = fn(ep, ev, rate)
+        lo, hi = THESIS_BOX_M
+        outside = np.any((x[:, 0:3] <= lo) | (x[:, 0:3] >= hi), axis=1)
+        crashed = self.sim.status != ExitStatus.FLYING
+        terminated = outside | crashed
+        reward = np.where(terminated, OUT_OF_BOX_REWARD, reward)
+        truncated = ~terminated & (self.k >= self.n_steps)
+        return reward, terminated, truncated, outside, crashed
+
+    # ------------------------------------------------------------ checkpointing
+    def get_state(self) -> dict:
+        """Everything needed to continue exactly (arrays and generator states)."""
+        s = self.sim
+        return {"X": s._X.copy(), "fw": s._fw.copy(), "sp": s._sp.copy(),
+                "status": s.status.copy(), "counts": s.counts.copy(), "phase": s._phase.copy(),
+                "tick": np.int64(s.tick), "pending": np.array(s._pending).reshape(
+                    len(s._pending), self.n, 4),
+                "integral": self.hold.integral_m_s.copy(), "traj_seed": self.traj_seed.copy(),
+                "k": self.k.copy(), "a1": self.a1.copy(), "a2": self.a2.copy(),
+                "state": self.state.copy(),
+                "rngs": np.array([repr(r.bit_generator.state) for r in self.rngs])}
+
+    def set_state(self, d: dict) -> None:
+        s = self.sim
+        if d["X"].shape != s._X.shape:
+            raise ValueError(f"environment state is for {d['X'].shape[0]} vehicles, "
+                             f"this environment has {self.n}")
+        s._X[:] = d["X"]
+        s._fw[:] = d["fw"]
+        s._sp[:] = d["sp"]
+        s.status[:] = d["status"]
+        s.counts[:] = d["counts"]
+        s._phase[:] = d["phase"]
+        s.tick = int(d["tick"])
+        s._pending = [p.copy() for p in d["pending"]]
+        self.hold.integral_m_s[:] = d["integral"]
+        for i, st in enumerate(d["rngs"]):
+            g = np.random.Generator(np.random.PCG64())
+            g.bit_generator.state = _literal(str(st))
+            self.rngs[i] = g
+        self.k[:] = d["k"]
+        self.a1[:] = d["a1"]
+        self.a2[:] = d["a2"]
+        self.state[:] = d["state"]
+        dt = self.config.control_dt_s
+        extra = max(self.ahead) + 1
+        for i, seed in enumerate(d["traj_seed"]):
+            j = int(seed) - TRAIN_SEED_MIN
+            traj = self.pool[j] if self.pool is not None else thesis_trajectory(int(seed))
+            self.traj_seed[i] = seed
+            self.trajs[i] = traj
+            self.n_steps[i] = math.floor(traj.duration_s / dt + 1e-9)
+            tab = reference_table(traj, dt, int(self.n_steps[i]) + extra)
+            if tab.shape[0] > self.table.shape[1]:
+                grown = np.zeros((self.n, tab.shape[0], 3, 3))
+                grown[:, :self.table.shape[1]] = self.table
+                self.table = grown
+            self.table[i, :tab.shape[0]] = tab
+            self.table[i, tab.shape[0]:] = tab[-1]
+
+
+def _literal(text: str):
+    import ast
+    return ast.literal_eval(text)
+
+
+def _spaces(obs_mode: ObservationMode):
+    act = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+    obs = gym.spaces.Box(-np.inf, np.inf, (OBS_SIZE[obs_mode],), dtype=np.float32)
+    return act, obs
+
+
 class TrackingEnv(gym.Env):
-    """One Crazyflie tracking thesis trajectories (see the module docstring)."""
+    """One Crazyflie tracking thesis trajectories (see the module docstring).
+
+    ``reset(options={"trajectory": traj})`` flies a given trajectory instead of a
+    drawn one.  ``info``: ``trajectory_seed`` on reset; ``out_of_bounds``,
+    ``crashed`` on each step.
+    """
 
     metadata: ClassVar[dict] = {"render_modes": []}
 
-    def __init__(self, config: SimConfig | None = None, reward: str = "thesis"):
-        if reward != "thesis":
-            raise ValueError(f"TrackingEnv.reward: unknown variant {reward!r}; choose from: thesis")
+    def __init__(self, config: SimConfig | None = None, observation="thesis", reward="thesis",
+                 pool_size: int | None = None):
         self.config = config if config is not None else SimConfig()
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (9,), dtype=np.float32)
-        self._sim = Simulator(1, self.config)
-        self._scale = math.radians(ACTION_SCALE_DEG)
-        self._traj = None
-
-    def _reference(self, k: int):
-        tr = self._traj
-        r = tr.evaluate_all(tr.t_start_s + k * self.config.control_dt_s)[0]
-        return r[0], r[1], r[2]
-
-    def _observe(self):
-        x = self._state
-        pos, vel, _ = self._reference(self._k)
-        obs = np.empty(9, dtype=np.float32)
-        obs[0:2] = pos[0:2] - x[0:2]
-        obs[2:4] = vel[0:2] - x[3:5]
-        obs[4:6] = self._a1 - self._a2
-        obs[6:9] = x[0:3]
-        return obs
+        self._core = _Core(1, self.config, observation, reward, pool_size)
+        self.action_space, self.observation_space = _spaces(self._core.obs_mode)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        traj_seed = int(self.np_random.integers(0, MAX_SEED))
-        if options and "trajectory" in options:
-            self._traj = options["trajectory"]
-        else:
-            self._traj = thesis_trajectory(traj_seed)
-        self._n_steps = math.floor(self._traj.duration_s / self.config.control_dt_s + 1e-9)
-        self._sim.reset(self._traj.evaluate(self._traj.t_start_s))
-        self._hold = AltitudeHold(1, dt_s=self.config.control_dt_s)
-        self._k = 0
-        self._a1 = np.zeros(2)
-        self._a2 = np.zeros(2)
-        self._state = self._sim.observe()[0]
-        return self._observe(), {"trajectory_seed": traj_seed}
+        if seed is not None:
+            self._core.seed(0, seed)
+        trajs = [options["trajectory"]] if options and "trajectory" in options else None
+        self._core.reset_vehicles([0], trajs)
+        return self._core.observe()[0], {"trajectory_seed": int(self._core.traj_seed[0])}
 
     def step(self, action):
-        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0) * self._scale
-        pos, vel, acc = self._reference(self._k)
-        sp = from_attitude_altitude(a[0:1], a[1:2], self._state[None, :], self._hold,
-                                    np.array([pos[2]]), np.array([vel[2]]), np.array([acc[2]]))
-        self._state = self._sim.step(sp)[0]
-        self._a2, self._a1 = self._a1, a
-        self._k += 1
-        obs = self._observe()
-        x = self._state
-        lo, hi = THESIS_BOX_M
-        outside = bool(np.any(x[0:3] <= lo) or np.any(x[0:3] >= hi))
-        crashed = bool(self._sim.status[0] != ExitStatus.FLYING)
-        terminated = outside or crashed
-        if terminated:
-            reward = OUT_OF_BOX_REWARD
-        else:
-            rate = (self._a1 - self._a2) / self.config.control_dt_s
-            reward = float(thesis_reward(obs[None, 0:2], obs[None, 2:4], rate[None, :])[0])
-        truncated = (not terminated) and self._k >= self._n_steps
-        return obs, reward, terminated, truncated, {"out_of_bounds": outside, "crashed": crashed}
+        reward, term, trunc, outside, crashed = self._core.step(action)
+        obs = self._core.observe()[0]
+        return (obs, float(reward[0]), bool(term[0]), bool(trunc[0]),
+                {"out_of_bounds": bool(outside[0]), "crashed": bool(crashed[0])})
+
+
+class TrackingVectorEnv(VectorEnv):
+    """``num_envs`` vehicles in one batched simulator (see the module docstring).
+
+    Same-step autoreset (``metadata["autoreset_mode"]``): a vehicle whose episode
+    ends is reset within the same ``step``; the returned observation is its new
+    episode's first, and ``info["final_obs"]`` / ``info["_final_obs"]`` hold the
+    last observation of the episode that ended.  ``info`` also has
+    ``out_of_bounds``, ``crashed`` and ``trajectory_seed`` arrays.
+    """
+
+    metadata: ClassVar[dict] = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(self, num_envs: int, config: SimConfig | None = None, observation="thesis",
+                 reward="thesis", pool_size: int | None = None, parallel: bool | None = None):
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"TrackingVectorEnv.num_envs: must be an integer >= 1, got {num_envs!r}")
+        self.num_envs = int(num_envs)
+        self.config = config if config is not None else SimConfig()
+        self._core = _Core(self.num_envs, self.config, observation, reward, pool_size, parallel)
+        self.single_action_space, self.single_observation_space = _spaces(self._core.obs_mode)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
+                                                              self.num_envs)
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
+            for i in range(self.num_envs):
+                self._core.seed(i, seed + i)
+        self._core.reset_vehicles(list(range(self.num_envs)))
+        return self._core.observe(), {"trajectory_seed": self._core.traj_seed.copy()}
+
+    def step(self, actions):
+        reward, term, trunc, outside, crashed = self._core.step(actions)
+        obs = self._core.observe()
+        info = {"out_of_bounds": outside, "crashed": crashed}
+        done = np.flatnonzero(term | trunc)
+        if done.size:
+            final = np.zeros_like(obs)
+            final[done] = obs[done]
+            mask = np.zeros(self.num_envs, dtype=bool)
+            mask[done] = True
+            info["final_obs"] = final
+            info["_final_obs"] = mask
+            self._core.reset_vehicles(list(done))
+            obs = self._core.observe()
+        info["trajectory_seed"] = self._core.traj_seed.copy()
+        return obs, reward.astype(np.float64), term, trunc, info
+
+    def get_state(self) -> dict:
+        return self._core.get_state()
+
+    def set_state(self, state: dict) -> None:
+        self._core.set_state(state)
 
 
 gym.register(id="agiletrack/Tracking-v0", entry_point="agiletrack.rl:TrackingEnv")

@@ -72,7 +72,7 @@ def _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, stat
     for k in range(n_ticks):
         for j in range(dyn.N_INTEGRATED):
             backup[j] = s[j]
-        att, rate = tick_once(s, f, spi, tick0 + k, dt, att_div, rate_div, P, G, w)
+        att, rate = tick_once(s, f, spi, tick0[i] + k, dt, att_div, rate_div, P, G, w)
         if att:
             counts[i, 0] += 1
         if rate:
@@ -125,17 +125,22 @@ _NO_LOG_CMD = np.zeros((0, 0, 4))
 
 
 def advance(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status, counts, work,
-            log_x=None, log_cmd=None):
+            log_x=None, log_cmd=None, parallel=None):
     """Step all vehicles ``n_ticks`` physics ticks in place (see module doc).
 
     Arrays: ``X (N, 16)`` state + actual motor PWM, ``fw (N, N_FW)``, ``sp (N, 4)``,
+    ``tick0 (N,) int64`` each vehicle's own tick count (its firmware-loop phase),
     ``status (N,) int8``, ``counts (N, 2) int64`` (attitude, rate updates),
     ``work (N, 6, 16)``; optional ``log_x (n_ticks, N, 16)``, ``log_cmd (n_ticks, N, 4)``.
+    ``parallel``: the threaded kernel (``None``: when ``N >= PARALLEL_MIN_BATCH``);
+    both give the same bits.
     """
     do_log = log_x is not None
     if not do_log:
         log_x, log_cmd = _NO_LOG_X, _NO_LOG_CMD
-    kern = _advance_parallel if X.shape[0] >= PARALLEL_MIN_BATCH else _advance_serial
+    if parallel is None:
+        parallel = X.shape[0] >= PARALLEL_MIN_BATCH
+    kern = _advance_parallel if parallel else _advance_serial
     kern(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status, counts, work,
          log_x, log_cmd, do_log)
 
@@ -220,10 +225,14 @@ class Simulator:
     ``step(setpoint)`` advances one control period under the radio setpoint
     ``(N, 4)`` (see :mod:`agiletrack.firmware`) and returns the observed state
     ``(N, 12)``.  Noise (if configured) draws from ``numpy.random.Generator``
-    seeded by ``seed``; the true state is :attr:`state`.
+    seeded by ``seed``; the true state is :attr:`state`.  ``parallel`` picks the
+    threaded or the one-thread kernel (``None``: threaded from 8 vehicles); on a
+    machine whose cores are busy with other work (a learner between steps) the
+    one-thread kernel can be the faster.
     """
 
-    def __init__(self, n: int, config: SimConfig | None = None, *, seed=None):
+    def __init__(self, n: int, config: SimConfig | None = None, *, seed=None,
+                 parallel: bool | None = None):
         if not isinstance(n, (int, np.integer)) or n < 1:
             raise ValueError(f"Simulator: number of vehicles must be an integer >= 1, got {n!r}")
         self.n = int(n)
@@ -239,7 +248,9 @@ class Simulator:
         self._work = np.zeros((self.n, 6, dyn.N_INTEGRATED))
         self.status = np.zeros(self.n, dtype=np.int8)
         self.counts = np.zeros((self.n, 2), dtype=np.int64)
+        self.parallel = parallel
         self.tick = 0
+        self._phase = np.zeros(self.n, dtype=np.int64)  # global tick at each vehicle's reset
         self._rng = np.random.Generator(np.random.PCG64(seed))
         self._pending: list[np.ndarray] = []
         self.reset()
@@ -292,8 +303,37 @@ class Simulator:
         self.status[:] = ExitStatus.FLYING
         self.counts[:] = 0
         self.tick = 0
+        self._phase[:] = 0
         self._pending = [self._sp.copy() for _ in range(self.config.latency_steps)]
         return self.observe()
+
+    def reset_vehicles(self, index, position_m, yaw_rad=None) -> None:
+        """Reset only the vehicles ``index`` (``(M,)`` ints) to hover at rest at
+        ``position_m`` ``(M, 3)``, as :meth:`reset` does, the others flying on.  Each
+        reset vehicle's tick count restarts at 0 (same firmware phase as a fresh
+        simulator), so it then evolves bit for bit as it would alone."""
+        idx = np.asarray(index, dtype=np.int64).reshape(-1)
+        pos = np.asarray(position_m, dtype=float).reshape(idx.shape[0], 3)
+        if idx.size and (idx.min() < 0 or idx.max() >= self.n):
+            raise ValueError(f"Simulator.reset_vehicles: index out of range 0..{self.n - 1}")
+        if not np.all(np.isfinite(pos)):
+            raise ValueError("Simulator.reset_vehicles: position_m must be finite")
+        hover = self.config.params.hover_pwm
+        self._X[idx] = 0.0
+        self._X[idx, 0:3] = pos
+        if yaw_rad is not None:
+            self._X[idx, 8] = yaw_rad
+        self._X[idx, dyn.N_STATE:] = hover
+        self._fw[idx] = 0.0
+        self._fw[idx, fwm.FW_PWM1:fwm.FW_PWM4 + 1] = hover
+        self._sp[idx] = 0.0
+        self._sp[idx, 3] = hover
+        for p in self._pending:
+            p[idx] = self._sp[idx]
+        self.status[idx] = ExitStatus.FLYING
+        self.counts[idx] = 0
+        self._work[idx] = 0.0
+        self._phase[idx] = self.tick
 
     def set_state(self, state: np.ndarray) -> None:
         """Overwrite the rigid-body state ``(N, 12)`` (tests, scenarios)."""
@@ -334,9 +374,9 @@ class Simulator:
         if log:
             log_x = np.empty((n_ticks, self.n, dyn.N_INTEGRATED))
             log_cmd = np.empty((n_ticks, self.n, fwm.N_SETPOINT))
-        advance(self._X, self._fw, self._sp, self.tick, n_ticks, self.config.dt_s,
+        advance(self._X, self._fw, self._sp, self.tick - self._phase, n_ticks, self.config.dt_s,
                 self._att_div, self._rate_div, self._P, self._G, self.status, self.counts,
-                self._work, log_x, log_cmd)
+                self._work, log_x, log_cmd, self.parallel)
         self.tick += n_ticks
         obs = self.observe()
         return (obs, log_x, log_cmd) if log else obs

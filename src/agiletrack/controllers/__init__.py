@@ -11,6 +11,7 @@ from .geometric import GeometricController
 from .lqi import LQIController
 from .lqr import LQRController
 from .pid import PIDController
+from .ppo import PPOController
 
 # name -> factory; "-thesis" variants are the thesis-literal presets
 CONTROLLERS = {
@@ -19,6 +20,7 @@ CONTROLLERS = {
     "lqi": LQIController,
     "geometric": GeometricController,
     "cem": CEMController,
+    "ppo": PPOController,
     "lqr-thesis": functools.partial(LQRController, "thesis"),
     "lqi-thesis": functools.partial(LQIController, "thesis"),
 }
