@@ -519,3 +519,21 @@ def test_constructor_errors_and_error_object():
     assert isinstance(err, ValueError)
     back = pickle.loads(pickle.dumps(err))
     assert (back.source, back.field, back.problem) == (err.source, err.field, err.problem)
+
+
+@pytest.mark.parametrize("name", ["circle", "figure8", "climb"])
+def test_shapes_start_and_end_at_rest_feasible_and_inside_the_box(name):
+    from agiletrack.trajectory import shape_trajectory
+    traj = shape_trajectory(name)
+    rep = check_feasibility(traj)
+    assert rep.feasible and 0.6 < rep.peak_accel_ratio < 0.95
+    for t in (traj.t_start_s, traj.t_end_s):
+        assert np.allclose(traj.evaluate(t, 1), 0.0, atol=1e-5)  # least-squares fit: ~3 um/s
+    pos = traj.evaluate(np.linspace(traj.t_start_s, traj.t_end_s, 500))
+    assert np.all(pos > 0.3) and np.all(pos[:, :2] < 3.7)
+
+
+def test_unknown_shape_is_a_clear_error():
+    from agiletrack.trajectory import shape_trajectory
+    with pytest.raises(ValueError, match="unknown 'spiral'; choose from: circle"):
+        shape_trajectory("spiral")

@@ -127,6 +127,57 @@ def compare_seconds(n: int = 500, controllers=None) -> dict:
     return {"seconds": seconds, "controllers": names, "n": n}
 
 
+ENV_BATCHES = (256, 1024)  # the training batch (PPOTrainConfig.n_envs) and a larger one
+ENV_BLOCK_VEHICLE_STEPS = 100_000
+
+
+def env_steps_per_s(batch: int, parallel: bool, repeats: int = 5) -> dict:
+    """Vehicle-steps (control periods, the unit PPO counts) per second of
+    :class:`~agiletrack.rl.TrackingVectorEnv` alone, feedforward observation,
+    corrected reward, a pool of 256 trajectories, actions a fixed small tilt per
+    vehicle (episodes end at the trajectory's end and autoreset, as in training)."""
+    from .rl import TrackingVectorEnv
+    env = TrackingVectorEnv(batch, observation="feedforward", reward="corrected",
+                            pool_size=256, parallel=parallel)
+    env.reset(seed=0)
+    act = np.random.Generator(np.random.PCG64(0)).uniform(-0.05, 0.05, (batch, 2))
+    act = act.astype(np.float32)
+    env.step(act)  # warm-up
+    steps = max(10, ENV_BLOCK_VEHICLE_STEPS // batch)
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            env.step(act)
+        rates.append(steps * batch / (time.perf_counter() - t0))
+    return {"median": statistics.median(rates), "min": min(rates), "max": max(rates)}
+
+
+def ppo_train_steps_per_s(rollouts: int = 6) -> dict | None:
+    """End-to-end PPO throughput at the default training configuration (collection
+    + updates, validation excluded): median vehicle-steps/s over ``rollouts``
+    rollouts after the first.  ``None`` without the ``train`` extra."""
+    try:
+        from .train import PPOTrainConfig, require_torch, train
+        require_torch()
+    except ImportError:
+        return None
+    cfg = PPOTrainConfig()
+    per_rollout = cfg.n_envs * cfg.n_steps
+    cfg = PPOTrainConfig(total_steps=per_rollout * (rollouts + 1), pool_size=256,
+                         eval_every_steps=10 ** 12, n_validation=1)
+    stamps = []
+
+    def progress(steps, total, record):
+        stamps.append((steps, time.perf_counter()))
+    with tempfile.TemporaryDirectory() as out:
+        train(cfg, out, progress=progress)
+    rates = [(s1 - s0) / (t1 - t0) for (s0, t0), (s1, t1) in zip(stamps[1:-1], stamps[2:-1])
+             if s1 > s0]
+    return {"median": statistics.median(rates), "rollouts": len(rates),
+            "n_envs": cfg.n_envs, "n_steps": cfg.n_steps, "n_epochs": cfg.n_epochs}
+
+
 _MEMORY_SCRIPT = """
 import resource, sys
 from agiletrack.controllers import make_controller
@@ -187,7 +238,17 @@ def run_bench(*, quick: bool = False, progress=None) -> dict:
     if progress:
         progress("cem solve time")
     out["cem_solve_ms"] = cem_solve_ms_one_core()
-    out["env_steps_per_s"] = None  # the RL environment is not implemented yet
+    out["env_steps_per_s"] = {}
+    for batch in ENV_BATCHES:
+        for parallel in (False, True):
+            if progress:
+                progress(f"RL vector environment, batch {batch}, "
+                         f"{'threaded' if parallel else 'one thread'}")
+            key = f"{batch}_{'threaded' if parallel else 'serial'}"
+            out["env_steps_per_s"][key] = env_steps_per_s(batch, parallel)["median"]
+    if progress:
+        progress("PPO training throughput")
+    out["ppo_train_steps_per_s"] = ppo_train_steps_per_s()
     if quick:
         out["compare_500_s"] = None
         out["memory_10k_vehicles_10s_peak_mib"] = None

@@ -532,6 +532,12 @@ def bench(quick, cem_tradeoff, out, as_json):
     cem = doc["cem_solve_ms"]
     rows.append(["cem solve, one vehicle, one core [ms] median / p99",
                  f"{cem['median']:.3f} / {cem['p99']:.3f}"])
+    for key, v in doc["env_steps_per_s"].items():
+        batch, mode = key.split("_")
+        rows.append([f"RL vector env, batch {batch}, {mode} [vehicle-steps/s]", f"{v:,.0f}"])
+    ppo = doc["ppo_train_steps_per_s"]
+    rows.append(["PPO training end to end [vehicle-steps/s]",
+                 "- (needs the train extra)" if ppo is None else f"{ppo['median']:,.0f}"])
     rows.append(["compare --n 500 [s]", "-" if doc["compare_500_s"] is None
                  else f"{doc['compare_500_s']:.1f}"])
     mem = doc["memory_10k_vehicles_10s_peak_mib"]
@@ -768,8 +774,11 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
     else:
         r = doc["rms"]
         lp = doc["loop"]
-        rows = [["metric", "value"]] + [[k, f"{v:.3f}"] for k, v in r.items()] + [
-            ["max_pos_error_cm", f"{doc['max_pos_error_cm']:.3f}"],
+
+        def f3(v):
+            return "n/a" if v is None else f"{v:.3f}"
+        rows = [["metric", "value"]] + [[k, f3(v)] for k, v in r.items()] + [
+            ["max_pos_error_cm", f3(doc["max_pos_error_cm"])],
             ["crashed", str(doc["crashed"])], ["out_of_bounds", str(doc["out_of_bounds"])],
             ["ref_peak_accel_m_s2", f"{doc['ref_peak_accel_m_s2']:.3f}"],
             ["ref_peak_speed_m_s", f"{doc['ref_peak_speed_m_s']:.3f}"],

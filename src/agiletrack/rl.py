@@ -35,7 +35,12 @@ the action change in deg/s; ``alpha = (0.027, 0.027, 0.0085, 0.0085, 4)``):
   positive, against Table 4.1's "positive reward when" column; leaving the box
   (-100 once) then pays better than flying on badly.
 - ``corrected``: ``R = 2 sum_i exp(-alpha_i |Omega_i|)`` (0..10), positive as
-  Table 4.1 says: staying in the box is always worth more than leaving it.
+  Table 4.1 says, so staying in the box is always worth more than leaving it;
+  and ``Omega_5`` is the per-step action change ``|A(t-1) - A(t-2)|`` in rad, the
+  reading under which Table 4.1's thresholds agree: its "600 deg/s" is 6 deg per
+  10 ms step, ``exp(-4 x 0.105) = 0.66``, the level of its 50 cm/s
+  (``exp(-0.0085 x 50) = 0.65``); in deg/s, as printed, ``alpha_5 = 4`` makes the
+  term zero for any change at all.
 
 **Episode end**: *terminated* with reward -100 when the vehicle leaves
 0 < x < 4, 0 < y < 4, 0 < z < 2 m (§4.2) or crashes; *truncated* when the
@@ -103,9 +108,15 @@ def thesis_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
     return 2.0 * np.sum(np.exp(-ALPHA * omega) - 1.0, axis=1)
 
 
-def corrected_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
-    """Eq. 4.4 without the ``-1`` (``(N,)``, 0..10): positive as Table 4.1 says."""
-    return thesis_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) + 2.0 * ALPHA.shape[0]
+def corrected_reward(pos_err_m, vel_err_m_s, action_change_rad) -> np.ndarray:
+    """Eq. 4.4 read consistently with Table 4.1 (``(N,)``, 0..10): no ``-1`` (so it
+    is positive), and ``Omega_5`` the norm of the per-step action change ``(N, 2)``
+    in rad (see the module doc)."""
+    omega = np.empty((np.shape(pos_err_m)[0], 5))
+    omega[:, 0:2] = np.abs(pos_err_m) * M_TO_CM
+    omega[:, 2:4] = np.abs(vel_err_m_s) * M_TO_CM
+    omega[:, 4] = np.linalg.norm(action_change_rad, axis=1)
+    return 2.0 * np.sum(np.exp(-ALPHA * omega), axis=1)
 
 
 def reference_table(traj, dt_s: float, n_steps: int) -> np.ndarray:
@@ -147,11 +158,18 @@ def observe(mode: ObservationMode, state, ref_now, acc_ahead, a1, a2) -> np.ndar
 
 
 @functools.lru_cache(maxsize=4)
-def training_pool(size: int) -> tuple:
-    """The first ``size`` training trajectories, seeds ``TRAIN_SEED_MIN + j``
-    (generating one costs ~3 ms, evaluating it ~0.3 ms: a pool keeps a large
-    batch's resets cheap)."""
-    return tuple(thesis_trajectory(TRAIN_SEED_MIN + j) for j in range(size))
+def training_pool(size: int, control_dt_s: float = 0.01) -> tuple:
+    """The first ``size`` training trajectories, seeds ``TRAIN_SEED_MIN + j``, each
+    with its reference table (:func:`reference_table` over its span plus the
+    look-ahead): generating one costs ~3 ms, evaluating it ~0.3 ms, so a pool keeps
+    a large batch's resets cheap."""
+    extra = max(lookahead_steps(control_dt_s)) + 1
+    out = []
+    for j in range(size):
+        traj = thesis_trajectory(TRAIN_SEED_MIN + j)
+        n_steps = math.floor(traj.duration_s / control_dt_s + 1e-9)
+        out.append((traj, reference_table(traj, control_dt_s, n_steps + extra)))
+    return tuple(out)
 
 
 class _Core:
@@ -162,7 +180,7 @@ class _Core:
         if pool_size is not None and (not isinstance(pool_size, (int, np.integer))
                                       or pool_size < 1):
             raise ValueError(f"pool_size: must be None or an integer >= 1, got {pool_size!r}")
-        self.pool = training_pool(int(pool_size)) if pool_size else None
+        self.pool = training_pool(int(pool_size), config.control_dt_s) if pool_size else None
         self.n = n
         self.config = config
         self.obs_mode = _mode(ObservationMode, observation, "observation")
@@ -184,32 +202,41 @@ class _Core:
     def seed(self, i: int, seed) -> None:
         self.rngs[i] = seeding.np_random(seed)[0]
 
-    def reset_vehicles(self, idx, trajectories=None) -> None:
+    def _install(self, i: int, seed: int, traj, tab=None) -> None:
+        """Vehicle ``i`` flies ``traj`` (reference table computed unless given)."""
         dt = self.config.control_dt_s
-        extra = max(self.ahead) + 1
+        n_steps = math.floor(traj.duration_s / dt + 1e-9)
+        if tab is None:
+            tab = reference_table(traj, dt, n_steps + max(self.ahead) + 1)
+        if tab.shape[0] > self.table.shape[1]:
+            grown = np.zeros((self.n, tab.shape[0], 3, 3))
+            grown[:, :self.table.shape[1]] = self.table
+            self.table = grown
+        self.table[i, :tab.shape[0]] = tab
+        self.table[i, tab.shape[0]:] = tab[-1]
+        self.traj_seed[i] = seed
+        self.trajs[i] = traj
+        self.n_steps[i] = n_steps
+
+    def _draw(self, i: int):
+        """Vehicle ``i``'s next trajectory seed, trajectory and table (``None``: compute)."""
+        if self.pool is not None:
+            seed = TRAIN_SEED_MIN + int(self.rngs[i].integers(len(self.pool)))
+            return seed, *self.pool[seed - TRAIN_SEED_MIN]
+        seed = int(self.rngs[i].integers(TRAIN_SEED_MIN, MAX_SEED))
+        return seed, None, None
+
+    def reset_vehicles(self, idx, trajectories=None) -> None:
         starts = np.empty((len(idx), 3))
         yaws = np.empty(len(idx))
         for j, i in enumerate(idx):
-            if self.pool is not None:
-                seed = TRAIN_SEED_MIN + int(self.rngs[i].integers(len(self.pool)))
-                traj = self.pool[seed - TRAIN_SEED_MIN]
-            else:
-                seed = int(self.rngs[i].integers(TRAIN_SEED_MIN, MAX_SEED))
-                traj = thesis_trajectory(seed)
+            seed, traj, tab = self._draw(i)  # drawn even when given: generators stay in step
             if trajectories is not None:
-                traj = trajectories[j]
-            self.traj_seed[i] = seed
-            self.trajs[i] = traj
-            n_steps = math.floor(traj.duration_s / dt + 1e-9)
-            tab = reference_table(traj, dt, n_steps + extra)
-            if tab.shape[0] > self.table.shape[1]:
-                grown = np.zeros((self.n, tab.shape[0], 3, 3))
-                grown[:, :self.table.shape[1]] = self.table
-                self.table = grown
-            self.table[i, :tab.shape[0]] = tab
-            self.table[i, tab.shape[0]:] = tab[-1]
-            self.n_steps[i] = n_steps
-            starts[j] = tab[0, 0]
+                traj, tab = trajectories[j], None
+            elif traj is None:
+                traj = thesis_trajectory(seed)
+            self._install(i, seed, traj, tab)
+            starts[j] = self.table[i, 0, 0]
             yaws[j] = traj.yaw_rad
         idx = np.asarray(idx, dtype=np.int64)
         self.sim.reset_vehicles(idx, starts, yaws)
@@ -241,9 +268,10 @@ class _Core:
         x = self.state
         ep = now[:, 0, 0:2] - x[:, 0:2]
         ev = now[:, 1, 0:2] - x[:, 3:5]
-        rate = (self.a1 - self.a2) / self.config.control_dt_s
-        fn = thesis_reward if self.reward_mode is RewardMode.THESIS else corrected_reward
-        reward = fn(ep, ev, rate)
+        if self.reward_mode is RewardMode.THESIS:
+            reward = thesis_reward(ep, ev, (self.a1 - self.a2) / self.config.control_dt_s)
+        else:
+            reward = corrected_reward(ep, ev, self.a1 - self.a2)
         lo, hi = THESIS_BOX_M
         outside = np.any((x[:, 0:3] <= lo) | (x[:, 0:3] >= hi), axis=1)
         crashed = self.sim.status != ExitStatus.FLYING
@@ -287,21 +315,12 @@ class _Core:
         self.a1[:] = d["a1"]
         self.a2[:] = d["a2"]
         self.state[:] = d["state"]
-        dt = self.config.control_dt_s
-        extra = max(self.ahead) + 1
         for i, seed in enumerate(d["traj_seed"]):
-            j = int(seed) - TRAIN_SEED_MIN
-            traj = self.pool[j] if self.pool is not None else thesis_trajectory(int(seed))
-            self.traj_seed[i] = seed
-            self.trajs[i] = traj
-            self.n_steps[i] = math.floor(traj.duration_s / dt + 1e-9)
-            tab = reference_table(traj, dt, int(self.n_steps[i]) + extra)
-            if tab.shape[0] > self.table.shape[1]:
-                grown = np.zeros((self.n, tab.shape[0], 3, 3))
-                grown[:, :self.table.shape[1]] = self.table
-                self.table = grown
-            self.table[i, :tab.shape[0]] = tab
-            self.table[i, tab.shape[0]:] = tab[-1]
+            seed = int(seed)
+            if self.pool is not None:
+                self._install(i, seed, *self.pool[seed - TRAIN_SEED_MIN])
+            else:
+                self._install(i, seed, thesis_trajectory(seed))
 
 
 def _literal(text: str):

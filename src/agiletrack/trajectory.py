@@ -690,3 +690,48 @@ def thesis_suite(n: int = 500, first_seed: int = 0,
     if not _is_int(n) or n < 1:
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
     return [thesis_trajectory(first_seed + i, params) for i in range(int(n))]
+
+
+# ------------------------------------------------- shapes outside the distribution
+SHAPES = ("circle", "figure8", "climb")
+SHAPE_SLOWDOWN = 1.15  # shapes fly 15 % slower than their fastest feasible timing
+_SHAPE_SAMPLES = 801
+
+
+def _smoothstep5(tau: np.ndarray) -> np.ndarray:
+    """Quintic ramp 0 -> 1 with zero velocity and acceleration at both ends."""
+    return tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2)
+
+
+def shape_trajectory(name: str, params: CrazyflieParams = CRAZYFLIE) -> Trajectory:
+    """A trajectory outside the thesis distribution, for generalisation tests:
+
+    - ``circle``: two laps of a 1.2 m radius circle about (2, 2) at 1 m;
+    - ``figure8``: one lemniscate (Gerono) 3 m wide, 1.5 m tall, at 1 m;
+    - ``climb``: one lap of a 1.2 m radius helix rising from 0.5 to 1.7 m.
+
+    Each starts and ends at rest (a quintic ramp of the path parameter), is
+    fitted as a degree-5 B-spline, time-scaled to its fastest feasible timing
+    and then slowed by ``SHAPE_SLOWDOWN``.
+    """
+    tau = np.linspace(0.0, 1.0, _SHAPE_SAMPLES)
+    s = _smoothstep5(tau)
+    c = np.array([2.0, 2.0])
+    if name == "circle":
+        th = 2.0 * np.pi * 2.0 * s
+        xy = c + 1.2 * np.column_stack([np.cos(th), np.sin(th)])
+        z = np.full_like(th, THESIS_ALTITUDE_M)
+    elif name == "figure8":
+        th = 2.0 * np.pi * s
+        xy = c + np.column_stack([1.5 * np.sin(th), 0.75 * np.sin(2.0 * th)])
+        z = np.full_like(th, THESIS_ALTITUDE_M)
+    elif name == "climb":
+        th = 2.0 * np.pi * s
+        xy = c + 1.2 * np.column_stack([np.cos(th), np.sin(th)])
+        z = 0.5 + 1.2 * s
+    else:
+        raise ValueError(f"shape: unknown {name!r}; choose from: {', '.join(SHAPES)}")
+    pos = np.column_stack([xy, z])
+    traj = Trajectory.fit_samples(2.0 * tau, pos, n_control_points=40, source=name)
+    fastest, _ = scale_to_feasible(traj, params)
+    return fastest.time_scaled(SHAPE_SLOWDOWN)

@@ -11,7 +11,13 @@ from .geometric import GeometricController
 from .lqi import LQIController
 from .lqr import LQRController
 from .pid import PIDController
-from .ppo import PPOController
+
+
+def _ppo(**kwargs):
+    """The ppo tracker, imported on use (it shares the RL environment's observation code)."""
+    from .ppo import PPOController
+    return PPOController(**kwargs)
+
 
 # name -> factory; "-thesis" variants are the thesis-literal presets
 CONTROLLERS = {
@@ -20,7 +26,7 @@ CONTROLLERS = {
     "lqi": LQIController,
     "geometric": GeometricController,
     "cem": CEMController,
-    "ppo": PPOController,
+    "ppo": _ppo,
     "lqr-thesis": functools.partial(LQRController, "thesis"),
     "lqi-thesis": functools.partial(LQIController, "thesis"),
 }
