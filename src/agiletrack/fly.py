@@ -7,20 +7,29 @@ it (values exactly as the trackers output them, see
 :mod:`agiletrack.firmware`), and the firmware's attitude stack flies it.
 
 Mission: unlock (zero-thrust setpoints), take off vertically to the height of
-the trajectory's first point, move to that point, hold, fly the trajectory,
-hold at its end, land straight down, stop the motors.  Take-off, move and
+the trajectory's first point, move to that point, hold there (the chosen controller, freshly reset, so
+that the vehicle settles to that controller's own hover and no integral wound
+up in the climb carries over), fly the trajectory (the chosen controller reset
+again at its start),
+hold at its end, land straight down from where the vehicle is, stop the
+motors on touch-down (both the reference and the measured height within
+:data:`LANDED_HEIGHT_M` of the floor; the reference waits below the floor for
+at most :data:`LAND_SETTLE_S`).  Take-off, move and
 landing are minimum-jerk legs (degree-5 B-splines, control points
 ``[A, A, A, B, B, B]``) of duration ``1.875 d / v_peak`` (at least
 :data:`TRANSIT_MIN_S`), flown by the transit controller (``lqi`` by default);
-the trajectory and the holds around it by the chosen controller, reset at the
+the holds and the trajectory by the chosen controller, reset at the
 trajectory's start as in ``track`` (hovering at rest at the first point,
 integrators zero).
 
-Clock: cycle ``k`` belongs to the wall-clock slot ``t0 + k/100 s``; it starts
-when a pose newer than the last one arrives inside the slot's window
-``[t0 + (k - 1/2) dt, t0 + (k + 1/2) dt]`` (so a 100 Hz motion-capture or
-pose stream clocks the loop with the least delay) or, with no new pose, at the
-window's end (a missed frame).  The reference time of cycle ``k`` is ``k dt``,
+Clock: cycle ``k`` belongs to the wall-clock slot ``t0 + k dt`` (100 Hz); it
+starts when a pose newer than the last one arrives inside the slot's window
+``[t0 + (k - 0.9) dt, t0 + (k + 0.5) dt]``, or at the window's end with no new
+pose (a missed frame).  Each fresh pose pulls the slot grid's phase half-way
+toward its arrival, by at most 0.1 dt per cycle, so a 100 Hz motion-capture or
+pose stream clocks the loop with the least delay and re-locks within a few
+cycles after a late frame, while the loop's average rate stays 100 Hz whatever
+the stream's rate.  The reference time of cycle ``k`` is ``k dt``,
 the controllers' own step count.  Logging writes into preallocated arrays;
 files are written after the flight.
 
@@ -41,7 +50,9 @@ request (Ctrl-C) -> controlled descent, the second -> motors off.
 Controlled descent: the transit controller flies a minimum-jerk leg straight
 down from the measured position at ``descent_speed_m_s`` peak, motors off on
 touch-down.  Blind descent (no pose): level attitude, thrust from the recent
-hover thrust, accelerating down at :data:`BLIND_ACCEL_M_S2` to
+hover thrust (the commanded vertical force, low-passed over the cycles where
+the vehicle is airborne and neither climbing nor commanded to, kept within
+0.8..1.25 of the model's ``m g``, which it starts from), accelerating down at :data:`BLIND_ACCEL_M_S2` to
 ``descent_speed_m_s``, then constant; motors off after
 ``v / a + (h - v^2 / 2a) / v + BLIND_SETTLE_S`` from the last measured height
 ``h`` (4.6 s from 1 m with the defaults).
@@ -61,16 +72,23 @@ from .params import CRAZYFLIE
 from .sim import SimConfig
 
 VELOCITY_TAU_S = 0.0
-WINDOW_FRACTION = 0.5  # half-width of a cycle's pose window, in periods
+WINDOW_EARLY = 0.9  # a cycle's pose window opens this many periods before its slot ...
+WINDOW_LATE = 0.5  # ... and closes this many after it
+PLL_GAIN = 0.5  # the slot grid moves this fraction of a fresh pose's offset toward it ...
+PLL_STEP = 0.1  # ... by at most this many periods per cycle (phase only: 100 Hz on average)
 TRANSIT_MIN_S = 1.5
 LAND_BELOW_M = 0.02  # landing leg ends this far below the floor: a soft touch-down
 LANDED_HEIGHT_M = 0.03  # motors off once both the reference and the vehicle are this low
-LAND_SETTLE_S = 1.0
+LAND_SETTLE_S = 3.0  # the landing reference holds below the floor this long at most
 UNLOCK_S = 0.3
 STOP_S = 0.1
 BLIND_ACCEL_M_S2 = 0.6
 BLIND_SETTLE_S = 1.0
-HOVER_EMA_S = 0.5
+HOVER_EMA_S = 0.5  # hover thrust: low-pass of the commanded vertical force ...
+SETTLED_ACC_M_S2 = 0.2  # ... while the reference's vertical acceleration ...
+SETTLED_SPEED_M_S = 0.05  # ... and the measured climb rate are this small, airborne ...
+AIRBORNE_M = 0.1  # ... this high above the floor (before any such cycle: m g) ...
+HOVER_RANGE = (0.8, 1.25)  # ... and within this range of m g
 RESYNC_PERIODS = 3  # a cycle later than this re-anchors the clock
 MARGIN_S = 30.0  # log space beyond the planned mission (descents, stops)
 
@@ -286,7 +304,8 @@ class MocapPoseSource:
         except ImportError:
             raise FlyError("--mocap needs the motioncapture package: "
                            "pip install 'agiletrack[fly]'") from None
-        threading.Thread(target=self._run, name="mocap", daemon=True).start()
+        self._thread = threading.Thread(target=self._run, name="mocap", daemon=True)
+        self._thread.start()
         until = time.perf_counter() + timeout_s
         with self._cond:
             while self._latest is None and self._error is None:
@@ -319,7 +338,11 @@ class MocapPoseSource:
             return self._latest
 
     def close(self) -> None:
+        """Stop the reader; it must leave the C++ library before the interpreter exits."""
         self._stop = True
+        th = getattr(self, "_thread", None)
+        if th is not None:
+            th.join(timeout=2.0)
 
 
 class PoseEstimator:
@@ -463,6 +486,13 @@ def min_jerk(a_m, b_m, peak_speed_m_s: float, t0_s: float = 0.0):
     return Trajectory([t0_s] * 6 + [t0_s + T] * 6, [a, a, a, b, b, b], source="<leg>")
 
 
+def hold_at(pos_m, duration_s: float):
+    """A constant trajectory at ``pos_m`` for ``duration_s``."""
+    from .trajectory import Trajectory
+    p = np.asarray(pos_m, dtype=float)
+    return Trajectory([0.0] * 6 + [duration_s] * 6, [p] * 6, source="<hold>")
+
+
 def _leg(name, controller_name, traj, extra_s, dt, config) -> Leg:
     from .controllers import make_controller
     n = math.floor(traj.duration_s / dt + 1e-9) + 1 + round(extra_s / dt)
@@ -480,13 +510,12 @@ def plan_mission(ground_m, traj, controller: str, options: FlightOptions, config
     end = traj.evaluate(traj.t_end_s, 0)[0]
     v = options.transit_speed_m_s
     above = np.array([g[0], g[1], start[2]])
-    legs = []
-    far = np.linalg.norm(start - above) > 0.01
-    legs.append(_leg("takeoff", options.transit_controller, min_jerk(g, above, v),
-                     0.0 if far else options.hold_s, dt, config))
-    if far:
-        legs.append(_leg("move", options.transit_controller, min_jerk(above, start, v),
-                         options.hold_s, dt, config))
+    legs = [_leg("takeoff", options.transit_controller, min_jerk(g, above, v), 0.0, dt, config)]
+    if np.linalg.norm(start - above) > 0.01:
+        legs.append(_leg("move", options.transit_controller, min_jerk(above, start, v), 0.0, dt,
+                         config))
+    if options.hold_s > 0:  # settle under the tracker itself, no integral from the climb
+        legs.append(_leg("hold", controller, hold_at(start, options.hold_s), 0.0, dt, config))
     legs.append(_leg("track", controller, traj, options.hold_s, dt, config))
     land = np.array([end[0], end[1], g[2] - LAND_BELOW_M])
     legs.append(_leg("land", options.transit_controller, min_jerk(end, land, v),
@@ -570,6 +599,7 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
     L_lat = np.zeros(n_max)
     L_ctrl = np.zeros(n_max)
     L_flags = np.zeros(n_max, dtype=np.int32)
+    L_fresh = np.zeros(n_max, dtype=bool)
     events: list = []
 
     def event(t_s, text):
@@ -631,14 +661,15 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
 
     while n < n_max:
         nominal = t_grid0 + k * dt
-        wait = nominal - WINDOW_FRACTION * dt - time.perf_counter()
+        wait = nominal - WINDOW_EARLY * dt - time.perf_counter()
         if wait > 0:
             time.sleep(wait)
-        sample = source.wait(last_seq, nominal + WINDOW_FRACTION * dt)
+        sample = source.wait(last_seq, nominal + WINDOW_LATE * dt)
         t_cycle = time.perf_counter()
         if sample is not None:
             est.update(sample.t_s, sample.pos_m, sample.quat_wxyz)
             last_seq, last_recv, flags = sample.seq, sample.recv_s, sample.flags
+            t_grid0 += max(-PLL_STEP * dt, min(PLL_STEP * dt, PLL_GAIN * (last_recv - nominal)))
         else:
             missed += 1
         if t_cycle - nominal > RESYNC_PERIODS * dt:
@@ -695,6 +726,11 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
                 if mode == MODE_MISSION and leg_i + 1 < len(legs):
                     leg_i, leg_j = leg_i + 1, 0
                     leg = legs[leg_i]
+                    if leg.name == "land":  # from where the vehicle is, not where it should be
+                        target = leg.ref[-1, 0]
+                        leg = legs[leg_i] = _leg("land", leg.controller_name,
+                                                 min_jerk(x[0:3], target, opt.transit_speed_m_s),
+                                                 LAND_SETTLE_S, dt, config)
                     event(t_s, f"{leg.name} ({leg.controller_name})")
                 else:
                     completed = mode == MODE_MISSION
@@ -741,9 +777,13 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
         if tilt_cmd > tilt_max:
             sp[0:2] *= tilt_max / tilt_cmd
         sp[3] = min(max(sp[3], 0.0), env.max_thrust_pwm)
-        if mode == MODE_MISSION and sp[3] > 0:
+        if (mode == MODE_MISSION and sp[3] > 0 and ref is not None
+                and abs(ref[2, 2]) < SETTLED_ACC_M_S2 and abs(x[5]) < SETTLED_SPEED_M_S
+                and x[2] - ground[2] > AIRBORNE_M):
             f_v = float(pwm_to_thrust(sp[3], p)) * math.cos(x[6]) * math.cos(x[7])
             hover_force += (dt / (HOVER_EMA_S + dt)) * (f_v - hover_force)
+            hover_force = min(max(hover_force, HOVER_RANGE[0] * p.weight_n),
+                              HOVER_RANGE[1] * p.weight_n)
         thrust = 0 if opt.dry_run else round(sp[3])
         link.send(float(sp[0]), float(sp[1]), float(sp[2]), thrust)
         t_sent = time.perf_counter()
@@ -760,6 +800,7 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
         L_lat[n] = t_sent - last_recv
         L_ctrl[n] = ctrl_s
         L_flags[n] = flags
+        L_fresh[n] = sample is not None
         n += 1
         k += 1
         if mode == MODE_STOP:
@@ -772,7 +813,8 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
                                                 else f"ended ({safety or 'incomplete'})"))
     log = {"t_s": L_t[:n], "x": L_x[:n], "ref": L_ref[:n], "setpoint": L_sp[:n],
            "mode": L_mode[:n], "leg": L_leg[:n], "cycle_s": L_cycle[:n], "pose_age_s": L_age[:n],
-           "latency_s": L_lat[:n], "control_s": L_ctrl[:n], "flags": L_flags[:n]}
+           "latency_s": L_lat[:n], "control_s": L_ctrl[:n], "flags": L_flags[:n],
+           "fresh": L_fresh[:n]}
     track_i = next(i for i, leg in enumerate(legs) if leg.name == "track")
     metrics = flight_metrics(log, legs[track_i], track_i, controller, dt)
     metrics.update({
@@ -781,8 +823,8 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
         "dry_run": bool(opt.dry_run), "setpoints_sent": int(link.sent),
         "loop": {"rate_hz": config.control_hz, "cycles": int(n),
                  "period_ms": _stats_ms(np.diff(log["cycle_s"])),
-                 "pose_age_ms": _stats_ms(log["pose_age_s"]),
-                 "pose_to_setpoint_ms": _stats_ms(log["latency_s"]),
+                 "pose_age_ms": _stats_ms(log["pose_age_s"][log["fresh"]]),
+                 "pose_to_setpoint_ms": _stats_ms(log["latency_s"][log["fresh"]]),
                  "missed_frames": int(missed), "resyncs": int(overruns)},
     })
     return FlightResult(metrics, log, events, bool(completed and safety is None), safety)
@@ -804,13 +846,13 @@ def flight_metrics(log: dict, track_leg: Leg, track_index: int, controller: str,
         pe = np.sqrt(np.sum(err[:, 0:3] ** 2, axis=1))
         max_err = float(np.max(pe)) * M_TO_CM
         ctrl = log["control_s"][sel] * 1e3
-    else:
-        rms = np.full(6, np.nan)
-        max_err = float("nan")
+    else:  # the trajectory never started: no figures (null in JSON)
+        rms = [None] * 6
+        max_err = None
         ctrl = np.zeros(0)
     ref_full = track_leg.ref[:n_span]
-    doc_rms = {k: float(v) for k, v in zip(RMS_KEYS, rms, strict=True)}
-    doc_rms["pos_cm"] = float(np.sqrt(np.sum(rms[0:3] ** 2)))
+    doc_rms = {k: None if v is None else float(v) for k, v in zip(RMS_KEYS, rms, strict=True)}
+    doc_rms["pos_cm"] = None if max_err is None else float(np.sqrt(np.sum(np.square(rms[0:3]))))
     return {
         "controller": controller, "n_runs": 1, "rms": doc_rms,
         "max_pos_error_cm": max_err,
