@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import signal
 import subprocess
 import time
@@ -83,7 +84,8 @@ def test_geofence_parse_and_min_jerk_leg():
 
 
 # ---------------------------------------------------------------- end to end
-@pytest.mark.parametrize("name", ["lqi", "cem", "ppo"])
+@pytest.mark.parametrize("name", ["lqi", pytest.param("cem", marks=pytest.mark.slow),
+                                  pytest.param("ppo", marks=pytest.mark.slow)])
 def test_fly_through_cflib_matches_track(name, traj_file, tmp_path):
     if name not in CONTROLLERS:
         pytest.skip(f"controller {name!r} is not registered")
@@ -132,8 +134,11 @@ def test_pose_loss_descends_and_stops_within_the_documented_time(traj_file, tmp_
     t_loss = _event_time(summary, "pose stream stopped")
     t_off = _event_time(summary, "motors stopped")
     assert t_loss is not None and t_off is not None
-    # bound: pose timeout 0.1 s + blind descent from at most 1 m (4.6 s) + 0.15 s slack
-    assert 0.1 < t_off - t_loss <= 0.1 + 4.6 + 0.15
+    # bound: pose timeout 0.1 s + the blind descent's announced time + 0.15 s slack; the
+    # announced time is at most 7.2 s (1 m high, climbing at 1 m/s: fly's docstring)
+    m = re.search(r"blind descent, motors off in ([0-9.]+) s", r.stderr)
+    assert m and float(m.group(1)) <= 7.2
+    assert 0.1 < t_off - t_loss <= 0.1 + float(m.group(1)) + 0.15
     v = summary["vehicles"][0]
     assert not v["crashed"] and v["position_m"][2] < 0.01
 
@@ -191,7 +196,7 @@ def test_dry_run_never_sends_thrust(traj_file, tmp_path):
     sitl = Sitl(tmp_path, "--start", _start_xy(tr))
     try:
         r = run_cli("fly", "--uri", sitl.uri, "--trajectory", path, "--dry-run", "--hold-s", "0",
-                    "--transit-speed-m-s", "1.0", "--json", "--out", str(tmp_path / "out"))
+                    "--transit-speed-m-s", "2.0", "--json", "--out", str(tmp_path / "out"))
     finally:
         summary = sitl.stop()
     assert r.returncode == 0, r.stderr

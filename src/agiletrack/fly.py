@@ -52,10 +52,12 @@ down from the measured position at ``descent_speed_m_s`` peak, motors off on
 touch-down.  Blind descent (no pose): level attitude, thrust from the recent
 hover thrust (the commanded vertical force, low-passed over the cycles where
 the vehicle is airborne and neither climbing nor commanded to, kept within
-0.8..1.25 of the model's ``m g``, which it starts from), accelerating down at :data:`BLIND_ACCEL_M_S2` to
-``descent_speed_m_s``, then constant; motors off after
-``v / a + (h - v^2 / 2a) / v + BLIND_SETTLE_S`` from the last measured height
-``h`` (4.6 s from 1 m with the defaults).
+0.8..1.25 of the model's ``m g``, which it starts from), accelerating at
+``a`` = :data:`BLIND_ACCEL_M_S2` from the last measured climb rate ``w`` to
+``-v`` (``v = descent_speed_m_s``), then constant; motors off after
+``t_a + h_a / v + BLIND_SETTLE_S``, ``t_a = |w + v| / a`` and ``h_a`` the height
+after it, from the last measured height ``h`` (hovering at 1 m: 4.5 s with the
+defaults; climbing at 1 m/s at 1 m: 7.2 s).
 """
 
 from __future__ import annotations
@@ -82,7 +84,7 @@ LANDED_HEIGHT_M = 0.03  # motors off once both the reference and the vehicle are
 LAND_SETTLE_S = 3.0  # the landing reference holds below the floor this long at most
 UNLOCK_S = 0.3
 STOP_S = 0.1
-BLIND_ACCEL_M_S2 = 0.6
+BLIND_ACCEL_M_S2 = 1.0
 BLIND_SETTLE_S = 1.0
 HOVER_EMA_S = 0.5  # hover thrust: low-pass of the commanded vertical force ...
 SETTLED_ACC_M_S2 = 0.2  # ... while the reference's vertical acceleration ...
@@ -646,10 +648,14 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
     def start_blind(reason: str, t_s: float):
         nonlocal mode, blind
         h = max(est.state[2] - ground[2], 0.0)
+        vz0 = float(est.state[5])
         v, a = env.descent_speed_m_s, BLIND_ACCEL_M_S2
-        t_acc = v / a
-        total = t_acc + max(h - v * v / (2 * a), 0.0) / v + BLIND_SETTLE_S
-        blind = {"k0": k, "t_acc": t_acc, "n": round(total / dt), "force": hover_force}
+        az = -a if vz0 > -v else a  # from the climb rate at the loss to -v
+        t_acc = abs(vz0 + v) / a
+        h_acc = max(h + vz0 * t_acc + 0.5 * az * t_acc * t_acc, 0.0)
+        total = t_acc + h_acc / v + BLIND_SETTLE_S
+        blind = {"k0": k, "t_acc": t_acc, "az": az, "n": round(total / dt),
+                 "force": hover_force}
         mode = MODE_BLIND
         event(t_s, f"{reason}: blind descent, motors off in {total:.1f} s")
 
@@ -761,7 +767,7 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
                 start_stop("blind descent finished", t_s)
                 sp = np.zeros(4)
             else:
-                az = -BLIND_ACCEL_M_S2 if j * dt < blind["t_acc"] else 0.0
+                az = blind["az"] if j * dt < blind["t_acc"] else 0.0
                 f_n = blind["force"] * (p.gravity_m_s2 + az) / p.gravity_m_s2
                 sp = np.array([0.0, 0.0, 0.0, float(thrust_to_pwm(f_n, p))])
         if mode == MODE_STOP:
