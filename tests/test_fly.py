@@ -230,6 +230,8 @@ def idle_sitl(tmp_path_factory, traj_file):
     (("--geofence", "0,0,0,1,1,2"), "leaves the geofence"),
 ])
 def test_bad_input_is_one_line_and_sends_nothing(args, expect, traj_file, idle_sitl):
+    if "--mocap" in args:
+        pytest.importorskip("motioncapture")
     _, path = traj_file
     r = run_cli("fly", "--uri", idle_sitl.uri, "--trajectory", path, *args)
     assert expect in _one_error_line(r)
