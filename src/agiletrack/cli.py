@@ -671,7 +671,8 @@ def sitl(port, host, n, start_xy, spacing_m, duration_s, pose_loss_after_s, pose
 @click.option("--body", default=None, help="Rigid-body name in the motion capture.")
 @click.option("--geofence", default="0,0,0,4,4,2", show_default=True,
               help="xmin,ymin,zmin,xmax,ymax,zmax [m]: leaving it starts a controlled descent.")
-@click.option("--max-tilt-deg", type=float, default=45.0, show_default=True)
+@click.option("--max-tilt-deg", type=float, default=45.0, show_default=True,
+              help="Roll and pitch setpoints are each clipped to this.")
 @click.option("--max-thrust-pwm", type=float, default=60000.0, show_default=True)
 @click.option("--pose-timeout-s", type=float, default=0.1, show_default=True,
               help="No new pose for this long: blind descent.")

@@ -41,7 +41,9 @@ kinematics).
 
 Safety envelope (always on, :class:`SafetyEnvelope`): the geofence (x, y and
 the ceiling; the floor is the lower limit) -> controlled descent; commanded
-tilt clipped to ``max_tilt_deg`` and thrust to ``max_thrust_pwm``; no new pose
+roll and pitch each clipped to ``max_tilt_deg`` (per axis, as the
+trackers clip them, so that the default never changes a tracker's command) and
+thrust to ``max_thrust_pwm``; no new pose
 for ``pose_timeout_s`` -> blind descent; measured tilt over ``trip_tilt_deg``
 -> motors off; link lost -> the loop ends (without a link only the firmware's
 watchdog acts: level off after 0.5 s, motors off after 2 s); the first stop
@@ -141,9 +143,9 @@ class Geofence:
 @dataclass(frozen=True)
 class SafetyEnvelope:
     """Always-on limits (module docstring).  Defaults: the thesis's flight box
-    (0..4, 0..4, 0..2 m), 45° tilt (the trackers' own clip), thrust 60000 (the
-    firmware's ``MAX_THRUST``), 0.1 s pose timeout (10 frames), 70° trip tilt,
-    0.3 m/s descent."""
+    (0..4, 0..4, 0..2 m), 45° roll and pitch (the trackers' own clip), thrust
+    60000 (the firmware's ``MAX_THRUST``), 0.1 s pose timeout (10 frames), 70°
+    trip tilt, 0.3 m/s descent."""
 
     geofence: Geofence = field(default_factory=Geofence)
     max_tilt_deg: float = 45.0
@@ -630,7 +632,6 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
     k = 0
     n = 0
     completed = False
-    tilt_max = math.radians(env.max_tilt_deg)
     trip = math.radians(env.trip_tilt_deg)
     crashed = False
     fence_breach = False
@@ -779,9 +780,7 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
                 safety = safety or "non-finite setpoint"
                 start_stop("non-finite setpoint", t_s)
             sp = np.zeros(4)
-        tilt_cmd = math.hypot(math.radians(sp[0]), math.radians(sp[1]))
-        if tilt_cmd > tilt_max:
-            sp[0:2] *= tilt_max / tilt_cmd
+        sp[0:2] = np.clip(sp[0:2], -env.max_tilt_deg, env.max_tilt_deg)
         sp[3] = min(max(sp[3], 0.0), env.max_thrust_pwm)
         if (mode == MODE_MISSION and sp[3] > 0 and ref is not None
                 and abs(ref[2, 2]) < SETTLED_ACC_M_S2 and abs(x[5]) < SETTLED_SPEED_M_S
