@@ -13,6 +13,7 @@ from agiletrack.avoid import (
     sense,
     straight_line,
 )
+from agiletrack.cli import main
 from agiletrack.controllers import make_controller
 from agiletrack.trajectory import check_feasibility
 
@@ -50,6 +51,8 @@ def test_replanned_segment_is_feasible_collision_free_and_rejoins():
     d = np.linalg.norm(new.evaluate(t)[:, :2] - [1.75, 1.76], axis=1)
     assert d.min() >= cfg.contact_m + cfg.margin_m - 1e-3
     assert check_feasibility(new).feasible
+    # the swerve keeps the margin the tracker needs to follow it
+    assert check_feasibility(new).peak_accel_ratio <= cfg.replan_accel_ratio + 1e-3
     # unchanged before the obstacle's window and after it: it rejoins the line
     early = t[t < t_now]
     assert np.allclose(new.evaluate(early), line.evaluate(early), atol=1e-6)
@@ -78,3 +81,55 @@ def test_one_trial_reports_what_the_thesis_reports():
                 "peak_pitch_rate_deg_s", "planner_ms_median", "planner_ms_p99"):
         assert key in rep
     assert rep["success"] and rep["min_clearance_m"] > 0 and rep["replans"] >= 1
+
+
+def test_knots_do_not_grow_on_a_conflict_already_re_planned():
+    cfg = AvoidConfig()
+    pl = Planner(straight_line(cfg), field([1.75, 1.76]), cfg)
+    pl.known = {0}
+    need = cfg.contact_m + cfg.margin_m
+    _, t_c = pl._clearance(pl.trajectory, 0.5, pl.known)
+    first = pl._replan(0.5, t_c, need)
+    assert first is not None and len(first.knots_s) > len(pl.trajectory.knots_s)
+    pl.trajectory = first
+    again = pl._replan(0.5, t_c, need)  # the knots are there: none is added
+    assert again is not None and len(again.knots_s) == len(first.knots_s)
+
+
+def test_slow_down_keeps_the_flown_span_and_the_path_and_stays_feasible():
+    cfg = AvoidConfig()
+    line = straight_line(cfg)
+    pl = Planner(line, field(), cfg)
+    t_free = 1.0
+    slow = pl._slow_down(t_free, t_c=3.0)
+    assert slow is not None and pl.slowdown == cfg.slow_factor
+    t = np.linspace(0.0, t_free, 50)
+    assert np.allclose(slow.evaluate_all(t), line.evaluate_all(t), atol=1e-9)  # no jump
+    assert slow.t_end_s > line.t_end_s + 0.5  # flown slower ...
+    xy = slow.evaluate(np.linspace(t_free, slow.t_end_s, 200))[:, :2]
+    assert np.max(np.abs(xy[:, 0] - xy[:, 1])) < 1e-9  # ... on the same straight path
+    assert np.allclose(slow.evaluate(slow.t_end_s), line.evaluate(line.t_end_s), atol=1e-9)
+    assert check_feasibility(slow).feasible
+    # too late: a slow-down cannot start before a conflict 0.1 s ahead
+    assert pl._slow_down(t_free, t_c=t_free + 0.1) is None
+
+
+def test_a_goal_covered_by_an_obstacle_is_refused_before_flying():
+    with pytest.raises(ValueError, match="covers the goal"):
+        run_trial(make_controller("lqi"), AvoidConfig(), obstacles=field([3.5, 3.45]))
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--trials", "0"], "--trials"),
+    (["--density", "-1"], "density_per_m2"),
+    (["--density", "nan"], "density_per_m2"),
+    (["--density", "1000"], "would cover the whole square"),
+    (["--controller", "nope"], "unknown controller"),
+])
+def test_cli_impossible_scenarios_fail_in_one_line(args, match, capsys, tmp_path):
+    with pytest.raises(SystemExit) as e:
+        main(["avoid", *args, "--out", str(tmp_path / "out")])
+    assert e.value.code != 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and match in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()

@@ -39,7 +39,9 @@ ALTITUDE_M = 1.0
 GOAL_TOLERANCE_M = 0.1  # success: within this of the goal at the end
 HOLD_S = 1.0  # simulated hover after the reference ends
 PLANNER_FEASIBILITY_DT_S = 5e-3  # the re-planner checks its segment on a 5 ms grid (speed)
-MAX_REPLANS_PER_CALL = 1
+CANDIDATE_STEPS = 30  # sideways move sizes searched per side: 1..30 x replan_step_m
+PLATEAU_MIN_RAMP = 0.5  # the plateau's ramps are at least this x window_s
+SLOW_KNOT_SPACING_S = 0.1  # knots a slow-down adds ahead: it starts 0.5 s ahead
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -59,6 +61,11 @@ class AvoidConfig:
     insert_spacing_s        s       spacing of the control points added there
     peak_accel_ratio        1       initial line: peak acceleration / a_max(v)
     look_ahead_s            s       the sensor points at the reference this far ahead
+    replan_accel_ratio      1       a re-planned segment's acceleration / a_max(v)
+    replan_step_m           m       step of the sideways move searched
+    plateau_fallback        -       where the bump cannot clear, try a plateau
+    slow_factor             1       stretch of the reference ahead where no move fits
+    max_slowdown            1       most the reference may be slowed in all
     ======================  ======  ==============================================
     """
 
@@ -74,17 +81,31 @@ class AvoidConfig:
     insert_spacing_s: float = 0.3
     peak_accel_ratio: float = 0.5
     look_ahead_s: float = 0.8
+    replan_accel_ratio: float = 0.85
+    replan_step_m: float = 0.04
+    plateau_fallback: bool = True
+    slow_factor: float = 2.0
+    max_slowdown: float = 4.0
 
     def __post_init__(self) -> None:
         for name in ("density_per_m2", "obstacle_radius_m", "vehicle_radius_m", "keepout_m",
                      "sensor_range_m", "sensor_fov_deg", "margin_m", "freeze_s", "window_s",
-                     "insert_spacing_s", "peak_accel_ratio", "look_ahead_s"):
+                     "insert_spacing_s", "peak_accel_ratio", "look_ahead_s",
+                     "replan_accel_ratio", "replan_step_m", "slow_factor", "max_slowdown"):
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"AvoidConfig.{name}: must be finite and >= 0, got {v}")
         if not 0 < self.peak_accel_ratio <= 1:
             raise ValueError(f"AvoidConfig.peak_accel_ratio: must be in (0, 1], got "
                              f"{self.peak_accel_ratio}")
+        if not 0 < self.replan_accel_ratio <= 1:
+            raise ValueError(f"AvoidConfig.replan_accel_ratio: must be in (0, 1], got "
+                             f"{self.replan_accel_ratio}")
+        if not (self.slow_factor >= 1 and self.max_slowdown >= 1):
+            raise ValueError(f"AvoidConfig.slow_factor, max_slowdown: must be >= 1, got "
+                             f"{self.slow_factor}, {self.max_slowdown}")
+        if not self.replan_step_m > 0:
+            raise ValueError(f"AvoidConfig.replan_step_m: must be > 0, got {self.replan_step_m}")
         if not 0 < self.sensor_fov_deg < 360:
             raise ValueError(f"AvoidConfig.sensor_fov_deg: must be in (0, 360), got "
                              f"{self.sensor_fov_deg}")
@@ -106,6 +127,9 @@ def make_field(config: AvoidConfig, seed: int) -> ObstacleField:
     lo = np.array(START_M)
     hi = np.array(GOAL_M)
     area = float(np.prod(hi - lo))
+    if config.density_per_m2 * math.pi * config.obstacle_radius_m ** 2 > 1.0:
+        raise ValueError(f"obstacle field: {config.density_per_m2} obstacles per m^2 of radius "
+                         f"{config.obstacle_radius_m} m would cover the whole square")
     n = round(config.density_per_m2 * area)
     rng = np.random.Generator(np.random.PCG64(seed))
     pts = []
@@ -198,7 +222,12 @@ class Planner:
     params: CrazyflieParams = CRAZYFLIE
     known: set = field(default_factory=set)
     replans: int = 0
-    call_ms: list = field(default_factory=list)
+    slowdown: float = 1.0  # product of the slow-downs applied so far
+    _last_clearance: tuple = (np.zeros(1), np.full(1, np.inf))
+    _stage: int = 0  # next fallback: 0 bump, 1 plateau, 2 slow-down
+    _failed_with: set = field(default_factory=set)  # the known obstacles of the last failure
+    call_ms: list = field(default_factory=list)  # wall clock per call
+    call_cpu_ms: list = field(default_factory=list)  # this thread's CPU time per call
 
     def _spline(self) -> BSpline:
         tr = self.trajectory
@@ -215,12 +244,15 @@ class Planner:
         c = self.obstacles.centers_m[list(idx)]
         d = np.linalg.norm(p[:, None, :] - c[None, :, :], axis=2)  # (T, M)
         k = np.unravel_index(int(np.argmin(d)), d.shape)
+        self._last_clearance = (t, d.min(axis=1))  # for the re-planner's conflict stretch
         return float(d[k]), float(t[k[0]])
 
     def update(self, t_s: float, pos_xy, vel_xy) -> bool:
         """Sense, and re-plan if the reference ahead passes too close to a known
-        obstacle.  Returns whether the reference changed."""
-        t0 = time.perf_counter()
+        obstacle: the bump (:meth:`_replan`); where it finds no move, the next call
+        the plateau, and the one after a slow-down (:meth:`_slow_down`).  Returns
+        whether the reference changed."""
+        t0, c0 = time.perf_counter(), time.thread_time()
         c = self.config
         # the sensor looks where the vehicle is going: along the planned path ahead
         heading = self.trajectory.evaluate(t_s + c.look_ahead_s)[0, 0:2] - np.asarray(pos_xy)
@@ -231,20 +263,59 @@ class Planner:
         changed = False
         need = c.contact_m + c.margin_m
         t_free = t_s + c.freeze_s
-        for _ in range(MAX_REPLANS_PER_CALL):  # the next call (10 ms later) takes the rest
-            d, t_c = self._clearance(self.trajectory, t_free, self.known)
-            if d >= need:
-                break
-            new = self._replan(t_free, t_c, need)
-            if new is None:
-                break
-            self.trajectory = new
-            self.replans += 1
-            changed = True
+        # one search per call, each call the next fallback (the next call is 10 ms later):
+        # the bump, then the plateau, then a slow-down; back to the bump on a change
+        d, t_c = self._clearance(self.trajectory, t_free, self.known)
+        if d < need:
+            if self.known != self._failed_with:
+                self._stage = 0
+            if self._stage < 2:
+                new = self._replan(t_free, t_c, need, plateau=self._stage == 1)
+            elif self.slowdown * c.slow_factor <= c.max_slowdown + 1e-9:
+                new = self._slow_down(t_free, t_c)
+            else:
+                new = None
+            if new is not None:
+                self.replans += self._stage < 2
+                self.trajectory, changed, self._stage = new, True, 0
+            else:
+                self._failed_with = set(self.known)
+                self._stage = (self._stage + 1) % 3 if c.plateau_fallback else 2 * (self._stage == 0)
         self.call_ms.append((time.perf_counter() - t0) * 1e3)
+        self.call_cpu_ms.append((time.thread_time() - c0) * 1e3)
         return changed
 
-    def _replan(self, t_free: float, t_c: float, need: float) -> Trajectory | None:
+    def _slow_down(self, t_free: float, t_c: float) -> Trajectory | None:
+        """Stretch the reference ahead by ``slow_factor``: slower, a sideways move
+        is gentler and comes sooner.  Knots are added ``SLOW_KNOT_SPACING_S`` apart
+        after ``t_free`` (the curve is unchanged); every knot past the ``DEGREE``-th
+        of them moves away from it by the factor, so the span being flown is
+        untouched and the path keeps its shape, flown slower after a smooth
+        transition.  ``None`` if the slow-down would start after the conflict at
+        ``t_c`` or leave the segment infeasible."""
+        c = self.config
+        tr = self.trajectory
+        spl = self._spline()
+        for j in range(1, DEGREE + 1):
+            u = t_free + j * SLOW_KNOT_SPACING_S
+            if u < tr.t_end_s and np.min(np.abs(spl.t - u)) > 0.3 * SLOW_KNOT_SPACING_S:
+                spl = spl.insert_knot(float(u))
+        knots = spl.t.copy()
+        i = int(np.searchsorted(knots, t_free, side="right")) - 1  # span being flown
+        pivot = i + DEGREE  # the last knot that span depends on
+        if pivot >= len(knots) - DEGREE - 1 or knots[pivot] >= t_c:
+            return None
+        t_a = knots[pivot]
+        knots[pivot + 1:] = t_a + (knots[pivot + 1:] - t_a) * c.slow_factor
+        cand = Trajectory(knots, spl.c, yaw_rad=tr.yaw_rad)
+        if not check_feasibility(cand, self.params, dt_s=PLANNER_FEASIBILITY_DT_S,
+                                 window=(t_free, knots[pivot + DEGREE + 1])).feasible:
+            return None
+        self.slowdown *= c.slow_factor
+        return cand
+
+    def _replan(self, t_free: float, t_c: float, need: float, plateau: bool = False
+                ) -> Trajectory | None:
         c = self.config
         tr = self.trajectory
         spl = self._spline()
@@ -270,30 +341,72 @@ class Planner:
         v_c = spl.derivative(1)(t_c)[0:2]
         tangent = v_c / max(np.linalg.norm(v_c), 1e-9)
         normal = np.array([-tangent[1], tangent[0]])
-        idx = list(self.known)
-        seg_lo, seg_hi = float(sup_lo[movable].min()), float(sup_hi[movable].max())
-        near = self.obstacles.centers_m[idx]
+        near = self.obstacles.centers_m[list(self.known)]
         k = int(np.argmin(np.linalg.norm(near - p_c, axis=1)))
         away = -1.0 if (near[k] - p_c) @ normal > 0 else 1.0
+        seg_lo, seg_hi = float(sup_lo[movable].min()), float(sup_hi[movable].max())
         t_seg = np.arange(seg_lo, seg_hi, 0.01)
-        basis_seg = basis_m(t_seg)  # (T, M)
-        base_xy = spl(t_seg)[:, 0:2]
-        bump = basis_seg @ w  # lateral profile of a unit move
+        if not plateau:
+            return self._search(spl, movable, w, basis_m(t_seg) @ w, t_seg, normal, away,
+                                near, need, (seg_lo, seg_hi))
+        # fallback: a plateau over the whole conflict stretch, fitted by the movable
+        # control points (least squares), with smooth ramps of window_s on either side
+        t, d_t = self._last_clearance  # the reference ahead, as update() checked it
+        close = d_t < need
+        i = int(np.clip(np.searchsorted(t, t_c), 0, len(t) - 1))
+        i_in, i_out = i, i
+        while i_in > 0 and close[i_in - 1]:
+            i_in -= 1
+        while i_out < len(t) - 1 and close[i_out + 1]:
+            i_out += 1
+        ramp = PLATEAU_MIN_RAMP * c.window_s
+        t_in = float(np.clip(t[i_in], min(lo + ramp, t_c), t_c))
+        t_out = float(np.clip(t[i_out], t_c, max(hi - ramp, t_c)))
+        g = _plateau(t_seg, lo, t_in, t_out, hi)
+        w = np.linalg.lstsq(basis_m(t_seg), g, rcond=None)[0]
+        return self._search(spl, movable, w, basis_m(t_seg) @ w, t_seg, normal, away, near,
+                            need, (seg_lo, seg_hi))
+
+    def _search(self, spl, movable, w, bump, t_seg, normal, away, near, need, window):
+        """The least sideways move ``delta x w`` of the movable control points, on
+        the side away from the nearest obstacle first, that clears every known
+        obstacle and keeps the segment feasible; ``None`` if there is none."""
+        c = self.config
+        # only the re-planned segment changes (local support): check it alone, every
+        # move size at once: |p + off n - c|^2 = |p - c|^2 + 2 off (p - c).n + off^2
+        # (a sample and obstacle with e1^2 - e0 + need^2 <= 0 stay clear for any move)
+        rel = spl(t_seg)[:, None, 0:2] - near[None, :, :]  # (T, M, 2)
+        e0 = np.einsum("tmk,tmk->tm", rel, rel)
+        e1 = rel @ normal  # (T, M)
+        ti, mi = np.nonzero(e1 * e1 - e0 + need * need > 0)
+        e0, e1, b = e0[ti, mi], e1[ti, mi], bump[ti]  # (K,): the pairs a move can hit
+        sizes = np.arange(1, CANDIDATE_STEPS + 1) * c.replan_step_m
         for side in (away, -away):
-            for delta in np.arange(0.04, 1.21, 0.04):
-                # only the re-planned segment changes (local support): check it alone
-                xy = base_xy + (side * delta * bump)[:, None] * normal
-                d = np.min(np.linalg.norm(xy[:, None, :] - near[None, :, :], axis=2))
-                if d < need:
-                    continue
-                cp = spl.c.copy()
-                cp[movable, 0:2] += (side * delta * w)[:, None] * normal
-                cand = Trajectory(knots, cp, yaw_rad=tr.yaw_rad)
-                if check_feasibility(cand, self.params, dt_s=PLANNER_FEASIBILITY_DT_S,
-                                     window=(seg_lo, seg_hi)).feasible:
-                    return cand
-                break  # farther out on this side only gets less feasible
+            off = side * sizes[:, None] * b[None, :]  # (D, K)
+            d2 = e0[None] + 2.0 * off * e1[None] + off ** 2
+            ok = d2.min(axis=1, initial=np.inf) >= need * need
+            clear = np.flatnonzero(ok)
+            if clear.size == 0:
+                continue
+            # the least clearing move; farther out on this side only gets less feasible
+            cp = spl.c.copy()
+            cp[movable, 0:2] += (side * sizes[clear[0]] * w)[:, None] * normal
+            cand = Trajectory(spl.t, cp, yaw_rad=self.trajectory.yaw_rad)
+            rep = check_feasibility(cand, self.params, dt_s=PLANNER_FEASIBILITY_DT_S,
+                                    window=window)
+            if rep.feasible and rep.peak_accel_ratio <= c.replan_accel_ratio:
+                return cand
         return None
+
+
+def _plateau(t, lo, t_in, t_out, hi):
+    """1 on [t_in, t_out], 0 outside (lo, hi), quintic smooth-step ramps between."""
+    def step(x):
+        x = np.clip(x, 0.0, 1.0)
+        return x ** 3 * (10 - 15 * x + 6 * x * x)
+    up = step((t - lo) / (t_in - lo)) if t_in > lo else (t >= lo).astype(float)
+    down = step((hi - t) / (hi - t_out)) if hi > t_out else (t <= hi).astype(float)
+    return np.minimum(up, down)
 
 
 def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
@@ -310,15 +423,20 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
     sim.reset(start)
     controller.reset(1, sim_config, [traj0])
     dt = sim_config.control_dt_s
-    n_steps = math.ceil((traj0.t_end_s + HOLD_S) / dt)
+    # the planner may slow the reference down: fly until its (moving) end + HOLD_S
+    n_max = math.ceil((traj0.t_end_s * config.max_slowdown + HOLD_S) / dt)
     obs = sim.observe()
-    states = np.empty((n_steps + 1, 12))
-    refs = np.empty((n_steps + 1, 3))
+    states = np.empty((n_max + 1, 12))
+    refs = np.empty((n_max + 1, 3))
     states[0] = obs[0]
     refs[0] = start[0]
     min_clear = math.inf
-    for k in range(n_steps):
+    for k in range(n_max):
         t = k * dt
+        if t >= planner.trajectory.t_end_s + HOLD_S - 1e-9:
+            states = states[:k + 1]
+            refs = refs[:k + 1]
+            break
         planner.update(t, obs[0, 0:2], obs[0, 3:5])
         tr = planner.trajectory
         r = tr.evaluate_all(t)
@@ -331,7 +449,7 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
         if obstacles.centers_m.size:
             d = np.min(np.linalg.norm(obstacles.centers_m - x[0:2], axis=1)) - config.contact_m
             min_clear = min(min_clear, float(d))
-        if sim.status[0] != ExitStatus.FLYING:
+        if sim.status[0] != ExitStatus.FLYING or k == n_max - 1:
             states = states[:k + 2]
             refs = refs[:k + 2]
             break
@@ -341,11 +459,13 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
     v = states[:, 3:6]
     acc = np.diff(v, axis=0) / dt
     calls = np.array(planner.call_ms)
+    cpu = np.array(planner.call_cpu_ms)
     out = {
         "seed": seed, "success": bool(not crashed and not collided and end_err < GOAL_TOLERANCE_M),
         "collided": collided, "crashed": crashed, "goal_error_m": end_err,
         "min_clearance_m": min_clear, "n_obstacles": len(obstacles.centers_m),
         "n_seen": len(planner.known), "replans": planner.replans,
+        "slowdown": planner.slowdown, "duration_s": float((len(states) - 1) * dt),
         "peak_speed_m_s": float(np.max(np.linalg.norm(v[:, 0:2], axis=1))),
         "peak_accel_m_s2": float(np.max(np.linalg.norm(acc[:, 0:2], axis=1))) if len(acc) else 0.0,
         "peak_roll_deg": float(np.degrees(np.max(np.abs(states[:, 6])))),
@@ -354,6 +474,9 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
         "peak_pitch_rate_deg_s": float(np.degrees(np.max(np.abs(states[:, 10])))),
         "planner_ms_median": float(np.median(calls)), "planner_ms_p99": float(np.percentile(calls, 99)),
         "planner_ms_max": float(np.max(calls)),
+        "planner_cpu_ms_median": float(np.median(cpu)),
+        "planner_cpu_ms_p99": float(np.percentile(cpu, 99)), "planner_cpu_ms_max": float(np.max(cpu)),
+        "planner_calls_ms": calls, "planner_calls_cpu_ms": cpu,  # per call (run_trials pools them)
     }
     if record:
         out["recording"] = {"t_s": np.arange(len(states)) * dt, "state": states, "ref_m": refs,
@@ -374,6 +497,9 @@ def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfi
             progress(i + 1, trials)
     succ = [r["success"] for r in runs]
     calls_p99 = max(r["planner_ms_p99"] for r in runs)
+    # every call of every trial, pooled (and dropped from the per-trial reports)
+    wall = np.concatenate([r.pop("planner_calls_ms") for r in runs])
+    cpu = np.concatenate([r.pop("planner_calls_cpu_ms") for r in runs])
     return {"trials": trials, "first_seed": first_seed, "success_rate": float(np.mean(succ)),
             "collisions": int(sum(r["collided"] for r in runs)),
             "crashes": int(sum(r["crashed"] for r in runs)),
@@ -382,4 +508,17 @@ def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfi
             "planner_ms_median": float(np.median([r["planner_ms_median"] for r in runs])),
             "planner_ms_p99_worst": float(calls_p99),
             "planner_ms_max": float(max(r["planner_ms_max"] for r in runs)),
+            "planner_calls": int(wall.size),
+            "planner_ms_all_median": float(np.median(wall)),
+            "planner_ms_all_p99": float(np.percentile(wall, 99)),
+            "planner_cpu_ms_all_median": float(np.median(cpu)),
+            "planner_cpu_ms_all_p99": float(np.percentile(cpu, 99)),
+            "planner_cpu_ms_all_max": float(np.max(cpu)),
+            "slowed_trials": int(sum(r["slowdown"] > 1 for r in runs)),
+            "success_peak_speed_m_s": max((r["peak_speed_m_s"] for r in runs if r["success"]),
+                                          default=None),
+            "success_peak_accel_m_s2": max((r["peak_accel_m_s2"] for r in runs if r["success"]),
+                                           default=None),
+            "median_peak_speed_m_s": float(np.median([r["peak_speed_m_s"] for r in runs])),
+            "median_peak_accel_m_s2": float(np.median([r["peak_accel_m_s2"] for r in runs])),
             "runs": runs}

@@ -409,12 +409,17 @@ def avoid(trials, controller, density, seed, out, as_json):
     if as_json:
         _emit_json(doc)
         return
+    ok_v, ok_a = doc["success_peak_speed_m_s"], doc["success_peak_accel_m_s2"]
+    ok = "-" if ok_v is None else f"{ok_v:.2f} m/s, {ok_a:.1f} m/s^2"
     click.echo(f"{controller}: success {100 * doc['success_rate']:.0f} % of {trials} "
                f"({doc['collisions']} collisions, {doc['crashes']} crashes); peak speed "
                f"{doc['peak_speed_m_s']:.2f} m/s, peak acceleration {doc['peak_accel_m_s2']:.1f} "
-               f"m/s^2 (thesis flight: 3.74 m/s, 7.8 m/s^2); re-planner per call median "
-               f"{doc['planner_ms_median']:.3f} ms, worst trial's p99 "
-               f"{doc['planner_ms_p99_worst']:.2f} ms")
+               f"m/s^2 ({ok} over the successful trials; thesis flight: 3.74 m/s, 7.8 m/s^2); "
+               f"re-planner over all "
+               f"{doc['planner_calls']} calls: median / p99 / max {doc['planner_ms_all_median']:.3f}"
+               f" / {doc['planner_ms_all_p99']:.2f} / {doc['planner_ms_max']:.2f} ms wall clock, "
+               f"{doc['planner_cpu_ms_all_median']:.3f} / {doc['planner_cpu_ms_all_p99']:.2f} / "
+               f"{doc['planner_cpu_ms_all_max']:.2f} ms CPU")
     click.echo(f"wrote {outp / 'report.json'}, {outp / 'avoid.png'}")
 
 
