@@ -87,18 +87,15 @@ def test_feedforward_variant_passes_the_checker():
               skip_render_check=True)
 
 
-def test_corrected_reward_on_hand_worked_cases():
+def test_corrected_reward_is_the_printed_one_plus_ten_and_positive():
     z = np.zeros((1, 2))
     assert corrected_reward(z, z, z)[0] == 10.0  # perfect tracking: the maximum
-    # 4 cm of x error alone: the printed reward + 10
-    r = corrected_reward(np.array([[0.04, 0.0]]), z, z)[0]
+    r = corrected_reward(np.array([[0.04, 0.0]]), z, z)[0]  # 4 cm of x error alone
     assert r == pytest.approx(10 + 2 * (math.exp(-0.108) - 1), rel=1e-12)
-    # a 6 deg per-step action change (Table 4.1's 600 deg/s at 100 Hz): 2 exp(-4 x 0.1047)
-    r = corrected_reward(z, z, np.array([[0.0, math.radians(6.0)]]))[0]
-    assert r == pytest.approx(8 + 2 * math.exp(-4 * math.radians(6.0)), rel=1e-12)
     rng = np.random.Generator(np.random.PCG64(1))
     p, v, a = rng.normal(size=(50, 2)), rng.normal(size=(50, 2)), rng.normal(size=(50, 2))
-    assert np.all(corrected_reward(p, v, a) > 0)
+    assert np.allclose(corrected_reward(p, v, a), thesis_reward(p, v, a) + 10.0, rtol=0, atol=1e-12)
+    assert np.all(corrected_reward(p, v, a) >= 0)
 
 
 def test_unknown_variants_fail_at_construction():

@@ -141,6 +141,23 @@ def trajectory_random(seed, out, as_json):
                    f"({100 * rep.peak_accel_ratio:.0f} % of a_max(v))")
 
 
+@trajectory.command("shape")
+@click.argument("name", type=click.Choice(["circle", "figure8", "climb"]))
+@click.option("--out", "out", type=click.Path(dir_okay=False), default=None,
+              help="Write the trajectory here (JSON); default: NAME.json")
+def trajectory_shape(name, out):
+    """A shape outside the thesis distribution (generalisation tests)."""
+    from .trajectory import check_feasibility, shape_trajectory
+    traj = shape_trajectory(name)
+    out = out or f"{name}.json"
+    traj.save(out)
+    rep = check_feasibility(traj)
+    click.echo(f"wrote {out}: {traj.duration_s:.2f} s, peak horizontal speed "
+               f"{rep.peak_horizontal_speed_m_s:.2f} m/s, peak acceleration "
+               f"{rep.peak_horizontal_accel_m_s2:.2f} m/s^2 "
+               f"({100 * rep.peak_accel_ratio:.0f} % of a_max(v))")
+
+
 @trajectory.command("check")
 @click.argument("file", type=str)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
@@ -433,7 +450,7 @@ def train():
 @click.option("--out", type=click.Path(file_okay=False), default="agiletrack-train",
               show_default=True, help="Folder for checkpoints, curve and policies.")
 @click.option("--steps", type=int, default=None, callback=_positive_int,
-              help="Total vehicle-steps (default: the config's, 12 000 000).")
+              help="Total vehicle-steps (default 6 000 000).")
 @click.option("--resume", is_flag=True, help="Continue from the newest checkpoint in --out.")
 @click.option("--observation", type=click.Choice(["feedforward", "thesis"]), default=None,
               help="Observation variant (default feedforward).")

@@ -34,13 +34,13 @@ the action change in deg/s; ``alpha = (0.027, 0.027, 0.0085, 0.0085, 4)``):
 - ``thesis``: ``R = 2 sum_i (exp(-alpha_i |Omega_i|) - 1)`` as printed: never
   positive, against Table 4.1's "positive reward when" column; leaving the box
   (-100 once) then pays better than flying on badly.
-- ``corrected``: ``R = 2 sum_i exp(-alpha_i |Omega_i|)`` (0..10), positive as
-  Table 4.1 says, so staying in the box is always worth more than leaving it;
-  and ``Omega_5`` is the per-step action change ``|A(t-1) - A(t-2)|`` in rad, the
-  reading under which Table 4.1's thresholds agree: its "600 deg/s" is 6 deg per
-  10 ms step, ``exp(-4 x 0.105) = 0.66``, the level of its 50 cm/s
-  (``exp(-0.0085 x 50) = 0.65``); in deg/s, as printed, ``alpha_5 = 4`` makes the
-  term zero for any change at all.
+- ``corrected``: ``R = 2 sum_i exp(-alpha_i |Omega_i|)`` (0..10, the printed
+  reward + 10), positive as Table 4.1 says, so staying in the box is always worth
+  more than leaving it.  ``Omega_5`` stays in deg/s as printed, where
+  ``alpha_5 = 4`` makes its term ~0 for any action change at all (Table 4.1's
+  thresholds would agree with ``Omega_5`` as the per-step change in rad: 600
+  deg/s is 6 deg per step, ``exp(-4 x 0.105) = 0.66``, the level of its 50 cm/s,
+  ``exp(-0.0085 x 50) = 0.65``); that reading trained worse here (README).
 
 **Episode end**: *terminated* with reward -100 when the vehicle leaves
 0 < x < 4, 0 < y < 4, 0 < z < 2 m (§4.2) or crashes; *truncated* when the
@@ -108,15 +108,9 @@ def thesis_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
     return 2.0 * np.sum(np.exp(-ALPHA * omega) - 1.0, axis=1)
 
 
-def corrected_reward(pos_err_m, vel_err_m_s, action_change_rad) -> np.ndarray:
-    """Eq. 4.4 read consistently with Table 4.1 (``(N,)``, 0..10): no ``-1`` (so it
-    is positive), and ``Omega_5`` the norm of the per-step action change ``(N, 2)``
-    in rad (see the module doc)."""
-    omega = np.empty((np.shape(pos_err_m)[0], 5))
-    omega[:, 0:2] = np.abs(pos_err_m) * M_TO_CM
-    omega[:, 2:4] = np.abs(vel_err_m_s) * M_TO_CM
-    omega[:, 4] = np.linalg.norm(action_change_rad, axis=1)
-    return 2.0 * np.sum(np.exp(-ALPHA * omega), axis=1)
+def corrected_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
+    """Eq. 4.4 without the ``-1`` (``(N,)``, 0..10): positive, as Table 4.1 says."""
+    return thesis_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) + 2.0 * ALPHA.shape[0]
 
 
 def reference_table(traj, dt_s: float, n_steps: int) -> np.ndarray:
@@ -268,10 +262,9 @@ class _Core:
         x = self.state
         ep = now[:, 0, 0:2] - x[:, 0:2]
         ev = now[:, 1, 0:2] - x[:, 3:5]
-        if self.reward_mode is RewardMode.THESIS:
-            reward = thesis_reward(ep, ev, (self.a1 - self.a2) / self.config.control_dt_s)
-        else:
-            reward = corrected_reward(ep, ev, self.a1 - self.a2)
+        rate = (self.a1 - self.a2) / self.config.control_dt_s
+        fn = thesis_reward if self.reward_mode is RewardMode.THESIS else corrected_reward
+        reward = fn(ep, ev, rate)
         lo, hi = THESIS_BOX_M
         outside = np.any((x[:, 0:3] <= lo) | (x[:, 0:3] >= hi), axis=1)
         crashed = self.sim.status != ExitStatus.FLYING

@@ -91,11 +91,11 @@ class PPOTrainConfig:
     ====================  ======  ==================================================
     """
 
-    total_steps: int = 30_000_000
+    total_steps: int = 6_000_000  # decision: the validation RMS stops improving by 5-6 M
     n_envs: int = 256  # decision: many vehicles, short rollouts (the batch is nearly free)
     n_steps: int = 64
     n_minibatches: int = 4  # decision: 4096-sample minibatches run fast on CPU
-    n_epochs: int = 5
+    n_epochs: int = 10  # SB3 default (5 learned slower here)
     learning_rate: float = 3e-4
     gamma: float = 0.99
     gae_lambda: float = 0.95
@@ -109,10 +109,10 @@ class PPOTrainConfig:
     observation: str = "feedforward"
     reward: str = "corrected"
     pool_size: int = 4096
-    eval_every_steps: int = 1_000_000
+    eval_every_steps: int = 500_000
     n_validation: int = 64
     seed: int = 0
-    torch_threads: int = 2
+    torch_threads: int = 1  # decision: 2 threads thrash when the other core is busy
 
     def __post_init__(self) -> None:
         for name in ("total_steps", "n_envs", "n_steps", "n_minibatches", "n_epochs", "pool_size",
@@ -346,7 +346,8 @@ def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool 
     Writes under ``out``: ``checkpoints/``, ``curve.csv`` (validation RMS against
     steps and wall time), ``best_policy.npz`` (best validation score) and
     ``policy.npz`` (the final actor).  ``progress(steps, total, record)`` is called
-    after every rollout (for a progress bar).  ``total_steps`` overrides the
+    after every rollout (for a progress bar).  Validation flights use one numba
+    thread (``numba.set_num_threads(1)``, left so).  ``total_steps`` overrides the
     config's (to extend a resumed run).
     """
     torch, _ = require_torch()
@@ -354,6 +355,8 @@ def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool 
     from stable_baselines3.common.callbacks import BaseCallback
 
     out = Path(out)
+    import numba
+    numba.set_num_threads(1)  # validation flights: no spinning worker threads beside torch
 
     def venv_factory(cfg):
         return TrackingVectorEnv(cfg.n_envs, SimConfig(), observation=cfg.observation,
