@@ -191,6 +191,52 @@ def test_killed_fly_process_lets_the_vehicle_watchdog_stop_the_motors(traj_file,
     assert _event_time(summary, "watchdog: no setpoint for 2 s, motors stopped") is not None
 
 
+@pytest.mark.slow
+def test_ctrl_c_lands_then_stops_the_motors(traj_file, tmp_path):
+    tr, path = traj_file
+    sitl = Sitl(tmp_path, "--start", _start_xy(tr))
+    mon = PoseMonitor(sitl.port)
+    proc = subprocess.Popen([*CLI, "fly", "--uri", sitl.uri, "--trajectory", path, *QUICK,
+                             "--descent-speed-m-s", "0.6", "--out", str(tmp_path / "out")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env=env())
+    try:
+        assert mon.wait_for(lambda p: p.pos_m[2] > 0.8, 30) is not None
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        mon.close()
+        summary = sitl.stop()
+    assert proc.returncode == 1
+    assert "stop requested" in err and "controlled descent" in err and "touch-down" in err
+    v = summary["vehicles"][0]
+    assert not v["crashed"] and not v["motors_on"] and v["position_m"][2] < 0.01
+
+
+@pytest.mark.slow
+def test_link_loss_ends_the_loop(traj_file, tmp_path):
+    tr, path = traj_file
+    sitl = Sitl(tmp_path, "--start", _start_xy(tr))
+    mon = PoseMonitor(sitl.port)
+    proc = subprocess.Popen([*CLI, "fly", "--uri", sitl.uri, "--trajectory", path, *QUICK,
+                             "--out", str(tmp_path / "out")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env=env())
+    try:
+        assert mon.wait_for(lambda p: p.pos_m[2] > 0.3, 30) is not None
+        sitl.kill()  # the vehicle vanishes: the link reports an error
+        t_kill = time.perf_counter()
+        _, err = proc.communicate(timeout=15)
+        elapsed = time.perf_counter() - t_kill
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        mon.close()
+    assert proc.returncode == 1 and "link lost" in err and elapsed < 5.0
+
+
 def test_dry_run_never_sends_thrust(traj_file, tmp_path):
     tr, path = traj_file
     sitl = Sitl(tmp_path, "--start", _start_xy(tr))

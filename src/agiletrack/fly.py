@@ -814,8 +814,11 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
                 break
     else:
         safety = safety or "log full"
-    event(k * dt, "motors stopped; mission " + ("complete" if completed and safety is None
-                                                else f"ended ({safety or 'incomplete'})"))
+    if link.lost.is_set():
+        event(k * dt, "mission ended (link lost: the motors are the vehicle's watchdog's now)")
+    else:
+        event(k * dt, "motors stopped; mission " + ("complete" if completed and safety is None
+                                                    else f"ended ({safety or 'incomplete'})"))
     log = {"t_s": L_t[:n], "x": L_x[:n], "ref": L_ref[:n], "setpoint": L_sp[:n],
            "mode": L_mode[:n], "leg": L_leg[:n], "cycle_s": L_cycle[:n], "pose_age_s": L_age[:n],
            "latency_s": L_lat[:n], "control_s": L_ctrl[:n], "flags": L_flags[:n],
