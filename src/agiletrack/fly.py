@@ -34,10 +34,13 @@ the controllers' own step count.  Logging writes into preallocated arrays;
 files are written after the flight.
 
 State from pose: position as measured; attitude from the quaternion (ZYX);
-velocity and Euler-angle rates by backward differences on the pose time
-stamps through a first-order low-pass (time constant ``velocity_tau_s``,
-default :data:`VELOCITY_TAU_S`); body rates from the Euler rates (Eq. 2.2
-kinematics).
+velocity by the second-order backward difference on the pose time stamps
+(exact under constant acceleration: no lag, which the trackers need; a 10 ms
+low-pass on a first-order difference triples ``lqi``'s RMS), then an optional
+first-order low-pass (time constant ``velocity_tau_s``, default
+:data:`VELOCITY_TAU_S` = 0) for noisy motion capture; Euler-angle rates by a
+first-order difference through the same low-pass, body rates from them
+(Eq. 2.2 kinematics).
 
 Safety envelope (always on, :class:`SafetyEnvelope`): the geofence (x, y and
 the ceiling; the floor is the lower limit) -> controlled descent; commanded
