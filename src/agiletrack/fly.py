@@ -38,9 +38,10 @@ velocity by the second-order backward difference on the pose time stamps
 (exact under constant acceleration: no lag, which the trackers need; a 10 ms
 low-pass on a first-order difference triples ``lqi``'s RMS), then an optional
 first-order low-pass (time constant ``velocity_tau_s``, default
-:data:`VELOCITY_TAU_S` = 0) for noisy motion capture; Euler-angle rates by a
-first-order difference through the same low-pass, body rates from them
-(Eq. 2.2 kinematics).
+:data:`VELOCITY_TAU_S` = 0) for noisy motion capture; Euler-angle rates by the
+same difference through the same low-pass, body rates from them (Eq. 2.2
+kinematics; ``ppo``'s policy reads them: with a first-order difference its RMS
+rises by 75 %).
 
 Safety envelope (always on, :class:`SafetyEnvelope`): the geofence (x, y and
 the ceiling; the floor is the lower limit) -> controlled descent; commanded
@@ -383,15 +384,19 @@ class PoseEstimator:
         if self._prev is not None and self.order == 2:
             # second-order backward difference on (possibly uneven) stamps: exact for
             # constant acceleration, no lag
-            t2, p2 = self._prev
+            t2, p2, e2 = self._prev
             h1, h2 = dt, self._t - t2
-            raw = (pos * (2 * h1 + h2) / (h1 * (h1 + h2)) - s[0:3] * (h1 + h2) / (h1 * h2)
-                   + p2 * h1 / (h2 * (h1 + h2)))
+            c0 = (2 * h1 + h2) / (h1 * (h1 + h2))
+            c1 = (h1 + h2) / (h1 * h2)
+            c2 = h1 / (h2 * (h1 + h2))
+            raw = c0 * pos - c1 * s[0:3] + c2 * p2
+            raw_e = c0 * e - c1 * s[6:9] + c2 * e2
         else:
             raw = (pos - s[0:3]) / dt
+            raw_e = (e - s[6:9]) / dt
         s[3:6] += a * (raw - s[3:6])
-        self._euler_rate += a * ((e - s[6:9]) / dt - self._euler_rate)
-        self._prev = (self._t, s[0:3].copy())
+        self._euler_rate += a * (raw_e - self._euler_rate)
+        self._prev = (self._t, s[0:3].copy(), s[6:9].copy())
         s[0:3] = pos
         s[6:9] = e
         phi, theta = e[0], e[1]
@@ -521,7 +526,7 @@ def plan_mission(ground_m, traj, controller: str, options: FlightOptions, config
     if np.linalg.norm(start - above) > 0.01:
         legs.append(_leg("move", options.transit_controller, min_jerk(above, start, v), 0.0, dt,
                          config))
-    if options.hold_s > 0:  # settle under the tracker itself, no integral from the climb
+    if options.hold_s > 0:  # settle, with no integral wound up in the climb
         legs.append(_leg("hold", controller, hold_at(start, options.hold_s), 0.0, dt, config))
     legs.append(_leg("track", controller, traj, options.hold_s, dt, config))
     land = np.array([end[0], end[1], g[2] - LAND_BELOW_M])
