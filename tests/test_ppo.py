@@ -16,7 +16,7 @@ from agiletrack.trajectory import thesis_trajectory
 
 def random_policy(observation="feedforward", seed=0, scale=0.1):
     rng = np.random.Generator(np.random.PCG64(seed))
-    d = 16 if observation == "feedforward" else 9
+    d = 18 if observation == "feedforward" else 9
     sizes = [d, 8, 8, 2]
     weights = [(scale * rng.normal(size=(b, a)), scale * rng.normal(size=b))
                for a, b in itertools.pairwise(sizes)]
@@ -31,13 +31,13 @@ def test_policy_file_round_trip_loads_without_pickle(tmp_path):
     with np.load(tmp_path / "p.npz", allow_pickle=False) as z:
         assert set(z.files) == {"manifest", "w0", "b0", "w1", "b1", "w2", "b2"}
     back = MLPPolicy.load(tmp_path / "p.npz")
-    obs = np.random.Generator(np.random.PCG64(1)).normal(size=(5, 16))
+    obs = np.random.Generator(np.random.PCG64(1)).normal(size=(5, 18))
     assert np.array_equal(back(obs), pol(obs))
 
 
 def test_policy_output_is_the_clipped_affine_tanh_network():
     pol = random_policy(scale=2.0)
-    x = np.random.Generator(np.random.PCG64(2)).normal(size=(7, 16))
+    x = np.random.Generator(np.random.PCG64(2)).normal(size=(7, 18))
     (w0, b0), (w1, b1), (w2, b2) = pol.weights
     want = np.clip(np.tanh(np.tanh(x @ w0.T + b0) @ w1.T + b1) @ w2.T + b2, -1, 1)
     assert np.allclose(pol(x), want, rtol=0, atol=1e-12)
@@ -125,3 +125,4 @@ def test_cli_bad_policy_is_one_line_and_nonzero(tmp_path):
                         str(traj), "--controller", "lqi", "--policy", str(tmp_path / "bad.npz"),
                         "--out", str(tmp_path / "o")], capture_output=True, text=True, check=False)
     assert r.returncode == 2 and "only the ppo controller takes a policy" in r.stderr
+

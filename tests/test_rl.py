@@ -146,7 +146,7 @@ def test_vector_env_contract():
     venv = TrackingVectorEnv(3, observation="feedforward", pool_size=3)
     assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
     obs, _ = venv.reset(seed=0)
-    assert obs.shape == (3, 16) and obs.dtype == np.float32
+    assert obs.shape == (3, 18) and obs.dtype == np.float32
     assert venv.observation_space.contains(obs)
     obs, rew, term, trunc, _ = venv.step(venv.action_space.sample())
     assert rew.shape == term.shape == trunc.shape == (3,)

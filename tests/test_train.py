@@ -48,7 +48,7 @@ def test_numpy_inference_equals_the_torch_policy(trained):
     out, _ = trained
     model = PPO.load(latest_checkpoint(out / "a") / "model.zip", device="cpu")
     pol = export_policy(model, PPOTrainConfig(**TINY))
-    obs = np.random.Generator(np.random.PCG64(3)).normal(size=(64, 16)).astype(np.float32)
+    obs = np.random.Generator(np.random.PCG64(3)).normal(size=(64, 18)).astype(np.float32)
     with torch.no_grad():
         mean = model.policy.get_distribution(torch.as_tensor(obs)).distribution.mean.numpy()
     assert np.max(np.abs(pol(obs) - np.clip(mean, -1, 1))) < 1e-6

@@ -21,11 +21,12 @@ as the roll/pitch of the radio setpoint; clipped to the box.
 
 - ``thesis`` (Eq. 4.3, 9 values, SI): ``[P_x - x, P_y - y, dP_x - vx, dP_y - vy,
   A(t-1) - A(t-2) (2, rad), x, y, z]``.
-- ``feedforward`` (16 values, scaled by ``FF_SCALE``, horizontal vectors in the
-  vehicle's yaw frame): position error (2), velocity error (2), reference
-  acceleration now, 0.1 s and 0.2 s ahead (6), roll and pitch (2), roll and
-  pitch rates (2), previous action (2).  The look-ahead is what the attitude
-  loop's 0.24 s lag asks for; the yaw frame makes the policy yaw-invariant.
+- ``feedforward`` (18 values, scaled by ``FF_SCALE``): position error (2),
+  velocity error (2), reference acceleration now, 0.1 s and 0.2 s ahead (6) — these
+  in the vehicle's yaw frame — roll and pitch (2), roll and pitch rates (2),
+  previous action (2), horizontal position from the box centre (2, world frame:
+  where the walls are).  The look-ahead is what the attitude loop's 0.24 s lag
+  asks for.
 
 **Reward** (``RewardMode``, Eq. 4.4 with Table 4.1; ``Omega_1,2`` the position
 errors in cm, ``Omega_3,4`` the velocity errors in cm/s, ``Omega_5`` the norm of
@@ -72,9 +73,10 @@ TRAIN_SEED_MIN = 1_000_000  # training trajectories never overlap the suite or v
 MAX_SEED = 2 ** 31 - 1
 LOOKAHEAD_S = (0.1, 0.2)  # feedforward observation: reference acceleration this far ahead
 #: feedforward observation divisors: pos err [m], vel err [m/s], acc [m/s^2],
-#: tilt [rad], rates [rad/s], previous action [1]
+#: tilt [rad], rates [rad/s], previous action [1], position from the box centre [m]
 FF_SCALE = np.array([0.1, 0.1, 0.5, 0.5, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 0.5, 0.5, 5.0, 5.0,
-                     1.0, 1.0])
+                     1.0, 1.0, 2.0, 2.0])
+BOX_CENTRE_XY_M = 0.5 * (THESIS_BOX_M[0, 0:2] + THESIS_BOX_M[1, 0:2])
 
 
 class ObservationMode(enum.Enum):
@@ -87,7 +89,7 @@ class RewardMode(enum.Enum):
     CORRECTED = "corrected"
 
 
-OBS_SIZE = {ObservationMode.THESIS: 9, ObservationMode.FEEDFORWARD: 16}
+OBS_SIZE = {ObservationMode.THESIS: 9, ObservationMode.FEEDFORWARD: 18}
 
 
 def _mode(enum_cls, value, field: str):
@@ -147,7 +149,8 @@ def observe(mode: ObservationMode, state, ref_now, acc_ahead, a1, a2) -> np.ndar
     feats = np.concatenate(
         [yaw_frame(ep), yaw_frame(ev), yaw_frame(ref_now[:, 2])]
         + [yaw_frame(acc_ahead[:, j]) for j in range(acc_ahead.shape[1])]
-        + [state[:, 6:8], state[:, 9:11], a1 / math.radians(ACTION_SCALE_DEG)], axis=1)
+        + [state[:, 6:8], state[:, 9:11], a1 / math.radians(ACTION_SCALE_DEG),
+           state[:, 0:2] - BOX_CENTRE_XY_M], axis=1)
     return (feats / FF_SCALE).astype(np.float32)
 
 

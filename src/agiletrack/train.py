@@ -230,7 +230,7 @@ def _obs_layout(observation: str) -> list[str]:
     return ["ex/0.1m", "ey/0.1m", "evx/0.5m_s", "evy/0.5m_s", "ax_ref/5", "ay_ref/5",
             "ax_ref+0.1s/5", "ay_ref+0.1s/5", "ax_ref+0.2s/5", "ay_ref+0.2s/5",
             "phi/0.5rad", "theta/0.5rad", "p/5rad_s", "q/5rad_s", "prev_phi_cmd",
-            "prev_theta_cmd"]
+            "prev_theta_cmd", "(x-2m)/2m", "(y-2m)/2m"]
 
 
 def validation_set(n: int) -> list:
@@ -347,16 +347,23 @@ def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool 
     steps and wall time), ``best_policy.npz`` (best validation score) and
     ``policy.npz`` (the final actor).  ``progress(steps, total, record)`` is called
     after every rollout (for a progress bar).  Validation flights use one numba
-    thread (``numba.set_num_threads(1)``, left so).  ``total_steps`` overrides the
+    thread (restored on return).  ``total_steps`` overrides the
     config's (to extend a resumed run).
     """
+    require_torch()
+    import numba
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)  # validation flights: no spinning worker threads beside torch
+    try:
+        return _train(config, Path(out), resume, total_steps, progress)
+    finally:
+        numba.set_num_threads(threads)
+
+
+def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
     torch, _ = require_torch()
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
-
-    out = Path(out)
-    import numba
-    numba.set_num_threads(1)  # validation flights: no spinning worker threads beside torch
 
     def venv_factory(cfg):
         return TrackingVectorEnv(cfg.n_envs, SimConfig(), observation=cfg.observation,
