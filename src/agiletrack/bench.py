@@ -8,6 +8,7 @@ figure is the median of ``repeats`` timed blocks after a warm-up call.
 
 from __future__ import annotations
 
+import itertools
 import os
 import platform
 import statistics
@@ -172,7 +173,7 @@ def ppo_train_steps_per_s(rollouts: int = 6) -> dict | None:
         stamps.append((steps, time.perf_counter()))
     with tempfile.TemporaryDirectory() as out:
         train(cfg, out, progress=progress)
-    rates = [(s1 - s0) / (t1 - t0) for (s0, t0), (s1, t1) in zip(stamps[1:-1], stamps[2:-1])
+    rates = [(s1 - s0) / (t1 - t0) for (s0, t0), (s1, t1) in itertools.pairwise(stamps[1:-1])
              if s1 > s0]
     return {"median": statistics.median(rates), "rollouts": len(rates),
             "n_envs": cfg.n_envs, "n_steps": cfg.n_steps, "n_epochs": cfg.n_epochs}
