@@ -91,7 +91,7 @@ class PPOTrainConfig:
     ====================  ======  ==================================================
     """
 
-    total_steps: int = 6_000_000  # decision: the validation RMS stops improving by 5-6 M
+    total_steps: int = 6_000_000  # decision: best validation by 4-6 M; longer runs degraded
     n_envs: int = 256  # decision: many vehicles, short rollouts (the batch is nearly free)
     n_steps: int = 64
     n_minibatches: int = 4  # decision: 4096-sample minibatches run fast on CPU
