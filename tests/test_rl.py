@@ -180,3 +180,35 @@ def test_simulator_vehicle_reset_mid_run_equals_a_fresh_simulator():
         x = sim.step(sp)
         y = fresh.step(sp[:1])
         assert np.array_equal(x[1], y[0])
+
+
+@pytest.mark.parametrize("observation, reward", [("feedforward", "corrected"),
+                                                 ("thesis", "thesis")])
+def test_compiled_step_equals_the_numpy_reference_functions(observation, reward):
+    """The environment's compiled observation / reward / setpoint loops against
+    observe(), the reward functions and AltitudeHold + from_attitude_altitude."""
+    from agiletrack.rl import observe
+    from agiletrack.setpoints import AltitudeHold, from_attitude_altitude
+    venv = TrackingVectorEnv(8, observation=observation, reward=reward, pool_size=8)
+    venv.reset(seed=2)
+    c = venv._core
+    hold = AltitudeHold(8, dt_s=c.config.control_dt_s)
+    fn = thesis_reward if reward == "thesis" else corrected_reward
+    rng = np.random.Generator(np.random.PCG64(5))
+    rows = np.arange(8)
+    for _ in range(150):
+        now = c.table[rows, c.k]
+        ahead = np.stack([c.table[rows, c.k + a, 2] for a in c.ahead], axis=1)
+        assert np.array_equal(c.observe(), observe(c.obs_mode, c.state, now, ahead, c.a1, c.a2))
+        act = rng.uniform(-0.4, 0.4, (8, 2))
+        a = np.clip(act, -1, 1) * c.scale_rad
+        sp_ref = from_attitude_altitude(a[:, 0], a[:, 1], c.state, hold, now[:, 0, 2],
+                                        now[:, 1, 2], now[:, 2, 2])
+        a1_before = c.a1.copy()
+        _, rew, term, _, _ = venv.step(act)
+        assert np.allclose(c.sim.setpoint, sp_ref, rtol=1e-12, atol=1e-9)
+        now = c.table[rows, np.minimum(c.k, c.table.shape[1] - 1)]
+        want = fn(now[:, 0, 0:2] - c.state[:, 0:2], now[:, 1, 0:2] - c.state[:, 3:5],
+                  (c.a1 - a1_before) / c.config.control_dt_s)
+        ok = ~term & (c.k > 0)  # vehicles that did not just reset
+        assert np.allclose(rew[ok], want[ok], rtol=1e-12, atol=1e-12)

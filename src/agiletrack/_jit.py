@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numba
 
-KERNEL_MODULES = ("dynamics.py", "firmware.py", "sim.py", "controllers/cem.py")
+KERNEL_MODULES = ("dynamics.py", "firmware.py", "sim.py", "controllers/cem.py", "rl.py")
 
 
 def _cache_dir() -> str:

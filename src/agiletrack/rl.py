@@ -59,9 +59,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
+from numba import njit
 
+from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from .evaluate import THESIS_BOX_M
-from .setpoints import AltitudeHold, from_attitude_altitude
+from .setpoints import AltitudeHold
 from .sim import ExitStatus, SimConfig, Simulator
 from .trajectory import thesis_trajectory
 
@@ -169,6 +171,106 @@ def training_pool(size: int, control_dt_s: float = 0.01) -> tuple:
     return tuple(out)
 
 
+
+# ------------------------------------------------------------ compiled step pieces
+# The environment's per-step work (altitude PID + setpoint, observation, reward)
+# as three compiled loops over the batch: the same formulas as AltitudeHold,
+# from_attitude_altitude, observe and the reward functions above (which the ppo
+# controller uses), to rounding.
+
+@njit(cache=True)
+def _env_setpoints(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
+                   min_cos, mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out):
+    for i in range(state.shape[0]):
+        for j in range(2):
+            a = min(max(action[i, j], -1.0), 1.0)
+            a_out[i, j] = a * scale_rad
+        kk = k[i]
+        ez = table[i, kk, 0, 2] - state[i, 2]
+        evz = table[i, kk, 1, 2] - state[i, 5]
+        integral[i] = min(max(integral[i] + ez * dt, -i_lim), i_lim)
+        az = table[i, kk, 2, 2] + kp * ez + kd * evz + ki * integral[i]
+        tilt = max(math.cos(state[i, 6]) * math.cos(state[i, 7]), min_cos)
+        thrust = max(mass * (g + az) / tilt, 0.0)
+        pwm = (math.sqrt(thrust / ct4) - rpm_off) / rpm_per_pwm
+        sp_out[i, 0] = math.degrees(a_out[i, 0])
+        sp_out[i, 1] = math.degrees(a_out[i, 1])
+        sp_out[i, 2] = -0.0
+        sp_out[i, 3] = min(max(pwm, 0.0), pwm_max)
+
+
+@njit(cache=True)
+def _env_observe(feedforward, state, table, k, ahead, a1, a2, scale_rad, ff_scale, centre, out):
+    for i in range(state.shape[0]):
+        kk = k[i]
+        ex = table[i, kk, 0, 0] - state[i, 0]
+        ey = table[i, kk, 0, 1] - state[i, 1]
+        evx = table[i, kk, 1, 0] - state[i, 3]
+        evy = table[i, kk, 1, 1] - state[i, 4]
+        if not feedforward:
+            out[i, 0] = ex
+            out[i, 1] = ey
+            out[i, 2] = evx
+            out[i, 3] = evy
+            out[i, 4] = a1[i, 0] - a2[i, 0]
+            out[i, 5] = a1[i, 1] - a2[i, 1]
+            out[i, 6] = state[i, 0]
+            out[i, 7] = state[i, 1]
+            out[i, 8] = state[i, 2]
+            continue
+        c = math.cos(state[i, 8])
+        s = math.sin(state[i, 8])
+        f = np.empty(ff_scale.shape[0])
+        f[0] = c * ex + s * ey
+        f[1] = -s * ex + c * ey
+        f[2] = c * evx + s * evy
+        f[3] = -s * evx + c * evy
+        f[4] = c * table[i, kk, 2, 0] + s * table[i, kk, 2, 1]
+        f[5] = -s * table[i, kk, 2, 0] + c * table[i, kk, 2, 1]
+        for j in range(ahead.shape[0]):
+            ax = table[i, kk + ahead[j], 2, 0]
+            ay = table[i, kk + ahead[j], 2, 1]
+            f[6 + 2 * j] = c * ax + s * ay
+            f[7 + 2 * j] = -s * ax + c * ay
+        m = 6 + 2 * ahead.shape[0]
+        f[m] = state[i, 6]
+        f[m + 1] = state[i, 7]
+        f[m + 2] = state[i, 9]
+        f[m + 3] = state[i, 10]
+        f[m + 4] = a1[i, 0] / scale_rad
+        f[m + 5] = a1[i, 1] / scale_rad
+        f[m + 6] = state[i, 0] - centre[0]
+        f[m + 7] = state[i, 1] - centre[1]
+        for j in range(f.shape[0]):
+            out[i, j] = f[j] / ff_scale[j]
+
+
+@njit(cache=True)
+def _env_reward(corrected, state, table, k, a1, a2, dt, alpha, lo, hi, reward, outside):
+    for i in range(state.shape[0]):
+        kk = k[i]
+        w = np.empty(5)
+        w[0] = abs(table[i, kk, 0, 0] - state[i, 0]) * M_TO_CM
+        w[1] = abs(table[i, kk, 0, 1] - state[i, 1]) * M_TO_CM
+        w[2] = abs(table[i, kk, 1, 0] - state[i, 3]) * M_TO_CM
+        w[3] = abs(table[i, kk, 1, 1] - state[i, 4]) * M_TO_CM
+        rx = (a1[i, 0] - a2[i, 0]) / dt
+        ry = (a1[i, 1] - a2[i, 1]) / dt
+        w[4] = math.degrees(math.sqrt(rx * rx + ry * ry))
+        r = 0.0
+        for j in range(5):
+            r += math.exp(-alpha[j] * w[j]) - 1.0
+        r *= 2.0
+        if corrected:
+            r += 2.0 * alpha.shape[0]
+        reward[i] = r
+        out = False
+        for j in range(3):
+            if state[i, j] <= lo[j] or state[i, j] >= hi[j]:
+                out = True
+        outside[i] = out
+
+
 class _Core:
     """``N`` vehicles, each with its own generator, trajectory and episode clock."""
 
@@ -186,6 +288,7 @@ class _Core:
         self.hold = AltitudeHold(n, dt_s=config.control_dt_s)
         self.scale_rad = math.radians(ACTION_SCALE_DEG)
         self.ahead = lookahead_steps(config.control_dt_s)
+        self._ahead = np.array(self.ahead, dtype=np.int64)
         self.rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
         self.traj_seed = np.zeros(n, dtype=np.int64)
         self.trajs: list = [None] * n
@@ -243,36 +346,34 @@ class _Core:
         self.a2[idx] = 0.0
         self.state[idx] = self.sim.observe()[idx]
 
-    def _refs(self):
-        rows = np.arange(self.n)
-        now = self.table[rows, self.k]
-        ahead = np.stack([self.table[rows, self.k + a, 2] for a in self.ahead], axis=1)
-        return now, ahead
-
     def observe(self) -> np.ndarray:
-        now, ahead = self._refs()
-        return observe(self.obs_mode, self.state, now, ahead, self.a1, self.a2)
+        out = np.empty((self.n, OBS_SIZE[self.obs_mode]), dtype=np.float32)
+        _env_observe(self.obs_mode is ObservationMode.FEEDFORWARD, self.state, self.table,
+                     self.k, self._ahead, self.a1, self.a2, self.scale_rad, FF_SCALE,
+                     BOX_CENTRE_XY_M, out)
+        return out
 
     def step(self, action):
-        a = np.clip(np.asarray(action, dtype=float).reshape(self.n, 2), -1.0, 1.0) * self.scale_rad
-        now, _ = self._refs()
-        sp = from_attitude_altitude(a[:, 0], a[:, 1], self.state, self.hold, now[:, 0, 2],
-                                    now[:, 1, 2], now[:, 2, 2])
+        act = np.asarray(action, dtype=float).reshape(self.n, 2)
+        a = np.empty((self.n, 2))
+        sp = np.empty((self.n, 4))
+        h = self.hold
+        g, p = h.gains, h.params
+        _env_setpoints(act, self.scale_rad, self.state, self.table, self.k, h.integral_m_s,
+                       h.dt_s, g.kp_1_s2, g.kd_1_s, g.ki_1_s3, g.i_limit_m_s, h._min_cos,
+                       p.mass_kg, p.gravity_m_s2, 4.0 * p.thrust_coef_n_rpm2, p.rpm_offset,
+                       p.rpm_per_pwm, p.pwm_max, a, sp)
         self.state = self.sim.step(sp)
         self.a2, self.a1 = self.a1, a
         self.k += 1
-        now, _ = self._refs()
-        x = self.state
-        ep = now[:, 0, 0:2] - x[:, 0:2]
-        ev = now[:, 1, 0:2] - x[:, 3:5]
-        rate = (self.a1 - self.a2) / self.config.control_dt_s
-        fn = thesis_reward if self.reward_mode is RewardMode.THESIS else corrected_reward
-        reward = fn(ep, ev, rate)
-        lo, hi = THESIS_BOX_M
-        outside = np.any((x[:, 0:3] <= lo) | (x[:, 0:3] >= hi), axis=1)
+        reward = np.empty(self.n)
+        outside = np.empty(self.n, dtype=np.bool_)
+        _env_reward(self.reward_mode is RewardMode.CORRECTED, self.state, self.table, self.k,
+                    self.a1, self.a2, self.config.control_dt_s, ALPHA, THESIS_BOX_M[0],
+                    THESIS_BOX_M[1], reward, outside)
         crashed = self.sim.status != ExitStatus.FLYING
         terminated = outside | crashed
-        reward = np.where(terminated, OUT_OF_BOX_REWARD, reward)
+        reward[terminated] = OUT_OF_BOX_REWARD
         truncated = ~terminated & (self.k >= self.n_steps)
         return reward, terminated, truncated, outside, crashed
 
