@@ -464,10 +464,12 @@ def train():
               help="Training trajectories in the pool (default 4096).")
 @click.option("--n-validation", type=int, default=None, callback=_positive_int,
               help="Validation trajectories (default 64).")
+@click.option("--no-advantage-norm", is_flag=True,
+              help="Skip per-minibatch advantage normalisation (no late degradation; README).")
 @click.option("--seed", type=int, default=None, help="Seed (default 0).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document at the end.")
 def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_size,
-              n_validation, seed, as_json):
+              n_validation, no_advantage_norm, seed, as_json):
     """PPO on the thesis trajectory distribution (thesis §4), with validation curve and
     checkpoints; writes best_policy.npz, policy.npz, curve.csv and curve.png."""
     from pathlib import Path
@@ -477,6 +479,7 @@ def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_
     given = {k: v for k, v in (("observation", observation), ("reward", reward),
                                ("n_envs", n_envs), ("eval_every_steps", eval_every),
                                ("pool_size", pool_size), ("n_validation", n_validation),
+                               ("normalize_advantage", False if no_advantage_norm else None),
                                ("seed", seed)) if v is not None}
     if resume and given:
         raise click.BadParameter("a resumed run keeps its configuration; only --steps may "

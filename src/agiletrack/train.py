@@ -80,6 +80,7 @@ class PPOTrainConfig:
     ent_coef, vf_coef     1       entropy / value loss weights (SB3 defaults)
     max_grad_norm         1       gradient clip (SB3 default)
     target_kl             1       stop a rollout's epochs past this KL (None: never)
+    normalize_advantage           per-minibatch advantage normalisation (SB3 default: on)
     log_std_init          1       initial log std of the Gaussian policy
     net_arch              1       hidden widths, actor and critic each (tanh)
     reward_scale          1       multiplies the reward the learner sees
@@ -105,6 +106,7 @@ class PPOTrainConfig:
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     target_kl: float | None = None
+    normalize_advantage: bool = True  # SB3 default; off is more robust late (README)
     log_std_init: float = -1.0  # decision: 15 deg of initial exploration, not 40
     net_arch: tuple[int, ...] = (64, 64)
     reward_scale: float = 0.1  # decision: per-step reward ~1, the -100 ~ -10
@@ -392,7 +394,8 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
             n_steps=config.n_steps, batch_size=config.batch_size, n_epochs=config.n_epochs,
             gamma=config.gamma, gae_lambda=config.gae_lambda, clip_range=config.clip_range,
             ent_coef=config.ent_coef, vf_coef=config.vf_coef,
-            max_grad_norm=config.max_grad_norm, target_kl=config.target_kl, seed=config.seed,
+            max_grad_norm=config.max_grad_norm, target_kl=config.target_kl,
+            normalize_advantage=config.normalize_advantage, seed=config.seed,
             device="cpu", verbose=0,
             policy_kwargs={"net_arch": {"pi": list(config.net_arch), "vf": list(config.net_arch)},
                            "activation_fn": torch.nn.Tanh, "log_std_init": config.log_std_init})
