@@ -212,3 +212,16 @@ def test_compiled_step_equals_the_numpy_reference_functions(observation, reward)
                   (c.a1 - a1_before) / c.config.control_dt_s)
         ok = ~term & (c.k > 0)  # vehicles that did not just reset
         assert np.allclose(rew[ok], want[ok], rtol=1e-12, atol=1e-12)
+
+
+def test_box_margin_ends_episodes_inside_the_thesis_box():
+    cp = np.tile([0.03, 2.0, 1.0], (6, 1))  # hovering 3 cm from the x = 0 wall
+    traj = Trajectory(np.r_[np.zeros(6), np.full(6, 2.0)], cp)
+    for margin, ends in ((0.0, False), (0.05, True)):
+        env = TrackingEnv(box_margin_m=margin)
+        env.reset(seed=0, options={"trajectory": traj})
+        _, reward, terminated, _, info = env.step(np.zeros(2))
+        assert terminated == ends and info["out_of_bounds"] == ends
+        assert (reward == OUT_OF_BOX_REWARD) == ends
+    with pytest.raises(ValueError, match="box_margin_m"):
+        TrackingVectorEnv(2, box_margin_m=-1.0)

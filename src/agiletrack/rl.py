@@ -44,8 +44,8 @@ the action change in deg/s; ``alpha = (0.027, 0.027, 0.0085, 0.0085, 4)``):
   ``exp(-0.0085 x 50) = 0.65``); that reading trained worse here (README).
 
 **Episode end**: *terminated* with reward -100 when the vehicle leaves
-0 < x < 4, 0 < y < 4, 0 < z < 2 m (§4.2) or crashes; *truncated* when the
-trajectory's span ends.
+0 < x < 4, 0 < y < 4, 0 < z < 2 m (§4.2; shrunk by ``box_margin_m`` if given) or
+crashes; *truncated* when the trajectory's span ends.
 """
 
 from __future__ import annotations
@@ -275,7 +275,11 @@ class _Core:
     """``N`` vehicles, each with its own generator, trajectory and episode clock."""
 
     def __init__(self, n: int, config: SimConfig, observation, reward, pool_size=None,
-                 parallel=None):
+                 parallel=None, box_margin_m: float = 0.0):
+        if not (np.isfinite(box_margin_m) and 0.0 <= box_margin_m < 0.5):
+            raise ValueError(f"box_margin_m: must be in [0, 0.5) m, got {box_margin_m!r}")
+        self.box_lo = THESIS_BOX_M[0] + box_margin_m
+        self.box_hi = THESIS_BOX_M[1] - box_margin_m
         if pool_size is not None and (not isinstance(pool_size, (int, np.integer))
                                       or pool_size < 1):
             raise ValueError(f"pool_size: must be None or an integer >= 1, got {pool_size!r}")
@@ -369,8 +373,8 @@ class _Core:
         reward = np.empty(self.n)
         outside = np.empty(self.n, dtype=np.bool_)
         _env_reward(self.reward_mode is RewardMode.CORRECTED, self.state, self.table, self.k,
-                    self.a1, self.a2, self.config.control_dt_s, ALPHA, THESIS_BOX_M[0],
-                    THESIS_BOX_M[1], reward, outside)
+                    self.a1, self.a2, self.config.control_dt_s, ALPHA, self.box_lo,
+                    self.box_hi, reward, outside)
         crashed = self.sim.status != ExitStatus.FLYING
         terminated = outside | crashed
         reward[terminated] = OUT_OF_BOX_REWARD
@@ -442,9 +446,10 @@ class TrackingEnv(gym.Env):
     metadata: ClassVar[dict] = {"render_modes": []}
 
     def __init__(self, config: SimConfig | None = None, observation="thesis", reward="thesis",
-                 pool_size: int | None = None):
+                 pool_size: int | None = None, box_margin_m: float = 0.0):
         self.config = config if config is not None else SimConfig()
-        self._core = _Core(1, self.config, observation, reward, pool_size)
+        self._core = _Core(1, self.config, observation, reward, pool_size,
+                           box_margin_m=box_margin_m)
         self.action_space, self.observation_space = _spaces(self._core.obs_mode)
 
     def reset(self, *, seed=None, options=None):
@@ -475,12 +480,14 @@ class TrackingVectorEnv(VectorEnv):
     metadata: ClassVar[dict] = {"autoreset_mode": AutoresetMode.SAME_STEP}
 
     def __init__(self, num_envs: int, config: SimConfig | None = None, observation="thesis",
-                 reward="thesis", pool_size: int | None = None, parallel: bool | None = None):
+                 reward="thesis", pool_size: int | None = None, parallel: bool | None = None,
+                 box_margin_m: float = 0.0):
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"TrackingVectorEnv.num_envs: must be an integer >= 1, got {num_envs!r}")
         self.num_envs = int(num_envs)
         self.config = config if config is not None else SimConfig()
-        self._core = _Core(self.num_envs, self.config, observation, reward, pool_size, parallel)
+        self._core = _Core(self.num_envs, self.config, observation, reward, pool_size, parallel,
+                           box_margin_m)
         self.single_action_space, self.single_observation_space = _spaces(self._core.obs_mode)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,

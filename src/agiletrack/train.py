@@ -86,6 +86,7 @@ class PPOTrainConfig:
     reward_scale          1       multiplies the reward the learner sees
     observation, reward           variants of :mod:`agiletrack.rl`
     pool_size             1       training trajectories in the pool
+    box_margin_m          m       episodes end this far inside the thesis box (0: §4.2's box)
     eval_every_steps      1       validation (and checkpoint) interval
     n_validation          1       validation trajectories
     seed                  1       seeds environment, policy init and sampling
@@ -113,6 +114,7 @@ class PPOTrainConfig:
     observation: str = "feedforward"
     reward: str = "corrected"
     pool_size: int = 4096
+    box_margin_m: float = 0.0
     eval_every_steps: int = 500_000
     n_validation: int = 64
     seed: int = 0
@@ -371,7 +373,8 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
 
     def venv_factory(cfg):
         return TrackingVectorEnv(cfg.n_envs, SimConfig(), observation=cfg.observation,
-                                 reward=cfg.reward, pool_size=cfg.pool_size, parallel=False)
+                                 reward=cfg.reward, pool_size=cfg.pool_size, parallel=False,
+                                 box_margin_m=cfg.box_margin_m)
 
     if resume:
         model, venv, sb3_env, config, record = _load_checkpoint(latest_checkpoint(out),
