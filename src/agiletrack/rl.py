@@ -220,46 +220,43 @@ def _env_observe(feedforward, state, table, k, ahead, a1, a2, scale_rad, ff_scal
             continue
         c = math.cos(state[i, 8])
         s = math.sin(state[i, 8])
-        f = np.empty(ff_scale.shape[0])
-        f[0] = c * ex + s * ey
-        f[1] = -s * ex + c * ey
-        f[2] = c * evx + s * evy
-        f[3] = -s * evx + c * evy
-        f[4] = c * table[i, kk, 2, 0] + s * table[i, kk, 2, 1]
-        f[5] = -s * table[i, kk, 2, 0] + c * table[i, kk, 2, 1]
+        o = out[i]
+        o[0] = (c * ex + s * ey) / ff_scale[0]
+        o[1] = (-s * ex + c * ey) / ff_scale[1]
+        o[2] = (c * evx + s * evy) / ff_scale[2]
+        o[3] = (-s * evx + c * evy) / ff_scale[3]
+        ax = table[i, kk, 2, 0]
+        ay = table[i, kk, 2, 1]
+        o[4] = (c * ax + s * ay) / ff_scale[4]
+        o[5] = (-s * ax + c * ay) / ff_scale[5]
         for j in range(ahead.shape[0]):
             ax = table[i, kk + ahead[j], 2, 0]
             ay = table[i, kk + ahead[j], 2, 1]
-            f[6 + 2 * j] = c * ax + s * ay
-            f[7 + 2 * j] = -s * ax + c * ay
+            o[6 + 2 * j] = (c * ax + s * ay) / ff_scale[6 + 2 * j]
+            o[7 + 2 * j] = (-s * ax + c * ay) / ff_scale[7 + 2 * j]
         m = 6 + 2 * ahead.shape[0]
-        f[m] = state[i, 6]
-        f[m + 1] = state[i, 7]
-        f[m + 2] = state[i, 9]
-        f[m + 3] = state[i, 10]
-        f[m + 4] = a1[i, 0] / scale_rad
-        f[m + 5] = a1[i, 1] / scale_rad
-        f[m + 6] = state[i, 0] - centre[0]
-        f[m + 7] = state[i, 1] - centre[1]
-        for j in range(f.shape[0]):
-            out[i, j] = f[j] / ff_scale[j]
+        o[m] = state[i, 6] / ff_scale[m]
+        o[m + 1] = state[i, 7] / ff_scale[m + 1]
+        o[m + 2] = state[i, 9] / ff_scale[m + 2]
+        o[m + 3] = state[i, 10] / ff_scale[m + 3]
+        o[m + 4] = (a1[i, 0] / scale_rad) / ff_scale[m + 4]
+        o[m + 5] = (a1[i, 1] / scale_rad) / ff_scale[m + 5]
+        o[m + 6] = (state[i, 0] - centre[0]) / ff_scale[m + 6]
+        o[m + 7] = (state[i, 1] - centre[1]) / ff_scale[m + 7]
 
 
 @njit(cache=True)
 def _env_reward(corrected, state, table, k, a1, a2, dt, alpha, lo, hi, reward, outside):
     for i in range(state.shape[0]):
         kk = k[i]
-        w = np.empty(5)
-        w[0] = abs(table[i, kk, 0, 0] - state[i, 0]) * M_TO_CM
-        w[1] = abs(table[i, kk, 0, 1] - state[i, 1]) * M_TO_CM
-        w[2] = abs(table[i, kk, 1, 0] - state[i, 3]) * M_TO_CM
-        w[3] = abs(table[i, kk, 1, 1] - state[i, 4]) * M_TO_CM
         rx = (a1[i, 0] - a2[i, 0]) / dt
         ry = (a1[i, 1] - a2[i, 1]) / dt
-        w[4] = math.degrees(math.sqrt(rx * rx + ry * ry))
-        r = 0.0
-        for j in range(5):
-            r += math.exp(-alpha[j] * w[j]) - 1.0
+        r = 0.0  # summed in numpy's order, term by term (same bits as thesis_reward)
+        r += math.exp(-alpha[0] * (abs(table[i, kk, 0, 0] - state[i, 0]) * M_TO_CM)) - 1.0
+        r += math.exp(-alpha[1] * (abs(table[i, kk, 0, 1] - state[i, 1]) * M_TO_CM)) - 1.0
+        r += math.exp(-alpha[2] * (abs(table[i, kk, 1, 0] - state[i, 3]) * M_TO_CM)) - 1.0
+        r += math.exp(-alpha[3] * (abs(table[i, kk, 1, 1] - state[i, 4]) * M_TO_CM)) - 1.0
+        r += math.exp(-alpha[4] * math.degrees(math.sqrt(rx * rx + ry * ry))) - 1.0
         r *= 2.0
         if corrected:
             r += 2.0 * alpha.shape[0]
