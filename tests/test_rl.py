@@ -75,9 +75,13 @@ def test_same_seed_same_episode():
 
 # ---------------------------------------------------------------- variants, vector env
 from agiletrack.rl import (
+    ACTION_SCALE_DEG,
+    BOX_CENTRE_XY_M,
+    FF_SCALE,
     TRAIN_SEED_MIN,
     TrackingVectorEnv,
     corrected_reward,
+    lookahead_steps,
 )
 from agiletrack.sim import Simulator
 
@@ -150,6 +154,9 @@ def test_vector_env_contract():
     assert venv.observation_space.contains(obs)
     obs, rew, term, trunc, _ = venv.step(venv.action_space.sample())
     assert rew.shape == term.shape == trunc.shape == (3,)
+    from agiletrack.rl import observation_layout
+    assert len(observation_layout("feedforward")) == obs.shape[1]
+    assert len(observation_layout("thesis")) == TrackingEnv().observation_space.shape[0]
 
 
 def test_environment_state_round_trip_continues_exactly():
@@ -182,12 +189,31 @@ def test_simulator_vehicle_reset_mid_run_equals_a_fresh_simulator():
         assert np.array_equal(x[1], y[0])
 
 
+def numpy_observation(observation, state, now, ahead, a1, a2):
+    """The observation layouts of agiletrack.rl's module doc, written out in numpy."""
+    ep = now[:, 0, 0:2] - state[:, 0:2]
+    ev = now[:, 1, 0:2] - state[:, 3:5]
+    if observation == "thesis":
+        return np.concatenate([ep, ev, a1 - a2, state[:, 0:3]], axis=1).astype(np.float32)
+    c, s = np.cos(state[:, 8]), np.sin(state[:, 8])
+
+    def yaw_frame(v):
+        return np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
+
+    feats = np.concatenate(
+        [yaw_frame(ep), yaw_frame(ev), yaw_frame(now[:, 2])]
+        + [yaw_frame(ahead[:, j]) for j in range(ahead.shape[1])]
+        + [state[:, 6:8], state[:, 9:11], a1 / math.radians(ACTION_SCALE_DEG),
+           state[:, 0:2] - BOX_CENTRE_XY_M], axis=1)
+    return (feats / FF_SCALE).astype(np.float32)
+
+
 @pytest.mark.parametrize("observation, reward", [("feedforward", "corrected"),
                                                  ("thesis", "thesis")])
 def test_compiled_step_equals_the_numpy_reference_functions(observation, reward):
-    """The environment's compiled observation / reward / setpoint loops against
-    observe(), the reward functions and AltitudeHold + from_attitude_altitude."""
-    from agiletrack.rl import observe
+    """The environment's compiled observation / reward / setpoint loops against the
+    module doc's layouts in numpy, the reward functions and AltitudeHold +
+    from_attitude_altitude."""
     from agiletrack.setpoints import AltitudeHold, from_attitude_altitude
     venv = TrackingVectorEnv(8, observation=observation, reward=reward, pool_size=8)
     venv.reset(seed=2)
@@ -198,8 +224,9 @@ def test_compiled_step_equals_the_numpy_reference_functions(observation, reward)
     rows = np.arange(8)
     for _ in range(150):
         now = c.table[rows, c.k]
-        ahead = np.stack([c.table[rows, c.k + a, 2] for a in c.ahead], axis=1)
-        assert np.array_equal(c.observe(), observe(c.obs_mode, c.state, now, ahead, c.a1, c.a2))
+        ahead = np.stack([c.table[rows, c.k + a, 2] for a in lookahead_steps(0.01)], axis=1)
+        assert np.array_equal(c.observe(), numpy_observation(observation, c.state, now, ahead,
+                                                             c.a1, c.a2))
         act = rng.uniform(-0.4, 0.4, (8, 2))
         a = np.clip(act, -1, 1) * c.scale_rad
         sp_ref = from_attitude_altitude(a[:, 0], a[:, 1], c.state, hold, now[:, 0, 2],

@@ -50,6 +50,7 @@ crashes; *truncated* when the trajectory's span ends.
 
 from __future__ import annotations
 
+import ast
 import enum
 import functools
 import math
@@ -91,7 +92,24 @@ class RewardMode(enum.Enum):
     CORRECTED = "corrected"
 
 
-OBS_SIZE = {ObservationMode.THESIS: 9, ObservationMode.FEEDFORWARD: 18}
+_FEATURES = {
+    ObservationMode.THESIS: ("ex_m", "ey_m", "evx_m_s", "evy_m_s", "dphi_cmd_rad",
+                             "dtheta_cmd_rad", "x_m", "y_m", "z_m"),
+    ObservationMode.FEEDFORWARD: (
+        "ex_m", "ey_m", "evx_m_s", "evy_m_s", "ax_ref_m_s2", "ay_ref_m_s2",
+        *(f"{a}_ref+{t:g}s_m_s2" for t in LOOKAHEAD_S for a in ("ax", "ay")),
+        "phi_rad", "theta_rad", "p_rad_s", "q_rad_s", "prev_phi_cmd", "prev_theta_cmd",
+        "x-centre_m", "y-centre_m"),
+}
+OBS_SIZE = {mode: len(names) for mode, names in _FEATURES.items()}
+
+
+def observation_layout(mode) -> list[str]:
+    """Names of the observation's entries, each with its divisor (feedforward)."""
+    mode = _mode(ObservationMode, mode, "observation")
+    if mode is ObservationMode.THESIS:
+        return list(_FEATURES[mode])
+    return [f"{name}/{scale:g}" for name, scale in zip(_FEATURES[mode], FF_SCALE, strict=True)]
 
 
 def _mode(enum_cls, value, field: str):
@@ -127,33 +145,26 @@ def lookahead_steps(control_dt_s: float) -> tuple[int, ...]:
     return tuple(round(s / control_dt_s) for s in LOOKAHEAD_S)
 
 
-def observe(mode: ObservationMode, state, ref_now, acc_ahead, a1, a2) -> np.ndarray:
-    """The policy's observation ``(N, d)`` float32.
+def episode_table(traj, control_dt_s: float) -> np.ndarray:
+    """:func:`reference_table` over ``traj``'s span plus the look-ahead: the rows an
+    episode (or a ``ppo`` flight) of it reads."""
+    n_steps = math.floor(traj.duration_s / control_dt_s + 1e-9)
+    return reference_table(traj, control_dt_s, n_steps + max(lookahead_steps(control_dt_s)) + 1)
 
-    ``state (N, 12)``, ``ref_now (N, 3, 3)`` (pos, vel, acc), ``acc_ahead (N, L, 3)``
-    (reference acceleration at the look-ahead times), ``a1``/``a2 (N, 2)`` the
-    previous two actions [rad]."""
-    n = state.shape[0]
-    ep = ref_now[:, 0, 0:2] - state[:, 0:2]
-    ev = ref_now[:, 1, 0:2] - state[:, 3:5]
-    if mode is ObservationMode.THESIS:
-        obs = np.empty((n, 9), dtype=np.float32)
-        obs[:, 0:2] = ep
-        obs[:, 2:4] = ev
-        obs[:, 4:6] = a1 - a2
-        obs[:, 6:9] = state[:, 0:3]
-        return obs
-    c, s = np.cos(state[:, 8]), np.sin(state[:, 8])
 
-    def yaw_frame(v):
-        return np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
+def observe_table(mode: ObservationMode, state, table, k, a1, a2, control_dt_s: float
+                  ) -> np.ndarray:
+    """The policy's observation ``(N, d)`` float32 (the module doc's layouts), for the
+    environments and the ``ppo`` controller alike.
 
-    feats = np.concatenate(
-        [yaw_frame(ep), yaw_frame(ev), yaw_frame(ref_now[:, 2])]
-        + [yaw_frame(acc_ahead[:, j]) for j in range(acc_ahead.shape[1])]
-        + [state[:, 6:8], state[:, 9:11], a1 / math.radians(ACTION_SCALE_DEG),
-           state[:, 0:2] - BOX_CENTRE_XY_M], axis=1)
-    return (feats / FF_SCALE).astype(np.float32)
+    ``state (N, 12)``; ``table (N, T, 3, 3)`` each vehicle's reference rows
+    (pos, vel, acc; :func:`episode_table`, padded with its last row); ``k (N,)`` int
+    the current row; ``a1``/``a2 (N, 2)`` the previous two actions [rad]."""
+    out = np.empty((state.shape[0], OBS_SIZE[mode]), dtype=np.float32)
+    ahead = np.array(lookahead_steps(control_dt_s), dtype=np.int64)
+    _env_observe(mode is ObservationMode.FEEDFORWARD, state, table, k, ahead, a1, a2,
+                 math.radians(ACTION_SCALE_DEG), FF_SCALE, BOX_CENTRE_XY_M, out)
+    return out
 
 
 @functools.lru_cache(maxsize=4)
@@ -162,21 +173,16 @@ def training_pool(size: int, control_dt_s: float = 0.01) -> tuple:
     with its reference table (:func:`reference_table` over its span plus the
     look-ahead): generating one costs ~3 ms, evaluating it ~0.3 ms, so a pool keeps
     a large batch's resets cheap."""
-    extra = max(lookahead_steps(control_dt_s)) + 1
-    out = []
-    for j in range(size):
-        traj = thesis_trajectory(TRAIN_SEED_MIN + j)
-        n_steps = math.floor(traj.duration_s / control_dt_s + 1e-9)
-        out.append((traj, reference_table(traj, control_dt_s, n_steps + extra)))
-    return tuple(out)
+    trajs = (thesis_trajectory(TRAIN_SEED_MIN + j) for j in range(size))
+    return tuple((traj, episode_table(traj, control_dt_s)) for traj in trajs)
 
 
 
 # ------------------------------------------------------------ compiled step pieces
 # The environment's per-step work (altitude PID + setpoint, observation, reward)
 # as three compiled loops over the batch: the same formulas as AltitudeHold,
-# from_attitude_altitude, observe and the reward functions above (which the ppo
-# controller uses), to rounding.
+# from_attitude_altitude and the reward functions above, to rounding (tested);
+# the observation loop is the only implementation of the observation.
 
 @njit(cache=True)
 def _env_setpoints(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
@@ -288,11 +294,8 @@ class _Core:
         self.sim = Simulator(n, config, parallel=parallel)
         self.hold = AltitudeHold(n, dt_s=config.control_dt_s)
         self.scale_rad = math.radians(ACTION_SCALE_DEG)
-        self.ahead = lookahead_steps(config.control_dt_s)
-        self._ahead = np.array(self.ahead, dtype=np.int64)
         self.rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
         self.traj_seed = np.zeros(n, dtype=np.int64)
-        self.trajs: list = [None] * n
         self.table = np.zeros((n, 1, 3, 3))
         self.n_steps = np.zeros(n, dtype=np.int64)
         self.k = np.zeros(n, dtype=np.int64)
@@ -305,10 +308,8 @@ class _Core:
 
     def _install(self, i: int, seed: int, traj, tab=None) -> None:
         """Vehicle ``i`` flies ``traj`` (reference table computed unless given)."""
-        dt = self.config.control_dt_s
-        n_steps = math.floor(traj.duration_s / dt + 1e-9)
         if tab is None:
-            tab = reference_table(traj, dt, n_steps + max(self.ahead) + 1)
+            tab = episode_table(traj, self.config.control_dt_s)
         if tab.shape[0] > self.table.shape[1]:
             grown = np.zeros((self.n, tab.shape[0], 3, 3))
             grown[:, :self.table.shape[1]] = self.table
@@ -316,8 +317,7 @@ class _Core:
         self.table[i, :tab.shape[0]] = tab
         self.table[i, tab.shape[0]:] = tab[-1]
         self.traj_seed[i] = seed
-        self.trajs[i] = traj
-        self.n_steps[i] = n_steps
+        self.n_steps[i] = math.floor(traj.duration_s / self.config.control_dt_s + 1e-9)
 
     def _draw(self, i: int):
         """Vehicle ``i``'s next trajectory seed, trajectory and table (``None``: compute)."""
@@ -348,11 +348,8 @@ class _Core:
         self.state[idx] = self.sim.observe()[idx]
 
     def observe(self) -> np.ndarray:
-        out = np.empty((self.n, OBS_SIZE[self.obs_mode]), dtype=np.float32)
-        _env_observe(self.obs_mode is ObservationMode.FEEDFORWARD, self.state, self.table,
-                     self.k, self._ahead, self.a1, self.a2, self.scale_rad, FF_SCALE,
-                     BOX_CENTRE_XY_M, out)
-        return out
+        return observe_table(self.obs_mode, self.state, self.table, self.k, self.a1, self.a2,
+                             self.config.control_dt_s)
 
     def step(self, action):
         act = np.asarray(action, dtype=float).reshape(self.n, 2)
@@ -381,33 +378,18 @@ class _Core:
     # ------------------------------------------------------------ checkpointing
     def get_state(self) -> dict:
         """Everything needed to continue exactly (arrays and generator states)."""
-        s = self.sim
-        return {"X": s._X.copy(), "fw": s._fw.copy(), "sp": s._sp.copy(),
-                "status": s.status.copy(), "counts": s.counts.copy(), "phase": s._phase.copy(),
-                "tick": np.int64(s.tick), "pending": np.array(s._pending).reshape(
-                    len(s._pending), self.n, 4),
+        return {**self.sim.snapshot(),
                 "integral": self.hold.integral_m_s.copy(), "traj_seed": self.traj_seed.copy(),
                 "k": self.k.copy(), "a1": self.a1.copy(), "a2": self.a2.copy(),
                 "state": self.state.copy(),
                 "rngs": np.array([repr(r.bit_generator.state) for r in self.rngs])}
 
     def set_state(self, d: dict) -> None:
-        s = self.sim
-        if d["X"].shape != s._X.shape:
-            raise ValueError(f"environment state is for {d['X'].shape[0]} vehicles, "
-                             f"this environment has {self.n}")
-        s._X[:] = d["X"]
-        s._fw[:] = d["fw"]
-        s._sp[:] = d["sp"]
-        s.status[:] = d["status"]
-        s.counts[:] = d["counts"]
-        s._phase[:] = d["phase"]
-        s.tick = int(d["tick"])
-        s._pending = [p.copy() for p in d["pending"]]
+        self.sim.restore(d)
         self.hold.integral_m_s[:] = d["integral"]
         for i, st in enumerate(d["rngs"]):
             g = np.random.Generator(np.random.PCG64())
-            g.bit_generator.state = _literal(str(st))
+            g.bit_generator.state = ast.literal_eval(str(st))
             self.rngs[i] = g
         self.k[:] = d["k"]
         self.a1[:] = d["a1"]
@@ -419,11 +401,6 @@ class _Core:
                 self._install(i, seed, *self.pool[seed - TRAIN_SEED_MIN])
             else:
                 self._install(i, seed, thesis_trajectory(seed))
-
-
-def _literal(text: str):
-    import ast
-    return ast.literal_eval(text)
 
 
 def _spaces(obs_mode: ObservationMode):

@@ -342,6 +342,28 @@ class Simulator:
             raise ValueError(f"Simulator.set_state: expected shape ({self.n}, 12), got {state.shape}")
         self._X[:, :dyn.N_STATE] = state
 
+    def snapshot(self) -> dict:
+        """Every array the simulation continues from (for checkpoints; the noise
+        generator excepted): a dict of copies, see :meth:`restore`."""
+        return {"X": self._X.copy(), "fw": self._fw.copy(), "sp": self._sp.copy(),
+                "status": self.status.copy(), "counts": self.counts.copy(),
+                "phase": self._phase.copy(), "tick": np.int64(self.tick),
+                "pending": np.array(self._pending).reshape(len(self._pending), self.n, 4)}
+
+    def restore(self, snap: dict) -> None:
+        """Continue exactly from a :meth:`snapshot` of a simulator of the same size."""
+        if snap["X"].shape != self._X.shape:
+            raise ValueError(f"Simulator.restore: snapshot is for {snap['X'].shape[0]} "
+                             f"vehicles, this simulator has {self.n}")
+        self._X[:] = snap["X"]
+        self._fw[:] = snap["fw"]
+        self._sp[:] = snap["sp"]
+        self.status[:] = snap["status"]
+        self.counts[:] = snap["counts"]
+        self._phase[:] = snap["phase"]
+        self.tick = int(snap["tick"])
+        self._pending = [p.copy() for p in snap["pending"]]
+
     def observe(self) -> np.ndarray:
         """What the tracking controller sees: the state plus configured noise."""
         obs = self.state.copy()

@@ -39,7 +39,13 @@ import numpy as np
 from ._io import atomic_path
 from .controllers.ppo import POLICY_FORMAT, MLPPolicy, PPOController
 from .evaluate import run_batch
-from .rl import ACTION_SCALE_DEG, ObservationMode, RewardMode, TrackingVectorEnv
+from .rl import (
+    ACTION_SCALE_DEG,
+    ObservationMode,
+    RewardMode,
+    TrackingVectorEnv,
+    observation_layout,
+)
 from .sim import SimConfig
 from .trajectory import thesis_trajectory
 
@@ -220,23 +226,13 @@ def export_policy(model, config: PPOTrainConfig, extra: dict | None = None) -> M
     manifest = {"format": POLICY_FORMAT, "observation": config.observation,
                 "activation": "tanh", "action_scale_deg": ACTION_SCALE_DEG,
                 "n_layers": len(weights),
-                "observation_layout": _obs_layout(config.observation),
+                "observation_layout": observation_layout(config.observation),
                 "action_layout": ["phi_cmd", "theta_cmd"],
                 "normalisation": "fixed divisors agiletrack.rl.FF_SCALE (feedforward) or none "
                                  "(thesis); no running statistics",
                 "training": config.to_dict()}
     manifest.update(extra or {})
     return MLPPolicy(weights, manifest)
-
-
-def _obs_layout(observation: str) -> list[str]:
-    if observation == "thesis":
-        return ["ex_m", "ey_m", "evx_m_s", "evy_m_s", "dphi_cmd_rad", "dtheta_cmd_rad",
-                "x_m", "y_m", "z_m"]
-    return ["ex/0.1m", "ey/0.1m", "evx/0.5m_s", "evy/0.5m_s", "ax_ref/5", "ay_ref/5",
-            "ax_ref+0.1s/5", "ay_ref+0.1s/5", "ax_ref+0.2s/5", "ay_ref+0.2s/5",
-            "phi/0.5rad", "theta/0.5rad", "p/5rad_s", "q/5rad_s", "prev_phi_cmd",
-            "prev_theta_cmd", "(x-2m)/2m", "(y-2m)/2m"]
 
 
 def validation_set(n: int) -> list:

@@ -3,8 +3,8 @@
 The policy is an MLP trained by PPO (:mod:`agiletrack.train`, torch needed only
 there) and stored as ``.npz`` (arrays and a JSON manifest; loaded with
 ``allow_pickle=False``, so a policy file cannot run code).  At each control step
-the observation of :func:`agiletrack.rl.observe` (the same function the training
-environment uses) goes through the network's deterministic mean action,
+the observation of :func:`agiletrack.rl.observe_table` (the same code the training
+environment runs) goes through the network's deterministic mean action,
 clipped to ``[-1, 1]`` and scaled to ``[phi_cmd, theta_cmd]``; altitude by the
 altitude PID, as in training.
 
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..rl import OBS_SIZE, ObservationMode, lookahead_steps, observe, reference_table
+from ..rl import OBS_SIZE, ObservationMode, episode_table, lookahead_steps, observe_table
 from ..setpoints import AltitudeHold, from_attitude_altitude
 from ..sim import SimConfig
 from .base import Controller, Reference
@@ -139,10 +139,7 @@ class PPOController(Controller):
         if trajectories is None:
             raise ValueError("ppo: needs the trajectories at reset (it looks ahead)")
         self._dt = config.control_dt_s
-        self._ahead = lookahead_steps(self._dt)
-        extra = max(self._ahead) + 1
-        tabs = [reference_table(tr, self._dt, math.floor(tr.duration_s / self._dt + 1e-9) + extra)
-                for tr in trajectories]
+        tabs = [episode_table(tr, self._dt) for tr in trajectories]
         t_max = max(t.shape[0] for t in tabs)
         self._table = np.empty((n, t_max, 3, 3))
         for i, t in enumerate(tabs):
@@ -153,11 +150,12 @@ class PPOController(Controller):
         self._a2 = np.zeros((n, 2))
 
     def __call__(self, state: np.ndarray, ref: Reference) -> np.ndarray:
-        k = round(ref.t_s / self._dt)
-        t_max = self._table.shape[1] - 1
-        now = np.stack([ref.pos_m, ref.vel_m_s, ref.acc_m_s2], axis=1)
-        ahead = np.stack([self._table[:, min(k + a, t_max), 2] for a in self._ahead], axis=1)
-        obs = observe(self.policy.observation, state, now, ahead, self._a1, self._a2)
+        # past a span's end the rows repeat the held end state, so a later k reads
+        # the last row whose look-ahead still fits the table
+        k_max = self._table.shape[1] - 1 - max(lookahead_steps(self._dt))
+        k = np.full(state.shape[0], min(round(ref.t_s / self._dt), k_max), dtype=np.int64)
+        obs = observe_table(self.policy.observation, state, self._table, k, self._a1,
+                            self._a2, self._dt)
         a = self.policy(obs) * self._scale_rad
         sp = from_attitude_altitude(a[:, 0], a[:, 1], state, self._hold, ref.pos_m[:, 2],
                                     ref.vel_m_s[:, 2], ref.acc_m_s2[:, 2])
