@@ -124,7 +124,11 @@ class MLPPolicy:
 
 
 class PPOController(Controller):
-    """Runs an :class:`MLPPolicy` (default: the policy shipped with the package)."""
+    """Runs an :class:`MLPPolicy` (default: the policy shipped with the package).
+
+    The observation's reference rows come from the trajectories given at
+    :meth:`reset` (the rows each call's ``Reference`` carries), at the step
+    ``ref.t_s`` names; the altitude PID reads ``ref`` itself."""
 
     name = "ppo"
 
