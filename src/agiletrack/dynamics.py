@@ -38,9 +38,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from ._jit import leaf
 from .params import CRAZYFLIE, CrazyflieParams
 
 N_STATE = 12
@@ -88,7 +88,7 @@ def pack_params(params: CrazyflieParams = CRAZYFLIE, disturbance_force_n=(0.0, 0
     return p
 
 
-@njit(cache=True, inline="always")
+@leaf
 def motor_rpm(pwm_actual, P):
     """Eq. 2.11, with a stopped motor below ``motor_off_pwm``."""
     if pwm_actual < P[P_MOTOR_OFF]:
@@ -96,7 +96,7 @@ def motor_rpm(pwm_actual, P):
     return P[P_RPM_A] * pwm_actual + P[P_RPM_B]
 
 
-@njit(cache=True)
+@leaf
 def derivatives(s, pwm_cmd, P, out):
     """Time derivative of the 16-vector ``[state(12), motor_pwm_actual(4)]``.
 
@@ -185,7 +185,7 @@ def derivatives(s, pwm_cmd, P, out):
         out[12 + i] = pole * (pwm_cmd[i] - s[12 + i])
 
 
-@njit(cache=True)
+@leaf
 def rk4_step(s, pwm_cmd, dt, P, work):
     """One classical RK4 step of :func:`derivatives`, in place on ``s`` (16,).
 
@@ -211,7 +211,7 @@ def rk4_step(s, pwm_cmd, dt, P, work):
         s[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
-@njit(cache=True)
+@leaf
 def ground_contact(s, P):
     """Keep the vehicle above z = 0.  Returns True if the contact is a crash.
 

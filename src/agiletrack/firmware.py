@@ -46,9 +46,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from ._jit import leaf
 from .params import FIRMWARE, FirmwareGains
 
 SETPOINT_NAMES = ("roll_deg", "pitch_deg", "yawrate_deg_s", "thrust_pwm")
@@ -79,12 +79,12 @@ def pack_gains(gains: FirmwareGains = FIRMWARE) -> np.ndarray:
     return g
 
 
-@njit(cache=True, inline="always")
+@leaf
 def _clip(x, lo, hi):
     return lo if x < lo else (min(x, hi))
 
 
-@njit(cache=True)
+@leaf
 def attitude_update(s, fw, sp, G):
     """Eq. 2.13-2.14: attitude PI -> body-rate setpoints (deg/s)."""
     dt = G[G_DT_ATT]
@@ -98,7 +98,7 @@ def attitude_update(s, fw, sp, G):
     fw[FW_R_D] = -sp[2]  # cflib yaw rate is clockwise-positive
 
 
-@njit(cache=True)
+@leaf
 def rate_update(s, fw, sp, G, pwm_max):
     """Eq. 2.15-2.17 and the mixer: body-rate errors -> motor PWM commands."""
     base = sp[3]

@@ -60,9 +60,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
-from numba import njit
 
 from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from ._jit import leaf
 from .evaluate import THESIS_BOX_M
 from .setpoints import AltitudeHold
 from .sim import ExitStatus, SimConfig, Simulator
@@ -184,7 +184,7 @@ def training_pool(size: int, control_dt_s: float = 0.01) -> tuple:
 # from_attitude_altitude and the reward functions above, to rounding (tested);
 # the observation loop is the only implementation of the observation.
 
-@njit(cache=True)
+@leaf
 def _env_setpoints(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
                    min_cos, mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out):
     for i in range(state.shape[0]):
@@ -205,7 +205,7 @@ def _env_setpoints(action, scale_rad, state, table, k, integral, dt, kp, kd, ki,
         sp_out[i, 3] = min(max(pwm, 0.0), pwm_max)
 
 
-@njit(cache=True)
+@leaf
 def _env_observe(feedforward, state, table, k, ahead, a1, a2, scale_rad, ff_scale, centre, out):
     for i in range(state.shape[0]):
         kk = k[i]
@@ -251,7 +251,7 @@ def _env_observe(feedforward, state, table, k, ahead, a1, a2, scale_rad, ff_scal
         o[m + 7] = (state[i, 1] - centre[1]) / ff_scale[m + 7]
 
 
-@njit(cache=True)
+@leaf
 def _env_reward(corrected, state, table, k, a1, a2, dt, alpha, lo, hi, reward, outside):
     for i in range(state.shape[0]):
         kk = k[i]

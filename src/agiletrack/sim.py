@@ -28,6 +28,7 @@ from numba import njit, prange
 from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from . import dynamics as dyn
 from . import firmware as fwm
+from ._jit import leaf
 from .params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
 
 
@@ -39,21 +40,24 @@ class ExitStatus(enum.IntEnum):
     NONFINITE = 2  # the state became NaN/inf (diverged); frozen at the last finite state
 
 
-@njit(cache=True, inline="always")
-def tick_once(s, f, sp, tick, dt, att_div, rate_div, P, G, work):
+@leaf
+def tick_once(s, f, pwm, sp, tick, dt, att_div, rate_div, P, G, work):
     """One physics tick of one vehicle: the firmware loops due at ``tick``, then one
-    RK4 step under the held motor command.  Returns (attitude ran, rate ran)."""
+    RK4 step under the held motor command.  Returns (attitude ran, rate ran).
+
+    ``pwm`` is the view ``f[FW_PWM1:FW_PWM4 + 1]``, made once by the caller (a
+    view made here, every tick, costs two atomic reference-count updates)."""
     att = tick % att_div == 0
     rate = tick % rate_div == 0
     if att:
         fwm.attitude_update(s, f, sp, G)
     if rate:
         fwm.rate_update(s, f, sp, G, P[dyn.P_PWM_MAX])
-    dyn.rk4_step(s, f[fwm.FW_PWM1:fwm.FW_PWM4 + 1], dt, P, work)
+    dyn.rk4_step(s, pwm, dt, P, work)
     return att, rate
 
 
-@njit(cache=True)
+@leaf
 def _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status,
                  counts, work, log_x, log_cmd, do_log):
     if status[i] != 0:
@@ -66,13 +70,14 @@ def _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, stat
         return
     s = X[i]
     f = fw[i]
+    pwm = f[fwm.FW_PWM1:fwm.FW_PWM4 + 1]
     spi = sp[i]
     w = work[i]
     backup = w[5]
     for k in range(n_ticks):
         for j in range(dyn.N_INTEGRATED):
             backup[j] = s[j]
-        att, rate = tick_once(s, f, spi, tick0[i] + k, dt, att_div, rate_div, P, G, w)
+        att, rate = tick_once(s, f, pwm, spi, tick0[i] + k, dt, att_div, rate_div, P, G, w)
         if att:
             counts[i, 0] += 1
         if rate:
@@ -110,7 +115,7 @@ def _advance_parallel(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, st
                      counts, work, log_x, log_cmd, do_log)
 
 
-@njit(cache=True)
+@leaf
 def _advance_serial(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status,
                     counts, work, log_x, log_cmd, do_log):
     for i in range(X.shape[0]):

@@ -50,6 +50,7 @@ from numba import njit, prange
 from .. import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from .. import dynamics as dyn
 from .. import firmware as fwm
+from .._jit import leaf
 from ..params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
 from ..setpoints import AltitudeHold, from_attitude_altitude
 from ..sim import SimConfig, Simulator, tick_once
@@ -205,7 +206,7 @@ def identify_attitude_response(params: CrazyflieParams = CRAZYFLIE,
 
 
 # ------------------------------------------------------------ compiled core
-@njit(cache=True, inline="always")
+@leaf
 def _splitmix(x):
     x = (x + np.uint64(0x9E3779B97F4A7C15))
     z = x
@@ -214,7 +215,7 @@ def _splitmix(x):
     return z ^ (z >> np.uint64(31))
 
 
-@njit(cache=True)
+@leaf
 def _normal(key, idx):
     """Standard normal from the counter ``(key, idx)`` (Box-Muller)."""
     h1 = _splitmix(key ^ _splitmix(np.uint64(2 * idx)))
@@ -224,7 +225,7 @@ def _normal(key, idx):
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
-@njit(cache=True, inline="always")
+@leaf
 def _plan_at(plan, j, spacing):
     """Linear interpolation of the knot plan (K, 2) at horizon step j."""
     pos = j / spacing
@@ -236,7 +237,7 @@ def _plan_at(plan, j, spacing):
             plan[i, 1] + f * (plan[i + 1, 1] - plan[i, 1]))
 
 
-@njit(cache=True, inline="always")
+@leaf
 def _model_step(st, y, u, c0, c1, cps, sps, g, drag_c, a_arx, b_arx, dt):
     """One control step of the reduced model, in place.
 
@@ -293,7 +294,7 @@ def predict_reduced(x0, hist_y, hist_u, psi, commands, dt, g, drag_c, a_arx, b_a
     return out
 
 
-@njit(cache=True, inline="always")
+@leaf
 def _stage_cost(ref_j, px, py, vx, vy, w_v, box):
     """Eq. 5.1 at one horizon step (velocity errors weighted by ``w_v``), plus the
     flight-box penalty ``box[0] * (distance past the inner box box[1:5])^2``."""
@@ -306,7 +307,7 @@ def _stage_cost(ref_j, px, py, vx, vy, w_v, box):
     return 0.5 * (ex * ex + ey * ey + w_v * (evx * evx + evy * evy)) + box[0] * out
 
 
-@njit(cache=True)
+@njit(cache=True)  # allocates its copies: counted references
 def _cost_reduced(plan, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, a_arx, b_arx,
                   w_v, w_du, u_prev, box):
     """Eq. 5.1 summed over the horizon for one plan on the reduced model."""
@@ -328,7 +329,7 @@ def _cost_reduced(plan, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, a_
     return cost
 
 
-@njit(cache=True)
+@leaf
 def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_div, tick0, P, G,
                w_v, w_du, u_prev, s, f, sp, work, box):
     """Eq. 5.1 summed over the horizon on the simulator itself (one plan)."""
@@ -342,6 +343,7 @@ def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_d
     cost = 0.0
     lu0, lu1 = u_prev[0], u_prev[1]
     tick = tick0
+    pwm = f[fwm.FW_PWM1:fwm.FW_PWM4 + 1]
     for j in range(H):
         c0, c1 = _plan_at(plan, j, spacing)
         du0 = c0 - lu0
@@ -351,7 +353,7 @@ def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_d
         sp[0] = c0 * fwm.RAD2DEG
         sp[1] = c1 * fwm.RAD2DEG
         for _ in range(n_ticks):
-            tick_once(s, f, sp, tick, dt, att_div, rate_div, P, G, work)
+            tick_once(s, f, pwm, sp, tick, dt, att_div, rate_div, P, G, work)
             tick += 1
         cost += _stage_cost(ref[j], s[0], s[1], s[3], s[4], w_v, box)
     return cost
