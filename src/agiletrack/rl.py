@@ -152,17 +152,20 @@ def episode_table(traj, control_dt_s: float) -> np.ndarray:
     return reference_table(traj, control_dt_s, n_steps + max(lookahead_steps(control_dt_s)) + 1)
 
 
-def observe_table(mode: ObservationMode, state, table, k, a1, a2, control_dt_s: float
-                  ) -> np.ndarray:
+def observe_table(mode: ObservationMode, state, table, k, a1, a2, control_dt_s: float,
+                  rows=None, out=None) -> np.ndarray:
     """The policy's observation ``(N, d)`` float32 (the module doc's layouts), for the
     environments and the ``ppo`` controller alike.
 
     ``state (N, 12)``; ``table (N, T, 3, 3)`` each vehicle's reference rows
     (pos, vel, acc; :func:`episode_table`, padded with its last row); ``k (N,)`` int
-    the current row; ``a1``/``a2 (N, 2)`` the previous two actions [rad]."""
-    out = np.empty((state.shape[0], OBS_SIZE[mode]), dtype=np.float32)
+    the current row; ``a1``/``a2 (N, 2)`` the previous two actions [rad].  With
+    ``rows`` (ints) only those rows of ``out`` (given, or a new array) are written."""
+    if out is None:
+        out = np.empty((state.shape[0], OBS_SIZE[mode]), dtype=np.float32)
+    rows = np.arange(state.shape[0]) if rows is None else np.asarray(rows, dtype=np.int64)
     ahead = np.array(lookahead_steps(control_dt_s), dtype=np.int64)
-    _env_observe(mode is ObservationMode.FEEDFORWARD, state, table, k, ahead, a1, a2,
+    _env_observe(mode is ObservationMode.FEEDFORWARD, rows, state, table, k, ahead, a1, a2,
                  math.radians(ACTION_SCALE_DEG), FF_SCALE, BOX_CENTRE_XY_M, out)
     return out
 
@@ -206,8 +209,10 @@ def _env_setpoints(action, scale_rad, state, table, k, integral, dt, kp, kd, ki,
 
 
 @leaf
-def _env_observe(feedforward, state, table, k, ahead, a1, a2, scale_rad, ff_scale, centre, out):
-    for i in range(state.shape[0]):
+def _env_observe(feedforward, rows, state, table, k, ahead, a1, a2, scale_rad, ff_scale, centre,
+                 out):
+    for r in range(rows.shape[0]):
+        i = rows[r]
         kk = k[i]
         ex = table[i, kk, 0, 0] - state[i, 0]
         ey = table[i, kk, 0, 1] - state[i, 1]
@@ -347,9 +352,9 @@ class _Core:
         self.a2[idx] = 0.0
         self.state[idx] = self.sim.observe()[idx]
 
-    def observe(self) -> np.ndarray:
+    def observe(self, rows=None, out=None) -> np.ndarray:
         return observe_table(self.obs_mode, self.state, self.table, self.k, self.a1, self.a2,
-                             self.config.control_dt_s)
+                             self.config.control_dt_s, rows, out)
 
     def step(self, action):
         act = np.asarray(action, dtype=float).reshape(self.n, 2)
@@ -487,8 +492,8 @@ class TrackingVectorEnv(VectorEnv):
             mask[done] = True
             info["final_obs"] = final
             info["_final_obs"] = mask
-            self._core.reset_vehicles(list(done))
-            obs = self._core.observe()
+            self._core.reset_vehicles(done)
+            self._core.observe(done, obs)  # the new episodes' first observations
         info["trajectory_seed"] = self._core.traj_seed.copy()
         return obs, reward.astype(np.float64), term, trunc, info
 

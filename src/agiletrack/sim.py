@@ -123,6 +123,32 @@ def _advance_serial(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, stat
                      counts, work, log_x, log_cmd, do_log)
 
 
+@leaf
+def _reset_rows(idx, pos, yaw, set_yaw, hover, tick, X, fw, sp, status, counts, work, phase):
+    """Vehicles ``idx`` to hover at rest at ``pos`` (``yaw`` if ``set_yaw``), as
+    :meth:`Simulator.reset` leaves every vehicle; their tick count restarts at 0."""
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        for c in range(X.shape[1]):
+            X[i, c] = hover if c >= dyn.N_STATE else 0.0
+        for c in range(3):
+            X[i, c] = pos[j, c]
+        if set_yaw:
+            X[i, 8] = yaw[j]
+        for c in range(fw.shape[1]):
+            fw[i, c] = hover if fwm.FW_PWM1 <= c <= fwm.FW_PWM4 else 0.0
+        for c in range(sp.shape[1]):
+            sp[i, c] = 0.0
+        sp[i, 3] = hover
+        status[i] = 0
+        counts[i, 0] = 0
+        counts[i, 1] = 0
+        for r in range(work.shape[1]):
+            for c in range(work.shape[2]):
+                work[i, r, c] = 0.0
+        phase[i] = tick
+
+
 PARALLEL_MIN_BATCH = 8  # below this the thread launch costs more than it saves
 
 _NO_LOG_X = np.zeros((0, 0, dyn.N_INTEGRATED))
@@ -323,22 +349,12 @@ class Simulator:
             raise ValueError(f"Simulator.reset_vehicles: index out of range 0..{self.n - 1}")
         if not np.all(np.isfinite(pos)):
             raise ValueError("Simulator.reset_vehicles: position_m must be finite")
-        hover = self.config.params.hover_pwm
-        self._X[idx] = 0.0
-        self._X[idx, 0:3] = pos
-        if yaw_rad is not None:
-            self._X[idx, 8] = yaw_rad
-        self._X[idx, dyn.N_STATE:] = hover
-        self._fw[idx] = 0.0
-        self._fw[idx, fwm.FW_PWM1:fwm.FW_PWM4 + 1] = hover
-        self._sp[idx] = 0.0
-        self._sp[idx, 3] = hover
+        yaw = np.zeros(idx.shape[0]) if yaw_rad is None else np.ascontiguousarray(
+            np.broadcast_to(np.asarray(yaw_rad, dtype=float), idx.shape))
+        _reset_rows(idx, pos, yaw, yaw_rad is not None, self.config.params.hover_pwm, self.tick, self._X, self._fw, self._sp,
+                    self.status, self.counts, self._work, self._phase)
         for p in self._pending:
             p[idx] = self._sp[idx]
-        self.status[idx] = ExitStatus.FLYING
-        self.counts[idx] = 0
-        self._work[idx] = 0.0
-        self._phase[idx] = self.tick
 
     def set_state(self, state: np.ndarray) -> None:
         """Overwrite the rigid-body state ``(N, 12)`` (tests, scenarios)."""
