@@ -381,6 +381,27 @@ def test_compare_report(tmp_path):
     assert dot_files(tmp_path) == []
 
 
+def test_compare_wall_stop_suite(tmp_path):
+    from agiletrack.trajectory import wall_stop_suite
+    rc, out, err = run("compare", "--n", 2, "--controllers", "cem", "--suite", "wall-stop",
+                       "--out", "rep", "--json", cwd=tmp_path)
+    assert rc == 0, err
+    doc = one_json(out)
+    assert doc["suite"]["name"] == "wall-stop"
+    seeds = wall_stop_suite(2)[1]
+    assert [r["seed"] for r in doc["controllers"]["cem"]["runs"]] == seeds
+    assert "wall-stop" in (tmp_path / "rep" / "summary.md").read_text()
+    # the stress runs stop 0.5 mm from a wall, and cem (box-aware) stays in
+    assert doc["controllers"]["cem"]["out_of_bounds"] == 0
+
+
+def test_compare_policy_needs_ppo(tmp_path):
+    rc, out, err = run("compare", "--n", 1, "--controllers", "pid", "--policy", "x.npz",
+                       "--out", "rep", cwd=tmp_path)
+    assert rc != 0 and "--policy" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "rep").exists()
+
+
 # ----------------------------------------------------------- import is light
 def test_import_is_light(tmp_path):
     code = ("import agiletrack, sys; print(sorted(m for m in sys.modules "

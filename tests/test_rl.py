@@ -78,6 +78,7 @@ from agiletrack.rl import (
     ACTION_SCALE_DEG,
     BOX_CENTRE_XY_M,
     FF_SCALE,
+    WALL_SCALE_M,
     TRAIN_SEED_MIN,
     TrackingVectorEnv,
     corrected_reward,
@@ -205,10 +206,15 @@ def numpy_observation(observation, state, now, ahead, a1, a2):
         + [yaw_frame(ahead[:, j]) for j in range(ahead.shape[1])]
         + [state[:, 6:8], state[:, 9:11], a1 / math.radians(ACTION_SCALE_DEG),
            state[:, 0:2] - BOX_CENTRE_XY_M], axis=1)
-    return (feats / FF_SCALE).astype(np.float32)
+    out = feats / FF_SCALE
+    if observation == "feedforward-wall":  # distance to the nearer wall per axis, capped
+        d = np.minimum(state[:, 0:2] - 0.0, 4.0 - state[:, 0:2])
+        out = np.concatenate([out, np.minimum(d / WALL_SCALE_M, 1.0)], axis=1)
+    return out.astype(np.float32)
 
 
 @pytest.mark.parametrize("observation, reward", [("feedforward", "corrected"),
+                                                 ("feedforward-wall", "corrected"),
                                                  ("thesis", "thesis")])
 def test_compiled_step_equals_the_numpy_reference_functions(observation, reward):
     """The environment's compiled observation / reward / setpoint loops against the
@@ -252,3 +258,51 @@ def test_box_margin_ends_episodes_inside_the_thesis_box():
         assert (reward == OUT_OF_BOX_REWARD) == ends
     with pytest.raises(ValueError, match="box_margin_m"):
         TrackingVectorEnv(2, box_margin_m=-1.0)
+
+
+def test_wall_observation_sees_millimetres_at_a_wall():
+    env = TrackingEnv(observation="feedforward-wall", reward="corrected")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (20,) and env.observation_space.contains(obs)
+    c = env._core
+    for x, want in ((0.002, 0.002 / WALL_SCALE_M), (3.99, 0.01 / WALL_SCALE_M), (2.0, 1.0)):
+        c.state[0, 0] = x
+        assert abs(c.observe()[0, 18] - want) < 1e-6
+    from agiletrack.rl import observation_layout
+    assert observation_layout("feedforward-wall")[-2:] == ["x_wall_m/0.05", "y_wall_m/0.05"]
+
+
+def test_training_trajectories_wall_fraction():
+    from agiletrack.rl import WALL_STOP_TRAIN_MAX_M, training_trajectory
+    from agiletrack.trajectory import thesis_trajectory
+    seeds = range(1_000_000, 1_000_040)
+    for s in seeds[:5]:  # no wall share: exactly the thesis trajectory
+        assert np.array_equal(training_trajectory(s).control_points_m,
+                              thesis_trajectory(s).control_points_m)
+    moved = 0
+    for s in seeds:
+        a, b = training_trajectory(s, 1.0), training_trajectory(s, 1.0)
+        assert np.array_equal(a.control_points_m, b.control_points_m)  # fixed per seed
+        shift = a.control_points_m - thesis_trajectory(s).control_points_m
+        if np.any(shift):
+            moved += 1
+            end = a.control_points_m[-1, :2]
+            assert 0.0 < end.min() <= WALL_STOP_TRAIN_MAX_M
+    assert 5 <= moved < len(seeds)  # only where the end is the lowest point on its axis
+
+
+def test_wall_penalty_hand_worked():
+    """corrected reward with zero errors is 10; 4 mm from x = 0 with wall_penalty 20 it
+    loses 20 (1 - 0.4)^2 = 7.2; a wall farther than 1 cm costs nothing."""
+    from agiletrack.rl import ALPHA, THESIS_BOX_M, WALL_PENALTY_DIST_M, _env_reward
+    state = np.zeros((3, 12))
+    state[:, 0:3] = [[0.004, 2.0, 1.0], [2.0, 3.995, 1.0], [2.0, 2.0, 1.0]]
+    table = np.zeros((3, 1, 3, 3))
+    table[:, 0, 0] = state[:, 0:3]
+    rew, out = np.empty(3), np.empty(3, dtype=np.bool_)
+    args = (True, state, table, np.zeros(3, np.int64), np.zeros((3, 2)), np.zeros((3, 2)), 0.01,
+            ALPHA, THESIS_BOX_M[0], THESIS_BOX_M[1])
+    _env_reward(*args, 20.0, WALL_PENALTY_DIST_M, THESIS_BOX_M, rew, out)
+    assert np.allclose(rew, [10.0 - 7.2, 10.0 - 20.0 * 0.5 ** 2, 10.0]) and not out.any()
+    _env_reward(*args, 0.0, WALL_PENALTY_DIST_M, THESIS_BOX_M, rew, out)
+    assert np.allclose(rew, 10.0)

@@ -537,3 +537,23 @@ def test_unknown_shape_is_a_clear_error():
     from agiletrack.trajectory import shape_trajectory
     with pytest.raises(ValueError, match="unknown 'spiral'; choose from: circle"):
         shape_trajectory("spiral")
+
+
+def test_wall_stop_variant_stops_at_the_wall_and_stays_inside():
+    from agiletrack.trajectory import wall_stop_suite, wall_stop_variant
+    trajs, seeds = wall_stop_suite(12, first_seed=0)
+    assert seeds == sorted(set(seeds)) and len(trajs) == 12
+    for tr, seed in zip(trajs, seeds):
+        orig = thesis_trajectory(seed)
+        shift = tr.control_points_m - orig.control_points_m
+        assert np.allclose(shift, shift[0]) and np.count_nonzero(shift[0]) == 1  # one axis
+        ax = int(np.flatnonzero(shift[0])[0])
+        assert abs(tr.control_points_m[-1, ax] - 0.0005) < 1e-12
+        t = np.linspace(tr.t_start_s, tr.t_end_s, 2001)
+        assert tr.evaluate(t)[:, ax].min() >= 0.0005 - 1e-12  # convex hull: never closer
+        assert np.array_equal(tr.knots_s, orig.knots_s)
+    skipped = [s for s in range(seeds[-1]) if s not in seeds]
+    for s in skipped[:5]:  # an end that is not the lowest point on its axis has no variant
+        assert wall_stop_variant(thesis_trajectory(s), 0.0005) is None
+    with pytest.raises(ValueError, match="margin_m"):
+        wall_stop_variant(trajs[0], 0.0)

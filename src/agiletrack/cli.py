@@ -278,8 +278,12 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
               help="Plant body drag = nominal x this (trackers keep the nominal model).")
 @click.option("--policy", type=str, default=None,
               help="Policy .npz for ppo (default: the shipped one).")
+@click.option("--suite", type=click.Choice(["thesis", "wall-stop"]), default="thesis",
+              show_default=True,
+              help="thesis: the Monte Carlo suite; wall-stop: its runs that can be moved to "
+                   "stop 0.5 mm from a wall (stress).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, as_json):
+def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, as_json):
     """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1)."""
     from .controllers import CONTROLLERS
     from .report import DEFAULT_N, run_comparison
@@ -293,6 +297,9 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, as_json):
                                      f"{', '.join(sorted(CONTROLLERS))}", param_hint="--controllers")
     if seed < 0:
         raise click.BadParameter(f"must be >= 0, got {seed}", param_hint="--seed")
+    if policy is not None and "ppo" not in names:
+        raise click.BadParameter("only the ppo tracker takes a policy; add ppo to "
+                                 "--controllers", param_hint="--policy")
     n = n or DEFAULT_N
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
     with Progress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
@@ -305,12 +312,12 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, as_json):
             bar.update(tasks[name], completed=done)
         doc = run_comparison(names, n=n, seed=seed, out=out, progress=progress,
                              config=_plant_config(mass_scale, drag_scale),
-                             controller_options={"ppo": _policy_option("ppo", policy)})
+                             controller_options={"ppo": _policy_option("ppo", policy)},
+                             suite=suite)
     if as_json:
         _emit_json(doc)
         return
-    _print_table(f"RMS over {n} runs of the thesis suite (seeds {seed}..{seed + n - 1})",
-                 doc["table"])
+    _print_table(f"RMS over {doc['suite']['title']}", doc["table"])
     click.echo(f"report written to {out}/ (summary.md, summary.csv, metrics.json, "
                "tracking.png, rms_distribution.png)")
 
@@ -452,7 +459,8 @@ def train():
 @click.option("--steps", type=int, default=None, callback=_positive_int,
               help="Total vehicle-steps (default 6 000 000).")
 @click.option("--resume", is_flag=True, help="Continue from the newest checkpoint in --out.")
-@click.option("--observation", type=click.Choice(["feedforward", "thesis"]), default=None,
+@click.option("--observation", type=click.Choice(["feedforward", "feedforward-wall", "thesis"]),
+              default=None,
               help="Observation variant (default feedforward).")
 @click.option("--reward", type=click.Choice(["corrected", "thesis"]), default=None,
               help="Reward variant (default corrected).")
@@ -466,10 +474,14 @@ def train():
               help="Validation trajectories (default 64).")
 @click.option("--no-advantage-norm", is_flag=True,
               help="Skip per-minibatch advantage normalisation (no late degradation; README).")
+@click.option("--wall-fraction", type=click.FloatRange(0.0, 1.0), default=None,
+              help="Share of training trajectories moved to stop at a wall (README).")
+@click.option("--wall-penalty", type=click.FloatRange(0.0), default=None,
+              help="Reward lost per step at an x/y wall, fading out 1 cm from it (README).")
 @click.option("--seed", type=int, default=None, help="Seed (default 0).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document at the end.")
 def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_size,
-              n_validation, no_advantage_norm, seed, as_json):
+              n_validation, no_advantage_norm, wall_fraction, wall_penalty, seed, as_json):
     """PPO on the thesis trajectory distribution (thesis §4), with validation curve and
     checkpoints; writes best_policy.npz, policy.npz, curve.csv and curve.png."""
     from pathlib import Path
@@ -480,7 +492,9 @@ def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_
                                ("n_envs", n_envs), ("eval_every_steps", eval_every),
                                ("pool_size", pool_size), ("n_validation", n_validation),
                                ("normalize_advantage", False if no_advantage_norm else None),
-                               ("seed", seed)) if v is not None}
+                               ("wall_fraction", wall_fraction), ("wall_penalty", wall_penalty),
+                               ("seed", seed))
+             if v is not None}
     if resume and given:
         raise click.BadParameter("a resumed run keeps its configuration; only --steps may "
                                  "change", param_hint="--resume")
@@ -520,13 +534,15 @@ def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_
         return
     best = record["best"]
     _print_table(f"ppo: {record['steps']:,} steps in {record['wall_s']:.0f} s", [
-        ["validation (mean RMS)", "x [cm]", "y [cm]", "vx [cm/s]", "vy [cm/s]", "crash/OOB"],
+        ["validation (mean RMS)", "x [cm]", "y [cm]", "vx [cm/s]", "vy [cm/s]", "crash/OOB",
+         "wall-stop failures"],
         ["final"] + [f"{record['curve'][-1][k]:.2f}" for k in ("x_cm", "y_cm", "vx_cm_s",
                                                                 "vy_cm_s")]
-        + [f"{record['curve'][-1]['crashed']}/{record['curve'][-1]['out_of_bounds']}"],
+        + [f"{record['curve'][-1]['crashed']}/{record['curve'][-1]['out_of_bounds']}",
+           str(record['curve'][-1].get('wall_failures', 0))],
         [f"best (step {best['steps']:,})"] + [f"{best[k]:.2f}" for k in ("x_cm", "y_cm",
                                                                         "vx_cm_s", "vy_cm_s")]
-        + [f"{best['crashed']}/{best['out_of_bounds']}"]])
+        + [f"{best['crashed']}/{best['out_of_bounds']}", str(best.get('wall_failures', 0))]])
     click.echo(f"wrote {outp / 'best_policy.npz'}, {outp / 'policy.npz'}, {outp / 'curve.csv'}, "
                f"{outp / 'curve.png'}, {outp / 'checkpoints'}/")
 

@@ -13,7 +13,7 @@ from .controllers import make_controller
 from .evaluate import run_batch
 from .params import CRAZYFLIE
 from .sim import SimConfig
-from .trajectory import thesis_suite
+from .trajectory import WALL_STOP_MARGIN_M, thesis_suite, wall_stop_suite
 
 # Thesis Tables 4.2 and 5.1 (simulation RMS); velocities converted from m/s to cm/s.
 THESIS_RMS = {
@@ -44,9 +44,20 @@ def comparison_table(summaries: dict) -> list[list[str]]:
     return rows
 
 
-def _markdown(rows, n, seed) -> str:
+SUITES = ("thesis", "wall-stop")
+
+
+def suite_title(suite: str, n: int, seeds) -> str:
+    """One line naming the runs: ``seeds`` are the thesis seeds flown."""
+    what = ("the thesis suite" if suite == "thesis" else
+            f"the wall-stop stress suite (thesis runs moved to stop "
+            f"{WALL_STOP_MARGIN_M * 1000:g} mm from a wall)")
+    return f"{n} runs of {what}, seeds {seeds[0]}..{seeds[-1]}"
+
+
+def _markdown(rows, title) -> str:
     out = io.StringIO()
-    out.write(f"# agiletrack comparison: {n} runs of the thesis suite, seeds {seed}..{seed + n - 1}\n\n")
+    out.write(f"# agiletrack comparison: {title}\n\n")
     out.write("| " + " | ".join(rows[0]) + " |\n")
     out.write("|" + "---|" * len(rows[0]) + "\n")
     for r in rows[1:]:
@@ -75,8 +86,10 @@ def _csv(summaries) -> str:
 
 def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
                    config: SimConfig | None = None, progress=None,
-                   controller_options: dict | None = None) -> dict:
-    """Fly each controller on runs ``seed .. seed+n-1`` of the thesis suite.
+                   controller_options: dict | None = None, suite: str = "thesis") -> dict:
+    """Fly each controller on runs ``seed .. seed+n-1`` of the thesis suite, or on
+    the first ``n`` runs of the wall-stop stress suite from thesis seed ``seed`` on
+    (``suite="wall-stop"``, :func:`~agiletrack.trajectory.wall_stop_suite`).
 
     Writes the report folder ``out`` (if given): ``summary.md``, ``summary.csv``,
     ``metrics.json``, ``tracking.png`` (Fig. 4.3/4.4 layout, run
@@ -90,9 +103,14 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
     names = list(dict.fromkeys(controllers))
     if not names:
         raise ValueError("--controllers: no controller given")
+    if suite not in SUITES:
+        raise ValueError(f"--suite: must be one of {', '.join(SUITES)}, got {suite!r}")
     opts = controller_options or {}
     ctrls = [make_controller(name, **opts.get(name, {})) for name in names]  # fail before work
-    trajs = thesis_suite(n, first_seed=seed)
+    if suite == "thesis":
+        trajs, seeds = thesis_suite(n, first_seed=seed), list(range(seed, seed + n))
+    else:
+        trajs, seeds = wall_stop_suite(n, first_seed=seed)
     rep = min(REPRESENTATIVE_RUN, n - 1)
     results = {}
     for name, ctrl in zip(names, ctrls):
@@ -102,13 +120,13 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
     cfg = config if config is not None else SimConfig()
     nominal = CRAZYFLIE
     doc = {
-        "suite": {"name": "thesis", "n": n, "first_seed": seed},
+        "suite": {"name": suite, "n": n, "first_seed": seed, "title": suite_title(suite, n, seeds)},
         "plant": {"mass_scale": cfg.params.mass_kg / nominal.mass_kg,
                   "drag_scale": cfg.params.drag_k_kg_m / nominal.drag_k_kg_m},
         "thesis_rms": THESIS_RMS,
         "controllers": {
             name: {**summaries[name],
-                   "runs": [results[name].run_metrics(i) | {"seed": seed + i} for i in range(n)]}
+                   "runs": [results[name].run_metrics(i) | {"seed": seeds[i]} for i in range(n)]}
             for name in names},
     }
     table = comparison_table(summaries)
@@ -123,7 +141,7 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
         plots.tracking_figure({k: r.recording for k, r in results.items()},
                               out / "tracking.png", vehicle=0)
         plots.rms_distribution_figure(results, out / "rms_distribution.png")
-        write_text(out / "summary.md", _markdown(table, n, seed))
+        write_text(out / "summary.md", _markdown(table, doc["suite"]["title"]))
         write_text(out / "summary.csv", _csv(summaries))
         write_text(out / "metrics.json", json.dumps(doc, indent=1))
     for r in results.values():

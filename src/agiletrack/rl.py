@@ -11,7 +11,12 @@ Each episode flies one trajectory of the "thesis" distribution, drawn from the
 vehicle's own generator from *training* seeds ``>= TRAIN_SEED_MIN`` (the 500-run
 suite is seeds 0..499, validation 10000..), either fresh (``pool_size=None``) or
 from a pool of the first ``pool_size`` training trajectories; altitude by the altitude PID
-(:class:`~agiletrack.setpoints.AltitudeHold`) on the reference's z.
+(:class:`~agiletrack.setpoints.AltitudeHold`) on the reference's z.  With
+``wall_fraction`` > 0 that share of the training trajectories (decided per seed)
+is its :func:`~agiletrack.trajectory.wall_stop_variant`, moved to stop 0 to
+``WALL_STOP_TRAIN_MAX_M`` from a wall, where one exists (:func:`training_trajectory`):
+the distribution's references can stop at a wall (suite run 330 stops 0.34 mm
+from y = 0), which plain training meets too rarely to learn to stop short.
 
 **Action** ``Box(-1, 1, (2,))``: ``[phi_cmd, theta_cmd]`` times
 ``ACTION_SCALE_DEG`` (40 deg; ``a_max(0)`` = 7.1 m/s^2 needs 36 deg of tilt), sent
@@ -27,6 +32,10 @@ as the roll/pitch of the radio setpoint; clipped to the box.
   previous action (2), horizontal position from the box centre (2, world frame:
   where the walls are).  The look-ahead is what the attitude loop's 0.24 s lag
   asks for.
+- ``feedforward-wall`` (20 values): ``feedforward`` plus the distance to the
+  nearer x wall and to the nearer y wall of the box, over ``WALL_SCALE_M`` (5 cm)
+  and capped at 1: the position from the centre (over 2 m) cannot show the few
+  millimetres that decide whether a stop at a wall overshoots it.
 
 **Reward** (``RewardMode``, Eq. 4.4 with Table 4.1; ``Omega_1,2`` the position
 errors in cm, ``Omega_3,4`` the velocity errors in cm/s, ``Omega_5`` the norm of
@@ -42,6 +51,11 @@ the action change in deg/s; ``alpha = (0.027, 0.027, 0.0085, 0.0085, 4)``):
   thresholds would agree with ``Omega_5`` as the per-step change in rad: 600
   deg/s is 6 deg per step, ``exp(-4 x 0.105) = 0.66``, the level of its 50 cm/s,
   ``exp(-0.0085 x 50) = 0.65``); that reading trained worse here (README).
+
+``wall_penalty`` (default 0) subtracts ``wall_penalty * (1 - d / 1 cm)^2`` per
+step for each x or y wall closer than ``d`` < ``WALL_PENALTY_DIST_M`` (1 cm): a
+dense signal where the -100 is a rare, sparse one (``cem`` carries the same
+kind of box penalty in its cost).
 
 **Episode end**: *terminated* with reward -100 when the vehicle leaves
 0 < x < 4, 0 < y < 4, 0 < z < 2 m (§4.2; shrunk by ``box_margin_m`` if given) or
@@ -66,7 +80,7 @@ from ._jit import leaf
 from .evaluate import THESIS_BOX_M
 from .setpoints import AltitudeHold
 from .sim import ExitStatus, SimConfig, Simulator
-from .trajectory import thesis_trajectory
+from .trajectory import thesis_trajectory, wall_stop_variant
 
 ACTION_SCALE_DEG = 40.0  # action 1.0 commands this tilt
 ALPHA = np.array([0.027, 0.027, 0.0085, 0.0085, 4.0])  # Table 4.1
@@ -74,17 +88,23 @@ OUT_OF_BOX_REWARD = -100.0  # §4.2
 M_TO_CM = 100.0
 TRAIN_SEED_MIN = 1_000_000  # training trajectories never overlap the suite or validation
 MAX_SEED = 2 ** 31 - 1
+WALL_STOP_TRAIN_MAX_M = 0.005  # decision: wall-stop training margins uniform in (0, 5 mm]
+_WALL_STREAM = 0x57A11  # SeedSequence key of the per-seed wall-stop decision
 LOOKAHEAD_S = (0.1, 0.2)  # feedforward observation: reference acceleration this far ahead
 #: feedforward observation divisors: pos err [m], vel err [m/s], acc [m/s^2],
 #: tilt [rad], rates [rad/s], previous action [1], position from the box centre [m]
 FF_SCALE = np.array([0.1, 0.1, 0.5, 0.5, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 0.5, 0.5, 5.0, 5.0,
                      1.0, 1.0, 2.0, 2.0])
 BOX_CENTRE_XY_M = 0.5 * (THESIS_BOX_M[0, 0:2] + THESIS_BOX_M[1, 0:2])
+WALL_SCALE_M = 0.05  # feedforward-wall: wall distances over this, capped at 1
+WALL_PENALTY_DIST_M = 0.01  # wall_penalty acts within this distance of an x or y wall
+FF_WALL_SCALE = np.concatenate([FF_SCALE, [WALL_SCALE_M, WALL_SCALE_M]])
 
 
 class ObservationMode(enum.Enum):
     THESIS = "thesis"
     FEEDFORWARD = "feedforward"
+    FEEDFORWARD_WALL = "feedforward-wall"
 
 
 class RewardMode(enum.Enum):
@@ -101,6 +121,9 @@ _FEATURES = {
         "phi_rad", "theta_rad", "p_rad_s", "q_rad_s", "prev_phi_cmd", "prev_theta_cmd",
         "x-centre_m", "y-centre_m"),
 }
+_FEATURES[ObservationMode.FEEDFORWARD_WALL] = (*_FEATURES[ObservationMode.FEEDFORWARD],
+                                               "x_wall_m", "y_wall_m")
+_SCALES = {ObservationMode.FEEDFORWARD: FF_SCALE, ObservationMode.FEEDFORWARD_WALL: FF_WALL_SCALE}
 OBS_SIZE = {mode: len(names) for mode, names in _FEATURES.items()}
 
 
@@ -109,7 +132,8 @@ def observation_layout(mode) -> list[str]:
     mode = _mode(ObservationMode, mode, "observation")
     if mode is ObservationMode.THESIS:
         return list(_FEATURES[mode])
-    return [f"{name}/{scale:g}" for name, scale in zip(_FEATURES[mode], FF_SCALE, strict=True)]
+    return [f"{name}/{scale:g}" for name, scale in zip(_FEATURES[mode], _SCALES[mode],
+                                                        strict=True)]
 
 
 def _mode(enum_cls, value, field: str):
@@ -165,18 +189,34 @@ def observe_table(mode: ObservationMode, state, table, k, a1, a2, control_dt_s: 
         out = np.empty((state.shape[0], OBS_SIZE[mode]), dtype=np.float32)
     rows = np.arange(state.shape[0]) if rows is None else np.asarray(rows, dtype=np.int64)
     ahead = np.array(lookahead_steps(control_dt_s), dtype=np.int64)
-    _env_observe(mode is ObservationMode.FEEDFORWARD, rows, state, table, k, ahead, a1, a2,
-                 math.radians(ACTION_SCALE_DEG), FF_SCALE, BOX_CENTRE_XY_M, out)
+    _env_observe(mode is not ObservationMode.THESIS, mode is ObservationMode.FEEDFORWARD_WALL,
+                 rows, state, table, k, ahead, a1, a2, math.radians(ACTION_SCALE_DEG),
+                 _SCALES.get(mode, FF_SCALE), BOX_CENTRE_XY_M, THESIS_BOX_M, out)
     return out
 
 
+def training_trajectory(seed: int, wall_fraction: float = 0.0):
+    """Training trajectory ``seed``: the thesis trajectory, or with probability
+    ``wall_fraction`` (drawn from ``(seed, _WALL_STREAM)``, so fixed per seed) its
+    wall-stop variant at a margin uniform in (0, ``WALL_STOP_TRAIN_MAX_M``] where it
+    has one.  ``wall_fraction=0`` is exactly :func:`thesis_trajectory`."""
+    traj = thesis_trajectory(seed)
+    if wall_fraction > 0.0:
+        rng = np.random.Generator(np.random.PCG64([int(seed), _WALL_STREAM]))
+        pick, u = rng.random(2)
+        if pick < wall_fraction:
+            moved = wall_stop_variant(traj, WALL_STOP_TRAIN_MAX_M * (1.0 - u))
+            traj = moved if moved is not None else traj
+    return traj
+
+
 @functools.lru_cache(maxsize=4)
-def training_pool(size: int, control_dt_s: float = 0.01) -> tuple:
-    """The first ``size`` training trajectories, seeds ``TRAIN_SEED_MIN + j``, each
-    with its reference table (:func:`reference_table` over its span plus the
-    look-ahead): generating one costs ~3 ms, evaluating it ~0.3 ms, so a pool keeps
-    a large batch's resets cheap."""
-    trajs = (thesis_trajectory(TRAIN_SEED_MIN + j) for j in range(size))
+def training_pool(size: int, control_dt_s: float = 0.01, wall_fraction: float = 0.0) -> tuple:
+    """The first ``size`` training trajectories, seeds ``TRAIN_SEED_MIN + j``
+    (:func:`training_trajectory`), each with its reference table
+    (:func:`reference_table` over its span plus the look-ahead): generating one
+    costs ~3 ms, evaluating it ~0.3 ms, so a pool keeps a large batch's resets cheap."""
+    trajs = (training_trajectory(TRAIN_SEED_MIN + j, wall_fraction) for j in range(size))
     return tuple((traj, episode_table(traj, control_dt_s)) for traj in trajs)
 
 
@@ -209,8 +249,8 @@ def _env_setpoints(action, scale_rad, state, table, k, integral, dt, kp, kd, ki,
 
 
 @leaf
-def _env_observe(feedforward, rows, state, table, k, ahead, a1, a2, scale_rad, ff_scale, centre,
-                 out):
+def _env_observe(feedforward, wall, rows, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
+                 centre, box, out):
     for r in range(rows.shape[0]):
         i = rows[r]
         kk = k[i]
@@ -254,10 +294,15 @@ def _env_observe(feedforward, rows, state, table, k, ahead, a1, a2, scale_rad, f
         o[m + 5] = (a1[i, 1] / scale_rad) / ff_scale[m + 5]
         o[m + 6] = (state[i, 0] - centre[0]) / ff_scale[m + 6]
         o[m + 7] = (state[i, 1] - centre[1]) / ff_scale[m + 7]
+        if wall:
+            for j in range(2):
+                d = min(state[i, j] - box[0, j], box[1, j] - state[i, j])
+                o[m + 8 + j] = min(d / ff_scale[m + 8 + j], 1.0)
 
 
 @leaf
-def _env_reward(corrected, state, table, k, a1, a2, dt, alpha, lo, hi, reward, outside):
+def _env_reward(corrected, state, table, k, a1, a2, dt, alpha, lo, hi, wall_w, wall_d, box,
+                reward, outside):
     for i in range(state.shape[0]):
         kk = k[i]
         rx = (a1[i, 0] - a2[i, 0]) / dt
@@ -271,6 +316,12 @@ def _env_reward(corrected, state, table, k, a1, a2, dt, alpha, lo, hi, reward, o
         r *= 2.0
         if corrected:
             r += 2.0 * alpha.shape[0]
+        if wall_w > 0.0:  # wall proximity: quadratic from wall_d to wall_w at the wall
+            for j in range(2):
+                d = min(state[i, j] - box[0, j], box[1, j] - state[i, j])
+                if d < wall_d:
+                    u = (wall_d - d) / wall_d
+                    r -= wall_w * u * u
         reward[i] = r
         out = False
         for j in range(3):
@@ -283,15 +334,23 @@ class _Core:
     """``N`` vehicles, each with its own generator, trajectory and episode clock."""
 
     def __init__(self, n: int, config: SimConfig, observation, reward, pool_size=None,
-                 parallel=None, box_margin_m: float = 0.0):
+                 parallel=None, box_margin_m: float = 0.0, wall_fraction: float = 0.0,
+                 wall_penalty: float = 0.0):
         if not (np.isfinite(box_margin_m) and 0.0 <= box_margin_m < 0.5):
             raise ValueError(f"box_margin_m: must be in [0, 0.5) m, got {box_margin_m!r}")
+        if not (isinstance(wall_fraction, (int, float)) and 0.0 <= wall_fraction <= 1.0):
+            raise ValueError(f"wall_fraction: must be in [0, 1], got {wall_fraction!r}")
+        self.wall_fraction = float(wall_fraction)
+        if not (isinstance(wall_penalty, (int, float)) and 0.0 <= wall_penalty < math.inf):
+            raise ValueError(f"wall_penalty: must be finite and >= 0, got {wall_penalty!r}")
+        self.wall_penalty = float(wall_penalty)
         self.box_lo = THESIS_BOX_M[0] + box_margin_m
         self.box_hi = THESIS_BOX_M[1] - box_margin_m
         if pool_size is not None and (not isinstance(pool_size, (int, np.integer))
                                       or pool_size < 1):
             raise ValueError(f"pool_size: must be None or an integer >= 1, got {pool_size!r}")
-        self.pool = training_pool(int(pool_size), config.control_dt_s) if pool_size else None
+        self.pool = (training_pool(int(pool_size), config.control_dt_s, self.wall_fraction)
+                     if pool_size else None)
         self.n = n
         self.config = config
         self.obs_mode = _mode(ObservationMode, observation, "observation")
@@ -340,7 +399,7 @@ class _Core:
             if trajectories is not None:
                 traj, tab = trajectories[j], None
             elif traj is None:
-                traj = thesis_trajectory(seed)
+                traj = training_trajectory(seed, self.wall_fraction)
             self._install(i, seed, traj, tab)
             starts[j] = self.table[i, 0, 0]
             yaws[j] = traj.yaw_rad
@@ -373,7 +432,8 @@ class _Core:
         outside = np.empty(self.n, dtype=np.bool_)
         _env_reward(self.reward_mode is RewardMode.CORRECTED, self.state, self.table, self.k,
                     self.a1, self.a2, self.config.control_dt_s, ALPHA, self.box_lo,
-                    self.box_hi, reward, outside)
+                    self.box_hi, self.wall_penalty, WALL_PENALTY_DIST_M, THESIS_BOX_M, reward,
+                    outside)
         crashed = self.sim.status != ExitStatus.FLYING
         terminated = outside | crashed
         reward[terminated] = OUT_OF_BOX_REWARD
@@ -405,7 +465,7 @@ class _Core:
             if self.pool is not None:
                 self._install(i, seed, *self.pool[seed - TRAIN_SEED_MIN])
             else:
-                self._install(i, seed, thesis_trajectory(seed))
+                self._install(i, seed, training_trajectory(seed, self.wall_fraction))
 
 
 def _spaces(obs_mode: ObservationMode):
@@ -425,10 +485,12 @@ class TrackingEnv(gym.Env):
     metadata: ClassVar[dict] = {"render_modes": []}
 
     def __init__(self, config: SimConfig | None = None, observation="thesis", reward="thesis",
-                 pool_size: int | None = None, box_margin_m: float = 0.0):
+                 pool_size: int | None = None, box_margin_m: float = 0.0,
+                 wall_fraction: float = 0.0, wall_penalty: float = 0.0):
         self.config = config if config is not None else SimConfig()
         self._core = _Core(1, self.config, observation, reward, pool_size,
-                           box_margin_m=box_margin_m)
+                           box_margin_m=box_margin_m, wall_fraction=wall_fraction,
+                           wall_penalty=wall_penalty)
         self.action_space, self.observation_space = _spaces(self._core.obs_mode)
 
     def reset(self, *, seed=None, options=None):
@@ -460,13 +522,14 @@ class TrackingVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int, config: SimConfig | None = None, observation="thesis",
                  reward="thesis", pool_size: int | None = None, parallel: bool | None = None,
-                 box_margin_m: float = 0.0):
+                 box_margin_m: float = 0.0, wall_fraction: float = 0.0,
+                 wall_penalty: float = 0.0):
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"TrackingVectorEnv.num_envs: must be an integer >= 1, got {num_envs!r}")
         self.num_envs = int(num_envs)
         self.config = config if config is not None else SimConfig()
         self._core = _Core(self.num_envs, self.config, observation, reward, pool_size, parallel,
-                           box_margin_m)
+                           box_margin_m, wall_fraction, wall_penalty)
         self.single_action_space, self.single_observation_space = _spaces(self._core.obs_mode)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,

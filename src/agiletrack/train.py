@@ -8,7 +8,9 @@ one compiled simulator call) through :class:`SB3VecEnv`, a thin adapter to
 stable-baselines3's ``VecEnv`` API.  Every ``eval_every_steps`` the current
 actor is exported to numpy and flown by the ``ppo`` controller on a fixed
 validation set (thesis trajectories, seeds ``VALIDATION_SEED0 ..``, never the
-500-run suite); the best of these is kept as ``best_policy.npz``.
+500-run suite) and on as many wall-stop stress trajectories (seeds from
+``VALIDATION_WALL_SEED0``, :func:`~agiletrack.trajectory.wall_stop_suite`); the
+best of these is kept as ``best_policy.npz``.
 
 Checkpoints (``out/checkpoints/step-<n>/``) are written to a temporary folder
 and renamed into place; each holds the SB3 model (weights, Adam state,
@@ -47,12 +49,13 @@ from .rl import (
     observation_layout,
 )
 from .sim import SimConfig
-from .trajectory import thesis_trajectory
+from .trajectory import thesis_trajectory, wall_stop_suite
 
 VALIDATION_SEED0 = 10_000
+VALIDATION_WALL_SEED0 = 30_000  # wall-stop validation: seeds of their own
 CHECKPOINT_KEEP = 2
 CURVE_COLUMNS = ("steps", "wall_s", "x_cm", "y_cm", "vx_cm_s", "vy_cm_s", "crashed",
-                 "out_of_bounds")
+                 "out_of_bounds", "wall_failures")
 
 
 class CheckpointError(ValueError):
@@ -93,6 +96,8 @@ class PPOTrainConfig:
     observation, reward           variants of :mod:`agiletrack.rl`
     pool_size             1       training trajectories in the pool
     box_margin_m          m       episodes end this far inside the thesis box (0: §4.2's box)
+    wall_fraction         1       share of training trajectories moved to stop at a wall
+    wall_penalty          1       reward lost per step at a wall (within 1 cm, quadratic)
     eval_every_steps      1       validation (and checkpoint) interval
     n_validation          1       validation trajectories
     seed                  1       seeds environment, policy init and sampling
@@ -121,6 +126,8 @@ class PPOTrainConfig:
     reward: str = "corrected"
     pool_size: int = 4096
     box_margin_m: float = 0.0
+    wall_fraction: float = 0.0
+    wall_penalty: float = 0.0
     eval_every_steps: int = 500_000
     n_validation: int = 64
     seed: int = 0
@@ -146,6 +153,12 @@ class PPOTrainConfig:
                              f"got {self.net_arch!r}")
         ObservationMode(self.observation)
         RewardMode(self.reward)
+        if not (isinstance(self.wall_penalty, (int, float)) and 0 <= self.wall_penalty < math.inf):
+            raise ValueError(f"PPOTrainConfig.wall_penalty: must be finite and >= 0, "
+                             f"got {self.wall_penalty!r}")
+        if not (isinstance(self.wall_fraction, (int, float)) and 0 <= self.wall_fraction <= 1):
+            raise ValueError(f"PPOTrainConfig.wall_fraction: must be in [0, 1], "
+                             f"got {self.wall_fraction!r}")
 
     @property
     def batch_size(self) -> int:
@@ -158,7 +171,7 @@ class PPOTrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> PPOTrainConfig:
-        d = dict(d)
+        d = {"wall_fraction": 0.0, "wall_penalty": 0.0, **d}  # records before these fields
         d["net_arch"] = tuple(d["net_arch"])
         return cls(**d)
 
@@ -235,22 +248,31 @@ def export_policy(model, config: PPOTrainConfig, extra: dict | None = None) -> M
     return MLPPolicy(weights, manifest)
 
 
-def validation_set(n: int) -> list:
-    return [thesis_trajectory(VALIDATION_SEED0 + j) for j in range(n)]
+def validation_set(n: int) -> tuple[list, list]:
+    """``n`` thesis trajectories and ``n`` wall-stop stress trajectories."""
+    return ([thesis_trajectory(VALIDATION_SEED0 + j) for j in range(n)],
+            wall_stop_suite(n, VALIDATION_WALL_SEED0)[0])
 
 
-def validate(policy: MLPPolicy, trajectories) -> dict:
-    """Validation metrics of ``policy`` (mean per-run RMS, crash and OOB counts)."""
+def validate(policy: MLPPolicy, trajectories, wall_trajectories=()) -> dict:
+    """Validation metrics of ``policy``: mean per-run RMS, crash and OOB counts on
+    ``trajectories``; crashes and OOB runs on ``wall_trajectories`` (``wall_failures``)."""
     res = run_batch(PPOController(policy), trajectories, SimConfig())
     s = res.summary()
-    return {"x_cm": s["rms"]["x_cm"], "y_cm": s["rms"]["y_cm"], "vx_cm_s": s["rms"]["vx_cm_s"],
-            "vy_cm_s": s["rms"]["vy_cm_s"], "crashed": s["crashed"],
-            "out_of_bounds": s["out_of_bounds"]}
+    row = {"x_cm": s["rms"]["x_cm"], "y_cm": s["rms"]["y_cm"], "vx_cm_s": s["rms"]["vx_cm_s"],
+           "vy_cm_s": s["rms"]["vy_cm_s"], "crashed": s["crashed"],
+           "out_of_bounds": s["out_of_bounds"], "wall_failures": 0}
+    if len(wall_trajectories):
+        w = run_batch(PPOController(policy), wall_trajectories, SimConfig())
+        row["wall_failures"] = int(np.sum(w.out_of_bounds | w.crashed))
+    return row
 
 
 def _score(row: dict) -> float:
-    """Validation score (lower is better): position RMS, failures heavily penalised."""
-    return row["x_cm"] + row["y_cm"] + 100.0 * (row["crashed"] + row["out_of_bounds"])
+    """Validation score (lower is better): position RMS, failures heavily penalised
+    (a wall-stop failure a tenth as much as an ordinary run's: it is a stress case)."""
+    return (row["x_cm"] + row["y_cm"] + 100.0 * (row["crashed"] + row["out_of_bounds"])
+            + 10.0 * row.get("wall_failures", 0))
 
 
 # ------------------------------------------------------------------ checkpoints
@@ -335,8 +357,8 @@ def _load_checkpoint(path: Path, venv_factory):
 def write_curve_csv(rows: list[dict], path) -> None:
     with atomic_path(path, ".csv") as tmp:
         lines = [",".join(CURVE_COLUMNS)]
-        lines += [",".join(f"{r[c]:.6g}" if isinstance(r[c], float) else str(r[c])
-                           for c in CURVE_COLUMNS) for r in rows]
+        lines += [",".join(f"{r.get(c, 0):.6g}" if isinstance(r.get(c, 0), float)
+                           else str(r.get(c, 0)) for c in CURVE_COLUMNS) for r in rows]
         tmp.write_text("\n".join(lines) + "\n")
 
 
@@ -370,7 +392,9 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
     def venv_factory(cfg):
         return TrackingVectorEnv(cfg.n_envs, SimConfig(), observation=cfg.observation,
                                  reward=cfg.reward, pool_size=cfg.pool_size, parallel=False,
-                                 box_margin_m=cfg.box_margin_m)
+                                 box_margin_m=cfg.box_margin_m,
+                                 wall_fraction=cfg.wall_fraction,
+                                 wall_penalty=cfg.wall_penalty)
 
     if resume:
         model, venv, sb3_env, config, record = _load_checkpoint(latest_checkpoint(out),
@@ -402,13 +426,13 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
         model._last_episode_starts = np.ones(config.n_envs, dtype=bool)
         record = {"config": config.to_dict(), "steps": 0, "wall_s": 0.0, "curve": [],
                   "best": None}
-    val = validation_set(config.n_validation)
+    val, val_wall = validation_set(config.n_validation)
     wall0 = time.perf_counter() - record["wall_s"]
 
     def evaluate_now():
         pol = export_policy(model, config)
         row = {"steps": int(model.num_timesteps), "wall_s": time.perf_counter() - wall0,
-               **validate(pol, val)}
+               **validate(pol, val, val_wall)}
         record["curve"].append(row)
         if record["best"] is None or _score(row) < _score(record["best"]):
             record["best"] = row

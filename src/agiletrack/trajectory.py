@@ -39,6 +39,7 @@ __all__ = [
     "THESIS_NOMINAL_DURATION_S",
     "THESIS_N_WAYPOINTS",
     "THESIS_RATIO_RANGE",
+    "WALL_STOP_MARGIN_M",
     "Constraint",
     "FeasibilityReport",
     "Trajectory",
@@ -49,6 +50,8 @@ __all__ = [
     "scale_to_feasible",
     "thesis_suite",
     "thesis_trajectory",
+    "wall_stop_suite",
+    "wall_stop_variant",
 ]
 
 FORMAT_TAG = "agiletrack.bspline/1"
@@ -690,6 +693,50 @@ def thesis_suite(n: int = 500, first_seed: int = 0,
     if not _is_int(n) or n < 1:
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
     return [thesis_trajectory(first_seed + i, params) for i in range(int(n))]
+
+
+def wall_stop_variant(traj: Trajectory, margin_m: float) -> Trajectory | None:
+    """``traj`` moved along x or y so that it comes to rest ``margin_m`` from the
+    nearer of the walls x = 0, y = 0 (the thesis box's lower walls, which the
+    distribution's waypoints can touch), or ``None`` where its end is not its lowest
+    control point on that axis (moving it would take another part closer; by the
+    convex-hull property the moved curve stays >= ``margin_m`` from that wall).
+
+    The wall-stop stress case: a reference that stops at a wall leaves a tracker no
+    room to overshoot its last point (run 330 of the suite stops 0.34 mm from y = 0).
+    """
+    if not (_is_real(margin_m) and 0.0 < margin_m < THESIS_BOX_M):
+        raise ValueError(f"margin_m: must be in (0, {THESIS_BOX_M}) m, got {margin_m!r}")
+    cp = traj.control_points_m
+    end = cp[-1]
+    ax = int(np.argmin(end[:2]))
+    if end[ax] > cp[:, ax].min():
+        return None
+    moved = cp.copy()
+    moved[:, ax] += float(margin_m) - end[ax]
+    return Trajectory(traj.knots_s, moved, yaw_rad=traj.yaw_rad,
+                      source=f"{traj.source}+wall-stop")
+
+
+WALL_STOP_MARGIN_M = 0.0005  # decision: the stress suite stops 0.5 mm from a wall
+
+
+def wall_stop_suite(n: int = 500, first_seed: int = 0,
+                    params: CrazyflieParams = CRAZYFLIE) -> tuple[list[Trajectory], list[int]]:
+    """Stress suite: the first ``n`` thesis trajectories from ``first_seed`` on that
+    have a :func:`wall_stop_variant`, each moved to stop ``WALL_STOP_MARGIN_M`` from a
+    wall.  Returns the trajectories and their thesis seeds."""
+    if not _is_int(n) or n < 1:
+        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    trajs, seeds = [], []
+    seed = int(first_seed)
+    while len(trajs) < n:
+        v = wall_stop_variant(thesis_trajectory(seed, params), WALL_STOP_MARGIN_M)
+        if v is not None:
+            trajs.append(v)
+            seeds.append(seed)
+        seed += 1
+    return trajs, seeds
 
 
 # ------------------------------------------------- shapes outside the distribution
