@@ -269,10 +269,12 @@ def validate(policy: MLPPolicy, trajectories, wall_trajectories=()) -> dict:
 
 
 def _score(row: dict) -> float:
-    """Validation score (lower is better): position RMS, failures heavily penalised
-    (a wall-stop failure a tenth as much as an ordinary run's: it is a stress case)."""
-    return (row["x_cm"] + row["y_cm"] + 100.0 * (row["crashed"] + row["out_of_bounds"])
-            + 10.0 * row.get("wall_failures", 0))
+    """Validation score (lower is better): position RMS, failures heavily penalised.
+
+    Wall-stop failures are recorded, not scored: they moved between 8 and 29 of 64
+    from one checkpoint to the next of one run, at any RMS (README), so weighting
+    them picked a 4 cm checkpoint over a 1 cm one."""
+    return row["x_cm"] + row["y_cm"] + 100.0 * (row["crashed"] + row["out_of_bounds"])
 
 
 # ------------------------------------------------------------------ checkpoints
