@@ -396,7 +396,7 @@ def test_compare_wall_stop_suite(tmp_path):
 
 
 def test_compare_policy_needs_ppo(tmp_path):
-    rc, out, err = run("compare", "--n", 1, "--controllers", "pid", "--policy", "x.npz",
+    rc, _, err = run("compare", "--n", 1, "--controllers", "pid", "--policy", "x.npz",
                        "--out", "rep", cwd=tmp_path)
     assert rc != 0 and "--policy" in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "rep").exists()

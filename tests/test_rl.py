@@ -78,8 +78,8 @@ from agiletrack.rl import (
     ACTION_SCALE_DEG,
     BOX_CENTRE_XY_M,
     FF_SCALE,
-    WALL_SCALE_M,
     TRAIN_SEED_MIN,
+    WALL_SCALE_M,
     TrackingVectorEnv,
     corrected_reward,
     lookahead_steps,
@@ -294,7 +294,7 @@ def test_training_trajectories_wall_fraction():
 def test_wall_penalty_hand_worked():
     """corrected reward with zero errors is 10; 4 mm from x = 0 with wall_penalty 20 it
     loses 20 (1 - 0.4)^2 = 7.2; a wall farther than 1 cm costs nothing."""
-    from agiletrack.rl import ALPHA, THESIS_BOX_M, WALL_PENALTY_DIST_M, _env_reward
+    from agiletrack.rl import ALPHA, THESIS_BOX_M, WALL_PENALTY_DIST_M, _reward_row
     state = np.zeros((3, 12))
     state[:, 0:3] = [[0.004, 2.0, 1.0], [2.0, 3.995, 1.0], [2.0, 2.0, 1.0]]
     table = np.zeros((3, 1, 3, 3))
@@ -302,7 +302,7 @@ def test_wall_penalty_hand_worked():
     rew, out = np.empty(3), np.empty(3, dtype=np.bool_)
     args = (True, state, table, np.zeros(3, np.int64), np.zeros((3, 2)), np.zeros((3, 2)), 0.01,
             ALPHA, THESIS_BOX_M[0], THESIS_BOX_M[1])
-    _env_reward(*args, 20.0, WALL_PENALTY_DIST_M, THESIS_BOX_M, rew, out)
-    assert np.allclose(rew, [10.0 - 7.2, 10.0 - 20.0 * 0.5 ** 2, 10.0]) and not out.any()
-    _env_reward(*args, 0.0, WALL_PENALTY_DIST_M, THESIS_BOX_M, rew, out)
-    assert np.allclose(rew, 10.0)
+    for w, want in ((20.0, [10.0 - 7.2, 10.0 - 20.0 * 0.5 ** 2, 10.0]), (0.0, [10.0] * 3)):
+        for i in range(3):
+            _reward_row(i, *args, w, WALL_PENALTY_DIST_M, THESIS_BOX_M, rew, out)
+        assert np.allclose(rew, want) and not out.any()

@@ -74,14 +74,16 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
+from numba import njit, prange
 
 from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from ._jit import leaf
 from .evaluate import THESIS_BOX_M
 from .setpoints import AltitudeHold
-from .sim import ExitStatus, SimConfig, Simulator
+from .sim import PARALLEL_MIN_BATCH, ExitStatus, SimConfig, Simulator
 from .trajectory import thesis_trajectory, wall_stop_variant
 
+_FLYING = int(ExitStatus.FLYING)
 ACTION_SCALE_DEG = 40.0  # action 1.0 commands this tilt
 ALPHA = np.array([0.027, 0.027, 0.0085, 0.0085, 4.0])  # Table 4.1
 OUT_OF_BOX_REWARD = -100.0  # §4.2
@@ -222,112 +224,153 @@ def training_pool(size: int, control_dt_s: float = 0.01, wall_fraction: float = 
 
 
 # ------------------------------------------------------------ compiled step pieces
-# The environment's per-step work (altitude PID + setpoint, observation, reward)
-# as three compiled loops over the batch: the same formulas as AltitudeHold,
-# from_attitude_altitude and the reward functions above, to rounding (tested);
-# the observation loop is the only implementation of the observation.
+# The environment's per-step work as compiled functions of one vehicle ``i``
+# (altitude PID + setpoint; reward + out-of-box flag; observation): the same
+# formulas as AltitudeHold, from_attitude_altitude and the reward functions above,
+# to rounding (tested); ``_observe_row`` is the only implementation of the
+# observation.  Each step runs them over the batch in two passes (before and after
+# the simulator), serial or threaded like the simulator itself.
 
 @leaf
-def _env_setpoints(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
-                   min_cos, mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out):
-    for i in range(state.shape[0]):
+def _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
+                  min_cos, mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out):
+    for j in range(2):
+        a = min(max(action[i, j], -1.0), 1.0)
+        a_out[i, j] = a * scale_rad
+    kk = k[i]
+    ez = table[i, kk, 0, 2] - state[i, 2]
+    evz = table[i, kk, 1, 2] - state[i, 5]
+    integral[i] = min(max(integral[i] + ez * dt, -i_lim), i_lim)
+    az = table[i, kk, 2, 2] + kp * ez + kd * evz + ki * integral[i]
+    tilt = max(math.cos(state[i, 6]) * math.cos(state[i, 7]), min_cos)
+    thrust = max(mass * (g + az) / tilt, 0.0)
+    pwm = (math.sqrt(thrust / ct4) - rpm_off) / rpm_per_pwm
+    sp_out[i, 0] = math.degrees(a_out[i, 0])
+    sp_out[i, 1] = math.degrees(a_out[i, 1])
+    sp_out[i, 2] = -0.0
+    sp_out[i, 3] = min(max(pwm, 0.0), pwm_max)
+
+
+@leaf
+def _observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
+                 centre, box, out):
+    kk = k[i]
+    ex = table[i, kk, 0, 0] - state[i, 0]
+    ey = table[i, kk, 0, 1] - state[i, 1]
+    evx = table[i, kk, 1, 0] - state[i, 3]
+    evy = table[i, kk, 1, 1] - state[i, 4]
+    if not feedforward:
+        out[i, 0] = ex
+        out[i, 1] = ey
+        out[i, 2] = evx
+        out[i, 3] = evy
+        out[i, 4] = a1[i, 0] - a2[i, 0]
+        out[i, 5] = a1[i, 1] - a2[i, 1]
+        out[i, 6] = state[i, 0]
+        out[i, 7] = state[i, 1]
+        out[i, 8] = state[i, 2]
+        return
+    c = math.cos(state[i, 8])
+    s = math.sin(state[i, 8])
+    out[i, 0] = (c * ex + s * ey) / ff_scale[0]
+    out[i, 1] = (-s * ex + c * ey) / ff_scale[1]
+    out[i, 2] = (c * evx + s * evy) / ff_scale[2]
+    out[i, 3] = (-s * evx + c * evy) / ff_scale[3]
+    ax = table[i, kk, 2, 0]
+    ay = table[i, kk, 2, 1]
+    out[i, 4] = (c * ax + s * ay) / ff_scale[4]
+    out[i, 5] = (-s * ax + c * ay) / ff_scale[5]
+    for j in range(ahead.shape[0]):
+        ax = table[i, kk + ahead[j], 2, 0]
+        ay = table[i, kk + ahead[j], 2, 1]
+        out[i, 6 + 2 * j] = (c * ax + s * ay) / ff_scale[6 + 2 * j]
+        out[i, 7 + 2 * j] = (-s * ax + c * ay) / ff_scale[7 + 2 * j]
+    m = 6 + 2 * ahead.shape[0]
+    out[i, m] = state[i, 6] / ff_scale[m]
+    out[i, m + 1] = state[i, 7] / ff_scale[m + 1]
+    out[i, m + 2] = state[i, 9] / ff_scale[m + 2]
+    out[i, m + 3] = state[i, 10] / ff_scale[m + 3]
+    out[i, m + 4] = (a1[i, 0] / scale_rad) / ff_scale[m + 4]
+    out[i, m + 5] = (a1[i, 1] / scale_rad) / ff_scale[m + 5]
+    out[i, m + 6] = (state[i, 0] - centre[0]) / ff_scale[m + 6]
+    out[i, m + 7] = (state[i, 1] - centre[1]) / ff_scale[m + 7]
+    if wall:
         for j in range(2):
-            a = min(max(action[i, j], -1.0), 1.0)
-            a_out[i, j] = a * scale_rad
-        kk = k[i]
-        ez = table[i, kk, 0, 2] - state[i, 2]
-        evz = table[i, kk, 1, 2] - state[i, 5]
-        integral[i] = min(max(integral[i] + ez * dt, -i_lim), i_lim)
-        az = table[i, kk, 2, 2] + kp * ez + kd * evz + ki * integral[i]
-        tilt = max(math.cos(state[i, 6]) * math.cos(state[i, 7]), min_cos)
-        thrust = max(mass * (g + az) / tilt, 0.0)
-        pwm = (math.sqrt(thrust / ct4) - rpm_off) / rpm_per_pwm
-        sp_out[i, 0] = math.degrees(a_out[i, 0])
-        sp_out[i, 1] = math.degrees(a_out[i, 1])
-        sp_out[i, 2] = -0.0
-        sp_out[i, 3] = min(max(pwm, 0.0), pwm_max)
+            d = min(state[i, j] - box[0, j], box[1, j] - state[i, j])
+            out[i, m + 8 + j] = min(d / ff_scale[m + 8 + j], 1.0)
+
+
+@leaf
+def _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, lo, hi, wall_w, wall_d, box,
+                reward, outside):
+    kk = k[i]
+    rx = (a1[i, 0] - a2[i, 0]) / dt
+    ry = (a1[i, 1] - a2[i, 1]) / dt
+    r = 0.0  # summed in numpy's order, term by term (same bits as thesis_reward)
+    r += math.exp(-alpha[0] * (abs(table[i, kk, 0, 0] - state[i, 0]) * M_TO_CM)) - 1.0
+    r += math.exp(-alpha[1] * (abs(table[i, kk, 0, 1] - state[i, 1]) * M_TO_CM)) - 1.0
+    r += math.exp(-alpha[2] * (abs(table[i, kk, 1, 0] - state[i, 3]) * M_TO_CM)) - 1.0
+    r += math.exp(-alpha[3] * (abs(table[i, kk, 1, 1] - state[i, 4]) * M_TO_CM)) - 1.0
+    r += math.exp(-alpha[4] * math.degrees(math.sqrt(rx * rx + ry * ry))) - 1.0
+    r *= 2.0
+    if corrected:
+        r += 2.0 * alpha.shape[0]
+    if wall_w > 0.0:  # wall proximity: quadratic from wall_d to wall_w at the wall
+        for j in range(2):
+            d = min(state[i, j] - box[0, j], box[1, j] - state[i, j])
+            if d < wall_d:
+                u = (wall_d - d) / wall_d
+                r -= wall_w * u * u
+    reward[i] = r
+    out = False
+    for j in range(3):
+        if state[i, j] <= lo[j] or state[i, j] >= hi[j]:
+            out = True
+    outside[i] = out
 
 
 @leaf
 def _env_observe(feedforward, wall, rows, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
                  centre, box, out):
     for r in range(rows.shape[0]):
-        i = rows[r]
-        kk = k[i]
-        ex = table[i, kk, 0, 0] - state[i, 0]
-        ey = table[i, kk, 0, 1] - state[i, 1]
-        evx = table[i, kk, 1, 0] - state[i, 3]
-        evy = table[i, kk, 1, 1] - state[i, 4]
-        if not feedforward:
-            out[i, 0] = ex
-            out[i, 1] = ey
-            out[i, 2] = evx
-            out[i, 3] = evy
-            out[i, 4] = a1[i, 0] - a2[i, 0]
-            out[i, 5] = a1[i, 1] - a2[i, 1]
-            out[i, 6] = state[i, 0]
-            out[i, 7] = state[i, 1]
-            out[i, 8] = state[i, 2]
-            continue
-        c = math.cos(state[i, 8])
-        s = math.sin(state[i, 8])
-        o = out[i]
-        o[0] = (c * ex + s * ey) / ff_scale[0]
-        o[1] = (-s * ex + c * ey) / ff_scale[1]
-        o[2] = (c * evx + s * evy) / ff_scale[2]
-        o[3] = (-s * evx + c * evy) / ff_scale[3]
-        ax = table[i, kk, 2, 0]
-        ay = table[i, kk, 2, 1]
-        o[4] = (c * ax + s * ay) / ff_scale[4]
-        o[5] = (-s * ax + c * ay) / ff_scale[5]
-        for j in range(ahead.shape[0]):
-            ax = table[i, kk + ahead[j], 2, 0]
-            ay = table[i, kk + ahead[j], 2, 1]
-            o[6 + 2 * j] = (c * ax + s * ay) / ff_scale[6 + 2 * j]
-            o[7 + 2 * j] = (-s * ax + c * ay) / ff_scale[7 + 2 * j]
-        m = 6 + 2 * ahead.shape[0]
-        o[m] = state[i, 6] / ff_scale[m]
-        o[m + 1] = state[i, 7] / ff_scale[m + 1]
-        o[m + 2] = state[i, 9] / ff_scale[m + 2]
-        o[m + 3] = state[i, 10] / ff_scale[m + 3]
-        o[m + 4] = (a1[i, 0] / scale_rad) / ff_scale[m + 4]
-        o[m + 5] = (a1[i, 1] / scale_rad) / ff_scale[m + 5]
-        o[m + 6] = (state[i, 0] - centre[0]) / ff_scale[m + 6]
-        o[m + 7] = (state[i, 1] - centre[1]) / ff_scale[m + 7]
-        if wall:
-            for j in range(2):
-                d = min(state[i, j] - box[0, j], box[1, j] - state[i, j])
-                o[m + 8 + j] = min(d / ff_scale[m + 8 + j], 1.0)
+        _observe_row(rows[r], feedforward, wall, state, table, k, ahead, a1, a2, scale_rad,
+                     ff_scale, centre, box, out)
 
 
 @leaf
-def _env_reward(corrected, state, table, k, a1, a2, dt, alpha, lo, hi, wall_w, wall_d, box,
-                reward, outside):
+def _pre_serial(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim, min_cos,
+                mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out):
     for i in range(state.shape[0]):
-        kk = k[i]
-        rx = (a1[i, 0] - a2[i, 0]) / dt
-        ry = (a1[i, 1] - a2[i, 1]) / dt
-        r = 0.0  # summed in numpy's order, term by term (same bits as thesis_reward)
-        r += math.exp(-alpha[0] * (abs(table[i, kk, 0, 0] - state[i, 0]) * M_TO_CM)) - 1.0
-        r += math.exp(-alpha[1] * (abs(table[i, kk, 0, 1] - state[i, 1]) * M_TO_CM)) - 1.0
-        r += math.exp(-alpha[2] * (abs(table[i, kk, 1, 0] - state[i, 3]) * M_TO_CM)) - 1.0
-        r += math.exp(-alpha[3] * (abs(table[i, kk, 1, 1] - state[i, 4]) * M_TO_CM)) - 1.0
-        r += math.exp(-alpha[4] * math.degrees(math.sqrt(rx * rx + ry * ry))) - 1.0
-        r *= 2.0
-        if corrected:
-            r += 2.0 * alpha.shape[0]
-        if wall_w > 0.0:  # wall proximity: quadratic from wall_d to wall_w at the wall
-            for j in range(2):
-                d = min(state[i, j] - box[0, j], box[1, j] - state[i, j])
-                if d < wall_d:
-                    u = (wall_d - d) / wall_d
-                    r -= wall_w * u * u
-        reward[i] = r
-        out = False
-        for j in range(3):
-            if state[i, j] <= lo[j] or state[i, j] >= hi[j]:
-                out = True
-        outside[i] = out
+        _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
+                      min_cos, mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out)
+
+
+@njit(cache=True, parallel=True)
+def _pre_parallel(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim, min_cos,
+                  mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out):
+    for i in prange(state.shape[0]):
+        _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
+                      min_cos, mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out)
+
+
+@leaf
+def _post_serial(corrected, feedforward, wall, state, table, k, ahead, a1, a2, dt, alpha, lo,
+                 hi, wall_w, wall_d, box, scale_rad, ff_scale, centre, reward, outside, obs):
+    for i in range(state.shape[0]):
+        _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, lo, hi, wall_w, wall_d,
+                    box, reward, outside)
+        _observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
+                     centre, box, obs)
+
+
+@njit(cache=True, parallel=True)
+def _post_parallel(corrected, feedforward, wall, state, table, k, ahead, a1, a2, dt, alpha, lo,
+                   hi, wall_w, wall_d, box, scale_rad, ff_scale, centre, reward, outside, obs):
+    for i in prange(state.shape[0]):
+        _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, lo, hi, wall_w, wall_d,
+                    box, reward, outside)
+        _observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
+                     centre, box, obs)
 
 
 class _Core:
@@ -357,6 +400,12 @@ class _Core:
         self.reward_mode = _mode(RewardMode, reward, "reward")
         self.sim = Simulator(n, config, parallel=parallel)
         self.hold = AltitudeHold(n, dt_s=config.control_dt_s)
+        h, g, p = self.hold, self.hold.gains, self.hold.params
+        self._pid = (h.dt_s, g.kp_1_s2, g.kd_1_s, g.ki_1_s3, g.i_limit_m_s, h._min_cos, p.mass_kg,
+                     p.gravity_m_s2, 4.0 * p.thrust_coef_n_rpm2, p.rpm_offset, p.rpm_per_pwm,
+                     p.pwm_max)
+        self._threaded = n >= PARALLEL_MIN_BATCH if parallel is None else bool(parallel)
+        self._ahead = np.array(lookahead_steps(config.control_dt_s), dtype=np.int64)
         self.scale_rad = math.radians(ACTION_SCALE_DEG)
         self.rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
         self.traj_seed = np.zeros(n, dtype=np.int64)
@@ -416,29 +465,31 @@ class _Core:
                              self.config.control_dt_s, rows, out)
 
     def step(self, action):
+        """One control period of every vehicle: ``(reward, terminated, truncated,
+        outside, crashed, observation)``, the observation before any autoreset."""
         act = np.asarray(action, dtype=float).reshape(self.n, 2)
         a = np.empty((self.n, 2))
         sp = np.empty((self.n, 4))
-        h = self.hold
-        g, p = h.gains, h.params
-        _env_setpoints(act, self.scale_rad, self.state, self.table, self.k, h.integral_m_s,
-                       h.dt_s, g.kp_1_s2, g.kd_1_s, g.ki_1_s3, g.i_limit_m_s, h._min_cos,
-                       p.mass_kg, p.gravity_m_s2, 4.0 * p.thrust_coef_n_rpm2, p.rpm_offset,
-                       p.rpm_per_pwm, p.pwm_max, a, sp)
+        pre, post = (_pre_parallel, _post_parallel) if self._threaded else (_pre_serial,
+                                                                            _post_serial)
+        pre(act, self.scale_rad, self.state, self.table, self.k, self.hold.integral_m_s,
+            *self._pid, a, sp)
         self.state = self.sim.step(sp)
         self.a2, self.a1 = self.a1, a
         self.k += 1
         reward = np.empty(self.n)
         outside = np.empty(self.n, dtype=np.bool_)
-        _env_reward(self.reward_mode is RewardMode.CORRECTED, self.state, self.table, self.k,
-                    self.a1, self.a2, self.config.control_dt_s, ALPHA, self.box_lo,
-                    self.box_hi, self.wall_penalty, WALL_PENALTY_DIST_M, THESIS_BOX_M, reward,
-                    outside)
-        crashed = self.sim.status != ExitStatus.FLYING
+        obs = np.empty((self.n, OBS_SIZE[self.obs_mode]), dtype=np.float32)
+        post(self.reward_mode is RewardMode.CORRECTED, self.obs_mode is not ObservationMode.THESIS,
+             self.obs_mode is ObservationMode.FEEDFORWARD_WALL, self.state, self.table, self.k,
+             self._ahead, self.a1, self.a2, self.config.control_dt_s, ALPHA, self.box_lo,
+             self.box_hi, self.wall_penalty, WALL_PENALTY_DIST_M, THESIS_BOX_M, self.scale_rad,
+             _SCALES.get(self.obs_mode, FF_SCALE), BOX_CENTRE_XY_M, reward, outside, obs)
+        crashed = self.sim.status != _FLYING
         terminated = outside | crashed
         reward[terminated] = OUT_OF_BOX_REWARD
         truncated = ~terminated & (self.k >= self.n_steps)
-        return reward, terminated, truncated, outside, crashed
+        return reward, terminated, truncated, outside, crashed, obs
 
     # ------------------------------------------------------------ checkpointing
     def get_state(self) -> dict:
@@ -502,9 +553,8 @@ class TrackingEnv(gym.Env):
         return self._core.observe()[0], {"trajectory_seed": int(self._core.traj_seed[0])}
 
     def step(self, action):
-        reward, term, trunc, outside, crashed = self._core.step(action)
-        obs = self._core.observe()[0]
-        return (obs, float(reward[0]), bool(term[0]), bool(trunc[0]),
+        reward, term, trunc, outside, crashed, obs = self._core.step(action)
+        return (obs[0], float(reward[0]), bool(term[0]), bool(trunc[0]),
                 {"out_of_bounds": bool(outside[0]), "crashed": bool(crashed[0])})
 
 
@@ -544,8 +594,7 @@ class TrackingVectorEnv(VectorEnv):
         return self._core.observe(), {"trajectory_seed": self._core.traj_seed.copy()}
 
     def step(self, actions):
-        reward, term, trunc, outside, crashed = self._core.step(actions)
-        obs = self._core.observe()
+        reward, term, trunc, outside, crashed, obs = self._core.step(actions)
         info = {"out_of_bounds": outside, "crashed": crashed}
         done = np.flatnonzero(term | trunc)
         if done.size:
