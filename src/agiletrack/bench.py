@@ -129,29 +129,35 @@ def compare_seconds(n: int = 500, controllers=None) -> dict:
 
 
 ENV_BATCHES = (256, 1024)  # the training batch (PPOTrainConfig.n_envs) and a larger one
-ENV_BLOCK_VEHICLE_STEPS = 100_000
+ENV_BLOCK_VEHICLE_STEPS = 200_000
 
 
-def env_steps_per_s(batch: int, parallel: bool, repeats: int = 5) -> dict:
+def env_steps_per_s(batch: int, rounds: int = 9) -> dict:
     """Vehicle-steps (control periods, the unit PPO counts) per second of
-    :class:`~agiletrack.rl.TrackingVectorEnv` alone, feedforward observation,
-    corrected reward, a pool of 256 trajectories, actions a fixed small tilt per
-    vehicle (episodes end at the trajectory's end and autoreset, as in training)."""
+    :class:`~agiletrack.rl.TrackingVectorEnv` alone, one thread and threaded:
+    feedforward observation, corrected reward, a pool of 256 trajectories, actions a
+    fixed small tilt per vehicle (episodes end at the trajectory's end and autoreset,
+    as in training).  The two run in alternating blocks, ``rounds`` of each, so a
+    slow spell of the shared machine hits both; ``{mode: {median, min, max}}``."""
     from .rl import TrackingVectorEnv
-    env = TrackingVectorEnv(batch, observation="feedforward", reward="corrected",
-                            pool_size=256, parallel=parallel)
-    env.reset(seed=0)
     act = np.random.Generator(np.random.PCG64(0)).uniform(-0.05, 0.05, (batch, 2))
     act = act.astype(np.float32)
-    env.step(act)  # warm-up
+    envs = {}
+    for mode, parallel in (("serial", False), ("threaded", True)):
+        envs[mode] = TrackingVectorEnv(batch, observation="feedforward", reward="corrected",
+                                       pool_size=256, parallel=parallel)
+        envs[mode].reset(seed=0)
+        envs[mode].step(act)  # warm-up
     steps = max(10, ENV_BLOCK_VEHICLE_STEPS // batch)
-    rates = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            env.step(act)
-        rates.append(steps * batch / (time.perf_counter() - t0))
-    return {"median": statistics.median(rates), "min": min(rates), "max": max(rates)}
+    rates = {mode: [] for mode in envs}
+    for _ in range(rounds):
+        for mode, env in envs.items():
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                env.step(act)
+            rates[mode].append(steps * batch / (time.perf_counter() - t0))
+    return {mode: {"median": statistics.median(r), "min": min(r), "max": max(r)}
+            for mode, r in rates.items()}
 
 
 def ppo_train_steps_per_s(rollouts: int = 6) -> dict | None:
@@ -240,13 +246,13 @@ def run_bench(*, quick: bool = False, progress=None) -> dict:
         progress("cem solve time")
     out["cem_solve_ms"] = cem_solve_ms_one_core()
     out["env_steps_per_s"] = {}
+    out["env_steps_per_s_spread"] = {}
     for batch in ENV_BATCHES:
-        for parallel in (False, True):
-            if progress:
-                progress(f"RL vector environment, batch {batch}, "
-                         f"{'threaded' if parallel else 'one thread'}")
-            key = f"{batch}_{'threaded' if parallel else 'serial'}"
-            out["env_steps_per_s"][key] = env_steps_per_s(batch, parallel)["median"]
+        if progress:
+            progress(f"RL vector environment, batch {batch}, one thread and threaded")
+        for mode, r in env_steps_per_s(batch).items():
+            out["env_steps_per_s"][f"{batch}_{mode}"] = r["median"]
+            out["env_steps_per_s_spread"][f"{batch}_{mode}"] = r
     if progress:
         progress("PPO training throughput")
     out["ppo_train_steps_per_s"] = ppo_train_steps_per_s()

@@ -575,7 +575,9 @@ def bench(quick, cem_tradeoff, out, as_json):
                  f"{cem['median']:.3f} / {cem['p99']:.3f}"])
     for key, v in doc["env_steps_per_s"].items():
         batch, mode = key.split("_")
-        rows.append([f"RL vector env, batch {batch}, {mode} [vehicle-steps/s]", f"{v:,.0f}"])
+        sp = doc["env_steps_per_s_spread"][key]
+        rows.append([f"RL vector env, batch {batch}, {mode} [vehicle-steps/s] median (min-max)",
+                     f"{v:,.0f} ({sp['min']:,.0f}-{sp['max']:,.0f})"])
     ppo = doc["ppo_train_steps_per_s"]
     rows.append(["PPO training end to end [vehicle-steps/s]",
                  "- (needs the train extra)" if ppo is None else f"{ppo['median']:,.0f}"])
