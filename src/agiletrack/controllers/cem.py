@@ -50,7 +50,6 @@ from numba import njit, prange
 from .. import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from .. import dynamics as dyn
 from .. import firmware as fwm
-from .._jit import leaf
 from ..params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
 from ..setpoints import AltitudeHold, from_attitude_altitude
 from ..sim import SimConfig, Simulator, tick_once
@@ -206,7 +205,7 @@ def identify_attitude_response(params: CrazyflieParams = CRAZYFLIE,
 
 
 # ------------------------------------------------------------ compiled core
-@leaf
+@njit(cache=True, inline="always")
 def _splitmix(x):
     x = (x + np.uint64(0x9E3779B97F4A7C15))
     z = x
@@ -215,7 +214,7 @@ def _splitmix(x):
     return z ^ (z >> np.uint64(31))
 
 
-@leaf
+@njit(cache=True)
 def _normal(key, idx):
     """Standard normal from the counter ``(key, idx)`` (Box-Muller)."""
     h1 = _splitmix(key ^ _splitmix(np.uint64(2 * idx)))
@@ -225,7 +224,7 @@ def _normal(key, idx):
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
-@leaf
+@njit(cache=True, inline="always")
 def _plan_at(plan, j, spacing):
     """Linear interpolation of the knot plan (K, 2) at horizon step j."""
     pos = j / spacing
@@ -237,7 +236,7 @@ def _plan_at(plan, j, spacing):
             plan[i, 1] + f * (plan[i + 1, 1] - plan[i, 1]))
 
 
-@leaf
+@njit(cache=True, inline="always")
 def _model_step(st, y, u, c0, c1, cps, sps, g, drag_c, a_arx, b_arx, dt):
     """One control step of the reduced model, in place.
 
@@ -294,7 +293,7 @@ def predict_reduced(x0, hist_y, hist_u, psi, commands, dt, g, drag_c, a_arx, b_a
     return out
 
 
-@leaf
+@njit(cache=True, inline="always")
 def _stage_cost(ref_j, px, py, vx, vy, w_v, box):
     """Eq. 5.1 at one horizon step (velocity errors weighted by ``w_v``), plus the
     flight-box penalty ``box[0] * (distance past the inner box box[1:5])^2``."""
@@ -329,7 +328,7 @@ def _cost_reduced(plan, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, a_
     return cost
 
 
-@leaf
+@njit(cache=True)
 def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_div, tick0, P, G,
                w_v, w_du, u_prev, s, f, sp, work, box):
     """Eq. 5.1 summed over the horizon on the simulator itself (one plan)."""
