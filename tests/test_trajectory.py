@@ -17,7 +17,7 @@ from agiletrack.trajectory import (
     DEGREE,
     FORMAT_TAG,
     THESIS_ALTITUDE_M,
-    THESIS_BOX_M,
+    THESIS_WAYPOINT_SPAN_M,
     Constraint,
     FeasibilityReport,
     Trajectory,
@@ -290,7 +290,7 @@ def test_thesis_trajectory_properties(seed):
     t = np.linspace(traj.t_start_s, traj.t_end_s, 1001)
     pos = traj.evaluate(t)
     np.testing.assert_allclose(pos[:, 2], THESIS_ALTITUDE_M, atol=1e-12)
-    assert np.all(pos[:, :2] >= -1e-12) and np.all(pos[:, :2] <= THESIS_BOX_M + 1e-12)
+    assert np.all(pos[:, :2] >= -1e-12) and np.all(pos[:, :2] <= THESIS_WAYPOINT_SPAN_M + 1e-12)
     for k in (1, 2):  # at rest, no acceleration at both ends
         ends = traj.evaluate(np.array([traj.t_start_s, traj.t_end_s]), k)
         np.testing.assert_allclose(ends, 0.0, atol=1e-9)

@@ -35,10 +35,10 @@ __all__ = [
     "FORMAT_TAG",
     "SAMPLE_DT_S",
     "THESIS_ALTITUDE_M",
-    "THESIS_BOX_M",
     "THESIS_NOMINAL_DURATION_S",
     "THESIS_N_WAYPOINTS",
     "THESIS_RATIO_RANGE",
+    "THESIS_WAYPOINT_SPAN_M",
     "WALL_STOP_MARGIN_M",
     "Constraint",
     "FeasibilityReport",
@@ -73,7 +73,8 @@ _SCALE_MAX_DOUBLINGS = 64
 
 # Thesis distribution (SPEC §3).  Geometry choices of the thesis, not physics.
 THESIS_ALTITUDE_M = 1.0
-THESIS_BOX_M = 3.5
+# waypoints uniform in [0, this]^2 m (the flight box is evaluate.THESIS_BOX_M, 0..4 m)
+THESIS_WAYPOINT_SPAN_M = 3.5
 THESIS_N_WAYPOINTS = 6
 THESIS_RATIO_RANGE = (0.50, 0.95)  # target peak a_h / a_max(v_h)
 # Knot span before scaling; only a reference, the final duration comes from
@@ -637,7 +638,7 @@ def scale_to_feasible(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE
 def _thesis_shape(seed: int) -> tuple[np.ndarray, np.ndarray, float]:
     """Control points, nominal knots and target ratio of the thesis distribution."""
     rng = np.random.Generator(np.random.PCG64(seed))
-    xy = rng.uniform(0.0, THESIS_BOX_M, size=(THESIS_N_WAYPOINTS, 2))
+    xy = rng.uniform(0.0, THESIS_WAYPOINT_SPAN_M, size=(THESIS_N_WAYPOINTS, 2))
     rows = ([xy[0]] * _THESIS_END_REPEATS + list(xy[1:-1])
             + [xy[-1]] * _THESIS_END_REPEATS)
     cp = np.column_stack((np.array(rows), np.full(len(rows), THESIS_ALTITUDE_M)))
@@ -705,8 +706,8 @@ def wall_stop_variant(traj: Trajectory, margin_m: float) -> Trajectory | None:
     The wall-stop stress case: a reference that stops at a wall leaves a tracker no
     room to overshoot its last point (run 330 of the suite stops 0.34 mm from y = 0).
     """
-    if not (_is_real(margin_m) and 0.0 < margin_m < THESIS_BOX_M):
-        raise ValueError(f"margin_m: must be in (0, {THESIS_BOX_M}) m, got {margin_m!r}")
+    if not (_is_real(margin_m) and 0.0 < margin_m < THESIS_WAYPOINT_SPAN_M):
+        raise ValueError(f"margin_m: must be in (0, {THESIS_WAYPOINT_SPAN_M}) m, got {margin_m!r}")
     cp = traj.control_points_m
     end = cp[-1]
     ax = int(np.argmin(end[:2]))
