@@ -188,3 +188,20 @@ def test_sitl_cli_refuses_a_busy_port_in_one_line():
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "cannot listen" in lines[0] and "Traceback" not in r.stderr
+
+
+def test_log_keeps_vehicle_0_over_the_last_window(tmp_path, monkeypatch):
+    import agiletrack.sitl as sitl_mod
+    monkeypatch.setattr(sitl_mod, "LOG_MAX_S", 0.05)  # 5 control periods
+    srv = VirtualCrazyflies(2, port=free_port_block(2), log=True)
+    try:
+        for k in range(8):
+            srv._step(k * 0.01)
+        srv.write_log(tmp_path / "log.csv")
+    finally:
+        srv.close()
+    lines = (tmp_path / "log.csv").read_text().splitlines()
+    ticks = srv.config.ticks_per_control
+    assert len(lines) == 1 + 5 * ticks  # header + the last 5 periods of one vehicle
+    t0 = float(lines[1].split(",")[0])
+    assert abs(t0 - (3 * ticks + 1) * srv.config.dt_s) < 1e-9  # times from the session start

@@ -643,7 +643,8 @@ def _xy(value: str, hint: str):
 @click.option("--summary", "summary_file", type=click.Path(dir_okay=False), default=None,
               help="Write the session summary (events, setpoints, timing) as JSON on exit.")
 @click.option("--log", "log_file", type=click.Path(dir_okay=False), default=None,
-              help="Write vehicle 0's per-physics-step log (track's CSV format) on exit.")
+              help="Write vehicle 0's per-physics-step log (track's CSV format; the last "
+                   "30 min at most) on exit.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON document.")
 def sitl(port, host, n, start_xy, spacing_m, duration_s, pose_loss_after_s, pose_offset_after_s,
          pose_offset_m, summary_file, log_file, as_json):

@@ -64,6 +64,7 @@ ground, at rest, motors stopped.
 
 from __future__ import annotations
 
+import collections
 import errno
 import math
 import select
@@ -236,6 +237,7 @@ def _toc_entries() -> list[bytes]:
 PARAM_TOC = _toc_entries()
 PARAM_TOC_CRC = zlib.crc32(b"".join(PARAM_TOC))
 LOG_TOC_CRC = zlib.crc32(b"agiletrack-sitl-log-toc-empty")
+LOG_MAX_S = 1800.0  # decision: --log keeps the last 30 min (about 115 MB of one vehicle)
 
 
 @dataclass
@@ -401,8 +403,10 @@ class VirtualCrazyflies:
             raise OSError(f"sitl: cannot listen on {host} port {port + len(self.vehicles) - 1} "
                           f"or its pose port: {e.strerror or e}") from None
         self._log = log
-        self._log_x: list[np.ndarray] = []
-        self._log_sp: list[np.ndarray] = []
+        # vehicle 0 only (what write_log writes), the last LOG_MAX_S seconds
+        self._log_x: collections.deque = collections.deque(maxlen=self._log_max_steps())
+        self._log_sp: collections.deque = collections.deque(maxlen=self._log_max_steps())
+        self._log_dropped = 0
         self.seq = 0
         self.overruns = 0
 
@@ -461,8 +465,10 @@ class VirtualCrazyflies:
             sp[v.index], flags[v.index] = v.commander.in_force(now_s)
         if self._log:
             _, lx, lsp = self.sim.step(sp, log=True)
-            self._log_x.append(lx)
-            self._log_sp.append(lsp)
+            if len(self._log_x) == self._log_x.maxlen:
+                self._log_dropped += lx.shape[0]
+            self._log_x.append(lx[:, :1].copy())
+            self._log_sp.append(lsp[:, :1].copy())
         else:
             self.sim.step(sp)
         self.seq += 1
@@ -572,13 +578,17 @@ class VirtualCrazyflies:
             })
         return {"t_s": round(self.t_s, 4), "overruns": self.overruns, "vehicles": out}
 
-    def write_log(self, path, vehicle: int = 0) -> None:
-        """The per-physics-step log of one vehicle, in ``track --log``'s CSV format."""
+    def _log_max_steps(self) -> int:
+        return round(LOG_MAX_S * self.config.control_hz)
+
+    def write_log(self, path) -> None:
+        """Vehicle 0's per-physics-step log over the last ``LOG_MAX_S`` seconds (at
+        most), in ``track --log``'s CSV format (``t`` from the session's start)."""
         from .evaluate import write_log_csv
         if not self._log_x:
-            lx = np.zeros((0, self.n, 16))
-            lsp = np.zeros((0, self.n, 4))
+            lx = np.zeros((0, 1, 16))
+            lsp = np.zeros((0, 1, 4))
         else:
             lx, lsp = np.concatenate(self._log_x), np.concatenate(self._log_sp)
-        t = np.arange(1, lx.shape[0] + 1) * self.config.dt_s
-        write_log_csv({"t_s": t, "x": lx, "setpoint": lsp}, path, self.config.params, vehicle)
+        t = (self._log_dropped + np.arange(1, lx.shape[0] + 1)) * self.config.dt_s
+        write_log_csv({"t_s": t, "x": lx, "setpoint": lsp}, path, self.config.params, 0)
