@@ -306,3 +306,39 @@ def test_wall_penalty_hand_worked():
         for i in range(3):
             _reward_row(i, *args, w, WALL_PENALTY_DIST_M, THESIS_BOX_M, rew, out)
         assert np.allclose(rew, want) and not out.any()
+
+
+def test_threaded_and_serial_environments_give_the_same_bits():
+    """The two-pass step threaded (the simulator's prange and the env rows) equals
+    the one-thread step, across autoresets."""
+    envs = [TrackingVectorEnv(16, observation=obs, reward="corrected", pool_size=8,
+                              parallel=par) for par in (False, True) for obs in
+            ("feedforward", "feedforward-wall")]
+    outs = [e.reset(seed=7)[0] for e in envs]
+    assert np.array_equal(outs[0], outs[2]) and np.array_equal(outs[1], outs[3])
+    rng = np.random.Generator(np.random.PCG64(1))
+    ended = 0
+    for _ in range(700):  # past the first episode ends
+        act = rng.uniform(-0.5, 0.5, (16, 2)).astype(np.float32)
+        res = [e.step(act) for e in envs]
+        for a, b in ((res[0], res[2]), (res[1], res[3])):
+            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+            assert np.array_equal(a[2], b[2]) and np.array_equal(a[3], b[3])
+        ended += int(np.sum(res[0][2] | res[0][3]))
+    assert ended > 0  # autoresets were crossed
+
+
+def test_observe_table_checks_rows_and_out():
+    from agiletrack.rl import observe_table
+    venv = TrackingVectorEnv(2, observation="feedforward", pool_size=2)
+    venv.reset(seed=0)
+    c = venv._core
+    args = (c.obs_mode, c.state, c.table, c.k, c.a1, c.a2, 0.01)
+    with pytest.raises(ValueError, match="rows needs"):
+        observe_table(*args, rows=[0])
+    out = np.zeros((2, 18), dtype=np.float32)
+    with pytest.raises(ValueError, match="0..1"):
+        observe_table(*args, rows=[2], out=out)
+    with pytest.raises(ValueError, match="float32"):
+        observe_table(*args, out=np.zeros((2, 18)))
+    assert np.array_equal(observe_table(*args, rows=[1], out=out)[1], observe_table(*args)[1])

@@ -20,7 +20,7 @@ from pathlib import Path
 import numba
 from numba import njit
 
-KERNEL_MODULES = ("dynamics.py", "firmware.py", "sim.py", "controllers/cem.py", "rl.py")
+KERNEL_MODULES = ("_jit.py", "dynamics.py", "firmware.py", "sim.py", "controllers/cem.py", "rl.py")
 
 
 def _cache_dir() -> str:
@@ -39,9 +39,10 @@ numba.config.CACHE_DIR = _cache_dir()
 
 
 def _leaf_options() -> dict:
-    try:  # a private numba option: fall back to plain njit where it is gone
-        njit(_nrt=False)(lambda x: x)
-    except (KeyError, TypeError):
+    # a private numba option (njit validates options only when it compiles, so ask
+    # the target's option table): plain njit where a numba lacks it
+    from numba.core.cpu import CPUTargetOptions
+    if not hasattr(CPUTargetOptions, "_nrt"):
         return {"cache": True}
     return {"cache": True, "_nrt": False}
 

@@ -268,7 +268,7 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
 @click.option("--controllers", default=None,
               help="Comma-separated tracker names (default: all available).")
 @click.option("--n", "n", type=int, default=None, callback=_positive_int,
-              help="Runs of the thesis suite (default 50; 500 for the thesis protocol).")
+              help="Runs of the suite (default 50; 500 for the thesis protocol).")
 @click.option("--seed", type=int, default=0, show_default=True, help="First seed of the suite.")
 @click.option("--out", type=click.Path(file_okay=False), default="agiletrack-report",
               show_default=True, help="Report folder.")
@@ -284,7 +284,8 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
                    "stop 0.5 mm from a wall (stress).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, as_json):
-    """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1)."""
+    """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1), or on
+    the wall-stop stress suite."""
     from .controllers import CONTROLLERS
     from .report import DEFAULT_N, run_comparison
     names = list(dict.fromkeys(c.strip() for c in controllers.split(",") if c.strip())) \
@@ -539,10 +540,10 @@ def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_
         ["final"] + [f"{record['curve'][-1][k]:.2f}" for k in ("x_cm", "y_cm", "vx_cm_s",
                                                                 "vy_cm_s")]
         + [f"{record['curve'][-1]['crashed']}/{record['curve'][-1]['out_of_bounds']}",
-           str(record['curve'][-1].get('wall_failures', 0))],
+           str(record['curve'][-1].get('wall_failures', '-'))],
         [f"best (step {best['steps']:,})"] + [f"{best[k]:.2f}" for k in ("x_cm", "y_cm",
                                                                         "vx_cm_s", "vy_cm_s")]
-        + [f"{best['crashed']}/{best['out_of_bounds']}", str(best.get('wall_failures', 0))]])
+        + [f"{best['crashed']}/{best['out_of_bounds']}", str(best.get('wall_failures', '-'))]])
     click.echo(f"wrote {outp / 'best_policy.npz'}, {outp / 'policy.npz'}, {outp / 'curve.csv'}, "
                f"{outp / 'curve.png'}, {outp / 'checkpoints'}/")
 
@@ -644,7 +645,7 @@ def _xy(value: str, hint: str):
               help="Write the session summary (events, setpoints, timing) as JSON on exit.")
 @click.option("--log", "log_file", type=click.Path(dir_okay=False), default=None,
               help="Write vehicle 0's per-physics-step log (track's CSV format; the last "
-                   "30 min at most) on exit.")
+                   "10 min at most) on exit.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON document.")
 def sitl(port, host, n, start_xy, spacing_m, duration_s, pose_loss_after_s, pose_offset_after_s,
          pose_offset_m, summary_file, log_file, as_json):

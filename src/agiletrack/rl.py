@@ -53,7 +53,8 @@ the action change in deg/s; ``alpha = (0.027, 0.027, 0.0085, 0.0085, 4)``):
   ``exp(-0.0085 x 50) = 0.65``); that reading trained worse here (README).
 
 ``wall_penalty`` (default 0) subtracts ``wall_penalty * (1 - d / 1 cm)^2`` per
-step for each x or y wall closer than ``d`` < ``WALL_PENALTY_DIST_M`` (1 cm): a
+step for each x or y wall (of the box that ends the episode, so shrunk by
+``box_margin_m``) closer than ``d`` < ``WALL_PENALTY_DIST_M`` (1 cm): a
 dense signal where the -100 is a rare, sparse one (``cem`` carries the same
 kind of box penalty in its cost).
 
@@ -188,8 +189,18 @@ def observe_table(mode: ObservationMode, state, table, k, a1, a2, control_dt_s: 
     the current row; ``a1``/``a2 (N, 2)`` the previous two actions [rad].  With
     ``rows`` (ints) only those rows of ``out`` (given, or a new array) are written."""
     if out is None:
+        if rows is not None:
+            raise ValueError("observe_table: rows needs the out array it fills")
         out = np.empty((state.shape[0], OBS_SIZE[mode]), dtype=np.float32)
-    rows = np.arange(state.shape[0]) if rows is None else np.asarray(rows, dtype=np.int64)
+    if out.shape != (state.shape[0], OBS_SIZE[mode]) or out.dtype != np.float32:
+        raise ValueError(f"observe_table: out must be float32 ({state.shape[0]}, "
+                         f"{OBS_SIZE[mode]}), got {out.dtype} {out.shape}")
+    if rows is None:
+        rows = np.arange(state.shape[0])
+    else:
+        rows = np.asarray(rows, dtype=np.int64)
+        if rows.size and (rows.min() < 0 or rows.max() >= state.shape[0]):
+            raise ValueError(f"observe_table: rows must lie in 0..{state.shape[0] - 1}")
     ahead = np.array(lookahead_steps(control_dt_s), dtype=np.int64)
     _env_observe(mode is not ObservationMode.THESIS, mode is ObservationMode.FEEDFORWARD_WALL,
                  rows, state, table, k, ahead, a1, a2, math.radians(ACTION_SCALE_DEG),
@@ -355,22 +366,24 @@ def _pre_parallel(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, 
 
 @leaf
 def _post_serial(corrected, feedforward, wall, state, table, k, ahead, a1, a2, dt, alpha, lo,
-                 hi, wall_w, wall_d, box, scale_rad, ff_scale, centre, reward, outside, obs):
+                 hi, wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward, outside,
+                 obs):
     for i in range(state.shape[0]):
         _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, lo, hi, wall_w, wall_d,
                     box, reward, outside)
         _observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
-                     centre, box, obs)
+                     centre, obs_box, obs)
 
 
 @njit(cache=True, parallel=True)
 def _post_parallel(corrected, feedforward, wall, state, table, k, ahead, a1, a2, dt, alpha, lo,
-                   hi, wall_w, wall_d, box, scale_rad, ff_scale, centre, reward, outside, obs):
+                   hi, wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward, outside,
+                   obs):
     for i in prange(state.shape[0]):
         _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, lo, hi, wall_w, wall_d,
                     box, reward, outside)
         _observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
-                     centre, box, obs)
+                     centre, obs_box, obs)
 
 
 class _Core:
@@ -389,6 +402,7 @@ class _Core:
         self.wall_penalty = float(wall_penalty)
         self.box_lo = THESIS_BOX_M[0] + box_margin_m
         self.box_hi = THESIS_BOX_M[1] - box_margin_m
+        self._term_box = np.stack([self.box_lo, self.box_hi])  # walls of the episode's end
         if pool_size is not None and (not isinstance(pool_size, (int, np.integer))
                                       or pool_size < 1):
             raise ValueError(f"pool_size: must be None or an integer >= 1, got {pool_size!r}")
@@ -483,8 +497,9 @@ class _Core:
         post(self.reward_mode is RewardMode.CORRECTED, self.obs_mode is not ObservationMode.THESIS,
              self.obs_mode is ObservationMode.FEEDFORWARD_WALL, self.state, self.table, self.k,
              self._ahead, self.a1, self.a2, self.config.control_dt_s, ALPHA, self.box_lo,
-             self.box_hi, self.wall_penalty, WALL_PENALTY_DIST_M, THESIS_BOX_M, self.scale_rad,
-             _SCALES.get(self.obs_mode, FF_SCALE), BOX_CENTRE_XY_M, reward, outside, obs)
+             self.box_hi, self.wall_penalty, WALL_PENALTY_DIST_M, self._term_box, self.scale_rad,
+             _SCALES.get(self.obs_mode, FF_SCALE), BOX_CENTRE_XY_M, THESIS_BOX_M, reward,
+             outside, obs)
         crashed = self.sim.status != _FLYING
         terminated = outside | crashed
         reward[terminated] = OUT_OF_BOX_REWARD

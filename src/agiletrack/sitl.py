@@ -237,7 +237,7 @@ def _toc_entries() -> list[bytes]:
 PARAM_TOC = _toc_entries()
 PARAM_TOC_CRC = zlib.crc32(b"".join(PARAM_TOC))
 LOG_TOC_CRC = zlib.crc32(b"agiletrack-sitl-log-toc-empty")
-LOG_MAX_S = 1800.0  # decision: --log keeps the last 30 min (about 115 MB of one vehicle)
+LOG_MAX_S = 600.0  # decision: --log keeps the last 10 min (about 60 MB held, 130 MB to write)
 
 
 @dataclass

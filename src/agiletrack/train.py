@@ -9,8 +9,8 @@ stable-baselines3's ``VecEnv`` API.  Every ``eval_every_steps`` the current
 actor is exported to numpy and flown by the ``ppo`` controller on a fixed
 validation set (thesis trajectories, seeds ``VALIDATION_SEED0 ..``, never the
 500-run suite) and on as many wall-stop stress trajectories (seeds from
-``VALIDATION_WALL_SEED0``, :func:`~agiletrack.trajectory.wall_stop_suite`); the
-best of these is kept as ``best_policy.npz``.
+``VALIDATION_WALL_SEED0``, :func:`~agiletrack.trajectory.wall_stop_suite`; recorded,
+not scored); the best score on the first is kept as ``best_policy.npz``.
 
 Checkpoints (``out/checkpoints/step-<n>/``) are written to a temporary folder
 and renamed into place; each holds the SB3 model (weights, Adam state,
@@ -261,7 +261,7 @@ def validate(policy: MLPPolicy, trajectories, wall_trajectories=()) -> dict:
     s = res.summary()
     row = {"x_cm": s["rms"]["x_cm"], "y_cm": s["rms"]["y_cm"], "vx_cm_s": s["rms"]["vx_cm_s"],
            "vy_cm_s": s["rms"]["vy_cm_s"], "crashed": s["crashed"],
-           "out_of_bounds": s["out_of_bounds"], "wall_failures": 0}
+           "out_of_bounds": s["out_of_bounds"]}
     if len(wall_trajectories):
         w = run_batch(PPOController(policy), wall_trajectories, SimConfig())
         row["wall_failures"] = int(np.sum(w.out_of_bounds | w.crashed))
@@ -359,8 +359,10 @@ def _load_checkpoint(path: Path, venv_factory):
 def write_curve_csv(rows: list[dict], path) -> None:
     with atomic_path(path, ".csv") as tmp:
         lines = [",".join(CURVE_COLUMNS)]
-        lines += [",".join(f"{r.get(c, 0):.6g}" if isinstance(r.get(c, 0), float)
-                           else str(r.get(c, 0)) for c in CURVE_COLUMNS) for r in rows]
+        # rows of runs recorded before wall-stop validation existed leave that field empty
+        lines += [",".join("" if c == "wall_failures" and c not in r
+                           else f"{r[c]:.6g}" if isinstance(r[c], float) else str(r[c])
+                           for c in CURVE_COLUMNS) for r in rows]
         tmp.write_text("\n".join(lines) + "\n")
 
 

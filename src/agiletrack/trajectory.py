@@ -696,6 +696,11 @@ def thesis_suite(n: int = 500, first_seed: int = 0,
     return [thesis_trajectory(first_seed + i, params) for i in range(int(n))]
 
 
+# the waypoint square's gap to the far walls of the 0..4 m box: a larger margin would
+# push a curve that spans the square out through them
+_WALL_STOP_MARGIN_MAX_M = 0.5
+
+
 def wall_stop_variant(traj: Trajectory, margin_m: float) -> Trajectory | None:
     """``traj`` moved along x or y so that it comes to rest ``margin_m`` from the
     nearer of the walls x = 0, y = 0 (the thesis box's lower walls, which the
@@ -706,8 +711,8 @@ def wall_stop_variant(traj: Trajectory, margin_m: float) -> Trajectory | None:
     The wall-stop stress case: a reference that stops at a wall leaves a tracker no
     room to overshoot its last point (run 330 of the suite stops 0.34 mm from y = 0).
     """
-    if not (_is_real(margin_m) and 0.0 < margin_m < THESIS_WAYPOINT_SPAN_M):
-        raise ValueError(f"margin_m: must be in (0, {THESIS_WAYPOINT_SPAN_M}) m, got {margin_m!r}")
+    if not (_is_real(margin_m) and 0.0 < margin_m < _WALL_STOP_MARGIN_MAX_M):
+        raise ValueError(f"margin_m: must be in (0, {_WALL_STOP_MARGIN_MAX_M}) m, got {margin_m!r}")
     cp = traj.control_points_m
     end = cp[-1]
     ax = int(np.argmin(end[:2]))
