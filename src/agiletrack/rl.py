@@ -69,6 +69,7 @@ import ast
 import enum
 import functools
 import math
+import numbers
 from typing import ClassVar
 
 import gymnasium as gym
@@ -102,6 +103,12 @@ BOX_CENTRE_XY_M = 0.5 * (THESIS_BOX_M[0, 0:2] + THESIS_BOX_M[1, 0:2])
 WALL_SCALE_M = 0.05  # feedforward-wall: wall distances over this, capped at 1
 WALL_PENALTY_DIST_M = 0.01  # wall_penalty acts within this distance of an x or y wall
 FF_WALL_SCALE = np.concatenate([FF_SCALE, [WALL_SCALE_M, WALL_SCALE_M]])
+
+
+
+def _real(x) -> bool:
+    """A real number (numpy scalars included), not a bool."""
+    return isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_))
 
 
 class ObservationMode(enum.Enum):
@@ -394,10 +401,10 @@ class _Core:
                  wall_penalty: float = 0.0):
         if not (np.isfinite(box_margin_m) and 0.0 <= box_margin_m < 0.5):
             raise ValueError(f"box_margin_m: must be in [0, 0.5) m, got {box_margin_m!r}")
-        if not (isinstance(wall_fraction, (int, float)) and 0.0 <= wall_fraction <= 1.0):
+        if not (_real(wall_fraction) and 0.0 <= wall_fraction <= 1.0):
             raise ValueError(f"wall_fraction: must be in [0, 1], got {wall_fraction!r}")
         self.wall_fraction = float(wall_fraction)
-        if not (isinstance(wall_penalty, (int, float)) and 0.0 <= wall_penalty < math.inf):
+        if not (_real(wall_penalty) and 0.0 <= wall_penalty < math.inf):
             raise ValueError(f"wall_penalty: must be finite and >= 0, got {wall_penalty!r}")
         self.wall_penalty = float(wall_penalty)
         self.box_lo = THESIS_BOX_M[0] + box_margin_m

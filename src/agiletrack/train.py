@@ -46,6 +46,7 @@ from .rl import (
     ObservationMode,
     RewardMode,
     TrackingVectorEnv,
+    _real,
     observation_layout,
 )
 from .sim import SimConfig
@@ -153,10 +154,10 @@ class PPOTrainConfig:
                              f"got {self.net_arch!r}")
         ObservationMode(self.observation)
         RewardMode(self.reward)
-        if not (isinstance(self.wall_penalty, (int, float)) and 0 <= self.wall_penalty < math.inf):
+        if not (_real(self.wall_penalty) and 0 <= self.wall_penalty < math.inf):
             raise ValueError(f"PPOTrainConfig.wall_penalty: must be finite and >= 0, "
                              f"got {self.wall_penalty!r}")
-        if not (isinstance(self.wall_fraction, (int, float)) and 0 <= self.wall_fraction <= 1):
+        if not (_real(self.wall_fraction) and 0 <= self.wall_fraction <= 1):
             raise ValueError(f"PPOTrainConfig.wall_fraction: must be in [0, 1], "
                              f"got {self.wall_fraction!r}")
 
