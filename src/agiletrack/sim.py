@@ -310,6 +310,11 @@ class Simulator:
         return self._sp
 
     @property
+    def threaded(self) -> bool:
+        """Whether :meth:`step` runs the threaded kernel (``parallel``, or by batch size)."""
+        return self.n >= PARALLEL_MIN_BATCH if self.parallel is None else bool(self.parallel)
+
+    @property
     def t_s(self) -> float:
         return self.tick / self.config.physics_hz
 
@@ -321,20 +326,8 @@ class Simulator:
             pos[:, 2] = 1.0
         if pos.shape != (self.n, 3) or not np.all(np.isfinite(pos)):
             raise ValueError(f"Simulator.reset: position_m must be finite with shape ({self.n}, 3)")
-        self._X[:] = 0.0
-        self._X[:, 0:3] = pos
-        if yaw_rad is not None:
-            self._X[:, 8] = yaw_rad
-        hover = self.config.params.hover_pwm
-        self._X[:, dyn.N_STATE:] = hover
-        self._fw[:] = 0.0
-        self._fw[:, fwm.FW_PWM1:fwm.FW_PWM4 + 1] = hover
-        self._sp[:] = 0.0
-        self._sp[:, 3] = hover
-        self.status[:] = ExitStatus.FLYING
-        self.counts[:] = 0
         self.tick = 0
-        self._phase[:] = 0
+        self._reset(np.arange(self.n), pos, yaw_rad)
         self._pending = [self._sp.copy() for _ in range(self.config.latency_steps)]
         return self.observe()
 
@@ -349,12 +342,17 @@ class Simulator:
             raise ValueError(f"Simulator.reset_vehicles: index out of range 0..{self.n - 1}")
         if not np.all(np.isfinite(pos)):
             raise ValueError("Simulator.reset_vehicles: position_m must be finite")
-        yaw = np.zeros(idx.shape[0]) if yaw_rad is None else np.ascontiguousarray(
-            np.broadcast_to(np.asarray(yaw_rad, dtype=float), idx.shape))
-        _reset_rows(idx, pos, yaw, yaw_rad is not None, self.config.params.hover_pwm, self.tick, self._X, self._fw, self._sp,
-                    self.status, self.counts, self._work, self._phase)
+        self._reset(idx, pos, yaw_rad)
         for p in self._pending:
             p[idx] = self._sp[idx]
+
+    def _reset(self, idx, pos, yaw_rad) -> None:
+        """Vehicles ``idx`` to hover at rest at ``pos``, phase at the present tick."""
+        yaw = np.zeros(idx.shape[0]) if yaw_rad is None else np.ascontiguousarray(
+            np.broadcast_to(np.asarray(yaw_rad, dtype=float), idx.shape))
+        _reset_rows(idx, np.ascontiguousarray(pos, dtype=float), yaw, yaw_rad is not None,
+                    self.config.params.hover_pwm, self.tick, self._X, self._fw, self._sp,
+                    self.status, self.counts, self._work, self._phase)
 
     def set_state(self, state: np.ndarray) -> None:
         """Overwrite the rigid-body state ``(N, 12)`` (tests, scenarios)."""
@@ -419,7 +417,7 @@ class Simulator:
             log_cmd = np.empty((n_ticks, self.n, fwm.N_SETPOINT))
         advance(self._X, self._fw, self._sp, self.tick - self._phase, n_ticks, self.config.dt_s,
                 self._att_div, self._rate_div, self._P, self._G, self.status, self.counts,
-                self._work, log_x, log_cmd, self.parallel)
+                self._work, log_x, log_cmd, self.threaded)
         self.tick += n_ticks
         obs = self.observe()
         return (obs, log_x, log_cmd) if log else obs
