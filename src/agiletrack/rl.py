@@ -69,7 +69,6 @@ import ast
 import enum
 import functools
 import math
-import numbers
 from typing import ClassVar
 
 import gymnasium as gym
@@ -82,8 +81,8 @@ from . import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from ._jit import leaf
 from .evaluate import THESIS_BOX_M
 from .setpoints import AltitudeHold
-from .sim import PARALLEL_MIN_BATCH, ExitStatus, SimConfig, Simulator
-from .trajectory import thesis_trajectory, wall_stop_variant
+from .sim import ExitStatus, SimConfig, Simulator
+from .trajectory import _is_real, thesis_trajectory, wall_stop_variant
 
 _FLYING = int(ExitStatus.FLYING)
 ACTION_SCALE_DEG = 40.0  # action 1.0 commands this tilt
@@ -105,10 +104,12 @@ WALL_PENALTY_DIST_M = 0.01  # wall_penalty acts within this distance of an x or 
 FF_WALL_SCALE = np.concatenate([FF_SCALE, [WALL_SCALE_M, WALL_SCALE_M]])
 
 
-
-def _real(x) -> bool:
-    """A real number (numpy scalars included), not a bool."""
-    return isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_))
+def check_wall_options(wall_fraction, wall_penalty, owner: str = "") -> None:
+    """The wall-experiment options (module doc), or one line naming the bad one."""
+    if not (_is_real(wall_fraction) and 0.0 <= wall_fraction <= 1.0):
+        raise ValueError(f"{owner}wall_fraction: must be in [0, 1], got {wall_fraction!r}")
+    if not (_is_real(wall_penalty) and 0.0 <= wall_penalty < math.inf):
+        raise ValueError(f"{owner}wall_penalty: must be finite and >= 0, got {wall_penalty!r}")
 
 
 class ObservationMode(enum.Enum):
@@ -135,6 +136,12 @@ _FEATURES[ObservationMode.FEEDFORWARD_WALL] = (*_FEATURES[ObservationMode.FEEDFO
                                                "x_wall_m", "y_wall_m")
 _SCALES = {ObservationMode.FEEDFORWARD: FF_SCALE, ObservationMode.FEEDFORWARD_WALL: FF_WALL_SCALE}
 OBS_SIZE = {mode: len(names) for mode, names in _FEATURES.items()}
+
+
+def _observation_flags(mode: ObservationMode) -> tuple:
+    """The observation kernel's (feedforward, wall, divisors) for ``mode``."""
+    return (mode is not ObservationMode.THESIS, mode is ObservationMode.FEEDFORWARD_WALL,
+            _SCALES.get(mode, FF_SCALE))
 
 
 def observation_layout(mode) -> list[str]:
@@ -209,9 +216,9 @@ def observe_table(mode: ObservationMode, state, table, k, a1, a2, control_dt_s: 
         if rows.size and (rows.min() < 0 or rows.max() >= state.shape[0]):
             raise ValueError(f"observe_table: rows must lie in 0..{state.shape[0] - 1}")
     ahead = np.array(lookahead_steps(control_dt_s), dtype=np.int64)
-    _env_observe(mode is not ObservationMode.THESIS, mode is ObservationMode.FEEDFORWARD_WALL,
-                 rows, state, table, k, ahead, a1, a2, math.radians(ACTION_SCALE_DEG),
-                 _SCALES.get(mode, FF_SCALE), BOX_CENTRE_XY_M, THESIS_BOX_M, out)
+    feedforward, wall, scale = _observation_flags(mode)
+    _env_observe(feedforward, wall, rows, state, table, k, ahead, a1, a2,
+                 math.radians(ACTION_SCALE_DEG), scale, BOX_CENTRE_XY_M, THESIS_BOX_M, out)
     return out
 
 
@@ -248,6 +255,12 @@ def training_pool(size: int, control_dt_s: float = 0.01, wall_fraction: float = 
 # to rounding (tested); ``_observe_row`` is the only implementation of the
 # observation.  Each step runs them over the batch in two passes (before and after
 # the simulator), serial or threaded like the simulator itself.
+
+@leaf
+def _wall_distance(state, i, j, box):
+    """Vehicle ``i``'s distance to the nearer wall of ``box (2, 3)`` along axis ``j``."""
+    return min(state[i, j] - box[0, j], box[1, j] - state[i, j])
+
 
 @leaf
 def _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
@@ -314,8 +327,7 @@ def _observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad
     out[i, m + 7] = (state[i, 1] - centre[1]) / ff_scale[m + 7]
     if wall:
         for j in range(2):
-            d = min(state[i, j] - box[0, j], box[1, j] - state[i, j])
-            out[i, m + 8 + j] = min(d / ff_scale[m + 8 + j], 1.0)
+            out[i, m + 8 + j] = min(_wall_distance(state, i, j, box) / ff_scale[m + 8 + j], 1.0)
 
 
 @leaf
@@ -335,7 +347,7 @@ def _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, lo, hi, wall_w
         r += 2.0 * alpha.shape[0]
     if wall_w > 0.0:  # wall proximity: quadratic from wall_d to wall_w at the wall
         for j in range(2):
-            d = min(state[i, j] - box[0, j], box[1, j] - state[i, j])
+            d = _wall_distance(state, i, j, box)
             if d < wall_d:
                 u = (wall_d - d) / wall_d
                 r -= wall_w * u * u
@@ -401,11 +413,8 @@ class _Core:
                  wall_penalty: float = 0.0):
         if not (np.isfinite(box_margin_m) and 0.0 <= box_margin_m < 0.5):
             raise ValueError(f"box_margin_m: must be in [0, 0.5) m, got {box_margin_m!r}")
-        if not (_real(wall_fraction) and 0.0 <= wall_fraction <= 1.0):
-            raise ValueError(f"wall_fraction: must be in [0, 1], got {wall_fraction!r}")
+        check_wall_options(wall_fraction, wall_penalty)
         self.wall_fraction = float(wall_fraction)
-        if not (_real(wall_penalty) and 0.0 <= wall_penalty < math.inf):
-            raise ValueError(f"wall_penalty: must be finite and >= 0, got {wall_penalty!r}")
         self.wall_penalty = float(wall_penalty)
         self.box_lo = THESIS_BOX_M[0] + box_margin_m
         self.box_hi = THESIS_BOX_M[1] - box_margin_m
@@ -425,7 +434,6 @@ class _Core:
         self._pid = (h.dt_s, g.kp_1_s2, g.kd_1_s, g.ki_1_s3, g.i_limit_m_s, h._min_cos, p.mass_kg,
                      p.gravity_m_s2, 4.0 * p.thrust_coef_n_rpm2, p.rpm_offset, p.rpm_per_pwm,
                      p.pwm_max)
-        self._threaded = n >= PARALLEL_MIN_BATCH if parallel is None else bool(parallel)
         self._ahead = np.array(lookahead_steps(config.control_dt_s), dtype=np.int64)
         self.scale_rad = math.radians(ACTION_SCALE_DEG)
         self.rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
@@ -491,8 +499,8 @@ class _Core:
         act = np.asarray(action, dtype=float).reshape(self.n, 2)
         a = np.empty((self.n, 2))
         sp = np.empty((self.n, 4))
-        pre, post = (_pre_parallel, _post_parallel) if self._threaded else (_pre_serial,
-                                                                            _post_serial)
+        pre, post = ((_pre_parallel, _post_parallel) if self.sim.threaded
+                     else (_pre_serial, _post_serial))
         pre(act, self.scale_rad, self.state, self.table, self.k, self.hold.integral_m_s,
             *self._pid, a, sp)
         self.state = self.sim.step(sp)
@@ -501,12 +509,11 @@ class _Core:
         reward = np.empty(self.n)
         outside = np.empty(self.n, dtype=np.bool_)
         obs = np.empty((self.n, OBS_SIZE[self.obs_mode]), dtype=np.float32)
-        post(self.reward_mode is RewardMode.CORRECTED, self.obs_mode is not ObservationMode.THESIS,
-             self.obs_mode is ObservationMode.FEEDFORWARD_WALL, self.state, self.table, self.k,
-             self._ahead, self.a1, self.a2, self.config.control_dt_s, ALPHA, self.box_lo,
+        feedforward, wall, scale = _observation_flags(self.obs_mode)
+        post(self.reward_mode is RewardMode.CORRECTED, feedforward, wall, self.state, self.table,
+             self.k, self._ahead, self.a1, self.a2, self.config.control_dt_s, ALPHA, self.box_lo,
              self.box_hi, self.wall_penalty, WALL_PENALTY_DIST_M, self._term_box, self.scale_rad,
-             _SCALES.get(self.obs_mode, FF_SCALE), BOX_CENTRE_XY_M, THESIS_BOX_M, reward,
-             outside, obs)
+             scale, BOX_CENTRE_XY_M, THESIS_BOX_M, reward, outside, obs)
         crashed = self.sim.status != _FLYING
         terminated = outside | crashed
         reward[terminated] = OUT_OF_BOX_REWARD

@@ -46,7 +46,7 @@ from .rl import (
     ObservationMode,
     RewardMode,
     TrackingVectorEnv,
-    _real,
+    check_wall_options,
     observation_layout,
 )
 from .sim import SimConfig
@@ -154,12 +154,7 @@ class PPOTrainConfig:
                              f"got {self.net_arch!r}")
         ObservationMode(self.observation)
         RewardMode(self.reward)
-        if not (_real(self.wall_penalty) and 0 <= self.wall_penalty < math.inf):
-            raise ValueError(f"PPOTrainConfig.wall_penalty: must be finite and >= 0, "
-                             f"got {self.wall_penalty!r}")
-        if not (_real(self.wall_fraction) and 0 <= self.wall_fraction <= 1):
-            raise ValueError(f"PPOTrainConfig.wall_fraction: must be in [0, 1], "
-                             f"got {self.wall_fraction!r}")
+        check_wall_options(self.wall_fraction, self.wall_penalty, "PPOTrainConfig.")
 
     @property
     def batch_size(self) -> int:
