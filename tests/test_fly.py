@@ -36,6 +36,13 @@ def traj_file(tmp_path_factory):
     return tr, str(path)
 
 
+def _start_fly(sitl, path, tmp_path, *extra, stderr=subprocess.PIPE):
+    """``agiletrack fly`` on the quick schedule against ``sitl``, in the background."""
+    return subprocess.Popen([*CLI, "fly", "--uri", sitl.uri, "--trajectory", path, *QUICK,
+                             *extra, "--out", str(tmp_path / "out")],
+                            stdout=subprocess.DEVNULL, stderr=stderr, text=True, env=env())
+
+
 def _start_xy(tr) -> str:
     p = tr.evaluate(tr.t_start_s, 0)[0]
     return f"{p[0]},{p[1]}"
@@ -169,9 +176,7 @@ def test_killed_fly_process_lets_the_vehicle_watchdog_stop_the_motors(traj_file,
     tr, path = traj_file
     sitl = Sitl(tmp_path, "--start", _start_xy(tr))
     mon = PoseMonitor(sitl.port)
-    proc = subprocess.Popen([*CLI, "fly", "--uri", sitl.uri, "--trajectory", path, *QUICK,
-                             "--out", str(tmp_path / "out")],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env())
+    proc = _start_fly(sitl, path, tmp_path, stderr=subprocess.DEVNULL)
     try:
         assert mon.wait_for(lambda p: p.pos_m[2] > 0.5, 30) is not None
         proc.send_signal(signal.SIGKILL)
@@ -196,10 +201,7 @@ def test_ctrl_c_lands_then_stops_the_motors(traj_file, tmp_path):
     tr, path = traj_file
     sitl = Sitl(tmp_path, "--start", _start_xy(tr))
     mon = PoseMonitor(sitl.port)
-    proc = subprocess.Popen([*CLI, "fly", "--uri", sitl.uri, "--trajectory", path, *QUICK,
-                             "--descent-speed-m-s", "0.6", "--out", str(tmp_path / "out")],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env=env())
+    proc = _start_fly(sitl, path, tmp_path, "--descent-speed-m-s", "0.6")
     try:
         assert mon.wait_for(lambda p: p.pos_m[2] > 0.8, 30) is not None
         proc.send_signal(signal.SIGINT)
@@ -220,10 +222,7 @@ def test_link_loss_ends_the_loop(traj_file, tmp_path):
     tr, path = traj_file
     sitl = Sitl(tmp_path, "--start", _start_xy(tr))
     mon = PoseMonitor(sitl.port)
-    proc = subprocess.Popen([*CLI, "fly", "--uri", sitl.uri, "--trajectory", path, *QUICK,
-                             "--out", str(tmp_path / "out")],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env=env())
+    proc = _start_fly(sitl, path, tmp_path)
     try:
         assert mon.wait_for(lambda p: p.pos_m[2] > 0.3, 30) is not None
         sitl.kill()  # the vehicle vanishes: the link reports an error
