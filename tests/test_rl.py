@@ -301,7 +301,7 @@ def test_wall_penalty_hand_worked():
     table[:, 0, 0] = state[:, 0:3]
     rew, out = np.empty(3), np.empty(3, dtype=np.bool_)
     args = (True, state, table, np.zeros(3, np.int64), np.zeros((3, 2)), np.zeros((3, 2)), 0.01,
-            ALPHA, THESIS_BOX_M[0], THESIS_BOX_M[1])
+            ALPHA)
     for w, want in ((20.0, [10.0 - 7.2, 10.0 - 20.0 * 0.5 ** 2, 10.0]), (0.0, [10.0] * 3)):
         for i in range(3):
             _reward_row(i, *args, w, WALL_PENALTY_DIST_M, THESIS_BOX_M, rew, out)

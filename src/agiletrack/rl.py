@@ -331,8 +331,8 @@ def _observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad
 
 
 @leaf
-def _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, lo, hi, wall_w, wall_d, box,
-                reward, outside):
+def _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, wall_w, wall_d, box, reward,
+                outside):
     kk = k[i]
     rx = (a1[i, 0] - a2[i, 0]) / dt
     ry = (a1[i, 1] - a2[i, 1]) / dt
@@ -354,7 +354,7 @@ def _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, lo, hi, wall_w
     reward[i] = r
     out = False
     for j in range(3):
-        if state[i, j] <= lo[j] or state[i, j] >= hi[j]:
+        if state[i, j] <= box[0, j] or state[i, j] >= box[1, j]:
             out = True
     outside[i] = out
 
@@ -384,23 +384,23 @@ def _pre_parallel(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, 
 
 
 @leaf
-def _post_serial(corrected, feedforward, wall, state, table, k, ahead, a1, a2, dt, alpha, lo,
-                 hi, wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward, outside,
+def _post_serial(corrected, feedforward, wall, state, table, k, ahead, a1, a2, dt, alpha,
+                 wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward, outside,
                  obs):
     for i in range(state.shape[0]):
-        _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, lo, hi, wall_w, wall_d,
-                    box, reward, outside)
+        _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, wall_w, wall_d, box,
+                    reward, outside)
         _observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
                      centre, obs_box, obs)
 
 
 @njit(cache=True, parallel=True)
-def _post_parallel(corrected, feedforward, wall, state, table, k, ahead, a1, a2, dt, alpha, lo,
-                   hi, wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward, outside,
+def _post_parallel(corrected, feedforward, wall, state, table, k, ahead, a1, a2, dt, alpha,
+                   wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward, outside,
                    obs):
     for i in prange(state.shape[0]):
-        _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, lo, hi, wall_w, wall_d,
-                    box, reward, outside)
+        _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, wall_w, wall_d, box,
+                    reward, outside)
         _observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
                      centre, obs_box, obs)
 
@@ -416,9 +416,8 @@ class _Core:
         check_wall_options(wall_fraction, wall_penalty)
         self.wall_fraction = float(wall_fraction)
         self.wall_penalty = float(wall_penalty)
-        self.box_lo = THESIS_BOX_M[0] + box_margin_m
-        self.box_hi = THESIS_BOX_M[1] - box_margin_m
-        self._term_box = np.stack([self.box_lo, self.box_hi])  # walls of the episode's end
+        # the walls that end an episode (and that wall_penalty measures to)
+        self._term_box = THESIS_BOX_M + np.array([[box_margin_m], [-box_margin_m]])
         if pool_size is not None and (not isinstance(pool_size, (int, np.integer))
                                       or pool_size < 1):
             raise ValueError(f"pool_size: must be None or an integer >= 1, got {pool_size!r}")
@@ -511,8 +510,8 @@ class _Core:
         obs = np.empty((self.n, OBS_SIZE[self.obs_mode]), dtype=np.float32)
         feedforward, wall, scale = _observation_flags(self.obs_mode)
         post(self.reward_mode is RewardMode.CORRECTED, feedforward, wall, self.state, self.table,
-             self.k, self._ahead, self.a1, self.a2, self.config.control_dt_s, ALPHA, self.box_lo,
-             self.box_hi, self.wall_penalty, WALL_PENALTY_DIST_M, self._term_box, self.scale_rad,
+             self.k, self._ahead, self.a1, self.a2, self.config.control_dt_s, ALPHA,
+             self.wall_penalty, WALL_PENALTY_DIST_M, self._term_box, self.scale_rad,
              scale, BOX_CENTRE_XY_M, THESIS_BOX_M, reward, outside, obs)
         crashed = self.sim.status != _FLYING
         terminated = outside | crashed
