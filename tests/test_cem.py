@@ -20,12 +20,7 @@ from agiletrack.evaluate import run_batch
 from agiletrack.params import CRAZYFLIE
 from agiletrack.setpoints import AltitudeHold, from_attitude_altitude
 from agiletrack.sim import SimConfig, Simulator
-from agiletrack.trajectory import Trajectory, thesis_suite
-
-
-def hover_trajectory(point=(1.0, 1.0, 1.0), duration_s=10.0):
-    cp = np.tile(np.asarray(point, float), (6, 1))
-    return Trajectory(np.r_[np.zeros(6), np.full(6, duration_s)], cp)
+from agiletrack.trajectory import hover_trajectory, thesis_suite
 
 
 @pytest.mark.parametrize("kwargs, field", [

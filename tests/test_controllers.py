@@ -11,14 +11,9 @@ from agiletrack.controllers.lqr import LQRConfig, LQRController, flat_model
 from agiletrack.evaluate import run_batch
 from agiletrack.params import CRAZYFLIE
 from agiletrack.sim import SimConfig
-from agiletrack.trajectory import Trajectory
+from agiletrack.trajectory import hover_trajectory
 
 M = CRAZYFLIE.mass_kg
-
-
-def hover_trajectory(point=(1.0, 1.0, 1.0), duration_s=10.0):
-    cp = np.tile(np.asarray(point, float), (6, 1))
-    return Trajectory(np.r_[np.zeros(6), np.full(6, duration_s)], cp)
 
 
 @pytest.mark.parametrize("cls", [LQRController, LQIController])

@@ -7,13 +7,7 @@ from agiletrack.controllers import Controller, make_controller
 from agiletrack.evaluate import run_batch
 from agiletrack.params import CRAZYFLIE
 from agiletrack.sim import SimConfig
-from agiletrack.trajectory import Trajectory, thesis_suite
-
-
-def hover_trajectory(point=(1.0, 1.0, 1.0), duration_s=10.0):
-    cp = np.tile(np.asarray(point, float), (6, 1))
-    knots = np.r_[np.zeros(6), np.full(6, duration_s)]
-    return Trajectory(knots, cp)
+from agiletrack.trajectory import hover_trajectory, thesis_suite
 
 
 class OpenLoopHover(Controller):

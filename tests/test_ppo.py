@@ -94,7 +94,7 @@ def test_controller_sees_exactly_what_the_environment_sees(observation):
         states.append(env._core.state[0].copy())
         if term or trunc:
             break
-    ctrl = PPOController(pol)
+    ctrl = PPOController(pol, shield=None)  # the environment has no shield
     res = run_batch(ctrl, [traj], record=[0])
     flown = res.recording["state"][1:len(states) + 1, 0]
     # the env's observation is float32, the controller's float64 before the net
@@ -124,5 +124,5 @@ def test_cli_bad_policy_is_one_line_and_nonzero(tmp_path):
     r = subprocess.run([sys.executable, "-m", "agiletrack.cli", "track", "--trajectory",
                         str(traj), "--controller", "lqi", "--policy", str(tmp_path / "bad.npz"),
                         "--out", str(tmp_path / "o")], capture_output=True, text=True, check=False)
-    assert r.returncode == 2 and "only the ppo controller takes a policy" in r.stderr
+    assert r.returncode == 2 and "only the ppo and ppo-raw controllers take a policy" in r.stderr
 

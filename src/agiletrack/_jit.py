@@ -20,7 +20,8 @@ from pathlib import Path
 import numba
 from numba import njit
 
-KERNEL_MODULES = ("_jit.py", "dynamics.py", "firmware.py", "sim.py", "controllers/cem.py", "rl.py")
+KERNEL_MODULES = ("_jit.py", "dynamics.py", "firmware.py", "sim.py", "controllers/cem.py",
+                  "controllers/ppo.py", "controllers/shield.py", "rl.py")
 
 
 def _cache_dir() -> str:

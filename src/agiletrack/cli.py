@@ -51,12 +51,13 @@ def _positive_int(ctx, param, value):
 
 
 def _policy_option(controller: str, policy) -> dict:
-    """``--policy`` becomes the ppo factory's argument; for other trackers it is an error."""
+    """``--policy`` becomes the ppo factories' argument; for other trackers it is an error."""
+    from .controllers import POLICY_TRACKERS
     if policy is None:
         return {}
-    if controller != "ppo":
-        raise click.BadParameter(f"only the ppo controller takes a policy, not {controller!r}",
-                                 param_hint="--policy")
+    if controller not in POLICY_TRACKERS:
+        raise click.BadParameter(f"only the {' and '.join(POLICY_TRACKERS)} controllers take a "
+                                 f"policy, not {controller!r}", param_hint="--policy")
     return {"policy": policy}
 
 
@@ -286,7 +287,7 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
 def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, as_json):
     """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1), or on
     the wall-stop stress suite."""
-    from .controllers import CONTROLLERS
+    from .controllers import CONTROLLERS, POLICY_TRACKERS
     from .report import DEFAULT_N, run_comparison
     names = list(dict.fromkeys(c.strip() for c in controllers.split(",") if c.strip())) \
         if controllers is not None else sorted(CONTROLLERS)  # duplicates dropped, order kept
@@ -298,9 +299,10 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, as
                                      f"{', '.join(sorted(CONTROLLERS))}", param_hint="--controllers")
     if seed < 0:
         raise click.BadParameter(f"must be >= 0, got {seed}", param_hint="--seed")
-    if policy is not None and "ppo" not in names:
-        raise click.BadParameter("only the ppo tracker takes a policy; add ppo to "
-                                 "--controllers", param_hint="--policy")
+    takers = [name for name in names if name in POLICY_TRACKERS]
+    if policy is not None and not takers:
+        raise click.BadParameter(f"only the {' and '.join(POLICY_TRACKERS)} trackers take a "
+                                 "policy; add one to --controllers", param_hint="--policy")
     n = n or DEFAULT_N
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
     with Progress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
@@ -313,7 +315,8 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, as
             bar.update(tasks[name], completed=done)
         doc = run_comparison(names, n=n, seed=seed, out=out, progress=progress,
                              config=_plant_config(mass_scale, drag_scale),
-                             controller_options={"ppo": _policy_option("ppo", policy)},
+                             controller_options={name: _policy_option(name, policy)
+                                                 for name in takers},
                              suite=suite)
     if as_json:
         _emit_json(doc)

@@ -253,13 +253,13 @@ def validation_set(n: int) -> tuple[list, list]:
 def validate(policy: MLPPolicy, trajectories, wall_trajectories=()) -> dict:
     """Validation metrics of ``policy``: mean per-run RMS, crash and OOB counts on
     ``trajectories``; crashes and OOB runs on ``wall_trajectories`` (``wall_failures``)."""
-    res = run_batch(PPOController(policy), trajectories, SimConfig())
+    res = run_batch(PPOController(policy, shield=None), trajectories, SimConfig())
     s = res.summary()
     row = {"x_cm": s["rms"]["x_cm"], "y_cm": s["rms"]["y_cm"], "vx_cm_s": s["rms"]["vx_cm_s"],
            "vy_cm_s": s["rms"]["vy_cm_s"], "crashed": s["crashed"],
            "out_of_bounds": s["out_of_bounds"]}
     if len(wall_trajectories):
-        w = run_batch(PPOController(policy), wall_trajectories, SimConfig())
+        w = run_batch(PPOController(policy, shield=None), wall_trajectories, SimConfig())
         row["wall_failures"] = int(np.sum(w.out_of_bounds | w.crashed))
     return row
 

@@ -46,6 +46,7 @@ __all__ = [
     "TrajectoryError",
     "Violation",
     "check_feasibility",
+    "hover_trajectory",
     "load_trajectory",
     "scale_to_feasible",
     "thesis_suite",
@@ -749,6 +750,14 @@ def wall_stop_suite(n: int = 500, first_seed: int = 0,
 SHAPES = ("circle", "figure8", "climb")
 SHAPE_SLOWDOWN = 1.15  # shapes fly 15 % slower than their fastest feasible timing
 _SHAPE_SAMPLES = 801
+
+
+def hover_trajectory(point_m=(1.0, 1.0, 1.0), duration_s: float = 10.0,
+                     yaw_rad: float = 0.0) -> Trajectory:
+    """Holding one point ``(3,)`` [m] for ``duration_s``: every control point equal."""
+    cp = np.tile(np.asarray(point_m, dtype=float), (DEGREE + 1, 1))
+    knots = np.r_[np.zeros(DEGREE + 1), np.full(DEGREE + 1, float(duration_s))]
+    return Trajectory(knots, cp, yaw_rad=yaw_rad)
 
 
 def _smoothstep5(tau: np.ndarray) -> np.ndarray:

@@ -19,7 +19,8 @@ def _ppo(**kwargs):
     return PPOController(**kwargs)
 
 
-# name -> factory; "-thesis" variants are the thesis-literal presets
+# name -> factory; "-thesis" variants are the thesis-literal presets; "ppo-raw" is
+# the shipped policy without the wall shield
 CONTROLLERS = {
     "pid": PIDController,
     "lqr": LQRController,
@@ -27,9 +28,14 @@ CONTROLLERS = {
     "geometric": GeometricController,
     "cem": CEMController,
     "ppo": _ppo,
+    "ppo-raw": functools.partial(_ppo, shield=None),
     "lqr-thesis": functools.partial(LQRController, "thesis"),
     "lqi-thesis": functools.partial(LQIController, "thesis"),
 }
+
+
+# the trackers that run a policy file (``policy=PATH``)
+POLICY_TRACKERS = ("ppo", "ppo-raw")
 
 
 def make_controller(name: str, **kwargs) -> Controller:
@@ -42,4 +48,4 @@ def make_controller(name: str, **kwargs) -> Controller:
     return ctrl
 
 
-__all__ = ["CONTROLLERS", "Controller", "Reference", "make_controller"]
+__all__ = ["CONTROLLERS", "POLICY_TRACKERS", "Controller", "Reference", "make_controller"]

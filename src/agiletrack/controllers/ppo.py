@@ -8,10 +8,19 @@ environment runs) goes through the network's deterministic mean action,
 clipped to ``[-1, 1]`` and scaled to ``[phi_cmd, theta_cmd]``; altitude by the
 altitude PID, as in training.
 
+Decision: the ``ppo`` tracker passes the policy's command through the wall shield
+(:mod:`agiletrack.controllers.shield`, default :class:`WallShieldConfig`) before
+it is sent; the policy's own observation then carries the commands actually sent.
+``ppo-raw`` (``shield=None``) is the policy alone, which is what training
+validates.  Far from the walls the two are bit-for-bit the same.
+
 Policy file keys: ``manifest`` (JSON text: ``format``, ``observation``,
 ``activation``, ``action_scale_deg``, ``n_layers``, training figures), and
 ``w0, b0, ..., w{L-1}, b{L-1}``: layer ``j`` maps ``x -> x @ w_j.T + b_j``,
-``tanh`` between layers, none after the last (2 outputs).
+``tanh`` between layers, none after the last (2 outputs).  Each layer is one
+compiled loop that sums every output in the same order whatever the batch (a
+BLAS product changes its order with the batch size): a batch flies each
+vehicle's bits exactly as that vehicle alone.
 """
 
 from __future__ import annotations
@@ -23,14 +32,29 @@ from pathlib import Path
 
 import numpy as np
 
+from .._jit import leaf
 from ..rl import OBS_SIZE, ObservationMode, episode_table, lookahead_steps, observe_table
 from ..setpoints import AltitudeHold, from_attitude_altitude
 from ..sim import SimConfig
 from .base import Controller, Reference
+from .shield import WallShield, WallShieldConfig
 
 POLICY_FORMAT = "agiletrack.ppo-policy/1"
 SHIPPED_POLICY = "ppo_tracking.npz"
-ACTIVATIONS = {"tanh": np.tanh}
+DEFAULT_SHIELD = WallShieldConfig()
+ACTIVATIONS = ("tanh",)
+
+
+@leaf
+def _dense(x, w, b, tanh, out):
+    """``out = x @ w.T + b`` (then ``tanh`` if asked), ``x (N, i)``, ``w (o, i)``: each
+    output summed over ``i`` in index order, the same for any ``N``."""
+    for n in range(x.shape[0]):
+        for o in range(w.shape[0]):
+            acc = b[o]
+            for k in range(w.shape[1]):
+                acc += x[n, k] * w[o, k]
+            out[n, o] = math.tanh(acc) if tanh else acc
 
 
 class PolicyError(ValueError):
@@ -48,19 +72,20 @@ class MLPPolicy:
     """Deterministic actor ``(N, d) -> (N, 2)`` in numpy."""
 
     def __init__(self, weights: list[tuple[np.ndarray, np.ndarray]], manifest: dict):
-        self.weights = weights
+        self.weights = [(np.ascontiguousarray(w, dtype=np.float64),
+                         np.ascontiguousarray(b, dtype=np.float64)) for w, b in weights]
         self.manifest = manifest
         self.observation = ObservationMode(manifest["observation"])
-        self.activation = ACTIVATIONS[manifest["activation"]]
+        self.activation = manifest["activation"]
         self.action_scale_deg = float(manifest["action_scale_deg"])
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        x = np.asarray(obs, dtype=np.float64)
+        x = np.ascontiguousarray(obs, dtype=np.float64)
         last = len(self.weights) - 1
         for j, (w, b) in enumerate(self.weights):
-            x = x @ w.T + b
-            if j < last:
-                x = self.activation(x)
+            out = np.empty((x.shape[0], w.shape[0]))
+            _dense(x, w, b, j < last, out)
+            x = out
         return np.clip(x, -1.0, 1.0)
 
     def save(self, path) -> None:
@@ -128,16 +153,21 @@ class PPOController(Controller):
 
     The observation's reference rows come from the trajectories given at
     :meth:`reset` (the rows each call's ``Reference`` carries), at the step
-    ``ref.t_s`` names; the altitude PID reads ``ref`` itself."""
+    ``ref.t_s`` names; the altitude PID reads ``ref`` itself.  ``shield``: a
+    :class:`WallShieldConfig` (the default one when left out) or ``None`` for the
+    policy's commands unfiltered; the braking tilt is the policy's action scale."""
 
     name = "ppo"
 
-    def __init__(self, policy=None):
+    def __init__(self, policy=None, *, shield: WallShieldConfig | None = DEFAULT_SHIELD):
         if isinstance(policy, MLPPolicy):
             self.policy = policy
         else:
             self.policy = MLPPolicy.load(policy if policy is not None else shipped_policy_path())
         self._scale_rad = math.radians(self.policy.action_scale_deg)
+        if shield is not None and not isinstance(shield, WallShieldConfig):
+            raise TypeError(f"ppo: shield must be a WallShieldConfig or None, got {shield!r}")
+        self.shield = WallShield(shield, model_params=self.model_params) if shield is not None else None
 
     def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
         if trajectories is None:
@@ -152,6 +182,8 @@ class PPOController(Controller):
         self._hold = AltitudeHold(n, dt_s=self._dt, params=self.model_params)
         self._a1 = np.zeros((n, 2))
         self._a2 = np.zeros((n, 2))
+        if self.shield is not None:
+            self.shield.reset(n, config.control_hz, self._scale_rad, trajectories)
 
     def __call__(self, state: np.ndarray, ref: Reference) -> np.ndarray:
         # past a span's end the rows repeat the held end state, so a later k reads
@@ -161,6 +193,8 @@ class PPOController(Controller):
         obs = observe_table(self.policy.observation, state, self._table, k, self._a1,
                             self._a2, self._dt)
         a = self.policy(obs) * self._scale_rad
+        if self.shield is not None:
+            a = self.shield.filter(state, a)
         sp = from_attitude_altitude(a[:, 0], a[:, 1], state, self._hold, ref.pos_m[:, 2],
                                     ref.vel_m_s[:, 2], ref.acc_m_s2[:, 2])
         self._a2, self._a1 = self._a1, a
