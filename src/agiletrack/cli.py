@@ -226,7 +226,7 @@ def _sim_config(physics_hz, control_hz):
 @click.option("--physics-hz", type=int, default=500, show_default=True)
 @click.option("--control-hz", type=int, default=100, show_default=True)
 @click.option("--policy", type=str, default=None,
-              help="ppo only: a policy .npz of your own (default: the shipped one).")
+              help="ppo or ppo-raw only: a policy .npz of your own (default: the shipped one).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, physics_hz,
           control_hz, policy, as_json):
@@ -278,7 +278,7 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
 @click.option("--drag-scale", type=float, default=1.0, show_default=True,
               help="Plant body drag = nominal x this (trackers keep the nominal model).")
 @click.option("--policy", type=str, default=None,
-              help="Policy .npz for ppo (default: the shipped one).")
+              help="Policy .npz for ppo and ppo-raw (default: the shipped one).")
 @click.option("--suite", type=click.Choice(["thesis", "wall-stop"]), default="thesis",
               show_default=True,
               help="thesis: the Monte Carlo suite; wall-stop: its runs that can be moved to "
