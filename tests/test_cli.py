@@ -390,7 +390,10 @@ def test_compare_wall_stop_suite(tmp_path):
     assert doc["suite"]["name"] == "wall-stop"
     seeds = wall_stop_suite(2)[1]
     assert [r["seed"] for r in doc["controllers"]["cem"]["runs"]] == seeds
-    assert "wall-stop" in (tmp_path / "rep" / "summary.md").read_text()
+    md = (tmp_path / "rep" / "summary.md").read_text()
+    assert "wall-stop" in md
+    # the thesis printed nothing for this suite: no thesis columns beside it
+    assert "(thesis)" not in md and all("(thesis)" not in c for c in doc["table"][0])
     # the stress runs stop 0.5 mm from a wall, and cem (box-aware) stays in
     assert doc["controllers"]["cem"]["out_of_bounds"] == 0
 

@@ -29,18 +29,20 @@ DEFAULT_N = 50  # runs in the default comparison (about a minute on 2 cores)
 REPRESENTATIVE_RUN = 0  # which run of the suite the tracking figure shows
 
 
-def comparison_table(summaries: dict) -> list[list[str]]:
-    """Rows of the side-by-side table: ours (mean over runs) then the thesis's."""
+def comparison_table(summaries: dict, thesis: bool = True) -> list[list[str]]:
+    """Rows of the side-by-side table: ours (mean over runs), then the thesis's where
+    ``thesis`` (its tables are for the thesis suite only, not for the wall-stop one)."""
+    printed = THESIS_RMS if thesis else {}
     header = ["RMS (mean over runs)"] + [f"{n} (ours)" for n in summaries] + \
-        [f"{n} (thesis)" for n in THESIS_RMS]
+        [f"{n} (thesis)" for n in printed]
     rows = [header]
     for key, label in TABLE_ROWS:
         row = [label] + [f"{s['rms'][key]:.2f}" for s in summaries.values()]
-        row += [f"{t[key]:g}" if key in t else "-" for t in THESIS_RMS.values()]
+        row += [f"{t[key]:g}" if key in t else "-" for t in printed.values()]
         rows.append(row)
     rows.append(["crashed / out of bounds"] + [f"{s['crashed']} / {s['out_of_bounds']}"
                                                for s in summaries.values()]
-                + ["-"] * len(THESIS_RMS))
+                + ["-"] * len(printed))
     return rows
 
 
@@ -55,14 +57,16 @@ def suite_title(suite: str, n: int, seeds) -> str:
     return f"{n} runs of {what}, seeds {seeds[0]}..{seeds[-1]}"
 
 
-def _markdown(rows, title) -> str:
+def _markdown(rows, title, thesis: bool) -> str:
     out = io.StringIO()
     out.write(f"# agiletrack comparison: {title}\n\n")
     out.write("| " + " | ".join(rows[0]) + " |\n")
     out.write("|" + "---|" * len(rows[0]) + "\n")
     for r in rows[1:]:
         out.write("| " + " | ".join(r) + " |\n")
-    out.write("\nOurs: mean of the per-run RMS. Thesis: Tables 4.2 and 5.1 (simulation).\n")
+    out.write("\nOurs: mean of the per-run RMS."
+              + (" Thesis: Tables 4.2 and 5.1 (simulation).\n" if thesis else
+                 " The thesis printed no figures for this suite.\n"))
     return out.getvalue()
 
 
@@ -129,7 +133,7 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
                    "runs": [results[name].run_metrics(i) | {"seed": seeds[i]} for i in range(n)]}
             for name in names},
     }
-    table = comparison_table(summaries)
+    table = comparison_table(summaries, thesis=suite == "thesis")
     doc["table"] = table
     if out is not None:
         from pathlib import Path
@@ -141,7 +145,8 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
         plots.tracking_figure({k: r.recording for k, r in results.items()},
                               out / "tracking.png", vehicle=0)
         plots.rms_distribution_figure(results, out / "rms_distribution.png")
-        write_text(out / "summary.md", _markdown(table, doc["suite"]["title"]))
+        write_text(out / "summary.md", _markdown(table, doc["suite"]["title"],
+                                                 thesis=suite == "thesis"))
         write_text(out / "summary.csv", _csv(summaries))
         write_text(out / "metrics.json", json.dumps(doc, indent=1))
     for r in results.values():
