@@ -81,6 +81,9 @@ class MLPPolicy:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         x = np.ascontiguousarray(obs, dtype=np.float64)
+        width = self.weights[0][0].shape[1]
+        if x.ndim != 2 or x.shape[1] != width:  # the compiled layers do not check bounds
+            raise ValueError(f"policy: observation must be (N, {width}), got {x.shape}")
         last = len(self.weights) - 1
         for j, (w, b) in enumerate(self.weights):
             out = np.empty((x.shape[0], w.shape[0]))
@@ -173,6 +176,9 @@ class PPOController(Controller):
         if trajectories is None:
             raise ValueError("ppo: needs the trajectories at reset (it looks ahead)")
         self._dt = config.control_dt_s
+        trajectories = list(trajectories)
+        if len(trajectories) != n:
+            raise ValueError(f"ppo: {len(trajectories)} trajectories for {n} vehicles")
         tabs = [episode_table(tr, self._dt) for tr in trajectories]
         t_max = max(t.shape[0] for t in tabs)
         self._table = np.empty((n, t_max, 3, 3))
