@@ -211,6 +211,16 @@ def test_policy_refuses_an_observation_of_the_wrong_width():
         pol(np.zeros(OBS_SIZE[ObservationMode.FEEDFORWARD]))
 
 
+def test_policy_refuses_layers_that_do_not_chain():
+    d = OBS_SIZE[ObservationMode.FEEDFORWARD]
+    manifest = {"format": POLICY_FORMAT, "observation": "feedforward", "activation": "tanh",
+                "action_scale_deg": ACTION_SCALE_DEG, "n_layers": 2}
+    with pytest.raises(ValueError, match="layer 1"):
+        MLPPolicy([(np.zeros((8, d)), np.zeros(8)), (np.zeros((2, 9)), np.zeros(2))], manifest)
+    with pytest.raises(ValueError, match="layer 0"):
+        MLPPolicy([(np.zeros((8, d)), np.zeros(7)), (np.zeros((2, 8)), np.zeros(2))], manifest)
+
+
 def test_shield_argument_must_be_a_config_or_none():
     with pytest.raises(TypeError, match="shield"):
         PPOController(constant_policy((0.0, 0.0)), shield="on")

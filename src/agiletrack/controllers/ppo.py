@@ -74,6 +74,11 @@ class MLPPolicy:
     def __init__(self, weights: list[tuple[np.ndarray, np.ndarray]], manifest: dict):
         self.weights = [(np.ascontiguousarray(w, dtype=np.float64),
                          np.ascontiguousarray(b, dtype=np.float64)) for w, b in weights]
+        for j, (w, b) in enumerate(self.weights):  # the compiled layers do not check bounds
+            width = self.weights[j - 1][0].shape[0] if j else w.shape[1]
+            if w.ndim != 2 or w.shape[1] != width or b.shape != (w.shape[0],):
+                raise ValueError(f"policy: layer {j} has w {w.shape}, b {b.shape}; "
+                                 f"it must take {width} inputs")
         self.manifest = manifest
         self.observation = ObservationMode(manifest["observation"])
         self.activation = manifest["activation"]

@@ -14,12 +14,14 @@ high side):
    at its measured value), one control step of it followed by the *backup* -- full
    tilt away from that wall (a world acceleration on ``j`` of ``BRAKE_DEMAND g
    tan(tilt limit)``, more than any tilt within the limit gives, so the clip makes it
-   full tilt; the other axis's world acceleration kept as far as the clip allows) --
+   full tilt; the other axis's world acceleration kept, exactly at zero yaw, changed by
+   the clip under yaw) --
    keeps every predicted position at least ``margin_m + travel_fraction * path`` from
    the wall (``path``: the distance the prediction has travelled along ``j``; the
    model's error grows with it), until the vehicle both moves and accelerates away
    from the wall; a prediction that does not get there within ``horizon_s`` fails.
-   A vehicle already closer than ``margin_m`` needs only to come no closer;
+   A vehicle already closer than ``margin_m`` needs only to come no closer (the first
+   predicted steps do not depend on the command, so any approach then gets the backup);
 2. otherwise the command's world acceleration on ``j`` is moved toward the backup's
    by the least fraction that passes (bisection, ``bisections`` halvings); if even
    the backup fails, the backup;
@@ -41,7 +43,9 @@ by the convex hull of a B-spline); any other trajectory flies unshielded.  Its
 limits: the model holds yaw (the trackers command zero yaw rate, yet yaw drifts in
 hard manoeuvres) and altitude (near the motors' tilt limit it cannot be held), so in
 those cases the prediction, and the shield, can be wrong by centimetres: a tracker
-that commands its full tilt limit at a corner can still leave (README).
+that commands its full tilt limit at a corner can still leave (README).  The corner
+check follows the velocity's direction, so a vehicle moving along a wall (or drifting
+at mm/s beside one) can get a full-tilt correction along that wall.
 
 ==================  =====  ===========================================================
 margin_m            m      fixed clearance the predicted stop must keep from a wall
