@@ -220,6 +220,59 @@ def _corner_clearance(x0, hy, hu, cps, sps, phi, theta, lo, hi, need, n_steps, d
     return worst
 
 
+CORNER = 4  # check index of the corner (0..3: the walls x-low, x-high, y-low, y-high)
+
+
+@njit(cache=True)
+def _slack(w, x0, hy, hu, cps, sps, phi, theta, lo, hi, need, n_steps, dt, g, drag_c, a_arx,
+           b_arx, lim, kappa, st, y, u):
+    """Check ``w`` of one step of ``(phi, theta)``: >= 0 passes.  A wall (``w`` 0..3):
+    :func:`_clearance` minus ``need[w]``; ``CORNER``: :func:`_corner_clearance`."""
+    if w == CORNER:
+        return _corner_clearance(x0, hy, hu, cps, sps, phi, theta, lo, hi, need, n_steps, dt, g,
+                                 drag_c, a_arx, b_arx, lim, kappa, st, y, u)
+    away = 1.0 if w % 2 == 0 else -1.0
+    return _clearance(w // 2, away, x0, hy, hu, cps, sps, phi, theta,
+                      away * BRAKE_DEMAND * g * math.tan(lim), lo, hi, n_steps, dt, g, drag_c,
+                      a_arx, b_arx, lim, kappa, st, y, u) - need[w]
+
+
+@njit(cache=True, inline="always")
+def _blend(w, s, phi, theta, ax, ay, tx, ty, cps, sps, g, lim):
+    """The command a fraction ``s`` of the way (in world acceleration) from ``(ax, ay)``,
+    that of ``(phi, theta)``, to the backup's ``(tx, ty)``: on the wall's axis only for
+    a wall, on both for ``CORNER``."""
+    if w == CORNER:
+        return _tilt_of((1.0 - s) * ax + s * tx, (1.0 - s) * ay + s * ty, cps, sps, g, lim)
+    if w // 2 == 0:
+        return _brake_tilt(0, (1.0 - s) * ax + s * tx, phi, theta, cps, sps, g, lim)
+    return _brake_tilt(1, (1.0 - s) * ay + s * ty, phi, theta, cps, sps, g, lim)
+
+
+@njit(cache=True)
+def _least_change(w, tx, ty, x0, hy, hu, cps, sps, phi, theta, lo, hi, need, n_steps, dt, g,
+                  drag_c, a_arx, b_arx, lim, kappa, bisections, st, y, u):
+    """The least move of ``(phi, theta)`` toward backup acceleration ``(tx, ty)`` that
+    passes check ``w`` (bisection); the backup itself where nothing passes."""
+    ax, ay = _accel_of(phi, theta, cps, sps, g)
+    best0, best1 = _blend(w, 1.0, phi, theta, ax, ay, tx, ty, cps, sps, g, lim)
+    if _slack(w, x0, hy, hu, cps, sps, best0, best1, lo, hi, need, n_steps, dt, g, drag_c,
+              a_arx, b_arx, lim, kappa, st, y, u) < 0.0:
+        return best0, best1
+    s_lo = 0.0
+    s_hi = 1.0
+    for _ in range(bisections):
+        s = 0.5 * (s_lo + s_hi)
+        t0, t1 = _blend(w, s, phi, theta, ax, ay, tx, ty, cps, sps, g, lim)
+        if _slack(w, x0, hy, hu, cps, sps, t0, t1, lo, hi, need, n_steps, dt, g, drag_c, a_arx,
+                  b_arx, lim, kappa, st, y, u) >= 0.0:
+            s_hi = s
+            best0, best1 = t0, t1
+        else:
+            s_lo = s
+    return best0, best1
+
+
 @njit(cache=True)
 def _shield_one(x0, hy, hu, cps, sps, phi, theta, lo, hi, n_steps, dt, g, drag_c, a_arx, b_arx,
                 lim, margin, kappa, bisections, passes, st, y, u):
@@ -232,71 +285,33 @@ def _shield_one(x0, hy, hu, cps, sps, phi, theta, lo, hi, n_steps, dt, g, drag_c
         need[w] = min(margin, d)  # already closer than the margin: no closer than now
     for _ in range(passes):
         moved = False
-        for w in range(4):
-            j = w // 2
-            away = 1.0 if w % 2 == 0 else -1.0
-            a_backup = away * a_full
-            if _clearance(j, away, x0, hy, hu, cps, sps, phi, theta, a_backup, lo, hi, n_steps,
-                          dt, g, drag_c, a_arx, b_arx, lim, kappa, st, y, u) >= need[w]:
+        for w in range(CORNER + 1):
+            if _slack(w, x0, hy, hu, cps, sps, phi, theta, lo, hi, need, n_steps, dt, g, drag_c,
+                      a_arx, b_arx, lim, kappa, st, y, u) >= 0.0:
                 continue
             moved = True
-            best0, best1 = _brake_tilt(j, a_backup, phi, theta, cps, sps, g, lim)
-            if _clearance(j, away, x0, hy, hu, cps, sps, best0, best1, a_backup, lo, hi,
-                          n_steps, dt, g, drag_c, a_arx, b_arx, lim, kappa, st, y,
-                          u) >= need[w]:
-                ax, ay = _accel_of(phi, theta, cps, sps, g)
-                a_cmd = ax if j == 0 else ay
-                s_lo = 0.0
-                s_hi = 1.0
-                for _ in range(bisections):
-                    s = 0.5 * (s_lo + s_hi)
-                    t0, t1 = _brake_tilt(j, (1.0 - s) * a_cmd + s * a_backup, phi, theta, cps,
-                                         sps, g, lim)
-                    if _clearance(j, away, x0, hy, hu, cps, sps, t0, t1, a_backup, lo, hi,
-                                  n_steps, dt, g, drag_c, a_arx, b_arx, lim, kappa, st, y,
-                                  u) >= need[w]:
-                        s_hi = s
-                        best0, best1 = t0, t1
-                    else:
-                        s_lo = s
-            phi, theta = best0, best1
-        if _corner_clearance(x0, hy, hu, cps, sps, phi, theta, lo, hi, need, n_steps, dt, g,
-                             drag_c, a_arx, b_arx, lim, kappa, st, y, u) < 0.0:
-            moved = True
-            speed = math.sqrt(x0[2] * x0[2] + x0[3] * x0[3])
-            a_v = g * math.tan(lim) / speed
-            tx = -x0[2] * a_v
-            ty = -x0[3] * a_v
-            best0, best1 = _tilt_of(tx, ty, cps, sps, g, lim)
-            if _corner_clearance(x0, hy, hu, cps, sps, best0, best1, lo, hi, need, n_steps, dt,
-                                 g, drag_c, a_arx, b_arx, lim, kappa, st, y, u) >= 0.0:
-                ax, ay = _accel_of(phi, theta, cps, sps, g)
-                s_lo = 0.0
-                s_hi = 1.0
-                for _ in range(bisections):
-                    s = 0.5 * (s_lo + s_hi)
-                    t0, t1 = _tilt_of((1.0 - s) * ax + s * tx, (1.0 - s) * ay + s * ty, cps,
-                                      sps, g, lim)
-                    if _corner_clearance(x0, hy, hu, cps, sps, t0, t1, lo, hi, need, n_steps,
-                                         dt, g, drag_c, a_arx, b_arx, lim, kappa, st, y,
-                                         u) >= 0.0:
-                        s_hi = s
-                        best0, best1 = t0, t1
-                    else:
-                        s_lo = s
-            phi, theta = best0, best1
+            if w == CORNER:  # full tilt against the velocity (not zero: the check failed)
+                a_v = g * math.tan(lim) / math.sqrt(x0[2] * x0[2] + x0[3] * x0[3])
+                tx = -x0[2] * a_v
+                ty = -x0[3] * a_v
+            else:
+                away = 1.0 if w % 2 == 0 else -1.0
+                tx = away * a_full if w // 2 == 0 else 0.0  # only the wall's axis is used
+                ty = away * a_full if w // 2 == 1 else 0.0
+            phi, theta = _least_change(w, tx, ty, x0, hy, hu, cps, sps, phi, theta, lo, hi,
+                                       need, n_steps, dt, g, drag_c, a_arx, b_arx, lim, kappa,
+                                       bisections, st, y, u)
         if not moved:
             return phi, theta
     # still failing after the passes (a corner): full tilt away from every failing wall
     ax, ay = _accel_of(phi, theta, cps, sps, g)
     failing = False
     for w in range(4):
-        j = w // 2
-        away = 1.0 if w % 2 == 0 else -1.0
-        if _clearance(j, away, x0, hy, hu, cps, sps, phi, theta, away * a_full, lo, hi,
-                      n_steps, dt, g, drag_c, a_arx, b_arx, lim, kappa, st, y, u) < need[w]:
+        if _slack(w, x0, hy, hu, cps, sps, phi, theta, lo, hi, need, n_steps, dt, g, drag_c,
+                  a_arx, b_arx, lim, kappa, st, y, u) < 0.0:
             failing = True
-            if j == 0:
+            away = 1.0 if w % 2 == 0 else -1.0
+            if w // 2 == 0:
                 ax = away * a_full
             else:
                 ay = away * a_full
