@@ -58,6 +58,14 @@ from .base import Controller, Reference
 ARX_ORDER = 4  # past angles and commands in the identified attitude model
 
 
+def push_newest(hist: np.ndarray, newest: np.ndarray) -> np.ndarray:
+    """An ARX history ``(N, 2, ARX_ORDER)`` (newest first) one step on, ``newest (N, 2)``
+    in front."""
+    out = np.roll(hist, 1, axis=2)
+    out[:, :, 0] = newest
+    return out
+
+
 class CEMModel(enum.Enum):
     REDUCED = "reduced"
     FULL = "full"
@@ -569,8 +577,7 @@ class CEMController(Controller):
         H = c.horizon_steps
         k = self.step_index
         # model state: the ARX history holds the measured angles (newest first)
-        self.hist_y = np.roll(self.hist_y, 1, axis=2)
-        self.hist_y[:, :, 0] = state[:, 6:8]
+        self.hist_y = push_newest(self.hist_y, state[:, 6:8])
         idx = np.minimum(k + 1 + np.arange(H), self.n_ref - 1)
         ref = np.ascontiguousarray(self.ref_table[:, idx])
         x0 = np.ascontiguousarray(state[:, [0, 1, 3, 4]])
@@ -610,8 +617,7 @@ class CEMController(Controller):
         phi = np.clip(u[:, 0] + np.clip(-left, -lim, lim), -tilt, tilt)
         theta = np.clip(u[:, 1] + np.clip(fwd, -lim, lim), -tilt, tilt)
         cmd = np.stack([phi, theta], axis=1)
-        self.hist_u = np.roll(self.hist_u, 1, axis=2)
-        self.hist_u[:, :, 0] = cmd
+        self.hist_u = push_newest(self.hist_u, cmd)
         self.u_prev = cmd
         sp = from_attitude_altitude(phi, theta, state, self.hold, ref.pos_m[:, 2],
                                     ref.vel_m_s[:, 2], ref.acc_m_s2[:, 2])

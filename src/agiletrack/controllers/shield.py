@@ -71,7 +71,7 @@ from numba import njit
 
 from .. import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from ..params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
-from .cem import ARX_ORDER, _model_step, identify_attitude_response
+from .cem import ARX_ORDER, _model_step, identify_attitude_response, push_newest
 
 BRAKE_DEMAND = 2.0  # braking demand in units of g tan(tilt limit): saturates the tilt clip
 MAX_TILT_RAD = math.radians(60.0)  # tilt limits the backup accepts (tan and 1/b_3z stay finite)
@@ -394,13 +394,11 @@ class WallShield:
         """Shielded copy of ``cmd_rad (N, 2)`` [roll, pitch] for ``state (N, 12)``."""
         c = self.config
         p = self.model_params
-        self.hist_y = np.roll(self.hist_y, 1, axis=2)
-        self.hist_y[:, :, 0] = state[:, 6:8]
+        self.hist_y = push_newest(self.hist_y, state[:, 6:8])
         out = np.array(cmd_rad, dtype=float)
         _shield_batch(out, np.ascontiguousarray(state, dtype=float), self.hist_y, self.hist_u,
                       self.active, self._lo, self._hi, self._n_steps, self._dt, p.gravity_m_s2,
                       p.drag_k_kg_m / p.mass_kg, self.a_arx, self.b_arx, self._lim, c.margin_m,
                       c.travel_fraction, c.bisections, c.passes, self.interventions)
-        self.hist_u = np.roll(self.hist_u, 1, axis=2)
-        self.hist_u[:, :, 0] = out
+        self.hist_u = push_newest(self.hist_u, out)
         return out
