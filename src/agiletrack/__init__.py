@@ -1,7 +1,13 @@
 """agiletrack: high-speed trajectory tracking for the Crazyflie 2.1.
 
-Layout (a picture of the system): ``params`` -> ``dynamics`` -> ``firmware`` ->
-``sim`` -> ``trajectory`` -> ``controllers`` -> ``evaluate`` -> ``cli``.
+Layout (a picture of the system; imports only go down, checked by import-linter):
+
+- ``core``: parameters, units, state layout, dynamics, firmware, simulator;
+- ``reference``: B-spline trajectories, their files, feasibility, suites;
+- ``control``: the tracker interface, registry and every tracker;
+- ``experiments``: closed-loop runner, metrics, report, figures, swarm, avoid;
+- ``learning`` (environments, training) and ``hardware`` (wire protocol, sitl, fly);
+- ``bench`` (the benchmark), then ``cli`` (the command line).
 
 Importing the package is light: submodules (numba kernels, scipy) load on first
 use, and nothing compiles until a kernel is first called.
@@ -14,14 +20,14 @@ import importlib
 __version__ = "0.1.0"
 
 _LAZY = {
-    "CrazyflieParams": "params", "FirmwareGains": "params", "AltitudeGains": "params",
-    "CRAZYFLIE": "params",
-    "Simulator": "sim", "SimConfig": "sim", "ExitStatus": "sim",
-    "Trajectory": "trajectory", "load_trajectory": "trajectory",
-    "check_feasibility": "trajectory", "thesis_trajectory": "trajectory",
-    "thesis_suite": "trajectory",
-    "make_controller": "controllers", "CONTROLLERS": "controllers",
-    "run_batch": "evaluate",
+    "CrazyflieParams": "core.params", "FirmwareGains": "core.params", "AltitudeGains": "core.params",
+    "CRAZYFLIE": "core.params",
+    "Simulator": "core.sim", "SimConfig": "core.sim", "ExitStatus": "core.sim",
+    "Trajectory": "reference.trajectory", "load_trajectory": "reference.trajectory",
+    "check_feasibility": "reference.trajectory", "thesis_trajectory": "reference.trajectory",
+    "thesis_suite": "reference.trajectory",
+    "make_controller": "control", "CONTROLLERS": "control",
+    "run_batch": "experiments.runner",
 }
 
 __all__ = ["__version__", *sorted(_LAZY)]  # noqa: PLE0604

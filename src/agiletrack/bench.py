@@ -1,4 +1,4 @@
-"""``agiletrack bench``: the performance benchmark (SPEC §7).
+"""``agiletrack bench``: the performance benchmark (docs/spec.md §7).
 
 Simulator throughput is counted in vehicle-steps (physics ticks x vehicles) per
 second, physics + firmware stack, stepped one control period (5 ticks at the
@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
-from .params import CRAZYFLIE
-from .sim import SimConfig, Simulator
+from agiletrack.core.params import CRAZYFLIE
+from agiletrack.core.sim import SimConfig, Simulator
 
 # control periods per timed block, per batch size (about 0.1-0.3 s each)
 BLOCK_STEPS = {1: 1000, 64: 400, 4096: 40}
@@ -72,9 +72,9 @@ def cem_solve_ms(config=None, seed: int = 0) -> dict:
     """Wall time of one ``cem`` control step (solve + compensator + altitude PID)
     for one vehicle (serial kernel, one core), over a whole thesis trajectory
     after a warm-up flight; median and 99th percentile [ms]."""
-    from .controllers.cem import CEMController
-    from .evaluate import run_batch
-    from .trajectory import thesis_trajectory
+    from agiletrack.control.cem import CEMController
+    from agiletrack.experiments.runner import run_batch
+    from agiletrack.reference.trajectory import thesis_trajectory
     traj = thesis_trajectory(seed)
     run_batch(CEMController(config), [traj])  # warm-up: compile or load the kernels
     res = run_batch(CEMController(config), [traj])
@@ -96,9 +96,9 @@ def cem_tradeoff(samples=TRADEOFF_SAMPLES, horizons=TRADEOFF_HORIZONS, seeds=TRA
     one core (:func:`cem_solve_ms`).  One row per point."""
     import dataclasses
 
-    from .controllers.cem import CEMConfig, CEMController
-    from .evaluate import run_batch
-    from .trajectory import thesis_suite
+    from agiletrack.control.cem import CEMConfig, CEMController
+    from agiletrack.experiments.runner import run_batch
+    from agiletrack.reference.trajectory import thesis_suite
     trajs = thesis_suite(seeds[1], first_seed=seeds[0])
     rows = []
     for S in samples:
@@ -118,8 +118,8 @@ def cem_tradeoff(samples=TRADEOFF_SAMPLES, horizons=TRADEOFF_HORIZONS, seeds=TRA
 
 def compare_seconds(n: int = 500, controllers=None) -> dict:
     """Wall seconds of the comparison on ``n`` runs for the given controllers."""
-    from .controllers import CONTROLLERS
-    from .report import run_comparison
+    from agiletrack.control import CONTROLLERS
+    from agiletrack.experiments.report import run_comparison
     names = list(controllers) if controllers else sorted(CONTROLLERS)
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
@@ -134,12 +134,12 @@ ENV_BLOCK_VEHICLE_STEPS = 200_000
 
 def env_steps_per_s(batch: int, rounds: int = 9) -> dict:
     """Vehicle-steps (control periods, the unit PPO counts) per second of
-    :class:`~agiletrack.rl.TrackingVectorEnv` alone, one thread and threaded:
+    :class:`~agiletrack.learning.env.TrackingVectorEnv` alone, one thread and threaded:
     feedforward observation, corrected reward, a pool of 256 trajectories, actions a
     fixed small tilt per vehicle (episodes end at the trajectory's end and autoreset,
     as in training).  The two run in alternating blocks, ``rounds`` of each, so a
     slow spell of the shared machine hits both; ``{mode: {median, min, max}}``."""
-    from .rl import TrackingVectorEnv
+    from agiletrack.learning.env import TrackingVectorEnv
     act = np.random.Generator(np.random.PCG64(0)).uniform(-0.05, 0.05, (batch, 2))
     act = act.astype(np.float32)
     envs = {}
@@ -165,7 +165,7 @@ def ppo_train_steps_per_s(rollouts: int = 6) -> dict | None:
     + updates, validation excluded): median vehicle-steps/s over ``rollouts``
     rollouts after the first.  ``None`` without the ``train`` extra."""
     try:
-        from .train import PPOTrainConfig, require_torch, train
+        from agiletrack.learning.train import PPOTrainConfig, require_torch, train
         require_torch()
     except ImportError:
         return None
@@ -187,9 +187,9 @@ def ppo_train_steps_per_s(rollouts: int = 6) -> dict | None:
 
 _MEMORY_SCRIPT = """
 import resource, sys
-from agiletrack.controllers import make_controller
-from agiletrack.evaluate import run_batch
-from agiletrack.trajectory import thesis_suite
+from agiletrack.control import make_controller
+from agiletrack.experiments.runner import run_batch
+from agiletrack.reference.trajectory import thesis_suite
 n, seconds = int(sys.argv[1]), float(sys.argv[2])
 base = thesis_suite(50)
 trajs = [base[i % 50].time_scaled(seconds / base[i % 50].duration_s) for i in range(n)]

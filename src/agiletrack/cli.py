@@ -52,7 +52,7 @@ def _positive_int(ctx, param, value):
 
 def _policy_option(controller: str, policy) -> dict:
     """``--policy`` becomes the ppo factories' argument; for other trackers it is an error."""
-    from .controllers import POLICY_TRACKERS
+    from agiletrack.control import POLICY_TRACKERS
     if policy is None:
         return {}
     if controller not in POLICY_TRACKERS:
@@ -63,7 +63,7 @@ def _policy_option(controller: str, policy) -> dict:
 
 def _load_checked(path: str, allow_infeasible: bool):
     """Load a trajectory file; refuse it if infeasible unless allowed."""
-    from .trajectory import TrajectoryError, check_feasibility, load_trajectory
+    from agiletrack.reference.trajectory import TrajectoryError, check_feasibility, load_trajectory
     traj = load_trajectory(path)
     rep = check_feasibility(traj)
     if not rep.feasible and not allow_infeasible:
@@ -85,7 +85,7 @@ def cli():
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def limits(as_json):
     """The vehicle's derived limits (thesis §2.1, §2.3.2), computed from the parameters."""
-    from .params import CRAZYFLIE as p
+    from agiletrack.core.params import CRAZYFLIE as p
     doc = {
         "hover_rpm": p.hover_rpm, "hover_pwm": p.hover_pwm,
         "weight_n": p.weight_n, "max_thrust_n": p.max_thrust_n,
@@ -124,8 +124,8 @@ def trajectory():
               help="Write the trajectory here (JSON); default: trajectory-SEED.json")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def trajectory_random(seed, out, as_json):
-    """A random trajectory from the thesis distribution (SPEC §3)."""
-    from .trajectory import check_feasibility, thesis_trajectory
+    """A random trajectory from the thesis distribution (docs/spec.md §3)."""
+    from agiletrack.reference.trajectory import check_feasibility, thesis_trajectory
     if seed < 0:
         raise click.BadParameter(f"must be >= 0, got {seed}", param_hint="--seed")
     traj = thesis_trajectory(seed)
@@ -148,7 +148,7 @@ def trajectory_random(seed, out, as_json):
               help="Write the trajectory here (JSON); default: NAME.json")
 def trajectory_shape(name, out):
     """A shape outside the thesis distribution (generalisation tests)."""
-    from .trajectory import check_feasibility, shape_trajectory
+    from agiletrack.reference.trajectory import check_feasibility, shape_trajectory
     traj = shape_trajectory(name)
     out = out or f"{name}.json"
     traj.save(out)
@@ -164,7 +164,7 @@ def trajectory_shape(name, out):
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def trajectory_check(file, as_json):
     """Check a trajectory's feasibility; exit 1 naming the first violated constraint."""
-    from .trajectory import check_feasibility, load_trajectory
+    from agiletrack.reference.trajectory import check_feasibility, load_trajectory
     traj = load_trajectory(file)
     rep = check_feasibility(traj)
     doc = {"file": file, "duration_s": traj.duration_s, **rep.to_dict()}
@@ -185,9 +185,9 @@ def trajectory_check(file, as_json):
               help="PNG to write; default: FILE with .png")
 def trajectory_show(file, out):
     """Plot a trajectory: top view, speed and acceleration against the limits (PNG)."""
-    from . import plots
-    from .params import CRAZYFLIE
-    from .trajectory import load_trajectory
+    from agiletrack.experiments import figures as plots
+    from agiletrack.core.params import CRAZYFLIE
+    from agiletrack.reference.trajectory import load_trajectory
     traj = load_trajectory(file)
     out = out or os.path.splitext(file)[0] + ".png"
     plots.trajectory_figure(traj, CRAZYFLIE, out)
@@ -199,8 +199,8 @@ def _plant_config(mass_scale: float, drag_scale: float):
     """SimConfig whose plant differs from the nominal vehicle by the given factors."""
     import dataclasses
 
-    from .params import CRAZYFLIE
-    from .sim import SimConfig
+    from agiletrack.core.params import CRAZYFLIE
+    from agiletrack.core.sim import SimConfig
     for name, v in (("--mass-scale", mass_scale), ("--drag-scale", drag_scale)):
         if not (v > 0 and v < float("inf")):
             raise click.BadParameter(f"must be a positive number, got {v}", param_hint=name)
@@ -210,7 +210,7 @@ def _plant_config(mass_scale: float, drag_scale: float):
 
 
 def _sim_config(physics_hz, control_hz):
-    from .sim import SimConfig
+    from agiletrack.core.sim import SimConfig
     return SimConfig(physics_hz=physics_hz, control_hz=control_hz)
 
 
@@ -233,9 +233,9 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
     """Fly one trajectory with one controller: metrics, a tracking figure, a log."""
     from pathlib import Path
 
-    from ._io import write_text
-    from .controllers import make_controller
-    from .evaluate import run_batch, write_log_csv
+    from agiletrack.core._io import write_text
+    from agiletrack.control import make_controller
+    from agiletrack.experiments.runner import run_batch, write_log_csv
     ctrl = make_controller(controller, **_policy_option(controller, policy))
     cfg = _sim_config(physics_hz, control_hz)
     traj, _ = _load_checked(traj_file, allow_infeasible)
@@ -245,7 +245,7 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
     outp = Path(out)
     write_text(outp / "metrics.json", json.dumps(doc, indent=1))
     if not no_figure:
-        from . import plots
+        from agiletrack.experiments import figures as plots
         plots.tracking_figure({controller: res.recording}, outp / "tracking.png")
     if log_file:
         write_log_csv(res.log, log_file, cfg.params)
@@ -287,8 +287,8 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
 def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, as_json):
     """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1), or on
     the wall-stop stress suite."""
-    from .controllers import CONTROLLERS, POLICY_TRACKERS
-    from .report import DEFAULT_N, run_comparison
+    from agiletrack.control import CONTROLLERS, POLICY_TRACKERS
+    from agiletrack.experiments.report import DEFAULT_N, run_comparison
     names = list(dict.fromkeys(c.strip() for c in controllers.split(",") if c.strip())) \
         if controllers is not None else sorted(CONTROLLERS)  # duplicates dropped, order kept
     if not names:
@@ -360,10 +360,10 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
     """Time-synchronised pass of N vehicles through a 20 cm circle (thesis §3.1.3)."""
     from pathlib import Path
 
-    from . import plots
-    from ._io import write_text
-    from .controllers import make_controller
-    from .swarm import fly, make_scenario
+    from agiletrack.experiments import figures as plots
+    from agiletrack.core._io import write_text
+    from agiletrack.control import make_controller
+    from agiletrack.experiments.swarm import fly, make_scenario
     if n < 1:
         raise click.BadParameter(f"must be >= 1, got {n}", param_hint="--n")
     if seed < 0:
@@ -414,10 +414,10 @@ def avoid(trials, controller, density, seed, out, as_json):
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from . import plots
-    from ._io import write_text
-    from .avoid import AvoidConfig, run_trial, run_trials
-    from .controllers import make_controller
+    from agiletrack.experiments import figures as plots
+    from agiletrack.core._io import write_text
+    from agiletrack.experiments.avoid import AvoidConfig, run_trial, run_trials
+    from agiletrack.control import make_controller
     if trials < 1:
         raise click.BadParameter(f"must be a positive integer, got {trials}", param_hint="--trials")
     if seed < 0:
@@ -490,8 +490,8 @@ def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_
     checkpoints; writes best_policy.npz, policy.npz, curve.csv and curve.png."""
     from pathlib import Path
 
-    from .train import PPOTrainConfig, latest_checkpoint, require_torch
-    from .train import train as run_training
+    from agiletrack.learning.train import PPOTrainConfig, latest_checkpoint, require_torch
+    from agiletrack.learning.train import train as run_training
     given = {k: v for k, v in (("observation", observation), ("reward", reward),
                                ("n_envs", n_envs), ("eval_every_steps", eval_every),
                                ("pool_size", pool_size), ("n_validation", n_validation),
@@ -530,7 +530,7 @@ def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_
             val = "" if last is None else f"val x {last['x_cm']:.2f} y {last['y_cm']:.2f} cm"
             bar.update(task, total=total, completed=done, rate=f"{rate:,.0f} steps/s", val=val)
         record = run_training(cfg, out, resume=resume, total_steps=steps, progress=progress)
-    from . import plots
+    from agiletrack.experiments import figures as plots
     outp = Path(out)
     plots.training_curve_figure(record["curve"], outp / "curve.png")
     if as_json:
@@ -565,7 +565,7 @@ def bench(quick, cem_tradeoff, out, as_json):
     if cem_tradeoff:
         _bench_cem_tradeoff(out, as_json, con)
         return
-    from .bench import run_bench
+    from agiletrack.bench import run_bench
     doc = run_bench(quick=quick, progress=lambda label: con.print(f"[dim]bench: {label}[/dim]"))
     if as_json:
         _emit_json(doc)
@@ -597,9 +597,9 @@ def bench(quick, cem_tradeoff, out, as_json):
 def _bench_cem_tradeoff(out, as_json, con) -> None:
     from pathlib import Path
 
-    from . import plots
-    from ._io import write_text
-    from .bench import cem_tradeoff
+    from agiletrack.experiments import figures as plots
+    from agiletrack.core._io import write_text
+    from agiletrack.bench import cem_tradeoff
     rows = cem_tradeoff(progress=lambda label: con.print(f"[dim]bench: {label}[/dim]"))
     outp = Path(out)
     write_text(outp / "cem_tradeoff.json", json.dumps(rows, indent=1))
@@ -655,8 +655,8 @@ def sitl(port, host, n, start_xy, spacing_m, duration_s, pose_loss_after_s, pose
     """Virtual Crazyflies that cflib connects to over UDP (udp://HOST:PORT), in real time."""
     import signal
 
-    from ._io import write_text
-    from .sitl import POSE_PORT_OFFSET, VirtualCrazyflies
+    from agiletrack.core._io import write_text
+    from agiletrack.hardware.sitl import POSE_PORT_OFFSET, VirtualCrazyflies
     start = _xy(start_xy, "--start")
     try:
         offset = [float(a) for a in pose_offset_m.split(",")]
@@ -748,10 +748,10 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
     import signal
     from pathlib import Path
 
-    from . import fly as fl
-    from ._io import write_text
-    from .controllers import CONTROLLERS
-    from .sim import SimConfig
+    from agiletrack.hardware import fly as fl
+    from agiletrack.core._io import write_text
+    from agiletrack.control import CONTROLLERS
+    from agiletrack.core.sim import SimConfig
     for hint, name in (("--controller", controller), ("--transit-controller", transit_controller)):
         if name not in CONTROLLERS:
             raise click.BadParameter(f"unknown controller {name!r}; choose from: "
@@ -849,7 +849,7 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
 # ---------------------------------------------------------------- entry point
 def main(argv=None) -> None:
     """Console entry point: one-line errors, never a traceback."""
-    from .trajectory import TrajectoryError
+    from agiletrack.reference.trajectory import TrajectoryError
     try:
         rv = cli.main(args=argv, prog_name="agiletrack", standalone_mode=False)
     except click.exceptions.Exit as e:

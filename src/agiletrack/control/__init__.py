@@ -1,0 +1,51 @@
+"""Tracking controllers, selected by name (one module each, one interface:
+:class:`~agiletrack.control.base.Controller`)."""
+
+from __future__ import annotations
+
+import functools
+
+from agiletrack.control.base import Controller, Reference
+from agiletrack.control.cem import CEMController
+from agiletrack.control.geometric import GeometricController
+from agiletrack.control.lqi import LQIController
+from agiletrack.control.lqr import LQRController
+from agiletrack.control.pid import PIDController
+
+
+def _ppo(**kwargs):
+    """The ppo tracker, imported on use (it shares the RL environment's observation code)."""
+    from agiletrack.control.ppo import PPOController
+    return PPOController(**kwargs)
+
+
+# name -> factory; "-thesis" variants are the thesis-literal presets; "ppo-raw" is
+# the shipped policy without the wall shield
+CONTROLLERS = {
+    "pid": PIDController,
+    "lqr": LQRController,
+    "lqi": LQIController,
+    "geometric": GeometricController,
+    "cem": CEMController,
+    "ppo": _ppo,
+    "ppo-raw": functools.partial(_ppo, shield=None),
+    "lqr-thesis": functools.partial(LQRController, "thesis"),
+    "lqi-thesis": functools.partial(LQIController, "thesis"),
+}
+
+
+# the trackers that run a policy file (``policy=PATH``)
+POLICY_TRACKERS = ("ppo", "ppo-raw")
+
+
+def make_controller(name: str, **kwargs) -> Controller:
+    """A new controller by name; unknown names raise ``ValueError`` listing the choices."""
+    factory = CONTROLLERS.get(name)
+    if factory is None:
+        raise ValueError(f"unknown controller {name!r}; choose from: {', '.join(sorted(CONTROLLERS))}")
+    ctrl = factory(**kwargs)
+    ctrl.name = name
+    return ctrl
+
+
+__all__ = ["CONTROLLERS", "POLICY_TRACKERS", "Controller", "Reference", "make_controller"]

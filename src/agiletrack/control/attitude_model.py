@@ -1,0 +1,138 @@
+"""The identified attitude response and the reduced translational model that
+``cem`` plans on and the ``ppo`` wall shield predicts with.
+
+:func:`identify_attitude_response` fits, per roll and pitch, an ARX model of the
+firmware stack's closed-loop attitude response (the simulator flying random
+commands under altitude hold); :func:`model_step` advances the reduced model
+(horizontal position and velocity under altitude hold, attitude by the ARX model)
+by one control step, in place; :func:`predict_reduced` rolls it out.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+from numba import njit
+
+from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
+from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
+from agiletrack.core.sim import SimConfig, Simulator
+
+ARX_ORDER = 4  # past angles and commands in the identified attitude model
+
+
+def push_newest(hist: np.ndarray, newest: np.ndarray) -> np.ndarray:
+    """An ARX history ``(N, 2, ARX_ORDER)`` (newest first) one step on, ``newest (N, 2)``
+    in front."""
+    out = np.roll(hist, 1, axis=2)
+    out[:, :, 0] = newest
+    return out
+
+
+# ------------------------------------------------------------ identification
+@functools.lru_cache(maxsize=8)
+def identify_attitude_response(params: CrazyflieParams = CRAZYFLIE,
+                               gains: FirmwareGains = FIRMWARE, control_hz: int = 100,
+                               seconds: float = 60.0, seed: int = 12345):
+    """ARX model of the firmware stack's closed-loop attitude response per axis.
+
+    ``angle[k+1] = sum_i a[i] angle[k-i] + sum_i b[i] cmd[k-i]`` (i = 0..ARX_ORDER-1,
+    radians, control-rate samples), fitted by least squares to the simulator
+    flying random piecewise-constant roll/pitch commands (up to 25 deg, held
+    0.05-0.4 s) under altitude hold.  Returns ``(a (2, n), b (2, n))`` for roll
+    and pitch.
+    """
+    cfg = SimConfig(params=params, gains=gains, control_hz=control_hz)
+    sim = Simulator(1, cfg)
+    sim.reset(np.array([[0.0, 0.0, 1.0]]))
+    hold = AltitudeHold(1, dt_s=cfg.control_dt_s, params=params)
+    rng = np.random.Generator(np.random.PCG64(seed))
+    n_steps = int(seconds * control_hz)
+    cmd = np.zeros((n_steps, 2))
+    k = 0
+    while k < n_steps:
+        hold_steps = int(rng.integers(max(1, control_hz // 20), max(2, int(0.4 * control_hz))))
+        cmd[k:k + hold_steps] = rng.uniform(-math.radians(25.0), math.radians(25.0), 2)
+        k += hold_steps
+    ang = np.zeros((n_steps + 1, 2))
+    obs = sim.observe()
+    for k in range(n_steps):
+        ang[k] = obs[0, 6:8]
+        sp = from_attitude_altitude(cmd[k, 0:1], cmd[k, 1:2], obs, hold, np.ones(1))
+        obs = sim.step(sp)
+    ang[n_steps] = obs[0, 6:8]
+    n = ARX_ORDER
+    a = np.zeros((2, n))
+    b = np.zeros((2, n))
+    for axis in range(2):
+        rows = []
+        target = []
+        for k in range(n - 1, n_steps):
+            rows.append(np.r_[ang[k - np.arange(n), axis], cmd[k - np.arange(n), axis]])
+            target.append(ang[k + 1, axis])
+        theta, *_ = np.linalg.lstsq(np.array(rows), np.array(target), rcond=None)
+        a[axis], b[axis] = theta[:n], theta[n:]
+    return a, b
+
+
+
+# ------------------------------------------------------------ compiled model
+@njit(cache=True, inline="always")
+def model_step(st, y, u, c0, c1, cps, sps, g, drag_c, a_arx, b_arx, dt):
+    """One control step of the reduced model, in place.
+
+    ``st`` = [x, y, vx, vy]; ``y``/``u`` (2, n): angle and command histories,
+    newest first.  The new command (c0, c1) enters the history; the horizontal
+    acceleration under altitude hold is ``g b_3h / b_3z - (k/m) v|v|`` at the
+    attitude of the step's start; the attitude advances by the ARX model.
+    """
+    n = a_arx.shape[1]
+    for ax in range(2):
+        for i in range(n - 1, 0, -1):
+            u[ax, i] = u[ax, i - 1]
+    u[0, 0] = c0
+    u[1, 0] = c1
+    cph = math.cos(y[0, 0])
+    sph = math.sin(y[0, 0])
+    cth = math.cos(y[1, 0])
+    sth = math.sin(y[1, 0])
+    bz = cph * cth
+    vx = st[2]
+    vy = st[3]
+    ax_ = g * (cph * sth * cps + sph * sps) / bz - drag_c * vx * abs(vx)
+    ay_ = g * (cph * sth * sps - sph * cps) / bz - drag_c * vy * abs(vy)
+    st[2] = vx + ax_ * dt
+    st[3] = vy + ay_ * dt
+    st[0] += st[2] * dt
+    st[1] += st[3] * dt
+    for ax in range(2):
+        nxt = 0.0
+        for i in range(n):
+            nxt += a_arx[ax, i] * y[ax, i] + b_arx[ax, i] * u[ax, i]
+        for i in range(n - 1, 0, -1):
+            y[ax, i] = y[ax, i - 1]
+        y[ax, 0] = nxt
+
+
+@njit(cache=True)
+def predict_reduced(x0, hist_y, hist_u, psi, commands, dt, g, drag_c, a_arx, b_arx):
+    """Reduced-model prediction of ``[x, y, vx, vy, phi, theta]`` after each of the
+    ``(H, 2)`` roll/pitch commands [rad], from ``x0`` = [x, y, vx, vy] and the
+    ``(2, n)`` angle/command histories (newest first).  Returns ``(H, 6)``."""
+    st = x0.copy()
+    y = hist_y.copy()
+    u = hist_u.copy()
+    cps = math.cos(psi)
+    sps = math.sin(psi)
+    out = np.empty((commands.shape[0], 6))
+    for j in range(commands.shape[0]):
+        model_step(st, y, u, commands[j, 0], commands[j, 1], cps, sps, g, drag_c, a_arx,
+                    b_arx, dt)
+        out[j, 0:4] = st
+        out[j, 4] = y[0, 0]
+        out[j, 5] = y[1, 0]
+    return out
+

@@ -1,0 +1,521 @@
+"""``cem``: receding-horizon cross-entropy tracker (thesis §5, Fig. 5.1).
+
+Each control step, for every vehicle, the cross-entropy method searches a
+horizon of roll/pitch commands that minimises Eq. 5.1 summed over the horizon,
+
+``J = 1/2 sum_k [(x_d - x)^2 + (y_d - y)^2 + w_v ((vx_d - vx)^2 + (vy_d - vy)^2)]
+      + w_du sum_k |u_k - u_(k-1)|^2``
+
+on rollouts of a vehicle model, evaluated for all samples in compiled code:
+
+1. the plan is ``n_knots`` roll/pitch knots, linear in between, over
+   ``horizon_steps`` control steps; it is warm-started from the previous plan
+   shifted by one step (the first plan: the flatness attitude of the reference);
+2. ``iterations`` rounds: ``samples`` Gaussian plans around the mean (sample 0
+   is the mean itself, sample 1 the best plan so far, so the best cost never
+   rises), clipped to the tilt limit, rolled out; the ``elites`` best give the
+   new mean and standard deviation (floored at ``std_floor_deg``); the best plan
+   found is kept;
+3. the first command of the plan, plus the feedback compensator's correction
+   (Fig. 5.1: PI on the measured position error, in attitude units), is sent;
+   altitude by the altitude PID (thesis §5.1).
+
+Models (``CEMConfig.model``):
+
+- ``REDUCED`` (default): translational dynamics with body drag at 100 Hz under
+  altitude hold (``a_h = g * horizontal part of b_3 / b_3z - (k/m) v|v|``) plus
+  the closed-loop attitude response of the firmware stack *identified* from the
+  simulator as an ARX model per axis (:func:`identify_attitude_response`).
+- ``FULL``: the simulator itself (rigid body, motors, firmware stack at its
+  rates) from a shadow copy of the vehicle's motor and firmware state that the
+  controller propagates with its own commands.  Accurate, about 20x slower.
+
+Randomness: a counter-based generator (splitmix64 of seed, step, iteration,
+sample, index; the same numbers for every vehicle of a step), so the same seed
+gives the same commands whatever the batch, its order, the thread count or the
+machine.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from agiletrack.core import dynamics as dyn
+from agiletrack.core import firmware as fwm
+from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
+from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
+from agiletrack.core.sim import SimConfig, Simulator, tick_once
+from agiletrack.control.attitude_model import (
+    ARX_ORDER,
+    identify_attitude_response,
+    model_step,
+    predict_reduced,
+    push_newest,
+)
+from agiletrack.control.base import Controller, Reference
+
+class CEMModel(enum.Enum):
+    REDUCED = "reduced"
+    FULL = "full"
+
+
+@dataclass(frozen=True, kw_only=True)
+class CEMConfig:
+    """Every parameter of the cross-entropy tracker.
+
+    Defaults chosen by sweeps on validation seeds 10000..10029 (README): one
+    parameter at a time around a first guess, then combinations.  The velocity
+    weight is the one departure from Eq. 5.1: equal weights (w_v = 1) give
+    1.26 / 1.63 cm there, w_v = 0.1 gives 0.53 / 0.68 cm (and 2.2 / 2.6 cm/s).
+
+    =====================  ======  ================================================
+    horizon_steps          1       control steps looked ahead (0.4 s at 100 Hz)
+    n_knots                1       roll/pitch knots over the horizon (linear between)
+    samples                1       plans sampled per iteration
+    elites                 1       best plans kept per iteration (< samples)
+    iterations             1       cross-entropy rounds per control step
+    std_init_deg           deg     sampling standard deviation at each step's start
+    std_floor_deg          deg     variance floor
+    smoothing              1       new mean = s * elite mean + (1 - s) * old mean
+    vel_weight             s^2     w_v, weight of velocity errors (Eq. 5.1: 1; 0.1)
+    smooth_weight          1/rad^2 w_du, weight of command changes between steps
+    tilt_limit_deg         deg     commands are clipped here
+    comp_kp_rad_per_m      rad/m   compensator: proportional gain on position error
+    comp_ki_rad_per_m_s    rad/(m s) compensator: integral gain
+    comp_limit_deg         deg     compensator output clamp (and its integral's)
+    comp_zone_m            m       the integral runs only while |error| < this
+    box_xy_m               m       flight box (x_lo, y_lo, x_hi, y_hi): the thesis's §4.2
+    box_margin_m           m       predicted positions closer than this to a wall cost
+    box_weight             1/m^2   weight of the squared excursion past that inner box
+                                   (a state constraint as a penalty; 0 disables it)
+    model                  -       CEMModel.REDUCED or CEMModel.FULL
+    seed                   1       seed of the sampling
+    =====================  ======  ================================================
+    """
+
+    horizon_steps: int = 40
+    n_knots: int = 8
+    samples: int = 48
+    elites: int = 6
+    iterations: int = 3
+    std_init_deg: float = 8.0
+    std_floor_deg: float = 0.3
+    smoothing: float = 0.9
+    vel_weight: float = 0.1
+    smooth_weight: float = 0.0
+    tilt_limit_deg: float = 45.0
+    comp_kp_rad_per_m: float = 0.0
+    comp_ki_rad_per_m_s: float = 1.0
+    comp_limit_deg: float = 5.0
+    comp_zone_m: float = 0.1
+    box_xy_m: tuple[float, float, float, float] = (0.0, 0.0, 4.0, 4.0)
+    box_margin_m: float = 0.01
+    box_weight: float = 1000.0
+    model: CEMModel = CEMModel.REDUCED
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        ints = ("horizon_steps", "n_knots", "samples", "elites", "iterations", "seed")
+        for name in ints:
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
+                raise ValueError(f"CEMConfig.{name}: must be an integer, got {v!r}")  # noqa: TRY004
+        if self.horizon_steps < 1:
+            raise ValueError(f"CEMConfig.horizon_steps: must be >= 1, got {self.horizon_steps}")
+        if not 2 <= self.n_knots <= self.horizon_steps + 1:
+            raise ValueError(f"CEMConfig.n_knots: must be in 2..horizon_steps+1, got {self.n_knots}")
+        if self.samples < 2:
+            raise ValueError(f"CEMConfig.samples: must be >= 2, got {self.samples}")
+        if not 1 <= self.elites < self.samples:
+            raise ValueError(f"CEMConfig.elites: must be >= 1 and < samples ({self.samples}), "
+                             f"got {self.elites}")
+        if self.iterations < 1:
+            raise ValueError(f"CEMConfig.iterations: must be >= 1, got {self.iterations}")
+        if self.seed < 0:
+            raise ValueError(f"CEMConfig.seed: must be >= 0, got {self.seed}")
+        box = self.box_xy_m
+        if (len(box) != 4 or not all(math.isfinite(v) for v in box)
+                or box[2] - box[0] <= 2 * self.box_margin_m or box[3] - box[1] <= 2 * self.box_margin_m):
+            raise ValueError(f"CEMConfig.box_xy_m: must be (x_lo, y_lo, x_hi, y_hi) with room "
+                             f"inside the margin, got {box!r}")
+        for f in dataclasses.fields(self):
+            if f.name in ints or f.name in ("model", "box_xy_m"):
+                continue
+            v = getattr(self, f.name)
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"CEMConfig.{f.name}: must be finite and >= 0, got {v}")
+        if self.std_init_deg <= 0:
+            raise ValueError(f"CEMConfig.std_init_deg: must be > 0, got {self.std_init_deg}")
+        if not 0 < self.smoothing <= 1:
+            raise ValueError(f"CEMConfig.smoothing: must be in (0, 1], got {self.smoothing}")
+        if not 0 < self.tilt_limit_deg < 90:
+            raise ValueError(f"CEMConfig.tilt_limit_deg: must be in (0, 90), got {self.tilt_limit_deg}")
+        if not isinstance(self.model, CEMModel):
+            raise ValueError(f"CEMConfig.model: must be a CEMModel, got {self.model!r}")  # noqa: TRY004
+
+
+# ------------------------------------------------------------ compiled core
+@njit(cache=True, inline="always")
+def _splitmix(x):
+    x = (x + np.uint64(0x9E3779B97F4A7C15))
+    z = x
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(cache=True)
+def _normal(key, idx):
+    """Standard normal from the counter ``(key, idx)`` (Box-Muller)."""
+    h1 = _splitmix(key ^ _splitmix(np.uint64(2 * idx)))
+    h2 = _splitmix(key ^ _splitmix(np.uint64(2 * idx + 1)))
+    u1 = ((h1 >> np.uint64(11)) + np.uint64(1)) * (1.0 / 9007199254740993.0)
+    u2 = (h2 >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+@njit(cache=True, inline="always")
+def _plan_at(plan, j, spacing):
+    """Linear interpolation of the knot plan (K, 2) at horizon step j."""
+    pos = j / spacing
+    i = int(pos)
+    if i >= plan.shape[0] - 1:
+        return plan[plan.shape[0] - 1, 0], plan[plan.shape[0] - 1, 1]
+    f = pos - i
+    return (plan[i, 0] + f * (plan[i + 1, 0] - plan[i, 0]),
+            plan[i, 1] + f * (plan[i + 1, 1] - plan[i, 1]))
+
+
+@njit(cache=True, inline="always")
+def _stage_cost(ref_j, px, py, vx, vy, w_v, box):
+    """Eq. 5.1 at one horizon step (velocity errors weighted by ``w_v``), plus the
+    flight-box penalty ``box[0] * (distance past the inner box box[1:5])^2``."""
+    ex = ref_j[0] - px
+    ey = ref_j[1] - py
+    evx = ref_j[2] - vx
+    evy = ref_j[3] - vy
+    out = (max(box[1] - px, 0.0) ** 2 + max(px - box[3], 0.0) ** 2
+           + max(box[2] - py, 0.0) ** 2 + max(py - box[4], 0.0) ** 2)
+    return 0.5 * (ex * ex + ey * ey + w_v * (evx * evx + evy * evy)) + box[0] * out
+
+
+@njit(cache=True)  # allocates its copies: counted references
+def _cost_reduced(plan, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, a_arx, b_arx,
+                  w_v, w_du, u_prev, box):
+    """Eq. 5.1 summed over the horizon for one plan on the reduced model."""
+    st = x0.copy()
+    y = hist_y.copy()
+    u = hist_u.copy()
+    cps = math.cos(psi)
+    sps = math.sin(psi)
+    cost = 0.0
+    lu0, lu1 = u_prev[0], u_prev[1]
+    for j in range(ref.shape[0]):
+        c0, c1 = _plan_at(plan, j, spacing)
+        du0 = c0 - lu0
+        du1 = c1 - lu1
+        cost += w_du * (du0 * du0 + du1 * du1)
+        lu0, lu1 = c0, c1
+        model_step(st, y, u, c0, c1, cps, sps, g, drag_c, a_arx, b_arx, dt)
+        cost += _stage_cost(ref[j], st[0], st[1], st[2], st[3], w_v, box)
+    return cost
+
+
+@njit(cache=True)
+def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_div, tick0, P, G,
+               w_v, w_du, u_prev, s, f, sp, work, box):
+    """Eq. 5.1 summed over the horizon on the simulator itself (one plan)."""
+    H = ref.shape[0]
+    for i in range(X0.shape[0]):
+        s[i] = X0[i]
+    for i in range(fw0.shape[0]):
+        f[i] = fw0[i]
+    sp[2] = sp_alt[2]
+    sp[3] = sp_alt[3]
+    cost = 0.0
+    lu0, lu1 = u_prev[0], u_prev[1]
+    tick = tick0
+    pwm = f[fwm.FW_PWM1:fwm.FW_PWM4 + 1]
+    for j in range(H):
+        c0, c1 = _plan_at(plan, j, spacing)
+        du0 = c0 - lu0
+        du1 = c1 - lu1
+        cost += w_du * (du0 * du0 + du1 * du1)
+        lu0, lu1 = c0, c1
+        sp[0] = c0 * fwm.RAD2DEG
+        sp[1] = c1 * fwm.RAD2DEG
+        for _ in range(n_ticks):
+            tick_once(s, f, pwm, sp, tick, dt, att_div, rate_div, P, G, work)
+            tick += 1
+        cost += _stage_cost(ref[j], s[0], s[1], s[3], s[4], w_v, box)
+    return cost
+
+
+@njit(cache=True)
+def _solve_one(v, mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, tick0,
+               ints, reals, a_arx, b_arx, P, G, key, costs_out, trace):
+    """Cross-entropy rounds for vehicle ``v``; updates ``mean[v]`` in place."""
+    S = ints[0]
+    E = ints[1]
+    iters = ints[2]
+    full = ints[3] == 1
+    n_ticks = ints[4]
+    att_div = ints[5]
+    rate_div = ints[6]
+    spacing = reals[0]
+    dt = reals[1]
+    g = reals[2]
+    drag_c = reals[3]
+    w_v = reals[4]
+    w_du = reals[5]
+    std0 = reals[6]
+    std_floor = reals[7]
+    lim = reals[8]
+    alpha = reals[9]
+    dt_phys = reals[10]
+    box = reals[11:16]
+    K = mean.shape[1]
+    m = mean[v]
+    std = np.full((K, 2), std0)
+    plans = np.empty((S, K, 2))
+    cost = np.empty(S)
+    s = np.empty(dyn.N_INTEGRATED)
+    f = np.empty(fwm.N_FW)
+    sp = np.empty(4)
+    work = np.empty((5, dyn.N_INTEGRATED))
+    best = np.empty((K, 2))
+    best_cost = np.inf
+    for it in range(iters):
+        for smp in range(S):
+            for k in range(K):
+                for ax in range(2):
+                    if smp == 0:
+                        val = m[k, ax]
+                    elif smp == 1 and it > 0:
+                        val = best[k, ax]  # elitism: the best plan so far competes again
+                    else:
+                        idx = ((it * S + smp) * K + k) * 2 + ax
+                        val = m[k, ax] + std[k, ax] * _normal(key, idx)
+                    plans[smp, k, ax] = min(max(val, -lim), lim)
+            if full:
+                cost[smp] = _cost_full(plans[smp], X0, fw0, sp_alt, ref, spacing, n_ticks,
+                                       dt_phys, att_div, rate_div, tick0, P, G, w_v, w_du,
+                                       u_prev, s, f, sp, work, box)
+            else:
+                cost[smp] = _cost_reduced(plans[smp], x0, hist_y, hist_u, psi, ref, spacing,
+                                          dt, g, drag_c, a_arx, b_arx, w_v, w_du, u_prev, box)
+        order = np.argsort(cost)
+        if cost[order[0]] < best_cost:
+            best_cost = cost[order[0]]
+            for k in range(K):
+                for ax in range(2):
+                    best[k, ax] = plans[order[0], k, ax]
+        trace[v, it] = cost[order[0]]
+        for k in range(K):
+            for ax in range(2):
+                mu = 0.0
+                for e in range(E):
+                    mu += plans[order[e], k, ax]
+                mu /= E
+                var = 0.0
+                for e in range(E):
+                    d = plans[order[e], k, ax] - mu
+                    var += d * d
+                sd = math.sqrt(var / E)
+                m[k, ax] = alpha * mu + (1.0 - alpha) * m[k, ax]
+                std[k, ax] = max(sd, std_floor)
+    for k in range(K):  # the plan kept (and warm-started from) is the best one found
+        for ax in range(2):
+            m[k, ax] = best[k, ax]
+    costs_out[v] = best_cost
+
+
+@njit(cache=True, parallel=True)
+def _solve_batch_parallel(mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, tick0,
+                          ints, reals, a_arx, b_arx, P, G, keys, costs_out, trace):
+    for v in prange(mean.shape[0]):
+        _solve_one(v, mean, x0[v], hist_y[v], hist_u[v], psi[v], ref[v], u_prev[v], X0[v],
+                   fw0[v], sp_alt[v], tick0, ints, reals, a_arx, b_arx, P, G, keys[v],
+                   costs_out, trace)
+
+
+@njit(cache=True)
+def _solve_batch_serial(mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, tick0,
+                        ints, reals, a_arx, b_arx, P, G, keys, costs_out, trace):
+    for v in range(mean.shape[0]):
+        _solve_one(v, mean, x0[v], hist_y[v], hist_u[v], psi[v], ref[v], u_prev[v], X0[v],
+                   fw0[v], sp_alt[v], tick0, ints, reals, a_arx, b_arx, P, G, keys[v],
+                   costs_out, trace)
+
+
+def _step_keys(seed: int, step: int, n: int) -> np.ndarray:
+    """Sampling key of a control step, the same for every vehicle (common random
+    numbers), so a vehicle's commands do not depend on its place in the batch."""
+    key = (seed * 0x100000001B3 + step * 0x9E3779B97F4A7C15 + 0x51ED27) % (1 << 64)
+    return np.full(n, key, dtype=np.uint64)
+
+
+# ------------------------------------------------------------ controller
+class CEMController(Controller):
+    """See the module docstring.  ``model_params`` is the vehicle the optimiser
+    believes in (nominal by default), independent of the simulated plant."""
+
+    name = "cem"
+    PARALLEL_MIN_BATCH = 4
+
+    def __init__(self, config: CEMConfig | None = None, *,
+                 model_params: CrazyflieParams = CRAZYFLIE,
+                 model_gains: FirmwareGains = FIRMWARE):
+        self.config = config if config is not None else CEMConfig()
+        self.model_params = model_params
+        self.model_gains = model_gains
+
+    def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
+        if trajectories is None:
+            raise ValueError("cem needs the trajectories to look ahead (pass them to reset)")
+        c = self.config
+        p = self.model_params
+        self.n = n
+        self.sim_config = config
+        self.dt_s = config.control_dt_s
+        self.a_arx, self.b_arx = identify_attitude_response(p, self.model_gains, config.control_hz)
+        H = c.horizon_steps
+        # reference (pos x, y, vel x, y) at every control step, padded by the horizon
+        self.trajs = list(trajectories)
+        longest = max(tr.duration_s for tr in self.trajs)
+        self.n_ref = math.floor(longest / self.dt_s + 1e-9) + H + 2
+        self.ref_table = np.empty((n, self.n_ref, 4))
+        self.ff_table = np.empty((n, self.n_ref, 2))
+        k = np.arange(self.n_ref) * self.dt_s
+        g = p.gravity_m_s2
+        drag_c = p.drag_k_kg_m / p.mass_kg
+        for i, tr in enumerate(self.trajs):
+            r = tr.evaluate_all(tr.t_start_s + k)
+            self.ref_table[i, :, 0:2] = r[:, 0, 0:2]
+            self.ref_table[i, :, 2:4] = r[:, 1, 0:2]
+            # flatness attitude of the reference (first plan and new knots)
+            acc = r[:, 2, 0:2] + drag_c * r[:, 1, 0:2] * np.abs(r[:, 1, 0:2])
+            psi = tr.yaw_rad
+            fwd = math.cos(psi) * acc[:, 0] + math.sin(psi) * acc[:, 1]
+            left = -math.sin(psi) * acc[:, 0] + math.cos(psi) * acc[:, 1]
+            self.ff_table[i, :, 1] = np.arctan2(fwd, g)
+            self.ff_table[i, :, 0] = -np.arctan2(left * np.cos(self.ff_table[i, :, 1]), g)
+        self.spacing = H / (c.n_knots - 1)
+        self.knot_steps = np.arange(c.n_knots) * self.spacing
+        self.mean = np.empty((n, c.n_knots, 2))
+        for i in range(n):
+            self.mean[i] = self._ff_knots(i, 0)
+        nA = ARX_ORDER
+        self.hist_y = np.zeros((n, 2, nA))
+        self.hist_u = np.zeros((n, 2, nA))
+        self.u_prev = np.zeros((n, 2))
+        self.integral_m_s = np.zeros((n, 2))
+        self.hold = AltitudeHold(n, dt_s=self.dt_s, params=p)
+        self.step_index = 0
+        self.last_costs = np.zeros(n)
+        self.trace = np.zeros((n, c.iterations))
+        P = dyn.pack_params(p)
+        self._P = P
+        self._G = fwm.pack_gains(self.model_gains)
+        self._ints = np.array([c.samples, c.elites, c.iterations,
+                               1 if c.model is CEMModel.FULL else 0,
+                               config.ticks_per_control, config.physics_hz // self.model_gains.attitude_hz,
+                               config.physics_hz // self.model_gains.rate_hz], dtype=np.int64)
+        self._reals = np.array([self.spacing, self.dt_s, p.gravity_m_s2, drag_c, c.vel_weight,
+                                c.smooth_weight, math.radians(c.std_init_deg),
+                                math.radians(c.std_floor_deg), math.radians(c.tilt_limit_deg),
+                                c.smoothing, config.dt_s, c.box_weight,
+                                c.box_xy_m[0] + c.box_margin_m, c.box_xy_m[1] + c.box_margin_m,
+                                c.box_xy_m[2] - c.box_margin_m, c.box_xy_m[3] - c.box_margin_m])
+        # shadow state of the vehicle for the FULL model (motors, firmware integrators)
+        self._full = c.model is CEMModel.FULL
+        self._no_full = (np.zeros((n, dyn.N_INTEGRATED)), np.zeros((n, fwm.N_FW)), np.zeros((n, 4)))
+        self._shadow = Simulator(n, SimConfig(params=p, gains=self.model_gains,
+                                              physics_hz=config.physics_hz,
+                                              control_hz=config.control_hz))
+        self._shadow.reset(np.stack([tr.evaluate(tr.t_start_s)[0] for tr in self.trajs]),
+                           np.array([tr.yaw_rad for tr in self.trajs]))
+
+    def _ff_knots(self, i, step):
+        idx = np.minimum(step + np.round(self.knot_steps).astype(int), self.n_ref - 1)
+        return self.ff_table[i, idx].copy()
+
+    def _shift(self):
+        """Warm start: the previous plan one step later; the new last knot from the
+        flatness attitude of the reference."""
+        c = self.config
+        K = c.n_knots
+        old = self.mean
+        pos = (self.knot_steps + 1.0) / self.spacing
+        i0 = np.minimum(np.floor(pos).astype(int), K - 1)
+        i1 = np.minimum(i0 + 1, K - 1)
+        f = (pos - i0)[None, :, None]
+        new = old[:, i0] + f * (old[:, i1] - old[:, i0])
+        tail = np.minimum(self.step_index + int(round(self.knot_steps[-1])), self.n_ref - 1)  # noqa: RUF046 (numpy float)
+        new[:, K - 1] = self.ff_table[:, tail]
+        self.mean = new
+
+    def solve(self, state: np.ndarray) -> np.ndarray:
+        """One cross-entropy solve for every vehicle from the observed state;
+        returns the first command of each plan (``(N, 2)`` roll, pitch [rad])."""
+        c = self.config
+        H = c.horizon_steps
+        k = self.step_index
+        # model state: the ARX history holds the measured angles (newest first)
+        self.hist_y = push_newest(self.hist_y, state[:, 6:8])
+        idx = np.minimum(k + 1 + np.arange(H), self.n_ref - 1)
+        ref = np.ascontiguousarray(self.ref_table[:, idx])
+        x0 = np.ascontiguousarray(state[:, [0, 1, 3, 4]])
+        psi = np.ascontiguousarray(state[:, 8])
+        if self._full:  # the full model starts from the shadow motor and firmware state
+            X0 = np.concatenate([state, self._shadow.motor_pwm], axis=1)
+            fw0 = self._shadow.firmware_state.copy()
+            sp_alt = self._shadow.setpoint.copy()
+        else:  # unused by the reduced model: allocated once at reset
+            X0, fw0, sp_alt = self._no_full
+        keys = _step_keys(c.seed, k, self.n)
+        kern = _solve_batch_parallel if self.n >= self.PARALLEL_MIN_BATCH else _solve_batch_serial
+        kern(self.mean, x0, self.hist_y, self.hist_u, psi, ref, self.u_prev, X0, fw0, sp_alt,
+             self._shadow.tick, self._ints, self._reals, self.a_arx, self.b_arx, self._P,
+             self._G, keys, self.last_costs, self.trace)
+        return self.mean[:, 0].copy()
+
+    def __call__(self, state: np.ndarray, ref: Reference) -> np.ndarray:
+        c = self.config
+        if self.step_index > 0:
+            self._shift()
+        u = self.solve(state)
+        # Fig. 5.1 compensator: PI on the measured position error, in the yaw frame
+        e = ref.pos_m[:, 0:2] - state[:, 0:2]
+        lim = math.radians(c.comp_limit_deg)
+        if c.comp_ki_rad_per_m_s > 0:
+            # anti-windup: integrate only near the reference, and never past the clamp
+            i_lim = lim / c.comp_ki_rad_per_m_s
+            grow = np.abs(e) < c.comp_zone_m
+            self.integral_m_s = np.where(
+                grow, np.clip(self.integral_m_s + e * self.dt_s, -i_lim, i_lim), self.integral_m_s)
+        corr = c.comp_kp_rad_per_m * e + c.comp_ki_rad_per_m_s * self.integral_m_s
+        psi = state[:, 8]
+        fwd = np.cos(psi) * corr[:, 0] + np.sin(psi) * corr[:, 1]
+        left = -np.sin(psi) * corr[:, 0] + np.cos(psi) * corr[:, 1]
+        tilt = math.radians(c.tilt_limit_deg)
+        phi = np.clip(u[:, 0] + np.clip(-left, -lim, lim), -tilt, tilt)
+        theta = np.clip(u[:, 1] + np.clip(fwd, -lim, lim), -tilt, tilt)
+        cmd = np.stack([phi, theta], axis=1)
+        self.hist_u = push_newest(self.hist_u, cmd)
+        self.u_prev = cmd
+        sp = from_attitude_altitude(phi, theta, state, self.hold, ref.pos_m[:, 2],
+                                    ref.vel_m_s[:, 2], ref.acc_m_s2[:, 2])
+        if self._full:
+            self._shadow.set_state(state)
+            self._shadow.step(sp)
+        self.step_index += 1
+        return sp

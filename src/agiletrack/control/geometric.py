@@ -1,0 +1,139 @@
+"""``geometric``: differential-flatness tracker with drag and inner-loop feed-forward.
+
+A classical tracker a control engineer would pick today, on the same attitude
+interface as the others: the desired force direction from a PD(+I) law on the
+position and velocity errors plus the flat-output feed-forward (thesis ref. [2],
+Faessler et al., differential flatness with drag), the thrust chosen for the
+measured attitude (as Lee et al.'s SE(3) controller projects it), and the attitude
+and thrust from the inverse map of Eq. 3.7-3.10:
+
+``f = a_r + tau_1 j_r + tau_2 s_r + (k/m) v_r|v_r| + Kp e_p + Kd e_v + Ki int e_p + g e_z``
+
+``T = m f_z / b_3z`` (vertical balance at the measured attitude; ``m f . b_3``
+and Eq. 3.7's ``m |f|`` are options), ``(phi, theta)`` from ``f`` (Eq. 3.9-3.10),
+yaw rate by a P law.
+
+- ``(k/m) v_r|v_r|`` is the body-drag feed-forward (Eq. 2.5, taken per inertial axis);
+- ``tau_1 j_r + tau_2 s_r`` inverts the firmware attitude loop's lag (a 10 deg step
+  takes 0.24 s to reach 63 %): the attitude commanded now is the one the vehicle
+  will have reached when it is needed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from agiletrack.core.setpoints import from_thrust_attitude
+from agiletrack.core.sim import SimConfig
+from agiletrack.control.base import Controller, Reference
+from agiletrack.control.flatness import f_p, f_p_inverse
+
+
+class ThrustMode(enum.Enum):
+    PROJECT = "project"
+    NORM = "norm"
+    VERTICAL = "vertical"
+
+
+@dataclass(frozen=True, kw_only=True)
+class GeometricConfig:
+    """Gains of the geometric tracker.
+
+    Defaults from sweeps on validation seeds 10000..10099 (not the 500-run
+    suite): kp {2..28}, kd {2..25}, ki {0, 3, 5}, lead {0.25..0.35} s, lead2
+    {0..0.02} s^2, each thrust mode, keeping only points whose hover start 0.3 m
+    off the reference settles to 1 mm (stiffer ones, e.g. kp 14 / kd 21, track a
+    3-6 s trajectory well but are unstable at hover through the slow attitude
+    loop).  The vertical-balance thrust won (z error 0.2 cm against 1.3 cm
+    projected); an integral (ki 2-3) did not improve tracking and slowed settling.
+
+    =====================  =======  ===============================================
+    kp_1_s2                1/s^2    position gain
+    kd_1_s                 1/s      velocity gain
+    ki_1_s3                1/s^3    integral gain (0 disables)
+    integral_limit_m_s     m s      clamp on each integral
+    lead_s                 s        feed-forward lead on the jerk (tau_1)
+    lead2_s2               s^2      feed-forward lead on the snap (tau_2)
+    drag_feedforward       1        1 to add the body-drag feed-forward, 0 not
+    yaw_kp_1_s             1/s      yaw-error gain to the yaw-rate command
+    tilt_limit_deg         deg      commanded tilt is clipped here
+    thrust                 -        how the collective thrust is chosen:
+                                    ``ThrustMode.PROJECT`` ``T = m f . b_3``,
+                                    ``NORM`` ``T = m |f|`` (Eq. 3.7), ``VERTICAL``
+                                    ``T = m f_z / b_3z`` (exact vertical balance
+                                    at the measured attitude)
+    =====================  =======  ===============================================
+    """
+
+    kp_1_s2: float = 10.0
+    kd_1_s: float = 14.0
+    ki_1_s3: float = 0.0
+    integral_limit_m_s: float = 0.2
+    lead_s: float = 0.3
+    lead2_s2: float = 0.01
+    drag_feedforward: float = 1.0
+    yaw_kp_1_s: float = 2.0
+    tilt_limit_deg: float = 45.0
+    thrust: ThrustMode = ThrustMode.VERTICAL
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.thrust, ThrustMode):
+            raise ValueError(f"GeometricConfig.thrust: must be a ThrustMode, got {self.thrust!r}")  # noqa: TRY004
+        for f in dataclasses.fields(self):
+            if f.name == "thrust":
+                continue
+            v = getattr(self, f.name)
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"GeometricConfig.{f.name}: must be finite and >= 0, got {v}")
+        if not 0 < self.tilt_limit_deg < 90:
+            raise ValueError(f"GeometricConfig.tilt_limit_deg: must be in (0, 90), "
+                             f"got {self.tilt_limit_deg}")
+
+
+class GeometricController(Controller):
+    name = "geometric"
+
+    def __init__(self, config: GeometricConfig | None = None):
+        self.config = config if config is not None else GeometricConfig()
+
+    def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
+        self.params = self.model_params
+        self.dt_s = config.control_dt_s
+        self.integral_m_s = np.zeros((n, 3))
+        self.saturated = np.zeros(n, dtype=bool)
+
+    def __call__(self, state, ref: Reference) -> np.ndarray:
+        c = self.config
+        p = self.params
+        e_p = ref.pos_m - state[:, 0:3]
+        e_v = ref.vel_m_s - state[:, 3:6]
+        if c.ki_1_s3 > 0:
+            grow = ~self.saturated
+            self.integral_m_s[grow] = np.clip(self.integral_m_s[grow] + e_p[grow] * self.dt_s,
+                                              -c.integral_limit_m_s, c.integral_limit_m_s)
+        drag = c.drag_feedforward * (p.drag_k_kg_m / p.mass_kg) * ref.vel_m_s * np.abs(ref.vel_m_s)
+        f = (ref.acc_m_s2 + c.lead_s * ref.jerk_m_s3 + c.lead2_s2 * ref.snap_m_s4 + drag
+             + c.kp_1_s2 * e_p + c.kd_1_s * e_v + c.ki_1_s3 * self.integral_m_s)
+        f[:, 2] = np.maximum(f[:, 2] + p.gravity_m_s2, 0.1 * p.gravity_m_s2)
+        lim = math.tan(math.radians(c.tilt_limit_deg))
+        h = np.hypot(f[:, 0], f[:, 1])
+        scale = np.minimum(1.0, lim * f[:, 2] / np.maximum(h, 1e-12))
+        self.saturated = scale < 1.0
+        f[:, 0:2] *= scale[:, None]
+        _, phi, theta = f_p_inverse(f, state[:, 8], p.mass_kg)
+        b3 = f_p(np.full(state.shape[0], p.mass_kg), state[:, 6], state[:, 7], state[:, 8],
+                 p.mass_kg)
+        if c.thrust is ThrustMode.PROJECT:
+            thrust = p.mass_kg * np.maximum(np.sum(f * b3, axis=1), 0.0)
+        elif c.thrust is ThrustMode.NORM:
+            thrust = p.mass_kg * np.linalg.norm(f, axis=1)
+        else:
+            thrust = p.mass_kg * f[:, 2] / np.maximum(b3[:, 2], 0.5)
+        self.saturated |= thrust > p.motor_max_thrust_n
+        yaw_err = np.angle(np.exp(1j * (ref.yaw_rad - state[:, 8])))
+        return from_thrust_attitude(thrust, phi, theta, c.yaw_kp_1_s * yaw_err, p)

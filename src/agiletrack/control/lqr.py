@@ -1,0 +1,184 @@
+"""``lqr``: differential-flatness LQR tracker (thesis §3.1).
+
+Change of variables (Eq. 3.3-3.5) makes the translational dynamics a triple of
+double integrators plus a yaw integrator (Eq. 3.6): state
+``X = [x y z vx vy vz psi]`` (Eq. 3.13), input ``u = [u_p (3), u_psi]`` in units of
+acceleration.  The reference ``X^r`` and feed-forward ``u^r = [a_r + g e_z, psi_dot_r]``
+(Eq. 3.12-3.14) come from the B-spline; the feedback ``u~ = -K X~`` (Eq. 3.15) has
+``K`` from the continuous algebraic Riccati equation with Bryson's-rule weights
+(Eq. 3.16); the command ``u = u^r + u~`` is mapped back to ``[T, phi, theta, r]`` by
+Eq. 3.7, 3.9-3.11 and sent as the radio setpoint.
+
+Two presets (:data:`LQR_THESIS`, :data:`LQR_TUNED`; LQI adds :data:`LQI_TUNED`):
+
+- ``thesis``: Bryson's rule as literally as the thesis allows.  It names no maxima,
+  so the errors get unit maxima (1 m, 1 m/s, 1 m s for LQI's integrals; 10 deg of
+  yaw) and the inputs the vehicle's acceleration limit ``a_max(0)`` = 7.11 m/s^2
+  (90 deg/s of yaw rate); no compensation of the inner loop (the Eq. 3.3
+  assumption that the attitude is reached at once).
+- ``tuned`` (the default ``lqr``): maxima chosen by a sweep on validation seeds
+  (not the 500-run suite), and a lead on the feed-forward that inverts the
+  firmware attitude loop's lag: ``u^r = a_r + tau_1 j_r + tau_2 s_r + g e_z`` with
+  the reference jerk ``j_r`` and snap ``s_r``.  The lag is what separates the
+  thesis's 20-35 cm classical results from its model-based ones (README).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from agiletrack.core.params import CRAZYFLIE
+from agiletrack.core.setpoints import from_thrust_attitude
+from agiletrack.core.sim import SimConfig
+from agiletrack.control.base import Controller, Reference
+from agiletrack.control.flatness import bryson, f_p_inverse, lqr_gain, yaw_rate_command
+
+
+@dataclass(frozen=True, kw_only=True)
+class LQRConfig:
+    """Bryson's-rule maxima and the inner-loop compensation.
+
+    ==========================  =======  ==========================================
+    max_pos_error_m             m        largest acceptable position error (x, y, z)
+    max_vel_error_m_s           m/s      largest acceptable velocity error
+    max_yaw_error_rad           rad      largest acceptable yaw error
+    max_int_error_m_s           m s      largest acceptable integral of position
+                                         error (LQI only)
+    max_accel_m_s2              m/s^2    largest acceptable feedback acceleration
+    max_yaw_rate_rad_s          rad/s    largest acceptable feedback yaw rate
+    integral_limit_m_s          m s      anti-windup clamp on each integral (LQI)
+    integral_zone_m             m        an axis integrates only while its position
+                                         error is inside this band (LQI)
+    lead_s                      s        feed-forward lead on the jerk (tau_1)
+    lead2_s2                    s^2      feed-forward lead on the snap (tau_2)
+    tilt_limit_deg              deg      commanded tilt is clipped here
+    ==========================  =======  ==========================================
+    """
+
+    max_pos_error_m: float = 1.0
+    max_vel_error_m_s: float = 1.0
+    max_yaw_error_rad: float = math.radians(10.0)
+    max_int_error_m_s: float = 1.0
+    max_accel_m_s2: float = CRAZYFLIE.a_max_m_s2(0.0)  # the vehicle's limit, computed
+    max_yaw_rate_rad_s: float = math.radians(90.0)
+    integral_limit_m_s: float = 0.5
+    integral_zone_m: float = 0.1
+    lead_s: float = 0.0
+    lead2_s2: float = 0.0
+    tilt_limit_deg: float = 45.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            positive = f.name.startswith("max_") or f.name in (
+                "tilt_limit_deg", "integral_limit_m_s", "integral_zone_m")
+            if not math.isfinite(v) or v < 0 or (positive and v == 0):
+                raise ValueError(f"LQRConfig.{f.name}: must be finite and "
+                                 f"{'> 0' if positive else '>= 0'}, got {v}")
+        if self.tilt_limit_deg >= 90.0:
+            raise ValueError(f"LQRConfig.tilt_limit_deg: must be < 90, got {self.tilt_limit_deg}")
+
+
+# Thesis-literal: unit maxima on the errors (the thesis names none), the vehicle's
+# a_max(0) = 7.11 m/s^2 on the acceleration inputs, no inner-loop compensation.
+LQR_THESIS = LQRConfig()
+# Tuned by sweeps on validation seeds 10000..10099 (never the 500-run suite):
+# max position error {0.25..2} m, velocity {0.5..2} m/s, acceleration {2..30}
+# m/s^2, lead {0..0.4} s, lead2 {0..0.04} s^2; only points whose hover start
+# 0.3 m off the reference settles to 1 mm count (a 3-6 s trajectory hides a slowly
+# growing instability, and stiffer gains than these have one through the slow
+# attitude loop).
+LQR_TUNED = LQRConfig(max_accel_m_s2=12.0, lead_s=0.3, lead2_s2=0.01)
+# LQI: the same, plus the integral maximum (sweep {0.2..5} m s; a stiffer integral
+# loses stability through the slow attitude response, this one leaves a slow
+# integral mode: a 0.3 m start offset is at 1.5 mm after 20 s).
+LQI_TUNED = dataclasses.replace(LQR_TUNED, max_int_error_m_s=5.0)
+
+
+def flat_model(integral: bool = False):
+    """``(A, B)`` of Eq. 3.6 (7 states), or Eq. 3.18 with the integral of the position
+    error appended (10 states, Eq. 3.17)."""
+    n = 10 if integral else 7
+    A = np.zeros((n, n))
+    A[0:3, 3:6] = np.eye(3)
+    if integral:
+        A[7:10, 0:3] = np.eye(3)
+    B = np.zeros((n, 4))
+    B[3:6, 0:3] = np.eye(3)
+    B[6, 3] = 1.0
+    return A, B
+
+
+class LQRController(Controller):
+    """Eq. 3.3-3.16; see the module docstring."""
+
+    name = "lqr"
+    integral = False
+    presets: ClassVar[dict] = {"thesis": LQR_THESIS, "tuned": LQR_TUNED}
+
+    def __init__(self, config: LQRConfig | str = "tuned"):
+        if isinstance(config, str):
+            if config not in self.presets:
+                raise ValueError(f"unknown preset {config!r}; choose from: "
+                                 f"{', '.join(self.presets)}")
+            config = self.presets[config]
+        self.config = config
+        self.A, self.B = flat_model(self.integral)
+        self.Q, self.R = self.weights()
+        self.K, self.P = lqr_gain(self.A, self.B, self.Q, self.R)
+
+    def weights(self):
+        c = self.config
+        maxima = [c.max_pos_error_m] * 3 + [c.max_vel_error_m_s] * 3 + [c.max_yaw_error_rad]
+        if self.integral:
+            maxima += [c.max_int_error_m_s] * 3
+        return bryson(maxima), bryson([c.max_accel_m_s2] * 3 + [c.max_yaw_rate_rad_s])
+
+    def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
+        self.params = self.model_params
+        self.dt_s = config.control_dt_s
+        self.n = n
+        self.theta_prev = None
+
+    def error_state(self, state, ref: Reference) -> np.ndarray:
+        """``X~ = X - X^r`` (Eq. 3.15), ``(N, 7)``; yaw error wrapped to (-pi, pi]."""
+        e = np.empty((state.shape[0], 7))
+        e[:, 0:3] = state[:, 0:3] - ref.pos_m
+        e[:, 3:6] = state[:, 3:6] - ref.vel_m_s
+        e[:, 6] = np.angle(np.exp(1j * (state[:, 8] - ref.yaw_rad)))
+        return e
+
+    def feed_forward(self, ref: Reference) -> np.ndarray:
+        """``u^r`` (Eq. 3.14) with the lead on jerk and snap, ``(N, 4)``."""
+        c = self.config
+        u = np.zeros((ref.pos_m.shape[0], 4))
+        u[:, 0:3] = ref.acc_m_s2 + c.lead_s * ref.jerk_m_s3 + c.lead2_s2 * ref.snap_m_s4
+        u[:, 2] += self.params.gravity_m_s2
+        return u
+
+    def command(self, state, u) -> np.ndarray:
+        """Map ``u`` (``(N, 4)``) to the radio setpoint through Eq. 3.7, 3.9-3.11."""
+        p = self.params
+        u_p = u[:, 0:3].copy()
+        u_p[:, 2] = np.maximum(u_p[:, 2], 0.1 * p.gravity_m_s2)  # never command a flip
+        # clip the tilt at the limit, keeping the vertical component
+        lim = math.tan(math.radians(self.config.tilt_limit_deg))
+        h = np.hypot(u_p[:, 0], u_p[:, 1])
+        scale = np.minimum(1.0, lim * u_p[:, 2] / np.maximum(h, 1e-12))
+        self.saturated = scale < 1.0
+        u_p[:, 0:2] *= scale[:, None]
+        thrust, phi, theta = f_p_inverse(u_p, state[:, 8], p.mass_kg)
+        self.saturated |= thrust > p.motor_max_thrust_n
+        theta_dot = 0.0 if self.theta_prev is None else (theta - self.theta_prev) / self.dt_s
+        self.theta_prev = theta
+        r = yaw_rate_command(u[:, 3], phi, theta, theta_dot)
+        return from_thrust_attitude(thrust, phi, theta, r, p)
+
+    def __call__(self, state, ref: Reference) -> np.ndarray:
+        u = self.feed_forward(ref) - self.error_state(state, ref) @ self.K.T
+        return self.command(state, u)

@@ -1,0 +1,218 @@
+"""``ppo``: the deep-RL tracker of thesis §4, run in plain numpy.
+
+The policy is an MLP trained by PPO (:mod:`agiletrack.learning.train`, torch needed only
+there) and stored as ``.npz`` (arrays and a JSON manifest; loaded with
+``allow_pickle=False``, so a policy file cannot run code).  At each control step
+the observation of :func:`agiletrack.control.observation.observe_table` (the same code the training
+environment runs) goes through the network's deterministic mean action,
+clipped to ``[-1, 1]`` and scaled to ``[phi_cmd, theta_cmd]``; altitude by the
+altitude PID, as in training.
+
+Decision: the ``ppo`` tracker passes the policy's command through the wall shield
+(:mod:`agiletrack.control.shield`, default :class:`WallShieldConfig`) before
+it is sent; the policy's own observation then carries the commands actually sent.
+``ppo-raw`` (``shield=None``) is the policy alone, which is what training
+validates.  Far from the walls the two are bit-for-bit the same.
+
+Policy file keys: ``manifest`` (JSON text: ``format``, ``observation``,
+``activation``, ``action_scale_deg``, ``n_layers``, training figures), and
+``w0, b0, ..., w{L-1}, b{L-1}``: layer ``j`` maps ``x -> x @ w_j.T + b_j``,
+``tanh`` between layers, none after the last (2 outputs).  Each layer is one
+compiled loop that sums every output in the same order whatever the batch (a
+BLAS product changes its order with the batch size): a batch flies each
+vehicle's bits exactly as that vehicle alone.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from agiletrack.core._jit import leaf
+from agiletrack.control.observation import (
+    OBS_SIZE,
+    ObservationMode,
+    episode_table,
+    lookahead_steps,
+    observe_table,
+)
+from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
+from agiletrack.core.sim import SimConfig
+from agiletrack.control.base import Controller, Reference
+from agiletrack.control.shield import WallShield, WallShieldConfig
+
+POLICY_FORMAT = "agiletrack.ppo-policy/1"
+SHIPPED_POLICY = "ppo_tracking.npz"
+DEFAULT_SHIELD = WallShieldConfig()
+ACTIVATIONS = ("tanh",)
+
+
+@leaf
+def _dense(x, w, b, tanh, out):
+    """``out = x @ w.T + b`` (then ``tanh`` if asked), ``x (N, i)``, ``w (o, i)``: each
+    output summed over ``i`` in index order, the same for any ``N``."""
+    for n in range(x.shape[0]):
+        for o in range(w.shape[0]):
+            acc = b[o]
+            for k in range(w.shape[1]):
+                acc += x[n, k] * w[o, k]
+            out[n, o] = math.tanh(acc) if tanh else acc
+
+
+class PolicyError(ValueError):
+    """A policy file that cannot be used: one line naming the file, field and problem."""
+
+    def __init__(self, source, field: str, problem: str):
+        super().__init__(f"{source}: {field}: {problem}")
+
+
+def shipped_policy_path() -> Path:
+    return Path(str(resources.files("agiletrack") / "policies" / SHIPPED_POLICY))
+
+
+class MLPPolicy:
+    """Deterministic actor ``(N, d) -> (N, 2)`` in numpy."""
+
+    def __init__(self, weights: list[tuple[np.ndarray, np.ndarray]], manifest: dict):
+        self.weights = [(np.ascontiguousarray(w, dtype=np.float64),
+                         np.ascontiguousarray(b, dtype=np.float64)) for w, b in weights]
+        for j, (w, b) in enumerate(self.weights):  # the compiled layers do not check bounds
+            width = self.weights[j - 1][0].shape[0] if j else w.shape[1]
+            if w.ndim != 2 or w.shape[1] != width or b.shape != (w.shape[0],):
+                raise ValueError(f"policy: layer {j} has w {w.shape}, b {b.shape}; "
+                                 f"it must take {width} inputs")
+        self.manifest = manifest
+        self.observation = ObservationMode(manifest["observation"])
+        self.activation = manifest["activation"]
+        self.action_scale_deg = float(manifest["action_scale_deg"])
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = np.ascontiguousarray(obs, dtype=np.float64)
+        width = self.weights[0][0].shape[1]
+        if x.ndim != 2 or x.shape[1] != width:  # the compiled layers do not check bounds
+            raise ValueError(f"policy: observation must be (N, {width}), got {x.shape}")
+        last = len(self.weights) - 1
+        for j, (w, b) in enumerate(self.weights):
+            out = np.empty((x.shape[0], w.shape[0]))
+            _dense(x, w, b, j < last, out)
+            x = out
+        return np.clip(x, -1.0, 1.0)
+
+    def save(self, path) -> None:
+        """Write the ``.npz`` atomically (see the module doc for the layout)."""
+        from agiletrack.core._io import atomic_path
+        arrays = {"manifest": np.array(json.dumps(self.manifest, sort_keys=True))}
+        for j, (w, b) in enumerate(self.weights):
+            arrays[f"w{j}"] = w
+            arrays[f"b{j}"] = b
+        with atomic_path(path, ".npz") as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+    @classmethod
+    def load(cls, path) -> MLPPolicy:
+        """Read and validate a policy file; any problem raises :class:`PolicyError`."""
+        src = str(path)
+        if not Path(path).is_file():
+            raise PolicyError(src, "file", "not found")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except Exception as exc:  # noqa: BLE001  (zip, header or pickle errors alike)
+            raise PolicyError(src, "file", f"not a readable .npz policy ({exc})") from None
+        if "manifest" not in data:
+            raise PolicyError(src, "manifest", "missing")
+        try:
+            manifest = json.loads(str(data["manifest"]))
+        except (ValueError, TypeError):
+            raise PolicyError(src, "manifest", "not valid JSON") from None
+        if not isinstance(manifest, dict) or manifest.get("format") != POLICY_FORMAT:
+            raise PolicyError(src, "manifest.format", f"expected {POLICY_FORMAT!r}")
+        obs = manifest.get("observation")
+        if obs not in [m.value for m in ObservationMode]:
+            raise PolicyError(src, "manifest.observation", f"unknown observation {obs!r}")
+        if manifest.get("activation") not in ACTIVATIONS:
+            raise PolicyError(src, "manifest.activation",
+                              f"unknown activation {manifest.get('activation')!r}")
+        scale = manifest.get("action_scale_deg")
+        if not isinstance(scale, (int, float)) or not 0 < scale <= 90:
+            raise PolicyError(src, "manifest.action_scale_deg", f"must be in (0, 90], got {scale!r}")
+        n_layers = manifest.get("n_layers")
+        if not isinstance(n_layers, int) or n_layers < 1:
+            raise PolicyError(src, "manifest.n_layers", f"must be an integer >= 1, got {n_layers!r}")
+        weights = []
+        width = OBS_SIZE[ObservationMode(obs)]
+        for j in range(n_layers):
+            for key in (f"w{j}", f"b{j}"):
+                if key not in data:
+                    raise PolicyError(src, key, "missing")
+            w, b = data[f"w{j}"].astype(np.float64), data[f"b{j}"].astype(np.float64)
+            if w.ndim != 2 or w.shape[1] != width or b.shape != (w.shape[0],):
+                raise PolicyError(src, f"w{j}", f"shape {w.shape} / b {b.shape} does not take "
+                                  f"{width} inputs")
+            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
+                raise PolicyError(src, f"w{j}", "not finite")
+            weights.append((w, b))
+            width = w.shape[0]
+        if width != 2:
+            raise PolicyError(src, f"w{n_layers - 1}", f"must give 2 actions, gives {width}")
+        return cls(weights, manifest)
+
+
+class PPOController(Controller):
+    """Runs an :class:`MLPPolicy` (default: the policy shipped with the package).
+
+    The observation's reference rows come from the trajectories given at
+    :meth:`reset` (the rows each call's ``Reference`` carries), at the step
+    ``ref.t_s`` names; the altitude PID reads ``ref`` itself.  ``shield``: a
+    :class:`WallShieldConfig` (the default one when left out) or ``None`` for the
+    policy's commands unfiltered; the braking tilt is the policy's action scale."""
+
+    name = "ppo"
+
+    def __init__(self, policy=None, *, shield: WallShieldConfig | None = DEFAULT_SHIELD):
+        if isinstance(policy, MLPPolicy):
+            self.policy = policy
+        else:
+            self.policy = MLPPolicy.load(policy if policy is not None else shipped_policy_path())
+        self._scale_rad = math.radians(self.policy.action_scale_deg)
+        if shield is not None and not isinstance(shield, WallShieldConfig):
+            raise TypeError(f"ppo: shield must be a WallShieldConfig or None, got {shield!r}")
+        self.shield = WallShield(shield, model_params=self.model_params) if shield is not None else None
+
+    def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
+        if trajectories is None:
+            raise ValueError("ppo: needs the trajectories at reset (it looks ahead)")
+        self._dt = config.control_dt_s
+        trajectories = list(trajectories)
+        if len(trajectories) != n:
+            raise ValueError(f"ppo: {len(trajectories)} trajectories for {n} vehicles")
+        tabs = [episode_table(tr, self._dt) for tr in trajectories]
+        t_max = max(t.shape[0] for t in tabs)
+        self._table = np.empty((n, t_max, 3, 3))
+        for i, t in enumerate(tabs):
+            self._table[i, :t.shape[0]] = t
+            self._table[i, t.shape[0]:] = t[-1]
+        self._hold = AltitudeHold(n, dt_s=self._dt, params=self.model_params)
+        self._a1 = np.zeros((n, 2))
+        self._a2 = np.zeros((n, 2))
+        if self.shield is not None:
+            self.shield.reset(n, config.control_hz, self._scale_rad, trajectories)
+
+    def __call__(self, state: np.ndarray, ref: Reference) -> np.ndarray:
+        # past a span's end the rows repeat the held end state, so a later k reads
+        # the last row whose look-ahead still fits the table
+        k_max = self._table.shape[1] - 1 - max(lookahead_steps(self._dt))
+        k = np.full(state.shape[0], min(round(ref.t_s / self._dt), k_max), dtype=np.int64)
+        obs = observe_table(self.policy.observation, state, self._table, k, self._a1,
+                            self._a2, self._dt)
+        a = self.policy(obs) * self._scale_rad
+        if self.shield is not None:
+            a = self.shield.filter(state, a)
+        sp = from_attitude_altitude(a[:, 0], a[:, 1], state, self._hold, ref.pos_m[:, 2],
+                                    ref.vel_m_s[:, 2], ref.acc_m_s2[:, 2])
+        self._a2, self._a1 = self._a1, a
+        return sp

@@ -1,0 +1,72 @@
+"""Where compiled kernels are cached.
+
+numba's on-disk cache checks the source file of each cached function, not of
+the functions it calls in other modules: after an edit to ``core/dynamics.py`` alone,
+a cached ``sim`` kernel would keep running the old dynamics next to freshly
+compiled ones.  So the cache lives in a folder keyed by a hash of every kernel
+module's source: any change to any of them starts a fresh cache.  The folder is
+``$NUMBA_CACHE_DIR`` if set, else the user cache directory
+(``$XDG_CACHE_HOME`` or ``~/.cache``), under ``agiletrack/numba-<hash>``.
+
+Import this module before any ``@njit(cache=True)`` decorator runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numba
+from numba import njit
+
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+
+
+def kernel_modules() -> list[Path]:
+    """Every module of the package that compiles a kernel (mentions ``njit`` or
+    ``@leaf``), in a fixed order: the sources the cache key covers."""
+    return [f for f in sorted(PACKAGE_ROOT.rglob("*.py"))
+            if "njit" in (text := f.read_text()) or "@leaf" in text]
+
+
+def _cache_dir() -> str:
+    h = hashlib.sha256()
+    for f in kernel_modules():
+        h.update(f.relative_to(PACKAGE_ROOT).as_posix().encode())
+        h.update(f.read_bytes())
+    h.update(numba.__version__.encode())
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "agiletrack")
+    return os.path.join(base, f"numba-{h.hexdigest()[:16]}")
+
+
+numba.config.CACHE_DIR = _cache_dir()
+
+
+def _leaf_options() -> dict:
+    # a private numba option (njit validates options only when it compiles, so ask
+    # the target's option table): plain njit where a numba lacks it
+    from numba.core.cpu import CPUTargetOptions
+    if not hasattr(CPUTargetOptions, "_nrt"):
+        return {"cache": True}
+    return {"cache": True, "_nrt": False}
+
+
+_LEAF_OPTIONS = _leaf_options()
+
+
+def leaf(fn):
+    """``@njit(cache=True)`` for a kernel that allocates nothing and keeps no array.
+
+    Compiled without numba's reference counting (``_nrt=False``).  numba counts
+    references to every array an inner function receives or slices, with atomic
+    instructions that cannot be pruned across its loops: they took about 60 % of
+    a physics tick (``perf``: NRT_incref/NRT_decref above the RK4 and sin/cos).
+    These kernels only read and write arrays their caller owns for the whole
+    call, so there is nothing to count; results are bit-identical (the cached
+    bits tests and the shipped policy's reproduction check it).  A kernel that
+    allocates fails to compile under this decorator, loudly.
+    """
+    return njit(**_LEAF_OPTIONS)(fn)

@@ -1,0 +1,229 @@
+"""Rigid-body and motor dynamics of the Crazyflie (thesis Eq. 2.1-2.12), compiled.
+
+State per vehicle, Eq. 2.1 (SI units, radians), NWU inertial frame, body frame
+x-forward / y-left / z-up, ZYX Euler angles::
+
+    index  0  1  2  3   4   5   6    7      8    9  10 11
+    name   x  y  z  vx  vy  vz  phi  theta  psi  p  q  r
+
+``vx, vy, vz`` are *inertial* velocities (Eq. 2.1).  Eq. 2.3 writes the
+translational dynamics for body velocities; rotating it into the inertial frame
+(Eq. 2.6) removes the ``omega x v`` term and gives ``dv/dt = R_b^o F^b / m - g e_z``,
+which is what :func:`derivatives` integrates.  Drag Eq. 2.5 acts on all three body
+axes and is implemented as ``u|u|`` so it always opposes motion (docs/spec.md §1).
+
+Motors (Eq. 2.11-2.12): the actual PWM of each motor follows the commanded PWM
+through a first-order lag (pole 15.4666 rad/s); ``RPM = 0.2685 PWM + 4070.3``; a
+motor whose actual PWM is below ``motor_off_pwm`` is stopped.  Thrust per motor is
+``C_T RPM^2``; the yaw torque ``C_D RPM^2``.
+
+Motor layout (X frame, seen from above, x forward)::
+
+        M4 (front-left, CW)      M1 (front-right, CCW)
+                      \\          /
+                       +--------+      (y to the left)
+                      /          \\
+        M3 (back-left, CCW)      M2 (back-right, CW)
+
+Moments (Eq. 2.9): ``Mx = d C_T/sqrt2 (-w1^2 - w2^2 + w3^2 + w4^2)``,
+``My = d C_T/sqrt2 (-w1^2 + w2^2 + w3^2 - w4^2)``,
+``Mz = C_D (-w1^2 + w2^2 - w3^2 + w4^2)``.
+
+Parameters reach the compiled code as a flat float64 array built by
+:func:`pack_params`; indices are the ``P_*`` constants.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from agiletrack.core._jit import leaf
+from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+
+N_STATE = 12
+N_MOTOR = 4
+N_INTEGRATED = N_STATE + N_MOTOR  # RK4 integrates the rigid body and the motor lags together
+
+STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r")
+
+(P_MASS, P_G, P_IXX, P_IYY, P_IZZ, P_ARM, P_CT, P_CD, P_DRAG_K, P_RPM_A, P_RPM_B,
+ P_POLE, P_PWM_MAX, P_MOTOR_OFF, P_CRASH_SPEED, P_FX, P_FY, P_FZ,
+ P_INV_MASS, P_INV_IXX, P_INV_IYY, P_INV_IZZ, P_LEVER) = range(23)
+N_PARAMS = 23
+
+
+def pack_params(params: CrazyflieParams = CRAZYFLIE, disturbance_force_n=(0.0, 0.0, 0.0)
+                ) -> np.ndarray:
+    """Flat parameter array for the compiled kernels.
+
+    ``disturbance_force_n``: a constant external force in the inertial frame [N]
+    (wind, a tether; robustness studies), zero by default.
+    """
+    p = np.empty(N_PARAMS)
+    p[P_FX:P_FZ + 1] = disturbance_force_n
+    p[P_MASS] = params.mass_kg
+    p[P_G] = params.gravity_m_s2
+    p[P_IXX] = params.ixx_kg_m2
+    p[P_IYY] = params.iyy_kg_m2
+    p[P_IZZ] = params.izz_kg_m2
+    p[P_ARM] = params.arm_length_m
+    p[P_CT] = params.thrust_coef_n_rpm2
+    p[P_CD] = params.torque_coef_nm_rpm2
+    p[P_DRAG_K] = params.drag_k_kg_m
+    p[P_RPM_A] = params.rpm_per_pwm
+    p[P_RPM_B] = params.rpm_offset
+    p[P_POLE] = params.motor_pole_rad_s
+    p[P_PWM_MAX] = params.pwm_max
+    p[P_MOTOR_OFF] = params.motor_off_pwm
+    p[P_CRASH_SPEED] = params.crash_speed_m_s
+    # derived once here so the hot loop multiplies instead of dividing
+    p[P_INV_MASS] = 1.0 / params.mass_kg
+    p[P_INV_IXX] = 1.0 / params.ixx_kg_m2
+    p[P_INV_IYY] = 1.0 / params.iyy_kg_m2
+    p[P_INV_IZZ] = 1.0 / params.izz_kg_m2
+    p[P_LEVER] = params.arm_length_m * params.thrust_coef_n_rpm2 / math.sqrt(2.0)  # Eq. 2.9
+    return p
+
+
+@leaf
+def motor_rpm(pwm_actual, P):
+    """Eq. 2.11, with a stopped motor below ``motor_off_pwm``."""
+    if pwm_actual < P[P_MOTOR_OFF]:
+        return 0.0
+    return P[P_RPM_A] * pwm_actual + P[P_RPM_B]
+
+
+@leaf
+def derivatives(s, pwm_cmd, P, out):
+    """Time derivative of the 16-vector ``[state(12), motor_pwm_actual(4)]``.
+
+    ``pwm_cmd`` (4,) is the commanded motor PWM, held over the step.
+    Eq. 2.2-2.12.
+    """
+    phi = s[6]
+    theta = s[7]
+    psi = s[8]
+    p = s[9]
+    q = s[10]
+    r = s[11]
+    cph = math.cos(phi)
+    sph = math.sin(phi)
+    cth = math.cos(theta)
+    sth = math.sin(theta)
+    cps = math.cos(psi)
+    sps = math.sin(psi)
+
+    # Eq. 2.2: R_o^b (inertial -> body); rows are the body axes in inertial coordinates.
+    r00 = cth * cps
+    r01 = cth * sps
+    r02 = -sth
+    r10 = sph * sth * cps - cph * sps
+    r11 = sph * sth * sps + cph * cps
+    r12 = sph * cth
+    r20 = cph * sth * cps + sph * sps
+    r21 = cph * sth * sps - sph * cps
+    r22 = cph * cth
+
+    vx = s[3]
+    vy = s[4]
+    vz = s[5]
+    # body-frame velocity u, v, w
+    u = r00 * vx + r01 * vy + r02 * vz
+    v = r10 * vx + r11 * vy + r12 * vz
+    w = r20 * vx + r21 * vy + r22 * vz
+
+    ct = P[P_CT]
+    w1 = motor_rpm(s[12], P)
+    w2 = motor_rpm(s[13], P)
+    w3 = motor_rpm(s[14], P)
+    w4 = motor_rpm(s[15], P)
+    w1 *= w1
+    w2 *= w2
+    w3 *= w3
+    w4 *= w4
+
+    k = P[P_DRAG_K]
+    # Eq. 2.4-2.5, body frame, drag u|u| (docs/spec.md §1)
+    fx = -k * u * abs(u)
+    fy = -k * v * abs(v)
+    fz = ct * (w1 + w2 + w3 + w4) - k * w * abs(w)
+
+    inv_m = P[P_INV_MASS]
+    out[0] = vx
+    out[1] = vy
+    out[2] = vz
+    # Eq. 2.6 applied to Eq. 2.3: inertial acceleration = (R_b^o F^b + F_ext)/m - g e_z
+    out[3] = (r00 * fx + r10 * fy + r20 * fz + P[P_FX]) * inv_m
+    out[4] = (r01 * fx + r11 * fy + r21 * fz + P[P_FY]) * inv_m
+    out[5] = (r02 * fx + r12 * fy + r22 * fz + P[P_FZ]) * inv_m - P[P_G]
+
+    # Eq. 2.10 Euler kinematics
+    inv_cth = 1.0 / cth
+    yaw_term = (sph * q + cph * r) * inv_cth
+    out[6] = p + yaw_term * sth
+    out[7] = cph * q - sph * r
+    out[8] = yaw_term
+
+    # Eq. 2.9 moments, Eq. 2.7-2.8 Euler's equations with diagonal inertia
+    lever = P[P_LEVER]
+    mx = lever * (-w1 - w2 + w3 + w4)
+    my = lever * (-w1 + w2 + w3 - w4)
+    mz = P[P_CD] * (-w1 + w2 - w3 + w4)
+    ixx = P[P_IXX]
+    iyy = P[P_IYY]
+    izz = P[P_IZZ]
+    out[9] = (mx + (iyy - izz) * q * r) * P[P_INV_IXX]
+    out[10] = (my + (izz - ixx) * r * p) * P[P_INV_IYY]
+    out[11] = (mz + (ixx - iyy) * p * q) * P[P_INV_IZZ]
+
+    # Eq. 2.12 first-order motor lag on the PWM
+    pole = P[P_POLE]
+    for i in range(4):
+        out[12 + i] = pole * (pwm_cmd[i] - s[12 + i])
+
+
+@leaf
+def rk4_step(s, pwm_cmd, dt, P, work):
+    """One classical RK4 step of :func:`derivatives`, in place on ``s`` (16,).
+
+    ``work`` is a (5, 16) scratch array (no allocation in the hot loop).
+    """
+    k1 = work[0]
+    k2 = work[1]
+    k3 = work[2]
+    k4 = work[3]
+    tmp = work[4]
+    n = s.shape[0]
+    derivatives(s, pwm_cmd, P, k1)
+    for i in range(n):
+        tmp[i] = s[i] + 0.5 * dt * k1[i]
+    derivatives(tmp, pwm_cmd, P, k2)
+    for i in range(n):
+        tmp[i] = s[i] + 0.5 * dt * k2[i]
+    derivatives(tmp, pwm_cmd, P, k3)
+    for i in range(n):
+        tmp[i] = s[i] + dt * k3[i]
+    derivatives(tmp, pwm_cmd, P, k4)
+    for i in range(n):
+        s[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@leaf
+def ground_contact(s, P):
+    """Keep the vehicle above z = 0.  Returns True if the contact is a crash.
+
+    Touching the ground faster than ``crash_speed_m_s`` is a crash; a slower
+    touch is a landing: the vehicle rests level with zero velocity and rates
+    until its thrust lifts it again.
+    """
+    if s[2] >= 0.0:
+        return False
+    speed = math.sqrt(s[3] * s[3] + s[4] * s[4] + s[5] * s[5])
+    s[2] = 0.0
+    for i in (3, 4, 6, 7, 9, 10, 11):
+        s[i] = 0.0
+    s[5] = max(s[5], 0.0)
+    return speed > P[P_CRASH_SPEED]

@@ -1,0 +1,429 @@
+"""Batched, multi-rate Crazyflie simulator: physics + firmware stack.
+
+The compiled core, :func:`advance`, steps ``N`` vehicles for ``n_ticks`` physics
+ticks under a held radio setpoint ``(N, 4)``.  One tick is one fixed RK4 step of
+``1/physics_hz`` seconds.  At the start of tick ``k`` (global count) the
+attitude loop runs if ``k % attitude_div == 0`` and the rate loop + mixer if
+``k % rate_div == 0``; the motor command is held (zero-order hold) until the
+next rate update.  Vehicle ``i`` only ever reads and writes row ``i``, so a batch
+of ``N`` gives, bit for bit, what ``N`` separate runs give; the parallel and the
+serial kernels share the per-vehicle code.
+
+Physics rate: 500 Hz by default (RK4, the rate loop's own rate); the step-size
+convergence test and ``bench`` show that 1000 Hz changes tracking RMS by far less
+than 1 %.
+
+:class:`Simulator` is the thin object layer users hold; it knows nothing about
+trackers: it takes setpoints and returns states.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit, prange
+
+from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from agiletrack.core import dynamics as dyn
+from agiletrack.core import firmware as fwm
+from agiletrack.core._jit import leaf
+from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
+
+
+class ExitStatus(enum.IntEnum):
+    """Per-vehicle termination reason (stored as int8 in ``Simulator.status``)."""
+
+    FLYING = 0
+    CRASHED = 1  # touched the ground faster than ``crash_speed_m_s``; frozen there
+    NONFINITE = 2  # the state became NaN/inf (diverged); frozen at the last finite state
+
+
+@leaf
+def tick_once(s, f, pwm, sp, tick, dt, att_div, rate_div, P, G, work):
+    """One physics tick of one vehicle: the firmware loops due at ``tick``, then one
+    RK4 step under the held motor command.  Returns (attitude ran, rate ran).
+
+    ``pwm`` is the view ``f[FW_PWM1:FW_PWM4 + 1]``, made once by the caller (a
+    view made here, every tick, costs two atomic reference-count updates)."""
+    att = tick % att_div == 0
+    rate = tick % rate_div == 0
+    if att:
+        fwm.attitude_update(s, f, sp, G)
+    if rate:
+        fwm.rate_update(s, f, sp, G, P[dyn.P_PWM_MAX])
+    dyn.rk4_step(s, pwm, dt, P, work)
+    return att, rate
+
+
+@leaf
+def _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status,
+                 counts, work, log_x, log_cmd, do_log):
+    if status[i] != 0:
+        if do_log:
+            for k in range(n_ticks):
+                for j in range(dyn.N_INTEGRATED):
+                    log_x[k, i, j] = X[i, j]
+                for j in range(4):
+                    log_cmd[k, i, j] = sp[i, j]
+        return
+    s = X[i]
+    f = fw[i]
+    pwm = f[fwm.FW_PWM1:fwm.FW_PWM4 + 1]
+    spi = sp[i]
+    w = work[i]
+    backup = w[5]
+    for k in range(n_ticks):
+        for j in range(dyn.N_INTEGRATED):
+            backup[j] = s[j]
+        att, rate = tick_once(s, f, pwm, spi, tick0[i] + k, dt, att_div, rate_div, P, G, w)
+        if att:
+            counts[i, 0] += 1
+        if rate:
+            counts[i, 1] += 1
+        finite = True
+        for j in range(dyn.N_INTEGRATED):
+            if not np.isfinite(s[j]):
+                finite = False
+        if not finite:
+            for j in range(dyn.N_INTEGRATED):
+                s[j] = backup[j]
+            status[i] = 2
+        elif dyn.ground_contact(s, P):
+            status[i] = 1
+        if do_log:
+            for j in range(dyn.N_INTEGRATED):
+                log_x[k, i, j] = s[j]
+            for j in range(4):
+                log_cmd[k, i, j] = spi[j]
+        if status[i] != 0:
+            if do_log:
+                for kk in range(k + 1, n_ticks):
+                    for j in range(dyn.N_INTEGRATED):
+                        log_x[kk, i, j] = s[j]
+                    for j in range(4):
+                        log_cmd[kk, i, j] = spi[j]
+            return
+
+
+@njit(cache=True, parallel=True)
+def _advance_parallel(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status,
+                      counts, work, log_x, log_cmd, do_log):
+    for i in prange(X.shape[0]):
+        _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status,
+                     counts, work, log_x, log_cmd, do_log)
+
+
+@leaf
+def _advance_serial(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status,
+                    counts, work, log_x, log_cmd, do_log):
+    for i in range(X.shape[0]):
+        _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status,
+                     counts, work, log_x, log_cmd, do_log)
+
+
+@leaf
+def _reset_rows(idx, pos, yaw, set_yaw, hover, tick, X, fw, sp, status, counts, work, phase):
+    """Vehicles ``idx`` to hover at rest at ``pos`` (``yaw`` if ``set_yaw``), as
+    :meth:`Simulator.reset` leaves every vehicle; their tick count restarts at 0."""
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        for c in range(X.shape[1]):
+            X[i, c] = hover if c >= dyn.N_STATE else 0.0
+        for c in range(3):
+            X[i, c] = pos[j, c]
+        if set_yaw:
+            X[i, 8] = yaw[j]
+        for c in range(fw.shape[1]):
+            fw[i, c] = hover if fwm.FW_PWM1 <= c <= fwm.FW_PWM4 else 0.0
+        for c in range(sp.shape[1]):
+            sp[i, c] = 0.0
+        sp[i, 3] = hover
+        status[i] = 0
+        counts[i, 0] = 0
+        counts[i, 1] = 0
+        for r in range(work.shape[1]):
+            for c in range(work.shape[2]):
+                work[i, r, c] = 0.0
+        phase[i] = tick
+
+
+PARALLEL_MIN_BATCH = 8  # below this the thread launch costs more than it saves
+
+_NO_LOG_X = np.zeros((0, 0, dyn.N_INTEGRATED))
+_NO_LOG_CMD = np.zeros((0, 0, 4))
+
+
+def advance(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status, counts, work,
+            log_x=None, log_cmd=None, parallel=None):
+    """Step all vehicles ``n_ticks`` physics ticks in place (see module doc).
+
+    Arrays: ``X (N, 16)`` state + actual motor PWM, ``fw (N, N_FW)``, ``sp (N, 4)``,
+    ``tick0 (N,) int64`` each vehicle's own tick count (its firmware-loop phase),
+    ``status (N,) int8``, ``counts (N, 2) int64`` (attitude, rate updates),
+    ``work (N, 6, 16)``; optional ``log_x (n_ticks, N, 16)``, ``log_cmd (n_ticks, N, 4)``.
+    ``parallel``: the threaded kernel (``None``: when ``N >= PARALLEL_MIN_BATCH``);
+    both give the same bits.
+    """
+    do_log = log_x is not None
+    if not do_log:
+        log_x, log_cmd = _NO_LOG_X, _NO_LOG_CMD
+    if parallel is None:
+        parallel = X.shape[0] >= PARALLEL_MIN_BATCH
+    kern = _advance_parallel if parallel else _advance_serial
+    kern(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status, counts, work,
+         log_x, log_cmd, do_log)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimConfig:
+    """Loop rates and robustness hooks, validated at construction.
+
+    ========================  =====  ==============================================
+    physics_hz                Hz     fixed RK4 step rate, a multiple of the firmware
+                                     rate and attitude loop rates (default 500)
+    control_hz                Hz     outer (tracking) loop, VICON rate §3.2.1 (100)
+    position_noise_m          m      std of Gaussian noise on observed position (0)
+    velocity_noise_m_s        m/s    std of noise on observed velocity (0)
+    attitude_noise_rad        rad    std of noise on observed Euler angles (0)
+    rate_noise_rad_s          rad/s  std of noise on observed body rates (0)
+    latency_steps             1      setpoints reach the vehicle this many control
+                                     periods late (0)
+    disturbance_force_n       N      constant external force, inertial frame (0)
+    ========================  =====  ==============================================
+    """
+
+    physics_hz: int = 500
+    control_hz: int = 100
+    params: CrazyflieParams = field(default=CRAZYFLIE)
+    gains: FirmwareGains = field(default=FIRMWARE)
+    position_noise_m: float = 0.0
+    velocity_noise_m_s: float = 0.0
+    attitude_noise_rad: float = 0.0
+    rate_noise_rad_s: float = 0.0
+    latency_steps: int = 0
+    disturbance_force_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        f = np.asarray(self.disturbance_force_n, dtype=float)
+        if f.shape != (3,) or not np.all(np.isfinite(f)):
+            raise ValueError(f"SimConfig.disturbance_force_n: must be 3 finite numbers, "
+                             f"got {self.disturbance_force_n!r}")
+        g = self.gains
+        for name in ("physics_hz", "control_hz", "latency_steps"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
+                raise ValueError(f"SimConfig.{name}: must be an integer, got {v!r}")  # noqa: TRY004
+        if self.physics_hz < g.rate_hz or self.physics_hz % g.rate_hz:
+            raise ValueError(f"SimConfig.physics_hz: must be a multiple of the rate loop's "
+                             f"{g.rate_hz} Hz, got {self.physics_hz}")
+        if self.physics_hz % g.attitude_hz:
+            raise ValueError(f"SimConfig.physics_hz: must be a multiple of the attitude loop's "
+                             f"{g.attitude_hz} Hz, got {self.physics_hz}")
+        if self.control_hz <= 0 or self.physics_hz % self.control_hz:
+            raise ValueError(f"SimConfig.control_hz: must divide physics_hz={self.physics_hz}, "
+                             f"got {self.control_hz}")
+        if self.latency_steps < 0:
+            raise ValueError(f"SimConfig.latency_steps: must be >= 0, got {self.latency_steps}")
+        for name in ("position_noise_m", "velocity_noise_m_s", "attitude_noise_rad",
+                     "rate_noise_rad_s"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"SimConfig.{name}: must be finite and >= 0, got {v}")
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.physics_hz
+
+    @property
+    def control_dt_s(self) -> float:
+        return 1.0 / self.control_hz
+
+    @property
+    def ticks_per_control(self) -> int:
+        return self.physics_hz // self.control_hz
+
+    @property
+    def noisy(self) -> bool:
+        return (self.position_noise_m > 0 or self.velocity_noise_m_s > 0
+                or self.attitude_noise_rad > 0 or self.rate_noise_rad_s > 0)
+
+
+class Simulator:
+    """N Crazyflies with their firmware stacks; one code path for any N >= 1.
+
+    ``step(setpoint)`` advances one control period under the radio setpoint
+    ``(N, 4)`` (see :mod:`agiletrack.core.firmware`) and returns the observed state
+    ``(N, 12)``.  Noise (if configured) draws from ``numpy.random.Generator``
+    seeded by ``seed``; the true state is :attr:`state`.  ``parallel`` picks the
+    threaded or the one-thread kernel (``None``: threaded from 8 vehicles); on a
+    machine whose cores are busy with other work (a learner between steps) the
+    one-thread kernel can be the faster.
+    """
+
+    def __init__(self, n: int, config: SimConfig | None = None, *, seed=None,
+                 parallel: bool | None = None):
+        if not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"Simulator: number of vehicles must be an integer >= 1, got {n!r}")
+        self.n = int(n)
+        self.config = config if config is not None else SimConfig()
+        c = self.config
+        self._P = dyn.pack_params(c.params, c.disturbance_force_n)
+        self._G = fwm.pack_gains(c.gains)
+        self._att_div = c.physics_hz // c.gains.attitude_hz
+        self._rate_div = c.physics_hz // c.gains.rate_hz
+        self._X = np.zeros((self.n, dyn.N_INTEGRATED))
+        self._fw = np.zeros((self.n, fwm.N_FW))
+        self._sp = np.zeros((self.n, fwm.N_SETPOINT))
+        self._work = np.zeros((self.n, 6, dyn.N_INTEGRATED))
+        self.status = np.zeros(self.n, dtype=np.int8)
+        self.counts = np.zeros((self.n, 2), dtype=np.int64)
+        self.parallel = parallel
+        self.tick = 0
+        self._phase = np.zeros(self.n, dtype=np.int64)  # global tick at each vehicle's reset
+        self._rng = np.random.Generator(np.random.PCG64(seed))
+        self._pending: list[np.ndarray] = []
+        self.reset()
+
+    # ---------------------------------------------------------------- state
+    @property
+    def state(self) -> np.ndarray:
+        """True state ``(N, 12)`` (a view; do not modify)."""
+        return self._X[:, :dyn.N_STATE]
+
+    @property
+    def motor_pwm(self) -> np.ndarray:
+        """Actual (lagged) motor PWM ``(N, 4)``."""
+        return self._X[:, dyn.N_STATE:]
+
+    @property
+    def motor_rpm(self) -> np.ndarray:
+        pwm = self.motor_pwm
+        P = self._P
+        rpm = P[dyn.P_RPM_A] * pwm + P[dyn.P_RPM_B]
+        return np.where(pwm < P[dyn.P_MOTOR_OFF], 0.0, rpm)
+
+    @property
+    def setpoint(self) -> np.ndarray:
+        """Setpoint in force ``(N, 4)``."""
+        return self._sp
+
+    @property
+    def firmware_state(self) -> np.ndarray:
+        """The firmware's PID and filter state ``(N, firmware.N_FW)`` (a view; do not
+        modify): what a model that replays the firmware starts from."""
+        return self._fw
+
+    @property
+    def threaded(self) -> bool:
+        """Whether :meth:`step` runs the threaded kernel (``parallel``, or by batch size)."""
+        return self.n >= PARALLEL_MIN_BATCH if self.parallel is None else bool(self.parallel)
+
+    @property
+    def t_s(self) -> float:
+        return self.tick / self.config.physics_hz
+
+    def reset(self, position_m=None, yaw_rad=None) -> np.ndarray:
+        """Hover at rest at ``position_m`` ``(N, 3)`` (default (0, 0, 1) m): motors
+        at hover PWM, every integrator zero, clock at 0.  Returns the observation."""
+        pos = np.zeros((self.n, 3)) if position_m is None else np.asarray(position_m, float)
+        if position_m is None:
+            pos[:, 2] = 1.0
+        if pos.shape != (self.n, 3) or not np.all(np.isfinite(pos)):
+            raise ValueError(f"Simulator.reset: position_m must be finite with shape ({self.n}, 3)")
+        self.tick = 0
+        self._reset(np.arange(self.n), pos, yaw_rad)
+        self._pending = [self._sp.copy() for _ in range(self.config.latency_steps)]
+        return self.observe()
+
+    def reset_vehicles(self, index, position_m, yaw_rad=None) -> None:
+        """Reset only the vehicles ``index`` (``(M,)`` ints) to hover at rest at
+        ``position_m`` ``(M, 3)``, as :meth:`reset` does, the others flying on.  Each
+        reset vehicle's tick count restarts at 0 (same firmware phase as a fresh
+        simulator), so it then evolves bit for bit as it would alone."""
+        idx = np.asarray(index, dtype=np.int64).reshape(-1)
+        pos = np.asarray(position_m, dtype=float).reshape(idx.shape[0], 3)
+        if idx.size and (idx.min() < 0 or idx.max() >= self.n):
+            raise ValueError(f"Simulator.reset_vehicles: index out of range 0..{self.n - 1}")
+        if not np.all(np.isfinite(pos)):
+            raise ValueError("Simulator.reset_vehicles: position_m must be finite")
+        self._reset(idx, pos, yaw_rad)
+        for p in self._pending:
+            p[idx] = self._sp[idx]
+
+    def _reset(self, idx, pos, yaw_rad) -> None:
+        """Vehicles ``idx`` to hover at rest at ``pos``, phase at the present tick."""
+        yaw = np.zeros(idx.shape[0]) if yaw_rad is None else np.ascontiguousarray(
+            np.broadcast_to(np.asarray(yaw_rad, dtype=float), idx.shape))
+        _reset_rows(idx, np.ascontiguousarray(pos, dtype=float), yaw, yaw_rad is not None,
+                    self.config.params.hover_pwm, self.tick, self._X, self._fw, self._sp,
+                    self.status, self.counts, self._work, self._phase)
+
+    def set_state(self, state: np.ndarray) -> None:
+        """Overwrite the rigid-body state ``(N, 12)`` (tests, scenarios)."""
+        state = np.asarray(state, float)
+        if state.shape != (self.n, dyn.N_STATE):
+            raise ValueError(f"Simulator.set_state: expected shape ({self.n}, 12), got {state.shape}")
+        self._X[:, :dyn.N_STATE] = state
+
+    def snapshot(self) -> dict:
+        """Every array the simulation continues from (for checkpoints; the noise
+        generator excepted): a dict of copies, see :meth:`restore`."""
+        return {"X": self._X.copy(), "fw": self._fw.copy(), "sp": self._sp.copy(),
+                "status": self.status.copy(), "counts": self.counts.copy(),
+                "phase": self._phase.copy(), "tick": np.int64(self.tick),
+                "pending": np.array(self._pending).reshape(len(self._pending), self.n, 4)}
+
+    def restore(self, snap: dict) -> None:
+        """Continue exactly from a :meth:`snapshot` of a simulator of the same size."""
+        if snap["X"].shape != self._X.shape:
+            raise ValueError(f"Simulator.restore: snapshot is for {snap['X'].shape[0]} "
+                             f"vehicles, this simulator has {self.n}")
+        self._X[:] = snap["X"]
+        self._fw[:] = snap["fw"]
+        self._sp[:] = snap["sp"]
+        self.status[:] = snap["status"]
+        self.counts[:] = snap["counts"]
+        self._phase[:] = snap["phase"]
+        self.tick = int(snap["tick"])
+        self._pending = [p.copy() for p in snap["pending"]]
+
+    def observe(self) -> np.ndarray:
+        """What the tracking controller sees: the state plus configured noise."""
+        obs = self.state.copy()
+        c = self.config
+        if c.noisy:
+            r = self._rng
+            obs[:, 0:3] += c.position_noise_m * r.standard_normal((self.n, 3))
+            obs[:, 3:6] += c.velocity_noise_m_s * r.standard_normal((self.n, 3))
+            obs[:, 6:9] += c.attitude_noise_rad * r.standard_normal((self.n, 3))
+            obs[:, 9:12] += c.rate_noise_rad_s * r.standard_normal((self.n, 3))
+        return obs
+
+    # ---------------------------------------------------------------- stepping
+    def step(self, setpoint: np.ndarray, *, log: bool = False):
+        """Advance one control period under ``setpoint`` ``(N, 4)``.
+
+        Returns the observation ``(N, 12)``; with ``log=True`` returns
+        ``(observation, log_x (ticks, N, 16), log_cmd (ticks, N, 4))`` holding
+        every physics tick's state, actual motor PWM and setpoint in force.
+        """
+        sp = np.asarray(setpoint, dtype=float)
+        if sp.shape != (self.n, fwm.N_SETPOINT):
+            raise ValueError(f"Simulator.step: setpoint must have shape ({self.n}, 4), got {sp.shape}")
+        if self._pending:
+            self._pending.append(sp.copy())
+            sp = self._pending.pop(0)
+        self._sp[:] = sp
+        n_ticks = self.config.ticks_per_control
+        log_x = log_cmd = None
+        if log:
+            log_x = np.empty((n_ticks, self.n, dyn.N_INTEGRATED))
+            log_cmd = np.empty((n_ticks, self.n, fwm.N_SETPOINT))
+        advance(self._X, self._fw, self._sp, self.tick - self._phase, n_ticks, self.config.dt_s,
+                self._att_div, self._rate_div, self._P, self._G, self.status, self.counts,
+                self._work, log_x, log_cmd, self.threaded)
+        self.tick += n_ticks
+        obs = self.observe()
+        return (obs, log_x, log_cmd) if log else obs

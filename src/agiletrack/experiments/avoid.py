@@ -1,0 +1,524 @@
+"""Aggressive collision avoidance with a short-range sensor (thesis §3.2.1).
+
+A vehicle flies from (0, 0) to (3.5, 3.5) m at 1 m altitude through a random
+field of vertical cylinders (default 1.2 per m^2), seeing them only through a
+sensor emulator (:func:`sense`: 1 m range, 20 deg field of view along the
+direction of flight, nearer obstacles hiding farther ones).  The initial
+reference is a straight-line degree-5 B-spline; at 100 Hz a local re-planner
+(:class:`Planner`) checks the reference ahead against every obstacle seen so
+far and, where it passes too close, *adds* control points there (knot
+insertion, which leaves the curve unchanged) and *moves only those* sideways,
+away from the obstacle, by the least amount that clears every known obstacle
+and keeps the whole trajectory feasible.  B-spline local support makes the
+modified segment rejoin the original path; the part of the reference the
+vehicle is flying now (up to ``freeze_s`` ahead) is never touched, so the
+tracker sees a continuous reference.
+
+Collision: the vehicle's centre closer than ``vehicle_radius_m +
+obstacle_radius`` to a cylinder's axis.  A trial succeeds when the vehicle ends
+within ``GOAL_TOLERANCE_M`` of the goal without a collision or a crash.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.interpolate import BSpline
+
+from agiletrack.control.base import Reference
+from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
+from agiletrack.reference.trajectory import DEGREE, Trajectory, check_feasibility
+
+START_M = (0.0, 0.0)
+GOAL_M = (3.5, 3.5)
+ALTITUDE_M = 1.0
+GOAL_TOLERANCE_M = 0.1  # success: within this of the goal at the end
+HOLD_S = 1.0  # simulated hover after the reference ends
+PLANNER_FEASIBILITY_DT_S = 5e-3  # the re-planner checks its segment on a 5 ms grid (speed)
+CANDIDATE_STEPS = 30  # sideways move sizes searched per side: 1..30 x replan_step_m
+PLATEAU_MIN_RAMP = 0.5  # the plateau's ramps are at least this x window_s
+SLOW_KNOT_SPACING_S = 0.1  # knots a slow-down adds ahead: it starts 0.5 s ahead
+
+
+@dataclass(frozen=True, kw_only=True)
+class AvoidConfig:
+    """Scenario and planner settings.
+
+    ======================  ======  ==============================================
+    density_per_m2          1/m^2   obstacle density in the start-goal square (1.2)
+    obstacle_radius_m       m       cylinder radius (0.05)
+    vehicle_radius_m        m       Crazyflie radius with propellers (0.07)
+    keepout_m               m       no obstacle this close to start or goal (0.4)
+    sensor_range_m          m       sensor range (1.0, §3.2.1)
+    sensor_fov_deg          deg     full field of view (20, §3.2.1)
+    margin_m                m       planned clearance beyond the contact distance
+    freeze_s                s       reference this far ahead is never modified
+    window_s                s       half-width of the re-planned segment
+    insert_spacing_s        s       spacing of the control points added there
+    peak_accel_ratio        1       initial line: peak acceleration / a_max(v)
+    look_ahead_s            s       the sensor points at the reference this far ahead
+    replan_accel_ratio      1       a re-planned segment's acceleration / a_max(v)
+    replan_step_m           m       step of the sideways move searched
+    plateau_fallback        -       where the bump cannot clear, try a plateau
+    slow_factor             1       stretch of the reference ahead where no move fits
+    max_slowdown            1       most the reference may be slowed in all
+    ======================  ======  ==============================================
+    """
+
+    density_per_m2: float = 1.2
+    obstacle_radius_m: float = 0.05
+    vehicle_radius_m: float = 0.07
+    keepout_m: float = 0.4
+    sensor_range_m: float = 1.0
+    sensor_fov_deg: float = 20.0
+    margin_m: float = 0.08
+    freeze_s: float = 0.0
+    window_s: float = 0.9
+    insert_spacing_s: float = 0.3
+    peak_accel_ratio: float = 0.5
+    look_ahead_s: float = 0.8
+    replan_accel_ratio: float = 0.85
+    replan_step_m: float = 0.04
+    plateau_fallback: bool = True
+    slow_factor: float = 2.0
+    max_slowdown: float = 4.0
+
+    def __post_init__(self) -> None:
+        for name in ("density_per_m2", "obstacle_radius_m", "vehicle_radius_m", "keepout_m",
+                     "sensor_range_m", "sensor_fov_deg", "margin_m", "freeze_s", "window_s",
+                     "insert_spacing_s", "peak_accel_ratio", "look_ahead_s",
+                     "replan_accel_ratio", "replan_step_m", "slow_factor", "max_slowdown"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"AvoidConfig.{name}: must be finite and >= 0, got {v}")
+        if not 0 < self.peak_accel_ratio <= 1:
+            raise ValueError(f"AvoidConfig.peak_accel_ratio: must be in (0, 1], got "
+                             f"{self.peak_accel_ratio}")
+        if not 0 < self.replan_accel_ratio <= 1:
+            raise ValueError(f"AvoidConfig.replan_accel_ratio: must be in (0, 1], got "
+                             f"{self.replan_accel_ratio}")
+        if not (self.slow_factor >= 1 and self.max_slowdown >= 1):
+            raise ValueError(f"AvoidConfig.slow_factor, max_slowdown: must be >= 1, got "
+                             f"{self.slow_factor}, {self.max_slowdown}")
+        if not self.replan_step_m > 0:
+            raise ValueError(f"AvoidConfig.replan_step_m: must be > 0, got {self.replan_step_m}")
+        if not 0 < self.sensor_fov_deg < 360:
+            raise ValueError(f"AvoidConfig.sensor_fov_deg: must be in (0, 360), got "
+                             f"{self.sensor_fov_deg}")
+
+    @property
+    def contact_m(self) -> float:
+        return self.vehicle_radius_m + self.obstacle_radius_m
+
+
+@dataclass(frozen=True)
+class ObstacleField:
+    centers_m: np.ndarray  # (M, 2)
+    radius_m: float
+
+
+def make_field(config: AvoidConfig, seed: int) -> ObstacleField:
+    """``round(density x area)`` cylinders uniform in the start-goal square, none
+    within ``keepout_m`` of start or goal (rejection sampling, seeded)."""
+    lo = np.array(START_M)
+    hi = np.array(GOAL_M)
+    area = float(np.prod(hi - lo))
+    if config.density_per_m2 * math.pi * config.obstacle_radius_m ** 2 > 1.0:
+        raise ValueError(f"obstacle field: {config.density_per_m2} obstacles per m^2 of radius "
+                         f"{config.obstacle_radius_m} m would cover the whole square")
+    n = round(config.density_per_m2 * area)
+    rng = np.random.Generator(np.random.PCG64(seed))
+    pts = []
+    tries = 0
+    clear = config.keepout_m + config.obstacle_radius_m
+    while len(pts) < n:
+        tries += 1
+        if tries > 1000 * max(n, 1):
+            raise ValueError(f"obstacle field: cannot place {n} obstacles (density "
+                             f"{config.density_per_m2}/m^2) outside the start and goal zones")
+        p = rng.uniform(lo, hi)
+        if np.linalg.norm(p - lo) < clear or np.linalg.norm(p - hi) < clear:
+            continue
+        pts.append(p)
+    return ObstacleField(np.array(pts).reshape(-1, 2), config.obstacle_radius_m)
+
+
+def check_field(obstacles: ObstacleField, config: AvoidConfig) -> None:
+    """Refuse fields whose obstacles cover the start or the goal."""
+    for name, p in (("start", START_M), ("goal", GOAL_M)):
+        if obstacles.centers_m.size:
+            d = np.linalg.norm(obstacles.centers_m - np.asarray(p), axis=1)
+            if np.any(d < config.contact_m):
+                raise ValueError(f"obstacle field: an obstacle covers the {name} {list(p)} m")
+
+
+def sense(pos_xy, heading_xy, obstacles: ObstacleField, range_m: float, fov_deg: float):
+    """Indices of the obstacles the sensor sees from ``pos_xy`` looking along
+    ``heading_xy``: within range (surface), inside the field of view (some part of
+    the disk), and not hidden by a nearer obstacle (the ray to the centre does not
+    cross a nearer disk)."""
+    c = obstacles.centers_m
+    if c.size == 0:
+        return np.zeros(0, dtype=int)
+    r = obstacles.radius_m
+    h = np.asarray(heading_xy, float)
+    hn = np.linalg.norm(h)
+    if hn < 1e-9:
+        return np.zeros(0, dtype=int)
+    h = h / hn
+    rel = c - np.asarray(pos_xy, float)
+    dist = np.linalg.norm(rel, axis=1)
+    ang = np.arccos(np.clip((rel @ h) / np.maximum(dist, 1e-12), -1.0, 1.0))
+    half = np.arcsin(np.clip(r / np.maximum(dist, r), 0.0, 1.0))
+    cand = np.flatnonzero((dist - r <= range_m) & (ang <= math.radians(fov_deg) / 2 + half))
+    seen = []
+    for i in cand:
+        u = rel[i] / dist[i]
+        hidden = False
+        for j in cand:
+            if j == i or dist[j] >= dist[i]:
+                continue
+            along = rel[j] @ u
+            if along > 0 and np.linalg.norm(rel[j] - along * u) < r:
+                hidden = True
+                break
+        if not hidden:
+            seen.append(int(i))
+    return np.array(seen, dtype=int)
+
+
+def straight_line(config: AvoidConfig, params: CrazyflieParams = CRAZYFLIE,
+                  n_inner: int = 10) -> Trajectory:
+    """Rest-to-rest degree-5 B-spline from start to goal, time-scaled so its peak
+    horizontal acceleration is ``peak_accel_ratio`` of ``a_max(v)``."""
+    a = np.array([*START_M, ALTITUDE_M])
+    b = np.array([*GOAL_M, ALTITUDE_M])
+    fr = np.r_[np.zeros(3), np.linspace(0, 1, n_inner + 2)[1:-1], np.ones(3)]
+    cp = a + fr[:, None] * (b - a)
+    n_int = len(cp) - DEGREE - 1
+    knots = np.r_[np.zeros(DEGREE + 1), np.arange(1, n_int + 1) / (n_int + 1), np.ones(DEGREE + 1)]
+    unit = Trajectory(knots, cp)
+    lo, hi = 0.05, 100.0
+    for _ in range(60):  # the ratio falls monotonically as the trajectory is stretched
+        mid = math.sqrt(lo * hi)
+        if check_feasibility(unit.time_scaled(mid), params).peak_accel_ratio > config.peak_accel_ratio:
+            lo = mid
+        else:
+            hi = mid
+    return unit.time_scaled(hi)
+
+
+@dataclass
+class Planner:
+    """Local re-planner (module docstring).  ``update`` is called at 100 Hz."""
+
+    trajectory: Trajectory
+    obstacles: ObstacleField
+    config: AvoidConfig = field(default_factory=AvoidConfig)
+    params: CrazyflieParams = CRAZYFLIE
+    known: set = field(default_factory=set)
+    replans: int = 0
+    slowdown: float = 1.0  # product of the slow-downs applied so far
+    _last_clearance: tuple = (np.zeros(1), np.full(1, np.inf))
+    _stage: int = 0  # next fallback: 0 bump, 1 plateau, 2 slow-down
+    _failed_with: set = field(default_factory=set)  # the known obstacles of the last failure
+    call_ms: list = field(default_factory=list)  # wall clock per call
+    call_cpu_ms: list = field(default_factory=list)  # this thread's CPU time per call
+
+    def _spline(self) -> BSpline:
+        tr = self.trajectory
+        return BSpline(tr.knots_s, tr.control_points_m, tr.degree)
+
+    def _clearance(self, traj: Trajectory, t0: float, idx, t1: float | None = None
+                   ) -> tuple[float, float]:
+        """Least distance [m] from the reference between ``t0`` and ``t1`` (default:
+        its end) to the known obstacles' axes, and when."""
+        t = np.arange(t0, traj.t_end_s if t1 is None else min(t1, traj.t_end_s), 0.01)
+        if t.size == 0 or len(idx) == 0:
+            return math.inf, math.nan
+        p = traj.evaluate(t)[:, 0:2]
+        c = self.obstacles.centers_m[list(idx)]
+        d = np.linalg.norm(p[:, None, :] - c[None, :, :], axis=2)  # (T, M)
+        k = np.unravel_index(int(np.argmin(d)), d.shape)
+        self._last_clearance = (t, d.min(axis=1))  # for the re-planner's conflict stretch
+        return float(d[k]), float(t[k[0]])
+
+    def update(self, t_s: float, pos_xy, vel_xy) -> bool:
+        """Sense, and re-plan if the reference ahead passes too close to a known
+        obstacle: the bump (:meth:`_replan`); where it finds no move, the next call
+        the plateau, and the one after a slow-down (:meth:`_slow_down`).  Returns
+        whether the reference changed."""
+        t0, c0 = time.perf_counter(), time.thread_time()
+        c = self.config
+        # the sensor looks where the vehicle is going: along the planned path ahead
+        heading = self.trajectory.evaluate(t_s + c.look_ahead_s)[0, 0:2] - np.asarray(pos_xy)
+        if np.linalg.norm(heading) < 0.02:
+            heading = np.asarray(vel_xy, float)
+        for i in sense(pos_xy, heading, self.obstacles, c.sensor_range_m, c.sensor_fov_deg):
+            self.known.add(int(i))
+        changed = False
+        need = c.contact_m + c.margin_m
+        t_free = t_s + c.freeze_s
+        # one search per call, each call the next fallback (the next call is 10 ms later):
+        # the bump, then the plateau, then a slow-down; back to the bump on a change
+        d, t_c = self._clearance(self.trajectory, t_free, self.known)
+        if d < need:
+            if self.known != self._failed_with:
+                self._stage = 0
+            if self._stage < 2:
+                new = self._replan(t_free, t_c, need, plateau=self._stage == 1)
+            elif self.slowdown * c.slow_factor <= c.max_slowdown + 1e-9:
+                new = self._slow_down(t_free, t_c)
+            else:
+                new = None
+            if new is not None:
+                self.replans += self._stage < 2
+                self.trajectory, changed, self._stage = new, True, 0
+            else:
+                self._failed_with = set(self.known)
+                self._stage = (self._stage + 1) % 3 if c.plateau_fallback else 2 * (self._stage == 0)
+        self.call_ms.append((time.perf_counter() - t0) * 1e3)
+        self.call_cpu_ms.append((time.thread_time() - c0) * 1e3)
+        return changed
+
+    def _slow_down(self, t_free: float, t_c: float) -> Trajectory | None:
+        """Stretch the reference ahead by ``slow_factor``: slower, a sideways move
+        is gentler and comes sooner.  Knots are added ``SLOW_KNOT_SPACING_S`` apart
+        after ``t_free`` (the curve is unchanged); every knot past the ``DEGREE``-th
+        of them moves away from it by the factor, so the span being flown is
+        untouched and the path keeps its shape, flown slower after a smooth
+        transition.  ``None`` if the slow-down would start after the conflict at
+        ``t_c`` or leave the segment infeasible."""
+        c = self.config
+        tr = self.trajectory
+        spl = self._spline()
+        for j in range(1, DEGREE + 1):
+            u = t_free + j * SLOW_KNOT_SPACING_S
+            if u < tr.t_end_s and np.min(np.abs(spl.t - u)) > 0.3 * SLOW_KNOT_SPACING_S:
+                spl = spl.insert_knot(float(u))
+        knots = spl.t.copy()
+        i = int(np.searchsorted(knots, t_free, side="right")) - 1  # span being flown
+        pivot = i + DEGREE  # the last knot that span depends on
+        if pivot >= len(knots) - DEGREE - 1 or knots[pivot] >= t_c:
+            return None
+        t_a = knots[pivot]
+        knots[pivot + 1:] = t_a + (knots[pivot + 1:] - t_a) * c.slow_factor
+        cand = Trajectory(knots, spl.c, yaw_rad=tr.yaw_rad)
+        if not check_feasibility(cand, self.params, dt_s=PLANNER_FEASIBILITY_DT_S,
+                                 window=(t_free, knots[pivot + DEGREE + 1])).feasible:
+            return None
+        self.slowdown *= c.slow_factor
+        return cand
+
+    def _replan(self, t_free: float, t_c: float, need: float, plateau: bool = False
+                ) -> Trajectory | None:
+        c = self.config
+        tr = self.trajectory
+        spl = self._spline()
+        lo = max(t_free, t_c - c.window_s)
+        hi = min(tr.t_end_s - 1e-3, t_c + c.window_s)
+        # add control points over the conflict window (knot insertion keeps the curve)
+        for u in np.arange(lo, hi, c.insert_spacing_s):
+            if np.min(np.abs(spl.t - u)) > 0.3 * c.insert_spacing_s:
+                spl = spl.insert_knot(float(u))
+        knots = spl.t
+        n = len(knots) - DEGREE - 1
+        # movable: control points whose support lies inside (t_free, end) and meets the window
+        j = np.arange(n)
+        sup_lo, sup_hi = knots[j], knots[j + DEGREE + 1]
+        movable = j[(sup_lo >= t_free) & (sup_hi <= tr.t_end_s) & (sup_hi > lo) & (sup_lo < hi)]
+        if movable.size == 0:
+            return None
+        basis_m = BSpline(knots, np.eye(n)[:, movable], DEGREE)  # movable basis functions only
+        b_c = basis_m(np.array([t_c]))[0]
+        w = b_c / max(b_c.max(), 1e-12)
+        w = np.sqrt(np.clip(w, 0.0, 1.0))  # wider bump than the basis itself
+        p_c = spl(t_c)[0:2]
+        v_c = spl.derivative(1)(t_c)[0:2]
+        tangent = v_c / max(np.linalg.norm(v_c), 1e-9)
+        normal = np.array([-tangent[1], tangent[0]])
+        near = self.obstacles.centers_m[list(self.known)]
+        k = int(np.argmin(np.linalg.norm(near - p_c, axis=1)))
+        away = -1.0 if (near[k] - p_c) @ normal > 0 else 1.0
+        seg_lo, seg_hi = float(sup_lo[movable].min()), float(sup_hi[movable].max())
+        t_seg = np.arange(seg_lo, seg_hi, 0.01)
+        if not plateau:
+            return self._search(spl, movable, w, basis_m(t_seg) @ w, t_seg, normal, away,
+                                near, need, (seg_lo, seg_hi))
+        # fallback: a plateau over the whole conflict stretch, fitted by the movable
+        # control points (least squares), with smooth ramps of window_s on either side
+        t, d_t = self._last_clearance  # the reference ahead, as update() checked it
+        close = d_t < need
+        i = int(np.clip(np.searchsorted(t, t_c), 0, len(t) - 1))
+        i_in, i_out = i, i
+        while i_in > 0 and close[i_in - 1]:
+            i_in -= 1
+        while i_out < len(t) - 1 and close[i_out + 1]:
+            i_out += 1
+        ramp = PLATEAU_MIN_RAMP * c.window_s
+        t_in = float(np.clip(t[i_in], min(lo + ramp, t_c), t_c))
+        t_out = float(np.clip(t[i_out], t_c, max(hi - ramp, t_c)))
+        g = _plateau(t_seg, lo, t_in, t_out, hi)
+        w = np.linalg.lstsq(basis_m(t_seg), g, rcond=None)[0]
+        return self._search(spl, movable, w, basis_m(t_seg) @ w, t_seg, normal, away, near,
+                            need, (seg_lo, seg_hi))
+
+    def _search(self, spl, movable, w, bump, t_seg, normal, away, near, need, window):
+        """The least sideways move ``delta x w`` of the movable control points, on
+        the side away from the nearest obstacle first, that clears every known
+        obstacle and keeps the segment feasible; ``None`` if there is none."""
+        c = self.config
+        # only the re-planned segment changes (local support): check it alone, every
+        # move size at once: |p + off n - c|^2 = |p - c|^2 + 2 off (p - c).n + off^2
+        # (a sample and obstacle with e1^2 - e0 + need^2 <= 0 stay clear for any move)
+        rel = spl(t_seg)[:, None, 0:2] - near[None, :, :]  # (T, M, 2)
+        e0 = np.einsum("tmk,tmk->tm", rel, rel)
+        e1 = rel @ normal  # (T, M)
+        ti, mi = np.nonzero(e1 * e1 - e0 + need * need > 0)
+        e0, e1, b = e0[ti, mi], e1[ti, mi], bump[ti]  # (K,): the pairs a move can hit
+        sizes = np.arange(1, CANDIDATE_STEPS + 1) * c.replan_step_m
+        for side in (away, -away):
+            off = side * sizes[:, None] * b[None, :]  # (D, K)
+            d2 = e0[None] + 2.0 * off * e1[None] + off ** 2
+            ok = d2.min(axis=1, initial=np.inf) >= need * need
+            clear = np.flatnonzero(ok)
+            if clear.size == 0:
+                continue
+            # the least clearing move; farther out on this side only gets less feasible
+            cp = spl.c.copy()
+            cp[movable, 0:2] += (side * sizes[clear[0]] * w)[:, None] * normal
+            cand = Trajectory(spl.t, cp, yaw_rad=self.trajectory.yaw_rad)
+            rep = check_feasibility(cand, self.params, dt_s=PLANNER_FEASIBILITY_DT_S,
+                                    window=window)
+            if rep.feasible and rep.peak_accel_ratio <= c.replan_accel_ratio:
+                return cand
+        return None
+
+
+def _plateau(t, lo, t_in, t_out, hi):
+    """1 on [t_in, t_out], 0 outside (lo, hi), quintic smooth-step ramps between."""
+    def step(x):
+        x = np.clip(x, 0.0, 1.0)
+        return x ** 3 * (10 - 15 * x + 6 * x * x)
+    up = step((t - lo) / (t_in - lo)) if t_in > lo else (t >= lo).astype(float)
+    down = step((hi - t) / (hi - t_out)) if hi > t_out else (t <= hi).astype(float)
+    return np.minimum(up, down)
+
+
+def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
+              obstacles: ObstacleField | None = None, sim_config: SimConfig | None = None,
+              record: bool = False) -> dict:
+    """One avoidance flight: field, sensor, planner and tracker at the control rate."""
+    obstacles = make_field(config, seed) if obstacles is None else obstacles
+    check_field(obstacles, config)
+    sim_config = sim_config if sim_config is not None else SimConfig()
+    traj0 = straight_line(config)
+    planner = Planner(traj0, obstacles, config)
+    sim = Simulator(1, sim_config)
+    start = traj0.evaluate(0.0)
+    sim.reset(start)
+    controller.reset(1, sim_config, [traj0])
+    dt = sim_config.control_dt_s
+    # the planner may slow the reference down: fly until its (moving) end + HOLD_S
+    n_max = math.ceil((traj0.t_end_s * config.max_slowdown + HOLD_S) / dt)
+    obs = sim.observe()
+    states = np.empty((n_max + 1, 12))
+    refs = np.empty((n_max + 1, 3))
+    states[0] = obs[0]
+    refs[0] = start[0]
+    min_clear = math.inf
+    for k in range(n_max):
+        t = k * dt
+        if t >= planner.trajectory.t_end_s + HOLD_S - 1e-9:
+            states = states[:k + 1]
+            refs = refs[:k + 1]
+            break
+        planner.update(t, obs[0, 0:2], obs[0, 3:5])
+        tr = planner.trajectory
+        r = tr.evaluate_all(t)
+        ref = Reference(t_s=t, pos_m=r[:, 0], vel_m_s=r[:, 1], acc_m_s2=r[:, 2],
+                        jerk_m_s3=r[:, 3], snap_m_s4=r[:, 4], yaw_rad=np.zeros(1))
+        obs = sim.step(controller(obs, ref))
+        x = sim.state[0]
+        states[k + 1] = x
+        refs[k + 1] = tr.evaluate(t + dt)[0]
+        if obstacles.centers_m.size:
+            d = np.min(np.linalg.norm(obstacles.centers_m - x[0:2], axis=1)) - config.contact_m
+            min_clear = min(min_clear, float(d))
+        if sim.status[0] != ExitStatus.FLYING or k == n_max - 1:
+            states = states[:k + 2]
+            refs = refs[:k + 2]
+            break
+    crashed = bool(sim.status[0] != ExitStatus.FLYING)
+    collided = min_clear < 0.0
+    end_err = float(np.linalg.norm(states[-1, 0:2] - np.array(GOAL_M)))
+    v = states[:, 3:6]
+    acc = np.diff(v, axis=0) / dt
+    calls = np.array(planner.call_ms)
+    cpu = np.array(planner.call_cpu_ms)
+    out = {
+        "seed": seed, "success": bool(not crashed and not collided and end_err < GOAL_TOLERANCE_M),
+        "collided": collided, "crashed": crashed, "goal_error_m": end_err,
+        "min_clearance_m": min_clear, "n_obstacles": len(obstacles.centers_m),
+        "n_seen": len(planner.known), "replans": planner.replans,
+        "slowdown": planner.slowdown, "duration_s": float((len(states) - 1) * dt),
+        "peak_speed_m_s": float(np.max(np.linalg.norm(v[:, 0:2], axis=1))),
+        "peak_accel_m_s2": float(np.max(np.linalg.norm(acc[:, 0:2], axis=1))) if len(acc) else 0.0,
+        "peak_roll_deg": float(np.degrees(np.max(np.abs(states[:, 6])))),
+        "peak_pitch_deg": float(np.degrees(np.max(np.abs(states[:, 7])))),
+        "peak_roll_rate_deg_s": float(np.degrees(np.max(np.abs(states[:, 9])))),
+        "peak_pitch_rate_deg_s": float(np.degrees(np.max(np.abs(states[:, 10])))),
+        "planner_ms_median": float(np.median(calls)), "planner_ms_p99": float(np.percentile(calls, 99)),
+        "planner_ms_max": float(np.max(calls)),
+        "planner_cpu_ms_median": float(np.median(cpu)),
+        "planner_cpu_ms_p99": float(np.percentile(cpu, 99)), "planner_cpu_ms_max": float(np.max(cpu)),
+        "planner_calls_ms": calls, "planner_calls_cpu_ms": cpu,  # per call (run_trials pools them)
+    }
+    if record:
+        out["recording"] = {"t_s": np.arange(len(states)) * dt, "state": states, "ref_m": refs,
+                            "initial": traj0, "final": planner.trajectory,
+                            "obstacles": obstacles, "known": sorted(planner.known)}
+    return out
+
+
+def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfig(),
+               first_seed: int = 0, progress=None) -> dict:
+    """``trials`` seeded fields; per-trial reports and the success rate."""
+    if not isinstance(trials, (int, np.integer)) or trials < 1:
+        raise ValueError(f"--trials: must be a positive integer, got {trials!r}")
+    runs = []
+    for i in range(trials):
+        runs.append(run_trial(controller_factory(), config, first_seed + i))
+        if progress:
+            progress(i + 1, trials)
+    succ = [r["success"] for r in runs]
+    calls_p99 = max(r["planner_ms_p99"] for r in runs)
+    # every call of every trial, pooled (and dropped from the per-trial reports)
+    wall = np.concatenate([r.pop("planner_calls_ms") for r in runs])
+    cpu = np.concatenate([r.pop("planner_calls_cpu_ms") for r in runs])
+    return {"trials": trials, "first_seed": first_seed, "success_rate": float(np.mean(succ)),
+            "collisions": int(sum(r["collided"] for r in runs)),
+            "crashes": int(sum(r["crashed"] for r in runs)),
+            "peak_speed_m_s": float(max(r["peak_speed_m_s"] for r in runs)),
+            "peak_accel_m_s2": float(max(r["peak_accel_m_s2"] for r in runs)),
+            "planner_ms_median": float(np.median([r["planner_ms_median"] for r in runs])),
+            "planner_ms_p99_worst": float(calls_p99),
+            "planner_ms_max": float(max(r["planner_ms_max"] for r in runs)),
+            "planner_calls": int(wall.size),
+            "planner_ms_all_median": float(np.median(wall)),
+            "planner_ms_all_p99": float(np.percentile(wall, 99)),
+            "planner_cpu_ms_all_median": float(np.median(cpu)),
+            "planner_cpu_ms_all_p99": float(np.percentile(cpu, 99)),
+            "planner_cpu_ms_all_max": float(np.max(cpu)),
+            "slowed_trials": int(sum(r["slowdown"] > 1 for r in runs)),
+            "success_peak_speed_m_s": max((r["peak_speed_m_s"] for r in runs if r["success"]),
+                                          default=None),
+            "success_peak_accel_m_s2": max((r["peak_accel_m_s2"] for r in runs if r["success"]),
+                                           default=None),
+            "median_peak_speed_m_s": float(np.median([r["peak_speed_m_s"] for r in runs])),
+            "median_peak_accel_m_s2": float(np.median([r["peak_accel_m_s2"] for r in runs])),
+            "runs": runs}

@@ -1,0 +1,205 @@
+"""Figures (matplotlib, imported lazily; the library itself never plots)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agiletrack.core._io import atomic_path
+
+
+def _plt():
+    try:
+        import matplotlib
+    except ImportError as e:  # pragma: no cover - matplotlib is a core dependency
+        raise RuntimeError("figures need matplotlib: pip install matplotlib") from e
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, path) -> None:
+    with atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    fig.clf()
+
+
+def trajectory_figure(traj, params, path, dt_s: float = 0.01) -> None:
+    """Top view of the path, and speed / horizontal acceleration against the limits."""
+    plt = _plt()
+    t = np.arange(traj.t_start_s, traj.t_end_s + 0.5 * dt_s, dt_s)
+    pos = traj.evaluate(t, 0)
+    vel = traj.evaluate(t, 1)
+    acc = traj.evaluate(t, 2)
+    vh = np.linalg.norm(vel[:, :2], axis=1)
+    ah = np.linalg.norm(acc[:, :2], axis=1)
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4.2))
+    ax[0].plot(pos[:, 0], pos[:, 1], "b-")
+    ax[0].plot(traj.control_points_m[:, 0], traj.control_points_m[:, 1], "k.--", lw=0.6,
+               label="control points")
+    ax[0].set(xlabel="x [m]", ylabel="y [m]", title="path (top view)", aspect="equal")
+    ax[0].legend(loc="best", fontsize=8)
+    ax[1].plot(t, vh, label="horizontal speed")
+    ax[1].plot(t, vel[:, 2], label="climb rate")
+    ax[1].axhline(params.max_forward_speed_m_s, color="r", ls="--", label="max forward speed")
+    ax[1].axhline(params.max_climb_rate_m_s, color="m", ls=":", label="max climb rate")
+    ax[1].set(xlabel="t [s]", ylabel="[m/s]", title="speed")
+    ax[1].legend(fontsize=8)
+    ax[2].plot(t, ah, label="horizontal acceleration")
+    ax[2].plot(t, params.a_max_m_s2(vh), "r--", label="a_max(v)")
+    ax[2].set(xlabel="t [s]", ylabel="[m/s^2]", title="acceleration")
+    ax[2].legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def tracking_figure(recordings: dict, path, vehicle: int = 0) -> None:
+    """Thesis Fig. 4.3/4.4 layout: one row per controller: position and velocity
+    errors over time, x- and y-axis tracking.  ``recordings``: name -> recording."""
+    plt = _plt()
+    rows = len(recordings)
+    fig, ax = plt.subplots(rows, 4, figsize=(17, 3.3 * rows), squeeze=False)
+    for row, (name, rec) in enumerate(recordings.items()):
+        t = rec["t_s"]
+        x = rec["state"][:, vehicle]
+        rp = rec["ref_pos_m"][:, vehicle]
+        rv = rec["ref_vel_m_s"][:, vehicle]
+        ax[row, 0].plot(t, 100 * (rp[:, 0] - x[:, 0]), label="x")
+        ax[row, 0].plot(t, 100 * (rp[:, 1] - x[:, 1]), label="y")
+        ax[row, 0].set(ylabel="error [cm]", title=f"{name}: position error")
+        ax[row, 1].plot(t, 100 * (rv[:, 0] - x[:, 3]), label="vx")
+        ax[row, 1].plot(t, 100 * (rv[:, 1] - x[:, 4]), label="vy")
+        ax[row, 1].set(ylabel="error [cm/s]", title=f"{name}: velocity error")
+        for col, axis in ((2, 0), (3, 1)):
+            ax[row, col].plot(t, rp[:, axis], "b-", label="reference")
+            ax[row, col].plot(t, x[:, axis], "r--", label="flown")
+            ax[row, col].set(ylabel=f"{'xy'[axis]} [m]", title=f"{name}: {'xy'[axis]}-axis tracking")
+        for a in ax[row]:
+            a.set_xlabel("t [s]")
+            a.legend(fontsize=8)
+            a.grid(alpha=0.3)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def rms_distribution_figure(results: dict, path) -> None:
+    """Box plot of per-run 3-D position RMS per controller.  ``results``: name -> BatchResult."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(results), 4))
+    names = list(results)
+    ax.boxplot([results[n].pos_rms_cm for n in names], showfliers=True)
+    ax.set_xticks(range(1, len(names) + 1), names)
+    ax.set_yscale("log")
+    ax.set(ylabel="3-D position RMS per run [cm]", title="RMS across runs (log scale)")
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def cem_tradeoff_figure(rows, path) -> None:
+    """Position RMS against solve time, one line per horizon, points by sample count."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for H in sorted({r["horizon_steps"] for r in rows}):
+        pts = sorted((r for r in rows if r["horizon_steps"] == H), key=lambda r: r["samples"])
+        ax.plot([r["solve_ms_median"] for r in pts], [np.hypot(r["x_cm"], r["y_cm"]) for r in pts],
+                "o-", label=f"horizon {H} steps ({H / 100:.1f} s)")
+        for r in pts:
+            ax.annotate(str(r["samples"]), (r["solve_ms_median"], np.hypot(r["x_cm"], r["y_cm"])),
+                        textcoords="offset points", xytext=(4, 4), fontsize=7)
+    ax.set(xlabel="solve time per control step, one vehicle, one core [ms] (median)",
+           ylabel="horizontal position RMS [cm]", title="cem: accuracy against solve time "
+           "(labels: samples)")
+    ax.set_xscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def swarm_figures(report: dict, top_path, xyz_path) -> None:
+    """Thesis Fig. 3.5-3.6: top view of the flown paths with the virtual circle, and
+    x/y/z against time per vehicle with the planned meeting times."""
+    plt = _plt()
+    rec = report["recording"]
+    t = rec["t_s"]
+    pos = rec["state"][:, :, 0:3]
+    ref = rec["ref_pos_m"]
+    m = np.asarray(report["meeting_point_m"])
+    n = pos.shape[1]
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    for i in range(n):
+        line, = ax.plot(pos[:, i, 0], pos[:, i, 1], "-", lw=1.2, label=f"vehicle {i}")
+        ax.plot(ref[:, i, 0], ref[:, i, 1], ":", color=line.get_color(), lw=0.8)
+        ax.plot(pos[0, i, 0], pos[0, i, 1], "o", color=line.get_color())
+    circ = plt.Circle((m[0], m[1]), report["circle_radius_m"], fill=False, color="k", lw=1.5)
+    ax.add_patch(circ)
+    ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal",
+           title=f"{report['controller']}: {n} vehicles through the 20 cm circle "
+           "(dotted: reference)")
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    _save(fig, top_path)
+    plt.close(fig)
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
+    for k, name in enumerate("xyz"):
+        for i in range(n):
+            axes[k].plot(t, pos[:, i, k], lw=1.0)
+        axes[k].axhline(m[k], color="k", ls="--", lw=0.8)
+        for v in report["vehicles"]:
+            axes[k].axvline(v["planned_time_s"], color="0.7", lw=0.6)
+        axes[k].set_ylabel(f"{name} [m]")
+    axes[2].set_xlabel("t [s] (grey: planned meeting times; dashed: meeting point)")
+    axes[0].set_title(f"{report['controller']}: x, y, z of every vehicle")
+    fig.tight_layout()
+    _save(fig, xyz_path)
+    plt.close(fig)
+
+
+def avoid_figure(trial: dict, path) -> None:
+    """Thesis Fig. 3.11: initial straight line, re-planned reference, flown path, obstacles
+    (seen ones filled)."""
+    plt = _plt()
+    rec = trial["recording"]
+    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    obs = rec["obstacles"]
+    known = set(rec["known"])
+    for i, c in enumerate(obs.centers_m):
+        ax.add_patch(plt.Circle(c, obs.radius_m, color="r", alpha=0.9 if i in known else 0.3))
+    t0 = np.linspace(rec["initial"].t_start_s, rec["initial"].t_end_s, 400)
+    p0 = rec["initial"].evaluate(t0)
+    ax.plot(p0[:, 0], p0[:, 1], color="purple", lw=1.0, label="initial straight line")
+    ax.plot(rec["ref_m"][:, 0], rec["ref_m"][:, 1], "g-", lw=1.2, label="reference (re-planned)")
+    ax.plot(rec["state"][:, 0], rec["state"][:, 1], color="orange", lw=1.2, ls="--",
+            label="flown")
+    ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal",
+           title=f"seed {trial['seed']}: {'success' if trial['success'] else 'FAILED'}, "
+           f"min clearance {100 * trial['min_clearance_m']:.0f} cm")
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def training_curve_figure(curve: list[dict], path) -> None:
+    """Validation RMS against training steps and against wall time (``train ppo``)."""
+    plt = _plt()
+    steps = np.array([r["steps"] for r in curve], dtype=float)
+    wall = np.array([r["wall_s"] for r in curve], dtype=float)
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.2))
+    for key, label in (("x_cm", "x [cm]"), ("y_cm", "y [cm]"), ("vx_cm_s", "vx [cm/s]"),
+                       ("vy_cm_s", "vy [cm/s]")):
+        v = np.array([r[key] for r in curve], dtype=float)
+        ax[0].plot(steps / 1e6, v, ".-", label=label)
+        ax[1].plot(wall / 60.0, v, ".-", label=label)
+    ax[0].set(xlabel="training steps [millions]", ylabel="validation RMS (mean over runs)",
+              yscale="log", title="validation RMS against steps")
+    ax[1].set(xlabel="wall time [min]", yscale="log", title="against wall time")
+    for a in ax:
+        a.grid(True, which="both", lw=0.3)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)

@@ -1,0 +1,154 @@
+"""The Monte Carlo comparison (thesis Tables 4.2 / 5.1) and its report folder."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+
+import numpy as np
+
+from agiletrack.core._io import write_text
+from agiletrack.control import make_controller
+from agiletrack.experiments.runner import run_batch
+from agiletrack.core.params import CRAZYFLIE
+from agiletrack.core.sim import SimConfig
+from agiletrack.reference.trajectory import WALL_STOP_MARGIN_M, thesis_suite, wall_stop_suite
+
+# Thesis Tables 4.2 and 5.1 (simulation RMS); velocities converted from m/s to cm/s.
+THESIS_RMS = {
+    "LQR": {"x_cm": 35.4, "y_cm": 33.1, "vx_cm_s": 114.0, "vy_cm_s": 104.0},
+    "LQI": {"x_cm": 21.0, "y_cm": 20.0, "vx_cm_s": 60.0, "vy_cm_s": 65.0},
+    "DRL (PPO)": {"x_cm": 2.5, "y_cm": 5.8, "vx_cm_s": 25.0, "vy_cm_s": 16.0},
+    "Cross-entropy": {"x_cm": 3.1, "y_cm": 3.6, "vx_cm_s": 10.5, "vy_cm_s": 15.5},
+}
+TABLE_ROWS = (("x_cm", "|P_x - x| [cm]"), ("y_cm", "|P_y - y| [cm]"),
+              ("vx_cm_s", "|dP_x - u| [cm/s]"), ("vy_cm_s", "|dP_y - v| [cm/s]"),
+              ("pos_cm", "3-D position [cm]"))
+DEFAULT_N = 50  # runs in the default comparison (about a minute on 2 cores)
+REPRESENTATIVE_RUN = 0  # which run of the suite the tracking figure shows
+
+
+def comparison_table(summaries: dict, thesis: bool = True) -> list[list[str]]:
+    """Rows of the side-by-side table: ours (mean over runs), then the thesis's where
+    ``thesis`` (its tables are for the thesis suite only, not for the wall-stop one)."""
+    printed = THESIS_RMS if thesis else {}
+    header = ["RMS (mean over runs)"] + [f"{n} (ours)" for n in summaries] + \
+        [f"{n} (thesis)" for n in printed]
+    rows = [header]
+    for key, label in TABLE_ROWS:
+        row = [label] + [f"{s['rms'][key]:.2f}" for s in summaries.values()]
+        row += [f"{t[key]:g}" if key in t else "-" for t in printed.values()]
+        rows.append(row)
+    rows.append(["crashed / out of bounds"] + [f"{s['crashed']} / {s['out_of_bounds']}"
+                                               for s in summaries.values()]
+                + ["-"] * len(printed))
+    return rows
+
+
+SUITES = ("thesis", "wall-stop")
+
+
+def suite_title(suite: str, n: int, seeds) -> str:
+    """One line naming the runs: ``seeds`` are the thesis seeds flown."""
+    what = ("the thesis suite" if suite == "thesis" else
+            f"the wall-stop stress suite (thesis runs moved to stop "
+            f"{WALL_STOP_MARGIN_M * 1000:g} mm from a wall)")
+    return f"{n} runs of {what}, seeds {seeds[0]}..{seeds[-1]}"
+
+
+def _markdown(rows, title, thesis: bool) -> str:
+    out = io.StringIO()
+    out.write(f"# agiletrack comparison: {title}\n\n")
+    out.write("| " + " | ".join(rows[0]) + " |\n")
+    out.write("|" + "---|" * len(rows[0]) + "\n")
+    for r in rows[1:]:
+        out.write("| " + " | ".join(r) + " |\n")
+    out.write("\nOurs: mean of the per-run RMS."
+              + (" Thesis: Tables 4.2 and 5.1 (simulation).\n" if thesis else
+                 " The thesis printed no figures for this suite.\n"))
+    return out.getvalue()
+
+
+def _csv(summaries) -> str:
+    out = io.StringIO()
+    w = csv.writer(out)
+    keys = ["x_cm", "y_cm", "z_cm", "vx_cm_s", "vy_cm_s", "vz_cm_s", "pos_cm"]
+    w.writerow(["controller", "n_runs", *[f"rms_{k}_mean" for k in keys],
+                *[f"rms_{k}_median" for k in keys], *[f"rms_{k}_p95" for k in keys],
+                "max_pos_error_cm", "crashed", "out_of_bounds", "control_ms_mean",
+                "control_ms_p99"])
+    for s in summaries.values():
+        st = s["rms_stats"]
+        w.writerow([s["controller"], s["n_runs"], *[f"{s['rms'][k]:.4f}" for k in keys],
+                    *[f"{st[k]['median']:.4f}" for k in keys],
+                    *[f"{st[k]['p95']:.4f}" for k in keys],
+                    f"{s['max_pos_error_cm']:.4f}", s["crashed"], s["out_of_bounds"],
+                    f"{s['control_ms']['mean']:.5f}", f"{s['control_ms']['p99']:.5f}"])
+    return out.getvalue()
+
+
+def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
+                   config: SimConfig | None = None, progress=None,
+                   controller_options: dict | None = None, suite: str = "thesis") -> dict:
+    """Fly each controller on runs ``seed .. seed+n-1`` of the thesis suite, or on
+    the first ``n`` runs of the wall-stop stress suite from thesis seed ``seed`` on
+    (``suite="wall-stop"``, :func:`~agiletrack.reference.trajectory.wall_stop_suite`).
+
+    Writes the report folder ``out`` (if given): ``summary.md``, ``summary.csv``,
+    ``metrics.json``, ``tracking.png`` (Fig. 4.3/4.4 layout, run
+    ``REPRESENTATIVE_RUN``), ``rms_distribution.png``.  ``progress(name, done,
+    total)`` is called as runs advance.  ``controller_options`` maps a name to
+    keyword arguments of its factory (``{"ppo": {"policy": path}}``).  Returns
+    the metrics document.
+    """
+    if not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"--n: must be a positive integer, got {n!r}")
+    names = list(dict.fromkeys(controllers))
+    if not names:
+        raise ValueError("--controllers: no controller given")
+    if suite not in SUITES:
+        raise ValueError(f"--suite: must be one of {', '.join(SUITES)}, got {suite!r}")
+    opts = controller_options or {}
+    ctrls = [make_controller(name, **opts.get(name, {})) for name in names]  # fail before work
+    if suite == "thesis":
+        trajs, seeds = thesis_suite(n, first_seed=seed), list(range(seed, seed + n))
+    else:
+        trajs, seeds = wall_stop_suite(n, first_seed=seed)
+    rep = min(REPRESENTATIVE_RUN, n - 1)
+    results = {}
+    for name, ctrl in zip(names, ctrls):
+        cb = None if progress is None else (lambda d, t, name=name: progress(name, d, t))
+        results[name] = run_batch(ctrl, trajs, config, record=[rep], progress=cb)
+    summaries = {name: r.summary() for name, r in results.items()}
+    cfg = config if config is not None else SimConfig()
+    nominal = CRAZYFLIE
+    doc = {
+        "suite": {"name": suite, "n": n, "first_seed": seed, "title": suite_title(suite, n, seeds)},
+        "plant": {"mass_scale": cfg.params.mass_kg / nominal.mass_kg,
+                  "drag_scale": cfg.params.drag_k_kg_m / nominal.drag_k_kg_m},
+        "thesis_rms": THESIS_RMS,
+        "controllers": {
+            name: {**summaries[name],
+                   "runs": [results[name].run_metrics(i) | {"seed": seeds[i]} for i in range(n)]}
+            for name in names},
+    }
+    table = comparison_table(summaries, thesis=suite == "thesis")
+    doc["table"] = table
+    if out is not None:
+        from pathlib import Path
+
+        from agiletrack.experiments import figures as plots  # lazy: matplotlib only when a report is written
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        # figures first: if one fails, no text file claims a complete report
+        plots.tracking_figure({k: r.recording for k, r in results.items()},
+                              out / "tracking.png", vehicle=0)
+        plots.rms_distribution_figure(results, out / "rms_distribution.png")
+        write_text(out / "summary.md", _markdown(table, doc["suite"]["title"],
+                                                 thesis=suite == "thesis"))
+        write_text(out / "summary.csv", _csv(summaries))
+        write_text(out / "metrics.json", json.dumps(doc, indent=1))
+    for r in results.values():
+        r.recording = None
+    return doc

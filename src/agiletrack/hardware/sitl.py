@@ -1,0 +1,555 @@
+"""A virtual Crazyflie: the simulator behind cflib's UDP link, in real time.
+
+cflib (PyPI ``cflib``) connects to ``udp://HOST:PORT`` with its UDP driver:
+each datagram is exactly one CRTP packet, byte 0 the header
+(``port << 4 | 0b1100 | channel``), then up to 30 payload bytes.  This module
+answers that link as a Crazyflie would, far enough for ``SyncCrazyflie`` to
+connect and for ``commander.send_setpoint`` to fly:
+
+* link control (port 15): echo (channel 0, cflib's latency ping), the
+  "Bitcraze Crazyflie" source string (channel 1), null packets (``0xFF``, what
+  cflib's UDP scan probes with);
+* platform (port 13): the CRTP protocol version (:data:`PROTOCOL_VERSION`, so
+  cflib uses the version-2 table-of-contents commands);
+* log (port 5): reset, an empty table of contents; block requests are refused
+  (``ENOENT``): the pose reaches the off-board loop through the pose stream
+  below, not through log blocks;
+* parameters (port 2): a small table of contents (:data:`PARAMS`) with values,
+  so cflib's "all parameters updated" (``SyncCrazyflie.wait_for_params``) fires;
+* memory (port 4): no memories;
+* commander (port 3, channel 0): the legacy roll/pitch/yaw-rate/thrust setpoint
+  exactly as ``send_setpoint`` packs it, ``<fffH``, with the pitch negated on
+  the wire; commander-generic (port 7) ``STOP`` and notify-setpoint-stop.
+
+The table-of-contents CRC is the CRC-32 of the entries' bytes, so cflib's TOC
+cache (keyed by that CRC) can never serve a stale table.
+
+Firmware behaviour emulated (bitcraze/crazyflie-firmware, legacy commander,
+``src/modules/src/commander.c``, ``src/modules/interface/commander.h``,
+``src/modules/src/crtp_commander_rpyt.c``):
+
+* thrust lock: thrust is forced to 0 until a setpoint with thrust 0 arrives
+  (unlock), and the lock closes again when the commander's priority dropped to
+  "disabled" (after the level-off timeout below);
+* thrust below 1000 is 0, thrust above 60000 is 60000 (``MIN_THRUST``,
+  ``MAX_THRUST``);
+* setpoint watchdog: more than 500 ms without a setpoint
+  (``COMMANDER_WDT_TIMEOUT_STABILIZE``) levels off: roll, pitch and yaw rate
+  0, thrust kept; more than 2000 ms (``COMMANDER_WDT_TIMEOUT_SHUTDOWN``) gives
+  the null setpoint: motors off;
+* ``STOP`` (commander-generic type 0) stops the motors at once;
+  notify-setpoint-stop moves the last setpoint's time stamp back so that the
+  shutdown timeout falls ``remain_valid_ms`` later.
+
+Every control period (``SimConfig.control_hz``, 100 Hz) is one
+:meth:`Simulator.step` under the setpoint in force, on a wall-clock schedule.
+
+Pose stream (the virtual motion capture): vehicle ``i`` listens on UDP
+``port_i + POSE_PORT_OFFSET`` (``port_i = port + i``).  A client sends
+:data:`POSE_SUBSCRIBE` there; from then on every control period it receives one
+datagram :data:`POSE_STRUCT` (little-endian, 76 bytes)::
+
+    magic     4s   b"AGP1"
+    vehicle   u16  index i
+    flags     u16  FLAG_* bits (motors on, watchdog level-off / shutdown,
+                   thrust locked, crashed)
+    seq       u32  period counter
+    t_s       f64  simulated time of this pose [s]
+    x, y, z   3 f64  position [m], NWU
+    qw..qz    4 f64  attitude quaternion body -> world (ZYX Euler of Eq. 2.2)
+
+:data:`POSE_UNSUBSCRIBE` ends a subscription.  The vehicles start on the
+ground, at rest, motors stopped.
+"""
+
+from __future__ import annotations
+
+import collections
+import errno
+import math
+import select
+import socket
+import struct
+import time
+import zlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agiletrack.hardware.protocol import (  # noqa: F401  (re-exported: the sitl's wire names)
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    FLAG_CRASHED,
+    FLAG_MOTORS_ON,
+    FLAG_THRUST_LOCKED,
+    FLAG_WDT_LEVEL,
+    FLAG_WDT_SHUTDOWN,
+    POSE_MAGIC,
+    POSE_PORT_OFFSET,
+    POSE_STRUCT,
+    POSE_SUBSCRIBE,
+    POSE_UNSUBSCRIBE,
+    Pose,
+    euler_to_quat,
+    pack_pose,
+    quat_to_euler,
+    unpack_pose,
+)
+
+
+# CRTP (cflib.crtp.crtpstack.CRTPPort) and the services' command bytes
+PORT_PARAM, PORT_COMMANDER, PORT_MEM, PORT_LOG = 0x02, 0x03, 0x04, 0x05
+PORT_COMMANDER_GENERIC, PORT_PLATFORM, PORT_LINKCTRL = 0x07, 0x0D, 0x0F
+NULL_HEADER = 0xFF
+PROTOCOL_VERSION = 10
+LINK_SOURCE_TEXT = b"Bitcraze Crazyflie"
+TOC_INFO_V1, TOC_ITEM_V1, TOC_ITEM_V2, TOC_INFO_V2 = 1, 0, 2, 3
+LOG_CREATE, LOG_APPEND, LOG_DELETE, LOG_START, LOG_STOP, LOG_RESET = 0, 1, 2, 3, 4, 5
+LOG_CREATE_V2, LOG_APPEND_V2 = 6, 7
+LOG_MAX_PACKETS, LOG_MAX_OPS = 16, 128
+RPYT_STRUCT = struct.Struct("<fffH")
+GENERIC_TYPE_STOP = 0
+META_NOTIFY_SETPOINT_STOP = 0
+
+# firmware commander constants (sources in the module docstring)
+WDT_TIMEOUT_STABILIZE_S = 0.5
+WDT_TIMEOUT_SHUTDOWN_S = 2.0
+MIN_THRUST_PWM = 1000
+MAX_THRUST_PWM = 60000
+
+PREROLL_S = 1.0  # motors spin down on the ground before the link opens
+
+# (group, name, type code of cflib's ParamTocElement, read-only); value = vehicle index or 0
+PARAM_UINT8 = 0x08
+PARAM_RO = 0x40
+PARAMS = (("sitl", "vehicle", True), ("commander", "enHighLevel", False))
+
+
+def _header(port: int, channel: int) -> int:
+    return ((port & 0x0F) << 4) | 0x0C | (channel & 0x03)
+
+
+# ------------------------------------------------------------------ commander
+class Commander:
+    """The firmware's legacy commander for one vehicle: thrust lock, thrust
+    limits, setpoint watchdog (see the module docstring for the sources).
+
+    Setpoints are stored in the simulator's convention (pitch positive = nose
+    down, i.e. the wire value negated back); times are the server's clock [s].
+    """
+
+    def __init__(self) -> None:
+        self.sp = np.zeros(4)  # last accepted setpoint, sim convention
+        self.t_last_s = -math.inf
+        self.thrust_locked = True
+        self.priority_disabled = True
+        self.n_setpoints = 0
+        self.max_thrust_received = 0
+        self.max_thrust_applied = 0.0
+
+    def on_rpyt(self, roll_deg: float, pitch_wire_deg: float, yawrate_deg_s: float,
+                thrust: int, now_s: float) -> None:
+        if self.priority_disabled:
+            self.thrust_locked = True
+        if thrust == 0:
+            self.thrust_locked = False
+        if self.thrust_locked or thrust < MIN_THRUST_PWM:
+            applied = 0.0
+        else:
+            applied = float(min(thrust, MAX_THRUST_PWM))
+        self.sp[:] = (roll_deg, -pitch_wire_deg, yawrate_deg_s, applied)
+        self.t_last_s = now_s
+        self.priority_disabled = False
+        self.n_setpoints += 1
+        self.max_thrust_received = max(self.max_thrust_received, int(thrust))
+        self.max_thrust_applied = max(self.max_thrust_applied, applied)
+
+    def on_stop(self, now_s: float) -> None:
+        self.sp[:] = 0.0
+        self.t_last_s = now_s
+        self.priority_disabled = False
+
+    def on_notify_stop(self, remain_valid_ms: int, now_s: float) -> None:
+        self.t_last_s = now_s - max(WDT_TIMEOUT_SHUTDOWN_S - remain_valid_ms / 1e3, 0.0)
+
+    def in_force(self, now_s: float) -> tuple[np.ndarray, int]:
+        """The setpoint the stabiliser uses now, and the watchdog flags."""
+        age = now_s - self.t_last_s
+        if age > WDT_TIMEOUT_SHUTDOWN_S:
+            self.priority_disabled = True
+            return np.zeros(4), FLAG_WDT_SHUTDOWN
+        if age > WDT_TIMEOUT_STABILIZE_S:
+            self.priority_disabled = True
+            sp = self.sp.copy()
+            sp[0:3] = 0.0
+            return sp, FLAG_WDT_LEVEL
+        return self.sp.copy(), 0
+
+
+# ------------------------------------------------------------------ CRTP service
+def _toc_entries() -> list[bytes]:
+    out = []
+    for group, name, ro in PARAMS:
+        meta = PARAM_UINT8 | (PARAM_RO if ro else 0)
+        out.append(bytes([meta]) + group.encode() + b"\0" + name.encode() + b"\0")
+    return out
+
+
+PARAM_TOC = _toc_entries()
+PARAM_TOC_CRC = zlib.crc32(b"".join(PARAM_TOC))
+LOG_TOC_CRC = zlib.crc32(b"agiletrack-sitl-log-toc-empty")
+LOG_MAX_S = 600.0  # decision: --log keeps the last 10 min (about 60 MB held, 130 MB to write)
+
+
+@dataclass
+class VehicleLink:
+    """Per-vehicle sockets, commander and statistics."""
+
+    index: int
+    crtp: socket.socket
+    pose: socket.socket
+    commander: Commander = field(default_factory=Commander)
+    params: list = field(default_factory=list)
+    subscribers: set = field(default_factory=set)
+    client: tuple | None = None
+    pose_fault: bool = False
+    pose_offset: bool = False
+    last_flags: int = FLAG_THRUST_LOCKED
+    events: list = field(default_factory=list)
+    rtt_ms: list = field(default_factory=list)  # setpoint arrival after the last pose sent
+    t_first_thrust_s: float | None = None
+
+
+def handle_crtp(v: VehicleLink, data: bytes, now_s: float) -> list[bytes]:
+    """Answer one CRTP packet of vehicle ``v``; returns the replies."""
+    if not data:
+        return []
+    h = data[0]
+    if h == NULL_HEADER:
+        return [bytes([NULL_HEADER])]
+    port, ch, pl = (h >> 4) & 0x0F, h & 0x03, data[1:]
+    if port == PORT_COMMANDER and ch == 0 and len(pl) == RPYT_STRUCT.size:
+        roll, pitch_wire, yawrate, thrust = RPYT_STRUCT.unpack(pl)
+        v.commander.on_rpyt(roll, pitch_wire, yawrate, thrust, now_s)
+        return []
+    if port == PORT_COMMANDER_GENERIC and pl:
+        if ch == 0 and pl[0] == GENERIC_TYPE_STOP:
+            v.commander.on_stop(now_s)
+        elif ch == 1 and pl[0] == META_NOTIFY_SETPOINT_STOP and len(pl) >= 5:
+            v.commander.on_notify_stop(struct.unpack("<I", pl[1:5])[0], now_s)
+        return []
+    if port == PORT_LINKCTRL:
+        if ch == 0:
+            return [data]
+        if ch == 1:
+            return [bytes([_header(PORT_LINKCTRL, 1)]) + LINK_SOURCE_TEXT]
+        return []
+    if port == PORT_PLATFORM and ch == 1 and pl:
+        if pl[0] == 0:
+            return [bytes([_header(PORT_PLATFORM, 1), 0, PROTOCOL_VERSION])]
+        return [bytes([_header(PORT_PLATFORM, 1), pl[0]]) + b"agiletrack-sitl"]
+    if port == PORT_MEM and ch == 0 and pl and pl[0] == 1:
+        return [bytes([_header(PORT_MEM, 0), 1, 0])]
+    if port == PORT_LOG:
+        return _handle_log(ch, pl)
+    if port == PORT_PARAM:
+        return _handle_param(v, ch, pl)
+    return []
+
+
+def _toc_reply(port: int, pl: bytes, entries: list[bytes], crc: int, extra: bytes) -> list[bytes]:
+    hdr = bytes([_header(port, 0)])
+    if pl[0] == TOC_INFO_V2:
+        return [hdr + bytes([TOC_INFO_V2]) + struct.pack("<HI", len(entries), crc) + extra]
+    if pl[0] == TOC_INFO_V1:
+        return [hdr + bytes([TOC_INFO_V1]) + struct.pack("<BI", len(entries), crc) + extra]
+    if pl[0] == TOC_ITEM_V2 and len(pl) >= 3:
+        i = pl[1] | (pl[2] << 8)
+        if i < len(entries):
+            return [hdr + bytes([TOC_ITEM_V2]) + struct.pack("<H", i) + entries[i]]
+    if pl[0] == TOC_ITEM_V1 and len(pl) >= 2 and pl[1] < len(entries):
+        return [hdr + bytes([TOC_ITEM_V1, pl[1]]) + entries[pl[1]]]
+    return []
+
+
+def _handle_log(ch: int, pl: bytes) -> list[bytes]:
+    if not pl:
+        return []
+    if ch == 0:
+        return _toc_reply(PORT_LOG, pl, [], LOG_TOC_CRC, bytes([LOG_MAX_PACKETS, LOG_MAX_OPS]))
+    if ch == 1:
+        hdr = bytes([_header(PORT_LOG, 1)])
+        cmd = pl[0]
+        block = pl[1] if len(pl) > 1 else 0
+        if cmd == LOG_RESET:
+            return [hdr + bytes([LOG_RESET, 0, 0])]
+        if cmd in (LOG_CREATE, LOG_CREATE_V2, LOG_APPEND, LOG_APPEND_V2):
+            return [hdr + bytes([cmd, block, errno.ENOENT])]
+        if cmd in (LOG_START, LOG_STOP, LOG_DELETE):
+            return [hdr + bytes([cmd, block, errno.ENOENT if cmd == LOG_START else 0])]
+    return []
+
+
+def _handle_param(v: VehicleLink, ch: int, pl: bytes) -> list[bytes]:
+    if not pl:
+        return []
+    if ch == 0:
+        return _toc_reply(PORT_PARAM, pl, PARAM_TOC, PARAM_TOC_CRC, b"")
+    if ch in (1, 2) and len(pl) >= 2:
+        i = pl[0] | (pl[1] << 8)
+        if i >= len(v.params):
+            return []
+        if ch == 2 and len(pl) >= 3 and not PARAMS[i][2]:
+            v.params[i] = pl[2]
+        if ch == 1:
+            return [bytes([_header(PORT_PARAM, 1)]) + pl[:2] + bytes([0, v.params[i]])]
+        return [bytes([_header(PORT_PARAM, 2)]) + pl[:2] + bytes([v.params[i]])]
+    return []
+
+
+# ------------------------------------------------------------------ server
+class VirtualCrazyflies:
+    """``n`` virtual Crazyflies on consecutive UDP ports, stepped in real time.
+
+    Vehicle ``i`` answers CRTP on ``port + i`` and streams its pose from
+    ``port + i + POSE_PORT_OFFSET``; it starts on the ground at
+    ``start_m + i * (0, spacing_m)``, motors stopped.  ``pose_loss_after_s``
+    (fault injection) stops every vehicle's pose stream that many seconds after
+    its motors first receive thrust; ``pose_offset_after_s`` likewise shifts the
+    streamed position by ``pose_offset_m`` (a motion-capture glitch).  ``on_event(vehicle, t_s, text)`` is called
+    for each event (unlock, first thrust, watchdog, crash, pose fault).
+    """
+
+    def __init__(self, n: int = 1, *, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
+                 start_m=(0.0, 0.0), spacing_m: float = 0.5, config=None,
+                 pose_loss_after_s: float | None = None, pose_offset_after_s: float | None = None,
+                 pose_offset_m=(0.0, 0.0, 0.0), log: bool = False, on_event=None):
+        from agiletrack.core.sim import SimConfig, Simulator
+        if n < 1:
+            raise ValueError(f"sitl: number of vehicles must be >= 1, got {n}")
+        if not (1 <= port and port + n - 1 + POSE_PORT_OFFSET <= 65535):
+            raise ValueError(f"sitl: port {port}: the ports {port}..{port + n - 1} and their pose "
+                             f"ports (+{POSE_PORT_OFFSET}) must lie in 1..65535")
+        self.n = n
+        self.host = host
+        self.port = port
+        self.config = config if config is not None else SimConfig()
+        self.pose_loss_after_s = pose_loss_after_s
+        self.pose_offset_after_s = pose_offset_after_s
+        self.pose_offset_m = np.asarray(pose_offset_m, dtype=float)
+        if self.pose_offset_m.shape != (3,) or not np.all(np.isfinite(self.pose_offset_m)):
+            raise ValueError("sitl: the pose offset must be 3 finite numbers [m]")
+        self.on_event = on_event
+        start = np.zeros((n, 3))
+        start[:, 0] = float(start_m[0])
+        start[:, 1] = float(start_m[1]) + spacing_m * np.arange(n)
+        self.sim = Simulator(n, self.config)
+        self.sim.reset(start)
+        zero = np.zeros((n, 4))
+        for _ in range(round(PREROLL_S * self.config.control_hz)):
+            self.sim.step(zero)  # the hover PWM of reset() decays to a standstill
+        self.vehicles: list[VehicleLink] = []
+        try:
+            for i in range(n):
+                a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self.vehicles.append(VehicleLink(i, a, b, params=[i if ro else 0 for *_, ro in
+                                                                   PARAMS]))
+                a.bind((host, port + i))
+                b.bind((host, port + i + POSE_PORT_OFFSET))
+                a.setblocking(False)
+                b.setblocking(False)
+        except OSError as e:
+            self.close()
+            raise OSError(f"sitl: cannot listen on {host} port {port + len(self.vehicles) - 1} "
+                          f"or its pose port: {e.strerror or e}") from None
+        self._log = log
+        # vehicle 0 only (what write_log writes), the last LOG_MAX_S seconds
+        self._log_x: collections.deque = collections.deque(maxlen=self._log_max_steps())
+        self._log_sp: collections.deque = collections.deque(maxlen=self._log_max_steps())
+        self._log_dropped = 0
+        self.seq = 0
+        self.overruns = 0
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time since the link opened [s]."""
+        return self.seq * self.config.control_dt_s
+
+    def uris(self) -> list[str]:
+        return [f"udp://{self.host}:{self.port + i}" for i in range(self.n)]
+
+    def close(self) -> None:
+        for v in self.vehicles:
+            v.crtp.close()
+            v.pose.close()
+
+    def _event(self, v: VehicleLink, text: str) -> None:
+        v.events.append({"t_s": round(self.t_s, 4), "event": text})
+        if self.on_event is not None:
+            self.on_event(v.index, self.t_s, text)
+
+    def _drain(self, v: VehicleLink, now_s: float, t_pose_s: float) -> None:
+        while True:
+            try:
+                data, addr = v.crtp.recvfrom(64)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break
+            v.client = addr
+            before = v.commander.n_setpoints
+            for reply in handle_crtp(v, data, now_s):
+                try:
+                    v.crtp.sendto(reply, addr)
+                except OSError:
+                    pass
+            if v.commander.n_setpoints != before:
+                v.rtt_ms.append((now_s - t_pose_s) * 1e3)
+        while True:
+            try:
+                data, addr = v.pose.recvfrom(64)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break
+            if data == POSE_SUBSCRIBE:
+                v.subscribers.add(addr)
+            elif data == POSE_UNSUBSCRIBE:
+                v.subscribers.discard(addr)
+
+    def _step(self, now_s: float) -> None:
+        from agiletrack.core.sim import ExitStatus
+        sp = np.zeros((self.n, 4))
+        flags = np.zeros(self.n, dtype=int)
+        for v in self.vehicles:
+            sp[v.index], flags[v.index] = v.commander.in_force(now_s)
+        if self._log:
+            _, lx, lsp = self.sim.step(sp, log=True)
+            if len(self._log_x) == self._log_x.maxlen:
+                self._log_dropped += lx.shape[0]
+            self._log_x.append(lx[:, :1].copy())
+            self._log_sp.append(lsp[:, :1].copy())
+        else:
+            self.sim.step(sp)
+        self.seq += 1
+        x = self.sim.state
+        q = euler_to_quat(x[:, 6], x[:, 7], x[:, 8])
+        t = self.t_s
+        for v in self.vehicles:
+            i = v.index
+            c = v.commander
+            f = int(flags[i])
+            if sp[i, 3] > 0:
+                f |= FLAG_MOTORS_ON
+            if c.thrust_locked:
+                f |= FLAG_THRUST_LOCKED
+            if self.sim.status[i] != ExitStatus.FLYING:
+                f |= FLAG_CRASHED
+            self._events_for(v, f, sp[i])
+            v.last_flags = f
+            if (self.pose_loss_after_s is not None and v.t_first_thrust_s is not None
+                    and not v.pose_fault and t - v.t_first_thrust_s >= self.pose_loss_after_s):
+                v.pose_fault = True
+                self._event(v, "pose stream stopped (fault injection)")
+            if v.pose_fault:
+                continue
+            pos = x[i, 0:3]
+            if (self.pose_offset_after_s is not None and v.t_first_thrust_s is not None
+                    and t - v.t_first_thrust_s >= self.pose_offset_after_s):
+                if not v.pose_offset:
+                    v.pose_offset = True
+                    self._event(v, f"pose stream offset by {self.pose_offset_m.tolist()} m "
+                                   "(fault injection)")
+                pos = pos + self.pose_offset_m
+            pkt = pack_pose(i, f, self.seq, t, pos, q[i])
+            for addr in list(v.subscribers):
+                try:
+                    v.pose.sendto(pkt, addr)
+                except OSError:
+                    v.subscribers.discard(addr)
+
+    def _events_for(self, v: VehicleLink, f: int, sp) -> None:
+        old = v.last_flags
+        if old & FLAG_THRUST_LOCKED and not f & FLAG_THRUST_LOCKED:
+            self._event(v, "thrust unlocked")
+        if f & FLAG_MOTORS_ON and v.t_first_thrust_s is None:
+            v.t_first_thrust_s = self.t_s
+            self._event(v, f"first thrust ({sp[3]:.0f})")
+        if f & FLAG_WDT_LEVEL and not old & FLAG_WDT_LEVEL:
+            self._event(v, "watchdog: no setpoint for 0.5 s, levelling off")
+        if f & FLAG_WDT_SHUTDOWN and not old & FLAG_WDT_SHUTDOWN and v.commander.n_setpoints:
+            self._event(v, "watchdog: no setpoint for 2 s, motors stopped")
+        if old & FLAG_MOTORS_ON and not f & FLAG_MOTORS_ON:
+            self._event(v, "motors stopped")
+        if f & FLAG_CRASHED and not old & FLAG_CRASHED:
+            self._event(v, "crashed")
+
+    def serve(self, *, duration_s: float | None = None, should_stop=None, on_ready=None) -> dict:
+        """Run in real time until ``should_stop()`` is true or ``duration_s`` has
+        passed; returns :meth:`summary`."""
+        dt = self.config.control_dt_s
+        t0 = time.perf_counter()
+        next_tick = t0 + dt
+        t_pose = t0
+        socks = [s for v in self.vehicles for s in (v.crtp, v.pose)]
+        if on_ready is not None:
+            on_ready(self.uris())
+        while True:
+            now = time.perf_counter()
+            if should_stop is not None and should_stop():
+                break
+            if duration_s is not None and now - t0 >= duration_s:
+                break
+            timeout = next_tick - now
+            if timeout > 0:
+                try:
+                    select.select(socks, [], [], timeout)
+                except InterruptedError:
+                    pass
+            now = time.perf_counter()
+            for v in self.vehicles:
+                self._drain(v, now, t_pose)
+            if now >= next_tick:
+                self._step(now)
+                t_pose = time.perf_counter()
+                next_tick += dt
+                if now - next_tick > 5 * dt:  # far behind (machine stalled): resynchronise
+                    self.overruns += 1
+                    next_tick = now + dt
+        return self.summary()
+
+    def summary(self) -> dict:
+        x = self.sim.state
+        out = []
+        for v in self.vehicles:
+            c = v.commander
+            rtt = np.asarray(v.rtt_ms)
+            out.append({
+                "vehicle": v.index, "uri": self.uris()[v.index],
+                "setpoints": c.n_setpoints, "max_thrust_received": c.max_thrust_received,
+                "max_thrust_applied": c.max_thrust_applied,
+                "motors_on": bool(v.last_flags & FLAG_MOTORS_ON),
+                "crashed": bool(v.last_flags & FLAG_CRASHED),
+                "position_m": [float(a) for a in x[v.index, 0:3]],
+                "events": v.events,
+                "setpoint_after_pose_ms": ({"median": float(np.median(rtt)),
+                                            "p99": float(np.percentile(rtt, 99)),
+                                            "n": int(rtt.size)} if rtt.size else None),
+            })
+        return {"t_s": round(self.t_s, 4), "overruns": self.overruns, "vehicles": out}
+
+    def _log_max_steps(self) -> int:
+        return round(LOG_MAX_S * self.config.control_hz)
+
+    def write_log(self, path) -> None:
+        """Vehicle 0's per-physics-step log over the last ``LOG_MAX_S`` seconds (at
+        most), in ``track --log``'s CSV format (``t`` from the session's start)."""
+        from agiletrack.experiments.runner import write_log_csv
+        if not self._log_x:
+            lx = np.zeros((0, 1, 16))
+            lsp = np.zeros((0, 1, 4))
+        else:
+            lx, lsp = np.concatenate(self._log_x), np.concatenate(self._log_sp)
+        t = (self._log_dropped + np.arange(1, lx.shape[0] + 1)) * self.config.dt_s
+        write_log_csv({"t_s": t, "x": lx, "setpoint": lsp}, path, self.config.params, 0)

@@ -1,0 +1,510 @@
+"""Reinforcement-learning environments of the thesis's PPO tracker (§4), Gymnasium API.
+
+:class:`TrackingEnv` is one vehicle (``gymnasium.Env``, registered as
+``agiletrack/Tracking-v0``); :class:`TrackingVectorEnv` is ``N`` vehicles stepped
+by the compiled simulator in one call (``gymnasium.vector.VectorEnv``, same-step
+autoreset).  Both share one core, so vehicle ``k`` of a vector environment reset
+with ``seed`` is, step for step, the single environment reset with ``seed + k``
+(Gymnasium's convention for sub-environment seeds).
+
+Each episode flies one trajectory of the "thesis" distribution, drawn from the
+vehicle's own generator from *training* seeds ``>= TRAIN_SEED_MIN`` (the 500-run
+suite is seeds 0..499, validation 10000..), either fresh (``pool_size=None``) or
+from a pool of the first ``pool_size`` training trajectories; altitude by the altitude PID
+(:class:`~agiletrack.core.setpoints.AltitudeHold`) on the reference's z.  With
+``wall_fraction`` > 0 that share of the training trajectories (decided per seed)
+is its :func:`~agiletrack.reference.trajectory.wall_stop_variant`, moved to stop 0 to
+``WALL_STOP_TRAIN_MAX_M`` from a wall, where one exists (:func:`training_trajectory`):
+the distribution's references can stop at a wall (suite run 330 stops 0.34 mm
+from y = 0), which plain training meets too rarely to learn to stop short.
+
+**Action** ``Box(-1, 1, (2,))``: ``[phi_cmd, theta_cmd]`` times
+``ACTION_SCALE_DEG`` (40 deg; ``a_max(0)`` = 7.1 m/s^2 needs 36 deg of tilt), sent
+as the roll/pitch of the radio setpoint; clipped to the box.
+
+**Observation** (``ObservationMode``):
+
+- ``thesis`` (Eq. 4.3, 9 values, SI): ``[P_x - x, P_y - y, dP_x - vx, dP_y - vy,
+  A(t-1) - A(t-2) (2, rad), x, y, z]``.
+- ``feedforward`` (18 values, scaled by ``FF_SCALE``): position error (2),
+  velocity error (2), reference acceleration now, 0.1 s and 0.2 s ahead (6) — these
+  in the vehicle's yaw frame — roll and pitch (2), roll and pitch rates (2),
+  previous action (2), horizontal position from the box centre (2, world frame:
+  where the walls are).  The look-ahead is what the attitude loop's 0.24 s lag
+  asks for.
+- ``feedforward-wall`` (20 values): ``feedforward`` plus the distance to the
+  nearer x wall and to the nearer y wall of the box, over ``WALL_SCALE_M`` (5 cm)
+  and capped at 1: the position from the centre (over 2 m) cannot show the few
+  millimetres that decide whether a stop at a wall overshoots it.
+
+**Reward** (``RewardMode``, Eq. 4.4 with Table 4.1; ``Omega_1,2`` the position
+errors in cm, ``Omega_3,4`` the velocity errors in cm/s, ``Omega_5`` the norm of
+the action change in deg/s; ``alpha = (0.027, 0.027, 0.0085, 0.0085, 4)``):
+
+- ``thesis``: ``R = 2 sum_i (exp(-alpha_i |Omega_i|) - 1)`` as printed: never
+  positive, against Table 4.1's "positive reward when" column; leaving the box
+  (-100 once) then pays better than flying on badly.
+- ``corrected``: ``R = 2 sum_i exp(-alpha_i |Omega_i|)`` (0..10, the printed
+  reward + 10), positive as Table 4.1 says, so staying in the box is always worth
+  more than leaving it.  ``Omega_5`` stays in deg/s as printed, where
+  ``alpha_5 = 4`` makes its term ~0 for any action change at all (Table 4.1's
+  thresholds would agree with ``Omega_5`` as the per-step change in rad: 600
+  deg/s is 6 deg per step, ``exp(-4 x 0.105) = 0.66``, the level of its 50 cm/s,
+  ``exp(-0.0085 x 50) = 0.65``); that reading trained worse here (README).
+
+``wall_penalty`` (default 0) subtracts ``wall_penalty * (1 - d / 1 cm)^2`` per
+step for each x or y wall (of the box that ends the episode, so shrunk by
+``box_margin_m``) closer than ``d`` < ``WALL_PENALTY_DIST_M`` (1 cm): a
+dense signal where the -100 is a rare, sparse one (``cem`` carries the same
+kind of box penalty in its cost).
+
+**Episode end**: *terminated* with reward -100 when the vehicle leaves
+0 < x < 4, 0 < y < 4, 0 < z < 2 m (§4.2; shrunk by ``box_margin_m`` if given) or
+crashes; *truncated* when the trajectory's span ends.
+"""
+
+from __future__ import annotations
+
+import ast
+import enum
+import functools
+import math
+from typing import ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from numba import njit, prange
+
+from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from agiletrack.core._jit import leaf
+from agiletrack.core.setpoints import AltitudeHold
+from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
+from agiletrack.control.observation import (  # noqa: F401  (re-exported: the environment's observation)
+    ACTION_SCALE_DEG,
+    BOX_CENTRE_XY_M,
+    FF_SCALE,
+    FF_WALL_SCALE,
+    LOOKAHEAD_S,
+    OBS_SIZE,
+    WALL_SCALE_M,
+    ObservationMode,
+    episode_table,
+    lookahead_steps,
+    observation_flags,
+    observation_layout,
+    observe_row,
+    observe_rows,
+    observe_table,
+    reference_table,
+    wall_distance,
+)
+from agiletrack.core.arena import THESIS_BOX_M
+from agiletrack.core.checks import is_real, parse_enum
+from agiletrack.reference.trajectory import thesis_trajectory, wall_stop_variant
+
+_FLYING = int(ExitStatus.FLYING)
+ALPHA = np.array([0.027, 0.027, 0.0085, 0.0085, 4.0])  # Table 4.1
+OUT_OF_BOX_REWARD = -100.0  # §4.2
+M_TO_CM = 100.0
+TRAIN_SEED_MIN = 1_000_000  # training trajectories never overlap the suite or validation
+MAX_SEED = 2 ** 31 - 1
+WALL_STOP_TRAIN_MAX_M = 0.005  # decision: wall-stop training margins uniform in (0, 5 mm]
+_WALL_STREAM = 0x57A11  # SeedSequence key of the per-seed wall-stop decision
+WALL_PENALTY_DIST_M = 0.01  # wall_penalty acts within this distance of an x or y wall
+
+
+def check_wall_options(wall_fraction, wall_penalty, owner: str = "") -> None:
+    """The wall-experiment options (module doc), or one line naming the bad one."""
+    if not (is_real(wall_fraction) and 0.0 <= wall_fraction <= 1.0):
+        raise ValueError(f"{owner}wall_fraction: must be in [0, 1], got {wall_fraction!r}")
+    if not (is_real(wall_penalty) and 0.0 <= wall_penalty < math.inf):
+        raise ValueError(f"{owner}wall_penalty: must be finite and >= 0, got {wall_penalty!r}")
+
+
+class RewardMode(enum.Enum):
+    THESIS = "thesis"
+    CORRECTED = "corrected"
+
+
+
+def thesis_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
+    """Eq. 4.4 as printed (``(N,)``): position ``(N, 2)`` [m], velocity ``(N, 2)`` [m/s]
+    errors and action change rate ``(N, 2)`` [rad/s], converted to cm, cm/s, deg/s."""
+    omega = np.empty((np.shape(pos_err_m)[0], 5))
+    omega[:, 0:2] = np.abs(pos_err_m) * M_TO_CM
+    omega[:, 2:4] = np.abs(vel_err_m_s) * M_TO_CM
+    omega[:, 4] = np.degrees(np.linalg.norm(action_rate_rad_s, axis=1))
+    return 2.0 * np.sum(np.exp(-ALPHA * omega) - 1.0, axis=1)
+
+
+def corrected_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
+    """Eq. 4.4 without the ``-1`` (``(N,)``, 0..10): positive, as Table 4.1 says."""
+    return thesis_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) + 2.0 * ALPHA.shape[0]
+
+
+
+
+def training_trajectory(seed: int, wall_fraction: float = 0.0):
+    """Training trajectory ``seed``: the thesis trajectory, or with probability
+    ``wall_fraction`` (drawn from ``(seed, _WALL_STREAM)``, so fixed per seed) its
+    wall-stop variant at a margin uniform in (0, ``WALL_STOP_TRAIN_MAX_M``] where it
+    has one.  ``wall_fraction=0`` is exactly :func:`thesis_trajectory`."""
+    traj = thesis_trajectory(seed)
+    if wall_fraction > 0.0:
+        rng = np.random.Generator(np.random.PCG64([int(seed), _WALL_STREAM]))
+        pick, u = rng.random(2)
+        if pick < wall_fraction:
+            moved = wall_stop_variant(traj, WALL_STOP_TRAIN_MAX_M * (1.0 - u))
+            traj = moved if moved is not None else traj
+    return traj
+
+
+@functools.lru_cache(maxsize=4)
+def training_pool(size: int, control_dt_s: float = 0.01, wall_fraction: float = 0.0) -> tuple:
+    """The first ``size`` training trajectories, seeds ``TRAIN_SEED_MIN + j``
+    (:func:`training_trajectory`), each with its reference table
+    (:func:`reference_table` over its span plus the look-ahead): generating one
+    costs ~3 ms, evaluating it ~0.3 ms, so a pool keeps a large batch's resets cheap."""
+    trajs = (training_trajectory(TRAIN_SEED_MIN + j, wall_fraction) for j in range(size))
+    return tuple((traj, episode_table(traj, control_dt_s)) for traj in trajs)
+
+
+
+# ------------------------------------------------------------ compiled step pieces
+# The environment's per-step work as compiled functions of one vehicle ``i``
+# (altitude PID + setpoint; reward + out-of-box flag; observation): the same
+# formulas as AltitudeHold, from_attitude_altitude and the reward functions above,
+# to rounding (tested); ``observe_row`` is the only implementation of the
+# observation.  Each step runs them over the batch in two passes (before and after
+# the simulator), serial or threaded like the simulator itself.
+
+@leaf
+def _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
+                  min_cos, mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out):
+    for j in range(2):
+        a = min(max(action[i, j], -1.0), 1.0)
+        a_out[i, j] = a * scale_rad
+    kk = k[i]
+    ez = table[i, kk, 0, 2] - state[i, 2]
+    evz = table[i, kk, 1, 2] - state[i, 5]
+    integral[i] = min(max(integral[i] + ez * dt, -i_lim), i_lim)
+    az = table[i, kk, 2, 2] + kp * ez + kd * evz + ki * integral[i]
+    tilt = max(math.cos(state[i, 6]) * math.cos(state[i, 7]), min_cos)
+    thrust = max(mass * (g + az) / tilt, 0.0)
+    pwm = (math.sqrt(thrust / ct4) - rpm_off) / rpm_per_pwm
+    sp_out[i, 0] = math.degrees(a_out[i, 0])
+    sp_out[i, 1] = math.degrees(a_out[i, 1])
+    sp_out[i, 2] = -0.0
+    sp_out[i, 3] = min(max(pwm, 0.0), pwm_max)
+
+
+@leaf
+def _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, wall_w, wall_d, box, reward,
+                outside):
+    kk = k[i]
+    rx = (a1[i, 0] - a2[i, 0]) / dt
+    ry = (a1[i, 1] - a2[i, 1]) / dt
+    r = 0.0  # summed in numpy's order, term by term (same bits as thesis_reward)
+    r += math.exp(-alpha[0] * (abs(table[i, kk, 0, 0] - state[i, 0]) * M_TO_CM)) - 1.0
+    r += math.exp(-alpha[1] * (abs(table[i, kk, 0, 1] - state[i, 1]) * M_TO_CM)) - 1.0
+    r += math.exp(-alpha[2] * (abs(table[i, kk, 1, 0] - state[i, 3]) * M_TO_CM)) - 1.0
+    r += math.exp(-alpha[3] * (abs(table[i, kk, 1, 1] - state[i, 4]) * M_TO_CM)) - 1.0
+    r += math.exp(-alpha[4] * math.degrees(math.sqrt(rx * rx + ry * ry))) - 1.0
+    r *= 2.0
+    if corrected:
+        r += 2.0 * alpha.shape[0]
+    if wall_w > 0.0:  # wall proximity: quadratic from wall_d to wall_w at the wall
+        for j in range(2):
+            d = wall_distance(state, i, j, box)
+            if d < wall_d:
+                u = (wall_d - d) / wall_d
+                r -= wall_w * u * u
+    reward[i] = r
+    out = False
+    for j in range(3):
+        if state[i, j] <= box[0, j] or state[i, j] >= box[1, j]:
+            out = True
+    outside[i] = out
+
+
+
+@leaf
+def _pre_serial(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim, min_cos,
+                mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out):
+    for i in range(state.shape[0]):
+        _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
+                      min_cos, mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out)
+
+
+@njit(cache=True, parallel=True)
+def _pre_parallel(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim, min_cos,
+                  mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out):
+    for i in prange(state.shape[0]):
+        _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
+                      min_cos, mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out)
+
+
+@leaf
+def _post_serial(corrected, feedforward, wall, state, table, k, ahead, a1, a2, dt, alpha,
+                 wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward, outside,
+                 obs):
+    for i in range(state.shape[0]):
+        _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, wall_w, wall_d, box,
+                    reward, outside)
+        observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
+                     centre, obs_box, obs)
+
+
+@njit(cache=True, parallel=True)
+def _post_parallel(corrected, feedforward, wall, state, table, k, ahead, a1, a2, dt, alpha,
+                   wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward, outside,
+                   obs):
+    for i in prange(state.shape[0]):
+        _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, wall_w, wall_d, box,
+                    reward, outside)
+        observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
+                     centre, obs_box, obs)
+
+
+class _Core:
+    """``N`` vehicles, each with its own generator, trajectory and episode clock."""
+
+    def __init__(self, n: int, config: SimConfig, observation, reward, pool_size=None,
+                 parallel=None, box_margin_m: float = 0.0, wall_fraction: float = 0.0,
+                 wall_penalty: float = 0.0):
+        if not (np.isfinite(box_margin_m) and 0.0 <= box_margin_m < 0.5):
+            raise ValueError(f"box_margin_m: must be in [0, 0.5) m, got {box_margin_m!r}")
+        check_wall_options(wall_fraction, wall_penalty)
+        self.wall_fraction = float(wall_fraction)
+        self.wall_penalty = float(wall_penalty)
+        # the walls that end an episode (and that wall_penalty measures to)
+        self._term_box = THESIS_BOX_M + np.array([[box_margin_m], [-box_margin_m]])
+        if pool_size is not None and (not isinstance(pool_size, (int, np.integer))
+                                      or pool_size < 1):
+            raise ValueError(f"pool_size: must be None or an integer >= 1, got {pool_size!r}")
+        self.pool = (training_pool(int(pool_size), config.control_dt_s, self.wall_fraction)
+                     if pool_size else None)
+        self.n = n
+        self.config = config
+        self.obs_mode = parse_enum(ObservationMode, observation, "observation")
+        self.reward_mode = parse_enum(RewardMode, reward, "reward")
+        self.sim = Simulator(n, config, parallel=parallel)
+        self.hold = AltitudeHold(n, dt_s=config.control_dt_s)
+        h, g, p = self.hold, self.hold.gains, self.hold.params
+        self._pid = (h.dt_s, g.kp_1_s2, g.kd_1_s, g.ki_1_s3, g.i_limit_m_s, h.min_cos, p.mass_kg,
+                     p.gravity_m_s2, 4.0 * p.thrust_coef_n_rpm2, p.rpm_offset, p.rpm_per_pwm,
+                     p.pwm_max)
+        self._ahead = np.array(lookahead_steps(config.control_dt_s), dtype=np.int64)
+        self.scale_rad = math.radians(ACTION_SCALE_DEG)
+        self.rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
+        self.traj_seed = np.zeros(n, dtype=np.int64)
+        self.table = np.zeros((n, 1, 3, 3))
+        self.n_steps = np.zeros(n, dtype=np.int64)
+        self.k = np.zeros(n, dtype=np.int64)
+        self.a1 = np.zeros((n, 2))
+        self.a2 = np.zeros((n, 2))
+        self.state = self.sim.observe()
+
+    def seed(self, i: int, seed) -> None:
+        self.rngs[i] = seeding.np_random(seed)[0]
+
+    def _install(self, i: int, seed: int, traj, tab=None) -> None:
+        """Vehicle ``i`` flies ``traj`` (reference table computed unless given)."""
+        if tab is None:
+            tab = episode_table(traj, self.config.control_dt_s)
+        if tab.shape[0] > self.table.shape[1]:
+            grown = np.zeros((self.n, tab.shape[0], 3, 3))
+            grown[:, :self.table.shape[1]] = self.table
+            self.table = grown
+        self.table[i, :tab.shape[0]] = tab
+        self.table[i, tab.shape[0]:] = tab[-1]
+        self.traj_seed[i] = seed
+        self.n_steps[i] = math.floor(traj.duration_s / self.config.control_dt_s + 1e-9)
+
+    def _draw(self, i: int):
+        """Vehicle ``i``'s next trajectory seed, trajectory and table (``None``: compute)."""
+        if self.pool is not None:
+            seed = TRAIN_SEED_MIN + int(self.rngs[i].integers(len(self.pool)))
+            return seed, *self.pool[seed - TRAIN_SEED_MIN]
+        seed = int(self.rngs[i].integers(TRAIN_SEED_MIN, MAX_SEED))
+        return seed, None, None
+
+    def reset_vehicles(self, idx, trajectories=None) -> None:
+        starts = np.empty((len(idx), 3))
+        yaws = np.empty(len(idx))
+        for j, i in enumerate(idx):
+            seed, traj, tab = self._draw(i)  # drawn even when given: generators stay in step
+            if trajectories is not None:
+                traj, tab = trajectories[j], None
+            elif traj is None:
+                traj = training_trajectory(seed, self.wall_fraction)
+            self._install(i, seed, traj, tab)
+            starts[j] = self.table[i, 0, 0]
+            yaws[j] = traj.yaw_rad
+        idx = np.asarray(idx, dtype=np.int64)
+        self.sim.reset_vehicles(idx, starts, yaws)
+        self.hold.integral_m_s[idx] = 0.0
+        self.k[idx] = 0
+        self.a1[idx] = 0.0
+        self.a2[idx] = 0.0
+        self.state[idx] = self.sim.observe()[idx]
+
+    def observe(self, rows=None, out=None) -> np.ndarray:
+        return observe_table(self.obs_mode, self.state, self.table, self.k, self.a1, self.a2,
+                             self.config.control_dt_s, rows, out)
+
+    def step(self, action):
+        """One control period of every vehicle: ``(reward, terminated, truncated,
+        outside, crashed, observation)``, the observation before any autoreset."""
+        act = np.asarray(action, dtype=float).reshape(self.n, 2)
+        a = np.empty((self.n, 2))
+        sp = np.empty((self.n, 4))
+        pre, post = ((_pre_parallel, _post_parallel) if self.sim.threaded
+                     else (_pre_serial, _post_serial))
+        pre(act, self.scale_rad, self.state, self.table, self.k, self.hold.integral_m_s,
+            *self._pid, a, sp)
+        self.state = self.sim.step(sp)
+        self.a2, self.a1 = self.a1, a
+        self.k += 1
+        reward = np.empty(self.n)
+        outside = np.empty(self.n, dtype=np.bool_)
+        obs = np.empty((self.n, OBS_SIZE[self.obs_mode]), dtype=np.float32)
+        feedforward, wall, scale = observation_flags(self.obs_mode)
+        post(self.reward_mode is RewardMode.CORRECTED, feedforward, wall, self.state, self.table,
+             self.k, self._ahead, self.a1, self.a2, self.config.control_dt_s, ALPHA,
+             self.wall_penalty, WALL_PENALTY_DIST_M, self._term_box, self.scale_rad,
+             scale, BOX_CENTRE_XY_M, THESIS_BOX_M, reward, outside, obs)
+        crashed = self.sim.status != _FLYING
+        terminated = outside | crashed
+        reward[terminated] = OUT_OF_BOX_REWARD
+        truncated = ~terminated & (self.k >= self.n_steps)
+        return reward, terminated, truncated, outside, crashed, obs
+
+    # ------------------------------------------------------------ checkpointing
+    def get_state(self) -> dict:
+        """Everything needed to continue exactly (arrays and generator states)."""
+        return {**self.sim.snapshot(),
+                "integral": self.hold.integral_m_s.copy(), "traj_seed": self.traj_seed.copy(),
+                "k": self.k.copy(), "a1": self.a1.copy(), "a2": self.a2.copy(),
+                "state": self.state.copy(),
+                "rngs": np.array([repr(r.bit_generator.state) for r in self.rngs])}
+
+    def set_state(self, d: dict) -> None:
+        self.sim.restore(d)
+        self.hold.integral_m_s[:] = d["integral"]
+        for i, st in enumerate(d["rngs"]):
+            g = np.random.Generator(np.random.PCG64())
+            g.bit_generator.state = ast.literal_eval(str(st))
+            self.rngs[i] = g
+        self.k[:] = d["k"]
+        self.a1[:] = d["a1"]
+        self.a2[:] = d["a2"]
+        self.state[:] = d["state"]
+        for i, seed in enumerate(d["traj_seed"]):
+            seed = int(seed)
+            if self.pool is not None:
+                self._install(i, seed, *self.pool[seed - TRAIN_SEED_MIN])
+            else:
+                self._install(i, seed, training_trajectory(seed, self.wall_fraction))
+
+
+def _spaces(obs_mode: ObservationMode):
+    act = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+    obs = gym.spaces.Box(-np.inf, np.inf, (OBS_SIZE[obs_mode],), dtype=np.float32)
+    return act, obs
+
+
+class TrackingEnv(gym.Env):
+    """One Crazyflie tracking thesis trajectories (see the module docstring).
+
+    ``reset(options={"trajectory": traj})`` flies a given trajectory instead of a
+    drawn one.  ``info``: ``trajectory_seed`` on reset; ``out_of_bounds``,
+    ``crashed`` on each step.
+    """
+
+    metadata: ClassVar[dict] = {"render_modes": []}
+
+    def __init__(self, config: SimConfig | None = None, observation="thesis", reward="thesis",
+                 pool_size: int | None = None, box_margin_m: float = 0.0,
+                 wall_fraction: float = 0.0, wall_penalty: float = 0.0):
+        self.config = config if config is not None else SimConfig()
+        self._core = _Core(1, self.config, observation, reward, pool_size,
+                           box_margin_m=box_margin_m, wall_fraction=wall_fraction,
+                           wall_penalty=wall_penalty)
+        self.action_space, self.observation_space = _spaces(self._core.obs_mode)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._core.seed(0, seed)
+        trajs = [options["trajectory"]] if options and "trajectory" in options else None
+        self._core.reset_vehicles([0], trajs)
+        return self._core.observe()[0], {"trajectory_seed": int(self._core.traj_seed[0])}
+
+    def step(self, action):
+        reward, term, trunc, outside, crashed, obs = self._core.step(action)
+        return (obs[0], float(reward[0]), bool(term[0]), bool(trunc[0]),
+                {"out_of_bounds": bool(outside[0]), "crashed": bool(crashed[0])})
+
+
+class TrackingVectorEnv(VectorEnv):
+    """``num_envs`` vehicles in one batched simulator (see the module docstring).
+
+    Same-step autoreset (``metadata["autoreset_mode"]``): a vehicle whose episode
+    ends is reset within the same ``step``; the returned observation is its new
+    episode's first, and ``info["final_obs"]`` / ``info["_final_obs"]`` hold the
+    last observation of the episode that ended.  ``info`` also has
+    ``out_of_bounds``, ``crashed`` and ``trajectory_seed`` arrays.
+    """
+
+    metadata: ClassVar[dict] = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(self, num_envs: int, config: SimConfig | None = None, observation="thesis",
+                 reward="thesis", pool_size: int | None = None, parallel: bool | None = None,
+                 box_margin_m: float = 0.0, wall_fraction: float = 0.0,
+                 wall_penalty: float = 0.0):
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"TrackingVectorEnv.num_envs: must be an integer >= 1, got {num_envs!r}")
+        self.num_envs = int(num_envs)
+        self.config = config if config is not None else SimConfig()
+        self._core = _Core(self.num_envs, self.config, observation, reward, pool_size, parallel,
+                           box_margin_m, wall_fraction, wall_penalty)
+        self.single_action_space, self.single_observation_space = _spaces(self._core.obs_mode)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
+                                                              self.num_envs)
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
+            for i in range(self.num_envs):
+                self._core.seed(i, seed + i)
+        self._core.reset_vehicles(list(range(self.num_envs)))
+        return self._core.observe(), {"trajectory_seed": self._core.traj_seed.copy()}
+
+    def step(self, actions):
+        reward, term, trunc, outside, crashed, obs = self._core.step(actions)
+        info = {"out_of_bounds": outside, "crashed": crashed}
+        done = np.flatnonzero(term | trunc)
+        if done.size:
+            final = np.zeros_like(obs)
+            final[done] = obs[done]
+            mask = np.zeros(self.num_envs, dtype=bool)
+            mask[done] = True
+            info["final_obs"] = final
+            info["_final_obs"] = mask
+            self._core.reset_vehicles(done)
+            self._core.observe(done, obs)  # the new episodes' first observations
+        info["trajectory_seed"] = self._core.traj_seed.copy()
+        return obs, reward.astype(np.float64), term, trunc, info
+
+    def get_state(self) -> dict:
+        return self._core.get_state()
+
+    def set_state(self, state: dict) -> None:
+        self._core.set_state(state)
+
+
+gym.register(id="agiletrack/Tracking-v0", entry_point="agiletrack.learning.env:TrackingEnv")

@@ -1,0 +1,472 @@
+"""PPO training of the ``ppo`` tracker (thesis §4) with stable-baselines3.
+
+Needs the ``train`` extra (``pip install "agiletrack[train]"``: torch and
+stable-baselines3); everything else in agiletrack runs without them.
+
+The learner sees :class:`~agiletrack.learning.env.TrackingVectorEnv` (the whole batch in
+one compiled simulator call) through :class:`SB3VecEnv`, a thin adapter to
+stable-baselines3's ``VecEnv`` API.  Every ``eval_every_steps`` the current
+actor is exported to numpy and flown by the ``ppo`` controller on a fixed
+validation set (thesis trajectories, seeds ``VALIDATION_SEED0 ..``, never the
+500-run suite) and on as many wall-stop stress trajectories (seeds from
+``VALIDATION_WALL_SEED0``, :func:`~agiletrack.reference.trajectory.wall_stop_suite`; recorded,
+not scored); the best score on the first is kept as ``best_policy.npz``.
+
+Checkpoints (``out/checkpoints/step-<n>/``) are written to a temporary folder
+and renamed into place; each holds the SB3 model (weights, Adam state,
+step count), the environment's full state (simulator, episode clocks, every
+vehicle's generator), the learner's last observation, the torch RNG state and
+the training record.  ``resume`` reloads the newest and continues at the start
+of the next rollout exactly where the run stopped; a missing or damaged
+checkpoint raises :class:`CheckpointError`, never a silent fresh start.
+
+Hyperparameters (:class:`PPOTrainConfig`): stable-baselines3's PPO defaults
+(clip 0.2 as in the thesis, GAE lambda 0.95, gamma 0.99, 64-64 tanh actor and
+critic, Adam 3e-4) except where a field's comment says otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agiletrack.core._io import atomic_path
+from agiletrack.control.ppo import POLICY_FORMAT, MLPPolicy, PPOController
+from agiletrack.experiments.runner import run_batch
+from agiletrack.learning.env import (
+    ACTION_SCALE_DEG,
+    ObservationMode,
+    RewardMode,
+    TrackingVectorEnv,
+    check_wall_options,
+    observation_layout,
+)
+from agiletrack.core.sim import SimConfig
+from agiletrack.reference.trajectory import thesis_trajectory, wall_stop_suite
+
+VALIDATION_SEED0 = 10_000
+VALIDATION_WALL_SEED0 = 30_000  # wall-stop validation: seeds of their own
+CHECKPOINT_KEEP = 2
+CURVE_COLUMNS = ("steps", "wall_s", "x_cm", "y_cm", "vx_cm_s", "vy_cm_s", "crashed",
+                 "out_of_bounds", "wall_failures")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be resumed from (one line: path and problem)."""
+
+
+def require_torch():
+    """Import torch and stable-baselines3, or fail naming the extra to install."""
+    try:
+        import stable_baselines3
+        import torch
+    except ImportError as exc:
+        raise ImportError(f"training needs the 'train' extra: pip install \"agiletrack[train]\" "
+                          f"({exc.name} is missing)") from None
+    return torch, stable_baselines3
+
+
+@dataclass(frozen=True, kw_only=True)
+class PPOTrainConfig:
+    """Training settings (validated at construction).
+
+    ====================  ======  ==================================================
+    total_steps           1       vehicle-steps (control periods) to train for
+    n_envs                1       vehicles in the vector environment
+    n_steps               1       rollout length per vehicle (buffer = n_envs x n_steps)
+    n_minibatches         1       minibatches per epoch (size = buffer / this)
+    n_epochs              1       passes over each rollout
+    learning_rate         1       Adam step, decayed linearly to 0
+    gamma, gae_lambda     1       discount, GAE lambda (SB3 defaults)
+    clip_range            1       PPO clip (thesis Eq. 4.2: 0.2)
+    ent_coef, vf_coef     1       entropy / value loss weights (SB3 defaults)
+    max_grad_norm         1       gradient clip (SB3 default)
+    target_kl             1       stop a rollout's epochs past this KL (None: never)
+    normalize_advantage           per-minibatch advantage normalisation (SB3 default: on)
+    log_std_init          1       initial log std of the Gaussian policy
+    net_arch              1       hidden widths, actor and critic each (tanh)
+    reward_scale          1       multiplies the reward the learner sees
+    observation, reward           variants of :mod:`agiletrack.learning.env`
+    pool_size             1       training trajectories in the pool
+    box_margin_m          m       episodes end this far inside the thesis box (0: §4.2's box)
+    wall_fraction         1       share of training trajectories moved to stop at a wall
+    wall_penalty          1       reward lost per step at a wall (within 1 cm, quadratic)
+    eval_every_steps      1       validation (and checkpoint) interval
+    n_validation          1       validation trajectories
+    seed                  1       seeds environment, policy init and sampling
+    torch_threads         1       torch intra-op threads
+    ====================  ======  ==================================================
+    """
+
+    total_steps: int = 6_000_000  # decision: best validation by 4-6 M; longer runs degraded
+    n_envs: int = 256  # decision: many vehicles, short rollouts (the batch is nearly free)
+    n_steps: int = 64
+    n_minibatches: int = 4  # decision: 4096-sample minibatches run fast on CPU
+    n_epochs: int = 10  # SB3 default (5 learned slower here)
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    target_kl: float | None = None
+    normalize_advantage: bool = True  # SB3 default; off is more robust late (README)
+    log_std_init: float = -1.0  # decision: 15 deg of initial exploration, not 40
+    net_arch: tuple[int, ...] = (64, 64)
+    reward_scale: float = 0.1  # decision: per-step reward ~1, the -100 ~ -10
+    observation: str = "feedforward"
+    reward: str = "corrected"
+    pool_size: int = 4096
+    box_margin_m: float = 0.0
+    wall_fraction: float = 0.0
+    wall_penalty: float = 0.0
+    eval_every_steps: int = 500_000
+    n_validation: int = 64
+    seed: int = 0
+    torch_threads: int = 1  # decision: 2 threads thrash when the other core is busy
+
+    def __post_init__(self) -> None:
+        for name in ("total_steps", "n_envs", "n_steps", "n_minibatches", "n_epochs", "pool_size",
+                     "eval_every_steps", "n_validation", "torch_threads"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"PPOTrainConfig.{name}: must be an integer >= 1, got {v!r}")
+        if (self.n_envs * self.n_steps) % self.n_minibatches:
+            raise ValueError(f"PPOTrainConfig.n_minibatches: must divide n_envs x n_steps = "
+                             f"{self.n_envs * self.n_steps}, got {self.n_minibatches}")
+        for name in ("learning_rate", "clip_range", "reward_scale"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"PPOTrainConfig.{name}: must be > 0, got {v!r}")
+        if not (0 < self.gamma <= 1 and 0 < self.gae_lambda <= 1):
+            raise ValueError("PPOTrainConfig.gamma, gae_lambda: must be in (0, 1]")
+        if not self.net_arch or any(not isinstance(w, int) or w < 1 for w in self.net_arch):
+            raise ValueError(f"PPOTrainConfig.net_arch: widths must be integers >= 1, "
+                             f"got {self.net_arch!r}")
+        ObservationMode(self.observation)
+        RewardMode(self.reward)
+        check_wall_options(self.wall_fraction, self.wall_penalty, "PPOTrainConfig.")
+
+    @property
+    def batch_size(self) -> int:
+        return self.n_envs * self.n_steps // self.n_minibatches
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["net_arch"] = list(self.net_arch)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PPOTrainConfig:
+        d = {"wall_fraction": 0.0, "wall_penalty": 0.0, **d}  # records before these fields
+        d["net_arch"] = tuple(d["net_arch"])
+        return cls(**d)
+
+
+def make_sb3_vec_env(env: TrackingVectorEnv, reward_scale: float = 1.0):
+    """Wrap a :class:`TrackingVectorEnv` as a stable-baselines3 ``VecEnv``."""
+    require_torch()
+    from stable_baselines3.common.vec_env import VecEnv
+
+    class SB3VecEnv(VecEnv):
+        """stable-baselines3's ``VecEnv`` API over one batched environment: its
+        ``terminal_observation`` and ``TimeLimit.truncated`` infos come from the
+        same-step autoreset; rewards are multiplied by ``reward_scale``."""
+
+        def __init__(self):
+            self.venv = env
+            self.reward_scale = reward_scale
+            super().__init__(env.num_envs, env.single_observation_space, env.single_action_space)
+            self._actions = None
+
+        def reset(self):
+            seed = self._seeds[0] if self._seeds and self._seeds[0] is not None else None
+            obs, _ = self.venv.reset(seed=seed)
+            self._reset_seeds()
+            return obs
+
+        def step_async(self, actions):
+            self._actions = actions
+
+        def step_wait(self):
+            obs, rew, term, trunc, info = self.venv.step(self._actions)
+            done = term | trunc
+            infos = [{} for _ in range(self.num_envs)]
+            if "final_obs" in info:
+                for i in np.flatnonzero(done):
+                    infos[i]["terminal_observation"] = info["final_obs"][i]
+                    infos[i]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
+            return obs, (rew * self.reward_scale).astype(np.float32), done, infos
+
+        def close(self):
+            pass
+
+        def get_attr(self, attr_name, indices=None):
+            return [getattr(self.venv, attr_name)] * len(self._get_indices(indices))
+
+        def set_attr(self, attr_name, value, indices=None):
+            setattr(self.venv, attr_name, value)
+
+        def env_method(self, method_name, *args, indices=None, **kwargs):
+            return [getattr(self.venv, method_name)(*args, **kwargs)]
+
+        def env_is_wrapped(self, wrapper_class, indices=None):
+            return [False] * len(self._get_indices(indices))
+
+    return SB3VecEnv()
+
+
+def export_policy(model, config: PPOTrainConfig, extra: dict | None = None) -> MLPPolicy:
+    """The SB3 model's deterministic actor as an :class:`MLPPolicy`."""
+    import torch
+    layers = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    layers.append(model.policy.action_net)
+    weights = [(m.weight.detach().cpu().double().numpy().copy(),
+                m.bias.detach().cpu().double().numpy().copy()) for m in layers]
+    manifest = {"format": POLICY_FORMAT, "observation": config.observation,
+                "activation": "tanh", "action_scale_deg": ACTION_SCALE_DEG,
+                "n_layers": len(weights),
+                "observation_layout": observation_layout(config.observation),
+                "action_layout": ["phi_cmd", "theta_cmd"],
+                "normalisation": "fixed divisors agiletrack.control.observation.FF_SCALE (feedforward) or none "
+                                 "(thesis); no running statistics",
+                "training": config.to_dict()}
+    manifest.update(extra or {})
+    return MLPPolicy(weights, manifest)
+
+
+def validation_set(n: int) -> tuple[list, list]:
+    """``n`` thesis trajectories and ``n`` wall-stop stress trajectories."""
+    return ([thesis_trajectory(VALIDATION_SEED0 + j) for j in range(n)],
+            wall_stop_suite(n, VALIDATION_WALL_SEED0)[0])
+
+
+def validate(policy: MLPPolicy, trajectories, wall_trajectories=()) -> dict:
+    """Validation metrics of ``policy``: mean per-run RMS, crash and OOB counts on
+    ``trajectories``; crashes and OOB runs on ``wall_trajectories`` (``wall_failures``)."""
+    res = run_batch(PPOController(policy, shield=None), trajectories, SimConfig())
+    s = res.summary()
+    row = {"x_cm": s["rms"]["x_cm"], "y_cm": s["rms"]["y_cm"], "vx_cm_s": s["rms"]["vx_cm_s"],
+           "vy_cm_s": s["rms"]["vy_cm_s"], "crashed": s["crashed"],
+           "out_of_bounds": s["out_of_bounds"]}
+    if len(wall_trajectories):
+        w = run_batch(PPOController(policy, shield=None), wall_trajectories, SimConfig())
+        row["wall_failures"] = int(np.sum(w.out_of_bounds | w.crashed))
+    return row
+
+
+def _score(row: dict) -> float:
+    """Validation score (lower is better): position RMS, failures heavily penalised.
+
+    Wall-stop failures are recorded, not scored: they moved between 8 and 29 of 64
+    from one checkpoint to the next of one run, at any RMS (README), so weighting
+    them picked a 4 cm checkpoint over a 1 cm one."""
+    return row["x_cm"] + row["y_cm"] + 100.0 * (row["crashed"] + row["out_of_bounds"])
+
+
+# ------------------------------------------------------------------ checkpoints
+def _checkpoint_dirs(out: Path) -> list[Path]:
+    root = out / "checkpoints"
+    if not root.is_dir():
+        return []
+    return sorted((p for p in root.iterdir() if p.is_dir() and p.name.startswith("step-")
+                   and (p / "record.json").is_file()), key=lambda p: int(p.name[5:]))
+
+
+def latest_checkpoint(out) -> Path:
+    """The newest complete checkpoint under ``out``, or :class:`CheckpointError`."""
+    out = Path(out)
+    dirs = _checkpoint_dirs(out)
+    if not dirs:
+        raise CheckpointError(f"{out}: no checkpoint to resume from (looked in "
+                              f"{out / 'checkpoints'})")
+    return dirs[-1]
+
+
+def _save_checkpoint(out: Path, model, venv: TrackingVectorEnv, record: dict) -> Path:
+    import torch
+    root = out / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"step-{model.num_timesteps:012d}"
+    tmp = root / f".tmp-{final.name}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    model.save(tmp / "model.zip")
+    state = venv.get_state()
+    state["last_obs"] = np.asarray(model._last_obs)
+    state["last_episode_starts"] = np.asarray(model._last_episode_starts)
+    state["torch_rng"] = torch.get_rng_state().numpy()
+    # stable-baselines3 shuffles minibatches with numpy's global generator
+    _, keys, pos, has_gauss, cached = np.random.get_state()
+    state["np_global_keys"] = keys
+    state["np_global_rest"] = np.array([pos, has_gauss, cached], dtype=float)
+    np.savez(tmp / "env.npz", **state)
+    (tmp / "record.json").write_text(json.dumps(record, indent=1))  # written last: complete
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    for old in _checkpoint_dirs(out)[:-CHECKPOINT_KEEP]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def _load_checkpoint(path: Path, venv_factory):
+    torch, _ = require_torch()
+    from stable_baselines3 import PPO
+    try:
+        record = json.loads((path / "record.json").read_text())
+        config = PPOTrainConfig.from_dict(record["config"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"{path / 'record.json'}: unreadable training record ({exc})") from None
+    venv = venv_factory(config)
+    sb3_env = make_sb3_vec_env(venv, config.reward_scale)
+    try:
+        model = PPO.load(path / "model.zip", env=sb3_env, device="cpu")
+    except Exception as exc:  # noqa: BLE001  (zip, torch and pickle errors alike)
+        raise CheckpointError(f"{path / 'model.zip'}: cannot load the model ({exc})") from None
+    try:
+        with np.load(path / "env.npz", allow_pickle=False) as z:
+            state = {k: z[k] for k in z.files}
+        venv.set_state(state)
+        model._last_obs = state["last_obs"]
+        model._last_episode_starts = state["last_episode_starts"]
+        torch.set_rng_state(torch.from_numpy(state["torch_rng"]))
+        pos, has_gauss, cached = state["np_global_rest"]
+        np.random.set_state(("MT19937", state["np_global_keys"], int(pos), int(has_gauss),
+                             float(cached)))
+    except Exception as exc:  # noqa: BLE001
+        raise CheckpointError(f"{path / 'env.npz'}: cannot restore the environment ({exc})") from None
+    if model.num_timesteps != record["steps"]:
+        raise CheckpointError(f"{path}: model step count {model.num_timesteps} differs from the "
+                              f"record's {record['steps']}")
+    return model, venv, sb3_env, config, record
+
+
+def write_curve_csv(rows: list[dict], path) -> None:
+    with atomic_path(path, ".csv") as tmp:
+        lines = [",".join(CURVE_COLUMNS)]
+        # rows of runs recorded before wall-stop validation existed leave that field empty
+        lines += [",".join("" if c == "wall_failures" and c not in r
+                           else f"{r[c]:.6g}" if isinstance(r[c], float) else str(r[c])
+                           for c in CURVE_COLUMNS) for r in rows]
+        tmp.write_text("\n".join(lines) + "\n")
+
+
+# ------------------------------------------------------------------ training
+def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool = False,
+          total_steps: int | None = None, progress=None) -> dict:
+    """Train (or resume) and return the training record.
+
+    Writes under ``out``: ``checkpoints/``, ``curve.csv`` (validation RMS against
+    steps and wall time), ``best_policy.npz`` (best validation score) and
+    ``policy.npz`` (the final actor).  ``progress(steps, total, record)`` is called
+    after every rollout (for a progress bar).  Validation flights use one numba
+    thread (restored on return).  ``total_steps`` overrides the
+    config's (to extend a resumed run).
+    """
+    require_torch()
+    import numba
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)  # validation flights: no spinning worker threads beside torch
+    try:
+        return _train(config, Path(out), resume, total_steps, progress)
+    finally:
+        numba.set_num_threads(threads)
+
+
+def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
+    torch, _ = require_torch()
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    def venv_factory(cfg):
+        return TrackingVectorEnv(cfg.n_envs, SimConfig(), observation=cfg.observation,
+                                 reward=cfg.reward, pool_size=cfg.pool_size, parallel=False,
+                                 box_margin_m=cfg.box_margin_m,
+                                 wall_fraction=cfg.wall_fraction,
+                                 wall_penalty=cfg.wall_penalty)
+
+    if resume:
+        model, venv, sb3_env, config, record = _load_checkpoint(latest_checkpoint(out),
+                                                                venv_factory)
+        if total_steps is not None:
+            config = dataclasses.replace(config, total_steps=total_steps)
+            record["config"] = config.to_dict()
+        torch.set_num_threads(config.torch_threads)
+    else:
+        config = config if config is not None else PPOTrainConfig()
+        if total_steps is not None:
+            config = dataclasses.replace(config, total_steps=total_steps)
+        torch.set_num_threads(config.torch_threads)
+        torch.manual_seed(config.seed)
+        venv = venv_factory(config)
+        sb3_env = make_sb3_vec_env(venv, config.reward_scale)
+        lr0 = config.learning_rate
+        model = PPO(
+            "MlpPolicy", sb3_env, learning_rate=lambda remaining: lr0 * remaining,
+            n_steps=config.n_steps, batch_size=config.batch_size, n_epochs=config.n_epochs,
+            gamma=config.gamma, gae_lambda=config.gae_lambda, clip_range=config.clip_range,
+            ent_coef=config.ent_coef, vf_coef=config.vf_coef,
+            max_grad_norm=config.max_grad_norm, target_kl=config.target_kl,
+            normalize_advantage=config.normalize_advantage, seed=config.seed,
+            device="cpu", verbose=0,
+            policy_kwargs={"net_arch": {"pi": list(config.net_arch), "vf": list(config.net_arch)},
+                           "activation_fn": torch.nn.Tanh, "log_std_init": config.log_std_init})
+        model._last_obs = sb3_env.reset()  # seeded by PPO(seed=...)
+        model._last_episode_starts = np.ones(config.n_envs, dtype=bool)
+        record = {"config": config.to_dict(), "steps": 0, "wall_s": 0.0, "curve": [],
+                  "best": None}
+    val, val_wall = validation_set(config.n_validation)
+    wall0 = time.perf_counter() - record["wall_s"]
+
+    def evaluate_now():
+        pol = export_policy(model, config)
+        row = {"steps": int(model.num_timesteps), "wall_s": time.perf_counter() - wall0,
+               **validate(pol, val, val_wall)}
+        record["curve"].append(row)
+        if record["best"] is None or _score(row) < _score(record["best"]):
+            record["best"] = row
+            export_policy(model, config, {"validation": row, "steps": row["steps"],
+                                          "wall_s": row["wall_s"]}).save(out / "best_policy.npz")
+        write_curve_csv(record["curve"], out / "curve.csv")
+
+    def checkpoint():
+        record["steps"] = int(model.num_timesteps)
+        record["wall_s"] = time.perf_counter() - wall0
+        _save_checkpoint(out, model, venv, record)
+
+    class Hooks(BaseCallback):
+        def _on_rollout_start(self) -> None:
+            steps = self.model.num_timesteps
+            last = record["curve"][-1]["steps"] if record["curve"] else -1
+            if steps - max(last, 0) >= config.eval_every_steps or last < 0:
+                evaluate_now()
+                checkpoint()
+            if progress is not None:
+                progress(steps, config.total_steps, record)
+
+        def _on_step(self) -> bool:
+            return True
+
+    out.mkdir(parents=True, exist_ok=True)
+    remaining = config.total_steps - model.num_timesteps
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, callback=Hooks(), reset_num_timesteps=False)
+    evaluate_now()
+    checkpoint()
+    final = record["curve"][-1]
+    export_policy(model, config, {"validation": final, "steps": final["steps"],
+                                  "wall_s": final["wall_s"]}).save(out / "policy.npz")
+    if progress is not None:
+        progress(model.num_timesteps, config.total_steps, record)
+    return record

@@ -1,0 +1,144 @@
+"""The cross-entropy tracker (thesis §5): configuration, determinism, optimiser,
+reduced model, hover, robustness."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from agiletrack.control import make_controller
+from agiletrack.control.attitude_model import ARX_ORDER, identify_attitude_response, predict_reduced
+from agiletrack.control.cem import CEMConfig, CEMController, CEMModel
+from agiletrack.experiments.runner import run_batch
+from agiletrack.core.params import CRAZYFLIE
+from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
+from agiletrack.core.sim import SimConfig, Simulator
+from agiletrack.reference.trajectory import hover_trajectory, thesis_suite
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"elites": 48}, "elites"),
+    ({"elites": 60}, "elites"),
+    ({"horizon_steps": 0}, "horizon_steps"),
+    ({"std_init_deg": -1.0}, "std_init_deg"),
+    ({"std_floor_deg": -0.1}, "std_floor_deg"),
+    ({"samples": 1}, "samples"),
+    ({"iterations": 0}, "iterations"),
+    ({"n_knots": 1}, "n_knots"),
+    ({"smoothing": 0.0}, "smoothing"),
+    ({"model": "fast"}, "model"),
+    ({"samples": 10.5}, "samples"),
+])
+def test_invalid_config_is_refused_naming_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        CEMConfig(**kwargs)
+
+
+def test_holds_a_hover_reference_within_1_mm():
+    res = run_batch(make_controller("cem"), [hover_trajectory()], record=[0])
+    err = res.recording["state"][:, 0, :3] - res.recording["ref_pos_m"][:, 0]
+    assert np.max(np.linalg.norm(err, axis=1)) < 1e-3
+
+
+def test_same_seed_same_commands_and_batch_equals_alone():
+    trajs = thesis_suite(3, first_seed=20000)
+    a = run_batch(CEMController(), trajs, record=[0, 1, 2])
+    b = run_batch(CEMController(), trajs, record=[0, 1, 2])
+    assert np.array_equal(a.recording["setpoint"], b.recording["setpoint"])
+    alone = run_batch(CEMController(), trajs[1:2], record=[0])
+    n = alone.recording["setpoint"].shape[0]
+    assert np.array_equal(alone.recording["setpoint"][:, 0], a.recording["setpoint"][:n, 1])
+    other = run_batch(CEMController(CEMConfig(seed=1)), trajs[:1], record=[0])
+    assert not np.array_equal(other.recording["setpoint"][:, 0],
+                              a.recording["setpoint"][:other.recording["setpoint"].shape[0], 0])
+
+
+def test_cost_decreases_over_iterations_on_a_fixed_problem():
+    trajs = thesis_suite(4, first_seed=20010)
+    ctrl = CEMController(CEMConfig(iterations=6))
+    ctrl.reset(4, SimConfig(), trajs)
+    state = np.zeros((4, 12))
+    for i, tr in enumerate(trajs):
+        state[i, 0:3] = tr.evaluate(tr.t_start_s)[0] + [0.15, -0.1, 0.0]  # 18 cm off
+    ctrl.solve(state)
+    trace = ctrl.trace
+    assert np.all(np.diff(trace, axis=1) <= 0)          # never rises (elitism)
+    assert np.all(trace[:, -1] < 0.9 * trace[:, 0])     # and really improves
+
+
+def _fly_random_commands(seconds=1.0, seed=3):
+    """The simulator under random smooth roll/pitch commands from hover."""
+    cfg = SimConfig()
+    sim = Simulator(1, cfg)
+    hold = AltitudeHold(1, dt_s=cfg.control_dt_s)
+    rng = np.random.Generator(np.random.PCG64(seed))
+    n = int(seconds * cfg.control_hz)
+    knots = rng.uniform(-math.radians(20), math.radians(20), (6, 2))
+    cmd = np.stack([np.interp(np.arange(n), np.linspace(0, n - 1, 6), knots[:, ax])
+                    for ax in range(2)], axis=1)
+    obs = sim.observe()
+    states = []
+    for k in range(n):
+        obs = sim.step(from_attitude_altitude(cmd[k, 0:1], cmd[k, 1:2], obs, hold, np.ones(1)))
+        states.append(obs[0].copy())
+    return cmd, np.array(states)
+
+
+# stated accuracy of the reduced model: one second of random commands up to 20 deg
+REDUCED_1S_POSITION_ERROR_M = 0.10
+REDUCED_1S_VELOCITY_ERROR_M_S = 0.15
+
+
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_reduced_model_one_second_prediction_matches_the_simulator(seed):
+    cmd, states = _fly_random_commands(1.0, seed)
+    a, b = identify_attitude_response()
+    p = CRAZYFLIE
+    pred = predict_reduced(np.zeros(4), np.zeros((2, ARX_ORDER)), np.zeros((2, ARX_ORDER)), 0.0,
+                           cmd, 0.01, p.gravity_m_s2, p.drag_k_kg_m / p.mass_kg, a, b)
+    pos_err = np.abs(pred[:, 0:2] - states[:, 0:2]).max()
+    vel_err = np.abs(pred[:, 2:4] - states[:, 3:5]).max()
+    moved = np.abs(states[-1, 0:2]).max()
+    assert moved > 0.1                       # a real manoeuvre, not a hover
+    assert pos_err < REDUCED_1S_POSITION_ERROR_M
+    assert vel_err < REDUCED_1S_VELOCITY_ERROR_M_S
+
+
+def test_identified_attitude_model_is_stable_with_unit_order_gain():
+    a, b = identify_attitude_response()
+    for ax in range(2):
+        roots = np.roots(np.r_[1.0, -a[ax]])
+        assert np.all(np.abs(roots) < 1.0)
+        dc = b[ax].sum() / (1.0 - a[ax].sum())
+        assert 0.8 < dc < 1.3
+
+
+@pytest.mark.slow
+def test_full_model_tracks_too():
+    trajs = thesis_suite(2, first_seed=20020)
+    res = run_batch(CEMController(CEMConfig(model=CEMModel.FULL, samples=16, elites=3)), trajs)
+    assert np.all(res.pos_rms_cm < 10.0) and not res.crashed.any()
+
+
+def test_compensator_keeps_rms_within_twice_nominal_under_model_error():
+    trajs = thesis_suite(6, first_seed=20030)
+    nominal = run_batch(CEMController(), trajs).summary()["rms"]["pos_cm"]
+    plant = dataclasses.replace(CRAZYFLIE, mass_kg=1.1 * CRAZYFLIE.mass_kg,
+                                effective_area_m2=1.5 * CRAZYFLIE.effective_area_m2)
+    off = run_batch(CEMController(), trajs, SimConfig(params=plant)).summary()["rms"]["pos_cm"]
+    assert off < 2.0 * nominal, (off, nominal)
+
+
+def test_flight_box_constraint_keeps_a_wall_hugging_run_inside():
+    from agiletrack.reference.trajectory import thesis_trajectory
+    traj = thesis_trajectory(330)  # its reference passes 0.3 mm from the x = 0 wall
+    inside = run_batch(CEMController(), [traj])
+    free = run_batch(CEMController(CEMConfig(box_weight=0.0)), [traj])
+    assert not inside.out_of_bounds[0]
+    assert free.out_of_bounds[0]  # without the constraint the same optimiser crosses it
+
+
+def test_box_must_leave_room_inside_the_margin():
+    with pytest.raises(ValueError, match="box_xy_m"):
+        CEMConfig(box_xy_m=(0.0, 0.0, 0.01, 4.0))

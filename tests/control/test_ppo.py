@@ -1,0 +1,128 @@
+"""The ppo controller: numpy policy files (format, validation) and closed-loop use."""
+
+import itertools
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from agiletrack.control.ppo import POLICY_FORMAT, MLPPolicy, PolicyError, PPOController
+from agiletrack.experiments.runner import run_batch
+from agiletrack.learning.env import ACTION_SCALE_DEG, TrackingEnv
+from agiletrack.reference.trajectory import thesis_trajectory
+
+
+def random_policy(observation="feedforward", seed=0, scale=0.1):
+    rng = np.random.Generator(np.random.PCG64(seed))
+    d = 18 if observation == "feedforward" else 9
+    sizes = [d, 8, 8, 2]
+    weights = [(scale * rng.normal(size=(b, a)), scale * rng.normal(size=b))
+               for a, b in itertools.pairwise(sizes)]
+    manifest = {"format": POLICY_FORMAT, "observation": observation, "activation": "tanh",
+                "action_scale_deg": ACTION_SCALE_DEG, "n_layers": 3}
+    return MLPPolicy(weights, manifest)
+
+
+def test_policy_file_round_trip_loads_without_pickle(tmp_path):
+    pol = random_policy()
+    pol.save(tmp_path / "p.npz")
+    with np.load(tmp_path / "p.npz", allow_pickle=False) as z:
+        assert set(z.files) == {"manifest", "w0", "b0", "w1", "b1", "w2", "b2"}
+    back = MLPPolicy.load(tmp_path / "p.npz")
+    obs = np.random.Generator(np.random.PCG64(1)).normal(size=(5, 18))
+    assert np.array_equal(back(obs), pol(obs))
+
+
+def test_policy_output_is_the_clipped_affine_tanh_network():
+    pol = random_policy(scale=2.0)
+    x = np.random.Generator(np.random.PCG64(2)).normal(size=(7, 18))
+    (w0, b0), (w1, b1), (w2, b2) = pol.weights
+    want = np.clip(np.tanh(np.tanh(x @ w0.T + b0) @ w1.T + b1) @ w2.T + b2, -1, 1)
+    assert np.allclose(pol(x), want, rtol=0, atol=1e-12)
+    assert np.all(np.abs(pol(x)) <= 1)
+
+
+@pytest.mark.parametrize("mutate, match", [
+    (lambda a: a.pop("manifest"), "manifest: missing"),
+    (lambda a: a.__setitem__("manifest", np.array("{")), "manifest: not valid JSON"),
+    (lambda a: a.pop("w1"), "w1: missing"),
+    (lambda a: a.__setitem__("w0", np.zeros((8, 5))), "w0: shape"),
+    (lambda a: a.__setitem__("b2", np.array([np.nan, 0.0])), "w2: not finite"),
+])
+def test_a_damaged_policy_file_is_one_clear_error(tmp_path, mutate, match):
+    pol = random_policy()
+    arrays = {"manifest": np.array(json.dumps(pol.manifest))}
+    for j, (w, b) in enumerate(pol.weights):
+        arrays[f"w{j}"], arrays[f"b{j}"] = w, b
+    mutate(arrays)
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(PolicyError, match=match):
+        MLPPolicy.load(tmp_path / "bad.npz")
+
+
+def test_missing_or_non_npz_policy_is_one_clear_error(tmp_path):
+    with pytest.raises(PolicyError, match="file: not found"):
+        MLPPolicy.load(tmp_path / "none.npz")
+    (tmp_path / "junk.npz").write_bytes(b"\x80\x04junk")
+    with pytest.raises(PolicyError, match="not a readable .npz"):
+        MLPPolicy.load(tmp_path / "junk.npz")
+
+
+def test_a_pickled_object_array_is_refused(tmp_path):
+    pol = random_policy()
+    arrays = {"manifest": np.array(json.dumps(pol.manifest))}
+    for j, (w, b) in enumerate(pol.weights):
+        arrays[f"w{j}"], arrays[f"b{j}"] = w, b
+    arrays["w0"] = np.array([object()], dtype=object)
+    np.savez(tmp_path / "pickled.npz", **arrays)
+    with pytest.raises(PolicyError, match="not a readable .npz"):
+        MLPPolicy.load(tmp_path / "pickled.npz")
+
+
+@pytest.mark.parametrize("observation", ["thesis", "feedforward"])
+def test_controller_sees_exactly_what_the_environment_sees(observation):
+    """Closed loop through run_batch == the same policy stepping TrackingEnv."""
+    pol = random_policy(observation, seed=5)
+    traj = thesis_trajectory(10001)
+    env = TrackingEnv(observation=observation)
+    obs, _ = env.reset(seed=0, options={"trajectory": traj})
+    states = []
+    for _ in range(120):
+        obs, _, term, trunc, _ = env.step(pol(obs[None, :].astype(np.float64))[0])
+        states.append(env._core.state[0].copy())
+        if term or trunc:
+            break
+    ctrl = PPOController(pol, shield=None)  # the environment has no shield
+    res = run_batch(ctrl, [traj], record=[0])
+    flown = res.recording["state"][1:len(states) + 1, 0]
+    # the env's observation is float32, the controller's float64 before the net
+    assert np.max(np.abs(flown[:, 0:3] - np.array(states)[:, 0:3])) < 1e-4
+
+
+def test_shipped_policy_loads_and_flies_the_suite_start():
+    ctrl = PPOController()
+    assert ctrl.policy.manifest["format"] == POLICY_FORMAT
+    res = run_batch(ctrl, [thesis_trajectory(s) for s in range(4)])
+    s = res.summary()
+    assert s["crashed"] == 0 and s["out_of_bounds"] == 0
+    assert s["rms"]["x_cm"] < 10 and s["rms"]["y_cm"] < 10
+
+
+def test_cli_bad_policy_is_one_line_and_nonzero(tmp_path):
+    traj = tmp_path / "t.json"
+    thesis_trajectory(3).save(traj)
+    (tmp_path / "bad.npz").write_text("nope")
+    r = subprocess.run([sys.executable, "-m", "agiletrack.cli", "track", "--trajectory",
+                        str(traj), "--controller", "ppo", "--policy", str(tmp_path / "bad.npz"),
+                        "--out", str(tmp_path / "o"), "--no-figure"],
+                       capture_output=True, text=True, check=False)
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "bad.npz" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "o" / "metrics.json").exists()
+    r = subprocess.run([sys.executable, "-m", "agiletrack.cli", "track", "--trajectory",
+                        str(traj), "--controller", "lqi", "--policy", str(tmp_path / "bad.npz"),
+                        "--out", str(tmp_path / "o")], capture_output=True, text=True, check=False)
+    assert r.returncode == 2 and "only the ppo and ppo-raw controllers take a policy" in r.stderr
+

@@ -1,0 +1,135 @@
+"""Collision avoidance (thesis §3.2.1): sensor emulator, local re-planner, fields."""
+
+import numpy as np
+import pytest
+
+from agiletrack.experiments.avoid import (
+    AvoidConfig,
+    ObstacleField,
+    Planner,
+    check_field,
+    make_field,
+    run_trial,
+    sense,
+    straight_line,
+)
+from agiletrack.cli import main
+from agiletrack.control import make_controller
+from agiletrack.reference.trajectory import check_feasibility
+
+
+def field(*centers, r=0.05):
+    return ObstacleField(np.array(centers, float).reshape(-1, 2), r)
+
+
+def test_sensor_sees_inside_range_and_field_of_view_only():
+    f = field([0.8, 0.0], [1.3, 0.0], [0.5, 0.5], [-0.5, 0.0], [0.9, 0.1])
+    seen = set(sense([0, 0], [1, 0], f, 1.0, 20.0))
+    # 0: ahead, in range; 1: beyond 1 m; 2: 45 deg off axis; 3: behind;
+    # 4: 6.3 deg off axis at 0.9 m: inside the 10 deg half-angle
+    assert seen == {0, 4}
+
+
+def test_sensor_does_not_see_behind_a_nearer_obstacle():
+    f = field([0.4, 0.0], [0.9, 0.01])
+    assert set(sense([0, 0], [1, 0], f, 1.0, 20.0)) == {0}
+    # move the near one aside: now the far one is visible
+    f = field([0.4, 0.3], [0.9, 0.01])
+    assert 1 in set(sense([0, 0], [1, 0], f, 1.0, 20.0))
+
+
+def test_replanned_segment_is_feasible_collision_free_and_rejoins():
+    cfg = AvoidConfig()
+    line = straight_line(cfg)
+    f = field([1.75, 1.76])                 # right on the straight line
+    pl = Planner(line, f, cfg)
+    pl.known = {0}
+    t_now = 0.5
+    assert pl.update(t_now, line.evaluate(t_now)[0, :2], line.evaluate(t_now, 1)[0, :2])
+    new = pl.trajectory
+    t = np.arange(0, new.t_end_s, 0.005)
+    d = np.linalg.norm(new.evaluate(t)[:, :2] - [1.75, 1.76], axis=1)
+    assert d.min() >= cfg.contact_m + cfg.margin_m - 1e-3
+    assert check_feasibility(new).feasible
+    # the swerve keeps the margin the tracker needs to follow it
+    assert check_feasibility(new).peak_accel_ratio <= cfg.replan_accel_ratio + 1e-3
+    # unchanged before the obstacle's window and after it: it rejoins the line
+    early = t[t < t_now]
+    assert np.allclose(new.evaluate(early), line.evaluate(early), atol=1e-6)
+    late = t[t > new.t_end_s - 0.5]
+    assert np.allclose(new.evaluate(late), line.evaluate(late), atol=1e-6)
+    # only added control points moved: the curve before the edit is identical
+    assert len(new.control_points_m) > len(line.control_points_m)
+
+
+def test_fields_are_seeded_keep_start_and_goal_clear_and_refuse_covered_goals():
+    cfg = AvoidConfig()
+    a, b = make_field(cfg, 3), make_field(cfg, 3)
+    assert np.array_equal(a.centers_m, b.centers_m)
+    assert len(a.centers_m) == round(1.2 * 3.5 * 3.5)
+    assert np.all(np.linalg.norm(a.centers_m, axis=1) > cfg.keepout_m)
+    with pytest.raises(ValueError, match="covers the goal"):
+        check_field(field([3.5, 3.45]), cfg)
+    with pytest.raises(ValueError, match="cannot place"):
+        make_field(AvoidConfig(keepout_m=3.5), 0)  # the keep-out zones cover the square
+
+
+def test_one_trial_reports_what_the_thesis_reports():
+    rep = run_trial(make_controller("lqi"), AvoidConfig(), seed=0)
+    for key in ("success", "min_clearance_m", "peak_speed_m_s", "peak_accel_m_s2",
+                "peak_roll_deg", "peak_pitch_deg", "peak_roll_rate_deg_s",
+                "peak_pitch_rate_deg_s", "planner_ms_median", "planner_ms_p99"):
+        assert key in rep
+    assert rep["success"] and rep["min_clearance_m"] > 0 and rep["replans"] >= 1
+
+
+def test_knots_do_not_grow_on_a_conflict_already_re_planned():
+    cfg = AvoidConfig()
+    pl = Planner(straight_line(cfg), field([1.75, 1.76]), cfg)
+    pl.known = {0}
+    need = cfg.contact_m + cfg.margin_m
+    _, t_c = pl._clearance(pl.trajectory, 0.5, pl.known)
+    first = pl._replan(0.5, t_c, need)
+    assert first is not None and len(first.knots_s) > len(pl.trajectory.knots_s)
+    pl.trajectory = first
+    again = pl._replan(0.5, t_c, need)  # the knots are there: none is added
+    assert again is not None and len(again.knots_s) == len(first.knots_s)
+
+
+def test_slow_down_keeps_the_flown_span_and_the_path_and_stays_feasible():
+    cfg = AvoidConfig()
+    line = straight_line(cfg)
+    pl = Planner(line, field(), cfg)
+    t_free = 1.0
+    slow = pl._slow_down(t_free, t_c=3.0)
+    assert slow is not None and pl.slowdown == cfg.slow_factor
+    t = np.linspace(0.0, t_free, 50)
+    assert np.allclose(slow.evaluate_all(t), line.evaluate_all(t), atol=1e-9)  # no jump
+    assert slow.t_end_s > line.t_end_s + 0.5  # flown slower ...
+    xy = slow.evaluate(np.linspace(t_free, slow.t_end_s, 200))[:, :2]
+    assert np.max(np.abs(xy[:, 0] - xy[:, 1])) < 1e-9  # ... on the same straight path
+    assert np.allclose(slow.evaluate(slow.t_end_s), line.evaluate(line.t_end_s), atol=1e-9)
+    assert check_feasibility(slow).feasible
+    # too late: a slow-down cannot start before a conflict 0.1 s ahead
+    assert pl._slow_down(t_free, t_c=t_free + 0.1) is None
+
+
+def test_a_goal_covered_by_an_obstacle_is_refused_before_flying():
+    with pytest.raises(ValueError, match="covers the goal"):
+        run_trial(make_controller("lqi"), AvoidConfig(), obstacles=field([3.5, 3.45]))
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--trials", "0"], "--trials"),
+    (["--density", "-1"], "density_per_m2"),
+    (["--density", "nan"], "density_per_m2"),
+    (["--density", "1000"], "would cover the whole square"),
+    (["--controller", "nope"], "unknown controller"),
+])
+def test_cli_impossible_scenarios_fail_in_one_line(args, match, capsys, tmp_path):
+    with pytest.raises(SystemExit) as e:
+        main(["avoid", *args, "--out", str(tmp_path / "out")])
+    assert e.value.code != 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and match in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()

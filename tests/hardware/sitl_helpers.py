@@ -1,0 +1,129 @@
+"""Shared helpers of the sitl and fly tests: free ports, the virtual vehicle in
+a subprocess, a pose-stream monitor."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+from agiletrack.hardware.sitl import POSE_PORT_OFFSET, POSE_SUBSCRIBE, POSE_UNSUBSCRIBE, unpack_pose
+
+CLI = [sys.executable, "-m", "agiletrack.cli"]
+READY_TIMEOUT_S = 60.0
+
+
+def free_port() -> int:
+    """A UDP port whose pose port (+1000) is free too."""
+    for _ in range(200):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            p = s.getsockname()[1]
+        if p + POSE_PORT_OFFSET > 65535:
+            continue
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a, \
+                    socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
+                a.bind(("127.0.0.1", p))
+                b.bind(("127.0.0.1", p + POSE_PORT_OFFSET))
+            return p
+        except OSError:
+            continue
+    raise RuntimeError("no free UDP port pair")
+
+
+def env() -> dict:
+    e = dict(os.environ)
+    e.pop("AGILETRACK_DEBUG", None)
+    return e
+
+
+class Sitl:
+    """``agiletrack sitl`` in a subprocess; ``stop()`` returns its summary."""
+
+    def __init__(self, tmp_path, *args: str, n: int = 1):
+        self.port = free_port()
+        self.summary_path = tmp_path / f"sitl-{self.port}.json"
+        self.proc = subprocess.Popen(
+            [*CLI, "sitl", "--port", str(self.port), "--n", str(n),
+             "--summary", str(self.summary_path), *args],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env())
+        self.lines: list[str] = []
+        self._ready = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+        if not self._ready.wait(READY_TIMEOUT_S):
+            self.proc.kill()
+            raise RuntimeError("sitl did not start: " + "".join(self.lines))
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line)
+            if line.strip() == "ready":
+                self._ready.set()
+
+    @property
+    def uri(self) -> str:
+        return f"udp://127.0.0.1:{self.port}"
+
+    def stop(self) -> dict:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(timeout=20)
+        return json.loads(self.summary_path.read_text())
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+
+
+class PoseMonitor:
+    """Subscribes to a vehicle's pose stream and keeps (arrival time, pose)."""
+
+    def __init__(self, port: int):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.connect(("127.0.0.1", port + POSE_PORT_OFFSET))
+        self.sock.settimeout(0.05)
+        self.poses: list = []
+        self._stop = False
+        self.sock.send(POSE_SUBSCRIBE)
+        self._th = threading.Thread(target=self._run, daemon=True)
+        self._th.start()
+
+    def _run(self) -> None:
+        while not self._stop:
+            try:
+                data = self.sock.recv(128)
+            except (TimeoutError, OSError):
+                continue
+            p = unpack_pose(data)
+            if p is not None:
+                self.poses.append((time.perf_counter(), p))
+
+    def wait_for(self, predicate, timeout_s: float):
+        until = time.perf_counter() + timeout_s
+        while time.perf_counter() < until:
+            if self.poses and predicate(self.poses[-1][1]):
+                return self.poses[-1]
+            time.sleep(0.01)
+        return None
+
+    def close(self) -> None:
+        self._stop = True
+        try:
+            self.sock.send(POSE_UNSUBSCRIBE)
+        except OSError:
+            pass
+        self._th.join(timeout=1)
+        self.sock.close()
+
+
+def run_cli(*args: str, timeout_s: float = 90.0) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, *args], check=False, capture_output=True, text=True,
+                          timeout=timeout_s,
+                          env=env())

@@ -1,0 +1,207 @@
+"""The virtual Crazyflie: real cflib connects, the commander rules of the
+firmware, the pose stream, several vehicles."""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+from sitl_helpers import free_port, run_cli
+
+from agiletrack.hardware.sitl import (
+    FLAG_MOTORS_ON,
+    MAX_THRUST_PWM,
+    POSE_PORT_OFFSET,
+    POSE_SUBSCRIBE,
+    WDT_TIMEOUT_SHUTDOWN_S,
+    WDT_TIMEOUT_STABILIZE_S,
+    Commander,
+    VirtualCrazyflies,
+    euler_to_quat,
+    quat_to_euler,
+    unpack_pose,
+)
+
+cflib = pytest.importorskip("cflib")
+
+
+@pytest.fixture
+def server():
+    """In-process virtual Crazyflies serving in a thread; yields the object."""
+    started = []
+
+    def make(n=1, **kw):
+        srv = VirtualCrazyflies(n, port=free_port_block(n), **kw)
+        stop = threading.Event()
+        th = threading.Thread(target=srv.serve, kwargs={"should_stop": stop.is_set}, daemon=True)
+        th.start()
+        started.append((srv, stop, th))
+        return srv
+
+    yield make
+    for srv, stop, th in started:
+        stop.set()
+        th.join(timeout=5)
+        srv.close()
+
+
+def free_port_block(n: int) -> int:
+    for _ in range(100):
+        p = free_port()
+        try:
+            socks = []
+            for i in range(n):
+                for q in (p + i, p + i + POSE_PORT_OFFSET):
+                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    socks.append(s)
+                    s.bind(("127.0.0.1", q))
+            return p
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port block")
+
+
+def _connect(uri, cache=None):
+    import cflib.crtp
+    from cflib.crazyflie import Crazyflie
+    from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+    cflib.crtp.init_drivers()
+    return SyncCrazyflie(uri, cf=Crazyflie(rw_cache=cache))
+
+
+def test_sync_crazyflie_connects_and_reads_params(server, tmp_path):
+    srv = server()
+    cache = tmp_path / "cache"
+    for _ in range(2):  # the second connection takes the TOCs from cflib's cache
+        with _connect(srv.uris()[0], str(cache)) as scf:
+            scf.wait_for_params()
+            assert scf.cf.param.get_value("sitl.vehicle") == "0"
+            assert scf.cf.param.get_value("commander.enHighLevel") == "0"
+            assert scf.cf.platform.get_protocol_version() >= 4
+    names = sorted(p.name for p in cache.glob("*.json"))
+    assert len(names) == 2  # one per TOC (log, param), named by the CRC
+
+
+def test_setpoints_pitch_sign_thrust_lock_and_limits(server):
+    srv = server()
+    c = srv.vehicles[0].commander
+    with _connect(srv.uris()[0]) as scf:
+        cmd = scf.cf.commander
+        cmd.send_setpoint(1.0, 5.0, 10.0, 40000)  # before the unlock: thrust stays 0
+        time.sleep(0.05)
+        assert c.sp[3] == 0.0
+        assert c.sp[1] == pytest.approx(5.0)  # cflib negates pitch on the wire, sitl undoes it
+        assert c.sp[0] == pytest.approx(1.0) and c.sp[2] == pytest.approx(10.0)
+        cmd.send_setpoint(0, 0, 0, 0)
+        cmd.send_setpoint(0, 0, 0, 40000)
+        time.sleep(0.05)
+        assert c.sp[3] == 40000.0
+        cmd.send_setpoint(0, 0, 0, 65000)
+        time.sleep(0.05)
+        assert c.sp[3] == MAX_THRUST_PWM
+        cmd.send_setpoint(0, 0, 0, 999)
+        time.sleep(0.05)
+        assert c.sp[3] == 0.0
+        cmd.send_stop_setpoint()
+        time.sleep(0.05)
+        assert not np.any(c.sp)
+
+
+def test_commander_watchdog_levels_then_stops_and_relocks():
+    c = Commander()
+    c.on_rpyt(0, 0, 0, 0, 0.0)
+    c.on_rpyt(10.0, -4.0, 20.0, 45000, 0.1)
+    sp, flags = c.in_force(0.1 + WDT_TIMEOUT_STABILIZE_S - 0.01)
+    assert flags == 0 and sp.tolist() == [10.0, 4.0, 20.0, 45000.0]
+    sp, flags = c.in_force(0.1 + WDT_TIMEOUT_STABILIZE_S + 0.01)
+    assert flags and sp.tolist() == [0.0, 0.0, 0.0, 45000.0]  # level off, thrust kept
+    sp, flags = c.in_force(0.1 + WDT_TIMEOUT_SHUTDOWN_S + 0.01)
+    assert sp.tolist() == [0.0, 0.0, 0.0, 0.0]  # motors off
+    c.on_rpyt(0, 0, 0, 45000, 5.0)  # after the priority dropped, thrust is locked again
+    assert c.in_force(5.0)[0][3] == 0.0
+    c.on_rpyt(0, 0, 0, 0, 5.01)
+    c.on_rpyt(0, 0, 0, 45000, 5.02)
+    assert c.in_force(5.02)[0][3] == 45000.0
+    c.on_notify_stop(100, 6.0)
+    assert c.in_force(6.05)[0][3] == 45000.0
+    assert c.in_force(6.11)[0][3] == 0.0
+
+
+def test_pose_stream_layout_and_quaternions(server):
+    srv = server(start_m=(1.5, 2.5))
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.connect(("127.0.0.1", srv.port + POSE_PORT_OFFSET))
+    s.settimeout(1.0)
+    s.send(POSE_SUBSCRIBE)
+    poses = [unpack_pose(s.recv(128)) for _ in range(3)]
+    s.close()
+    assert all(p is not None for p in poses)
+    assert poses[1].seq == poses[0].seq + 1
+    assert poses[1].t_s - poses[0].t_s == pytest.approx(0.01)
+    assert poses[0].pos_m.tolist() == pytest.approx([1.5, 2.5, 0.0])
+    assert poses[0].quat_wxyz.tolist() == pytest.approx([1, 0, 0, 0])
+    assert not poses[0].flags & FLAG_MOTORS_ON
+    e = np.array([[0.3, -0.2, 2.0], [-0.1, 0.4, -3.0]])
+    q = euler_to_quat(e[:, 0], e[:, 1], e[:, 2])
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0)
+    assert np.allclose(quat_to_euler(q), e)
+
+
+def test_a_lifted_vehicle_pitches_forward_when_cflib_sends_positive_pitch(server):
+    srv = server()
+    with _connect(srv.uris()[0]) as scf:
+        cmd = scf.cf.commander
+        cmd.send_setpoint(0, 0, 0, 0)
+        t_end = time.perf_counter() + 1.0
+        while time.perf_counter() < t_end:
+            cmd.send_setpoint(0.0, 8.0, 0.0, 50000)
+            time.sleep(0.01)
+        x = srv.sim.state[0].copy()
+        cmd.send_setpoint(0, 0, 0, 0)
+    assert x[2] > 0.05 and x[3] > 0.05  # airborne, moving toward +x
+    assert math.degrees(x[7]) > 3.0
+
+
+def test_several_vehicles_on_consecutive_ports(server):
+    srv = server(n=2, start_m=(1.0, 1.0), spacing_m=0.5)
+    assert srv.uris()[1].endswith(str(srv.port + 1))
+    with _connect(srv.uris()[1]) as scf:
+        scf.wait_for_params()
+        assert scf.cf.param.get_value("sitl.vehicle") == "1"
+    assert srv.sim.state[1, 1] == pytest.approx(1.5)
+
+
+def test_sitl_cli_refuses_a_busy_port_in_one_line():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        if port + POSE_PORT_OFFSET > 65535:
+            pytest.skip("port too high for a pose port")
+        r = run_cli("sitl", "--port", str(port), "--duration-s", "1")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cannot listen" in lines[0] and "Traceback" not in r.stderr
+
+
+def test_log_keeps_vehicle_0_over_the_last_window(tmp_path, monkeypatch):
+    import agiletrack.hardware.sitl as sitl_mod
+    monkeypatch.setattr(sitl_mod, "LOG_MAX_S", 0.05)  # 5 control periods
+    srv = VirtualCrazyflies(2, port=free_port_block(2), log=True)
+    try:
+        for k in range(8):
+            srv._step(k * 0.01)
+        srv.write_log(tmp_path / "log.csv")
+    finally:
+        srv.close()
+    lines = (tmp_path / "log.csv").read_text().splitlines()
+    ticks = srv.config.ticks_per_control
+    assert len(lines) == 1 + 5 * ticks  # header + the last 5 periods of one vehicle
+    t0 = float(lines[1].split(",")[0])
+    assert abs(t0 - (3 * ticks + 1) * srv.config.dt_s) < 1e-9  # times from the session start

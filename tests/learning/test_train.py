@@ -1,0 +1,131 @@
+"""PPO training (agiletrack.learning.train): export equals torch, checkpoints, resume, bad files."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("stable_baselines3")
+
+from agiletrack.control.ppo import MLPPolicy
+from agiletrack.learning.train import (
+    CheckpointError,
+    PPOTrainConfig,
+    export_policy,
+    latest_checkpoint,
+    train,
+)
+
+TINY = {"total_steps": 2048, "n_envs": 8, "n_steps": 64, "n_minibatches": 2, "n_epochs": 2,
+        "pool_size": 4, "eval_every_steps": 1024, "n_validation": 2, "torch_threads": 1}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ppo")
+    rec = train(PPOTrainConfig(**TINY), out / "a")
+    return out, rec
+
+
+def test_short_run_writes_checkpoints_curve_and_policies(trained):
+    out, rec = trained
+    a = out / "a"
+    assert rec["steps"] == 2048
+    assert (a / "policy.npz").is_file() and (a / "best_policy.npz").is_file()
+    lines = (a / "curve.csv").read_text().splitlines()
+    assert lines[0].startswith("steps,wall_s,x_cm") and len(lines) == 1 + len(rec["curve"])
+    ck = latest_checkpoint(a)
+    assert ck.name == "step-000000002048"
+    assert json.loads((ck / "record.json").read_text())["steps"] == 2048
+    pol = MLPPolicy.load(a / "policy.npz")
+    assert pol.manifest["steps"] == 2048 and pol.manifest["training"]["n_envs"] == 8
+
+
+def test_numpy_inference_equals_the_torch_policy(trained):
+    from stable_baselines3 import PPO
+    out, _ = trained
+    model = PPO.load(latest_checkpoint(out / "a") / "model.zip", device="cpu")
+    pol = export_policy(model, PPOTrainConfig(**TINY))
+    obs = np.random.Generator(np.random.PCG64(3)).normal(size=(64, 18)).astype(np.float32)
+    with torch.no_grad():
+        mean = model.policy.get_distribution(torch.as_tensor(obs)).distribution.mean.numpy()
+    assert np.max(np.abs(pol(obs) - np.clip(mean, -1, 1))) < 1e-6
+    act, _ = model.predict(obs, deterministic=True)
+    assert np.max(np.abs(pol(obs) - act)) < 1e-6
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_resume_picks_up_the_step_count_and_continues_exactly(trained, tmp_path):
+    out, _ = trained
+
+    def stop_half_way(steps, total, record):
+        if steps >= 1024:
+            raise Interrupt  # as Ctrl-C would, just after the checkpoint at 1024
+
+    with pytest.raises(Interrupt):
+        train(PPOTrainConfig(**TINY), tmp_path / "b", progress=stop_half_way)
+    assert latest_checkpoint(tmp_path / "b").name == "step-000000001024"
+    rec = train(None, tmp_path / "b", resume=True)
+    assert rec["steps"] == 2048
+    a = MLPPolicy.load(out / "a" / "policy.npz")
+    b = MLPPolicy.load(tmp_path / "b" / "policy.npz")
+    for (wa, ba), (wb, bb) in zip(a.weights, b.weights):  # interrupted == uninterrupted
+        assert np.array_equal(wa, wb) and np.array_equal(ba, bb)
+
+
+def test_resume_without_a_checkpoint_is_an_error_not_a_fresh_start(tmp_path):
+    with pytest.raises(CheckpointError, match="no checkpoint to resume from"):
+        train(None, tmp_path / "empty", resume=True)
+    assert not (tmp_path / "empty" / "policy.npz").exists()
+
+
+def test_a_corrupted_checkpoint_is_a_clear_error(trained, tmp_path):
+    out, _ = trained
+    c = tmp_path / "c"
+    shutil.copytree(out / "a", c)
+    ck = latest_checkpoint(c)
+    (ck / "model.zip").write_bytes(b"not a zip")
+    with pytest.raises(CheckpointError, match="model.zip: cannot load the model"):
+        train(None, c, resume=True)
+    (ck / "record.json").write_text("{")
+    with pytest.raises(CheckpointError, match="record.json: unreadable"):
+        train(None, c, resume=True)
+
+
+def test_config_is_validated():
+    with pytest.raises(ValueError, match="n_minibatches: must divide"):
+        PPOTrainConfig(n_envs=8, n_steps=10, n_minibatches=7)
+    with pytest.raises(ValueError, match="n_envs"):
+        PPOTrainConfig(n_envs=0)
+
+
+def _cli(*args):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "agiletrack.cli", *args], capture_output=True,
+                          text=True, check=False)
+
+
+def test_cli_train_then_resume(tmp_path):
+    out = str(tmp_path / "run")
+    small = ["--n-envs", "8", "--pool-size", "4", "--n-validation", "2", "--eval-every", "512"]
+    r = _cli("train", "ppo", "--out", out, "--steps", "512", *small, "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["steps"] == 512
+    assert (tmp_path / "run" / "curve.png").is_file()
+    r = _cli("train", "ppo", "--out", out, "--resume", "--steps", "1024", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["steps"] == 1024
+
+
+def test_cli_resume_errors_are_one_line(tmp_path):
+    r = _cli("train", "ppo", "--out", str(tmp_path / "none"), "--resume")
+    assert r.returncode == 2 and "no checkpoint to resume from" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    r = _cli("train", "ppo", "--out", str(tmp_path / "none"), "--resume", "--n-envs", "8")
+    assert r.returncode == 2 and "keeps its configuration" in r.stderr
