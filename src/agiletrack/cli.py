@@ -185,8 +185,8 @@ def trajectory_check(file, as_json):
               help="PNG to write; default: FILE with .png")
 def trajectory_show(file, out):
     """Plot a trajectory: top view, speed and acceleration against the limits (PNG)."""
-    from agiletrack.experiments import figures as plots
     from agiletrack.core.params import CRAZYFLIE
+    from agiletrack.experiments import figures as plots
     from agiletrack.reference.trajectory import load_trajectory
     traj = load_trajectory(file)
     out = out or os.path.splitext(file)[0] + ".png"
@@ -233,8 +233,8 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
     """Fly one trajectory with one controller: metrics, a tracking figure, a log."""
     from pathlib import Path
 
-    from agiletrack.core._io import write_text
     from agiletrack.control import make_controller
+    from agiletrack.core._io import write_text
     from agiletrack.experiments.runner import run_batch, write_log_csv
     ctrl = make_controller(controller, **_policy_option(controller, policy))
     cfg = _sim_config(physics_hz, control_hz)
@@ -360,9 +360,9 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
     """Time-synchronised pass of N vehicles through a 20 cm circle (thesis §3.1.3)."""
     from pathlib import Path
 
-    from agiletrack.experiments import figures as plots
-    from agiletrack.core._io import write_text
     from agiletrack.control import make_controller
+    from agiletrack.core._io import write_text
+    from agiletrack.experiments import figures as plots
     from agiletrack.experiments.swarm import fly, make_scenario
     if n < 1:
         raise click.BadParameter(f"must be >= 1, got {n}", param_hint="--n")
@@ -414,10 +414,10 @@ def avoid(trials, controller, density, seed, out, as_json):
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from agiletrack.experiments import figures as plots
-    from agiletrack.core._io import write_text
-    from agiletrack.experiments.avoid import AvoidConfig, run_trial, run_trials
     from agiletrack.control import make_controller
+    from agiletrack.core._io import write_text
+    from agiletrack.experiments import figures as plots
+    from agiletrack.experiments.avoid import AvoidConfig, run_trial, run_trials
     if trials < 1:
         raise click.BadParameter(f"must be a positive integer, got {trials}", param_hint="--trials")
     if seed < 0:
@@ -597,9 +597,9 @@ def bench(quick, cem_tradeoff, out, as_json):
 def _bench_cem_tradeoff(out, as_json, con) -> None:
     from pathlib import Path
 
-    from agiletrack.experiments import figures as plots
-    from agiletrack.core._io import write_text
     from agiletrack.bench import cem_tradeoff
+    from agiletrack.core._io import write_text
+    from agiletrack.experiments import figures as plots
     rows = cem_tradeoff(progress=lambda label: con.print(f"[dim]bench: {label}[/dim]"))
     outp = Path(out)
     write_text(outp / "cem_tradeoff.json", json.dumps(rows, indent=1))
@@ -748,10 +748,10 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
     import signal
     from pathlib import Path
 
-    from agiletrack.hardware import fly as fl
-    from agiletrack.core._io import write_text
     from agiletrack.control import CONTROLLERS
+    from agiletrack.core._io import write_text
     from agiletrack.core.sim import SimConfig
+    from agiletrack.hardware import fly as fl
     for hint, name in (("--controller", controller), ("--transit-controller", transit_controller)):
         if name not in CONTROLLERS:
             raise click.BadParameter(f"unknown controller {name!r}; choose from: "

@@ -10,10 +10,10 @@ import pytest
 from agiletrack.control import make_controller
 from agiletrack.control.attitude_model import ARX_ORDER, identify_attitude_response, predict_reduced
 from agiletrack.control.cem import CEMConfig, CEMController, CEMModel
-from agiletrack.experiments.runner import run_batch
 from agiletrack.core.params import CRAZYFLIE
 from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
 from agiletrack.core.sim import SimConfig, Simulator
+from agiletrack.experiments.runner import run_batch
 from agiletrack.reference.trajectory import hover_trajectory, thesis_suite
 
 

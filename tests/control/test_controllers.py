@@ -8,9 +8,9 @@ from agiletrack.control.flatness import bryson, f_p, f_p_inverse, lqr_gain, ricc
 from agiletrack.control.geometric import GeometricConfig
 from agiletrack.control.lqi import LQIController
 from agiletrack.control.lqr import LQRConfig, LQRController, flat_model
-from agiletrack.experiments.runner import run_batch
 from agiletrack.core.params import CRAZYFLIE
 from agiletrack.core.sim import SimConfig
+from agiletrack.experiments.runner import run_batch
 from agiletrack.reference.trajectory import hover_trajectory
 
 M = CRAZYFLIE.mass_kg

@@ -21,8 +21,8 @@ from agiletrack.control.shield import (
     _shield_one,
     _tilt_of,
 )
-from agiletrack.experiments.runner import run_batch
 from agiletrack.core.params import CRAZYFLIE
+from agiletrack.experiments.runner import run_batch
 from agiletrack.learning.env import ACTION_SCALE_DEG, OBS_SIZE, ObservationMode
 from agiletrack.reference.trajectory import hover_trajectory, wall_stop_suite
 

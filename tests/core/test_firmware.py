@@ -8,7 +8,12 @@ import pytest
 from agiletrack.core import dynamics as dyn
 from agiletrack.core import firmware as fwm
 from agiletrack.core.params import CRAZYFLIE
-from agiletrack.core.setpoints import AltitudeHold, from_thrust_attitude, pwm_to_thrust, thrust_to_pwm
+from agiletrack.core.setpoints import (
+    AltitudeHold,
+    from_thrust_attitude,
+    pwm_to_thrust,
+    thrust_to_pwm,
+)
 from agiletrack.core.sim import SimConfig, Simulator
 
 P = dyn.pack_params(CRAZYFLIE)

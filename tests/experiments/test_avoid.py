@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from agiletrack.cli import main
+from agiletrack.control import make_controller
 from agiletrack.experiments.avoid import (
     AvoidConfig,
     ObstacleField,
@@ -13,8 +15,6 @@ from agiletrack.experiments.avoid import (
     sense,
     straight_line,
 )
-from agiletrack.cli import main
-from agiletrack.control import make_controller
 from agiletrack.reference.trajectory import check_feasibility
 
 

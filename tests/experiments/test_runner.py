@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from agiletrack.control import Controller, make_controller
-from agiletrack.experiments.runner import run_batch
 from agiletrack.core.params import CRAZYFLIE
 from agiletrack.core.sim import SimConfig
+from agiletrack.experiments.runner import run_batch
 from agiletrack.reference.trajectory import hover_trajectory, thesis_suite
 
 

@@ -17,7 +17,12 @@ from sitl_helpers import CLI, PoseMonitor, Sitl, env, free_port, run_cli
 from agiletrack.control import CONTROLLERS, make_controller
 from agiletrack.experiments.runner import run_batch
 from agiletrack.hardware.fly import FlyError, Geofence, PoseEstimator, min_jerk
-from agiletrack.hardware.sitl import FLAG_MOTORS_ON, FLAG_WDT_LEVEL, FLAG_WDT_SHUTDOWN, euler_to_quat
+from agiletrack.hardware.sitl import (
+    FLAG_MOTORS_ON,
+    FLAG_WDT_LEVEL,
+    FLAG_WDT_SHUTDOWN,
+    euler_to_quat,
+)
 from agiletrack.reference.trajectory import thesis_trajectory
 
 pytest.importorskip("cflib")

@@ -74,6 +74,7 @@ def test_same_seed_same_episode():
 
 
 # ---------------------------------------------------------------- variants, vector env
+from agiletrack.core.sim import Simulator
 from agiletrack.learning.env import (
     ACTION_SCALE_DEG,
     BOX_CENTRE_XY_M,
@@ -84,7 +85,6 @@ from agiletrack.learning.env import (
     corrected_reward,
     lookahead_steps,
 )
-from agiletrack.core.sim import Simulator
 
 
 def test_feedforward_variant_passes_the_checker():

@@ -11,6 +11,7 @@ from agiletrack.control.geometric import GeometricController
 from agiletrack.control.lqi import LQIController
 from agiletrack.control.lqr import LQRController
 from agiletrack.control.pid import PIDController
+from agiletrack.core.errors import ConfigError
 
 
 def _ppo(**kwargs):
@@ -42,7 +43,7 @@ def make_controller(name: str, **kwargs) -> Controller:
     """A new controller by name; unknown names raise ``ValueError`` listing the choices."""
     factory = CONTROLLERS.get(name)
     if factory is None:
-        raise ValueError(f"unknown controller {name!r}; choose from: {', '.join(sorted(CONTROLLERS))}")
+        raise ConfigError(f"unknown controller {name!r}; choose from: {', '.join(sorted(CONTROLLERS))}")
     ctrl = factory(**kwargs)
     ctrl.name = name
     return ctrl

@@ -35,6 +35,20 @@ class Reference:
     snap_m_s4: np.ndarray
     yaw_rad: np.ndarray
 
+    @classmethod
+    def from_samples(cls, t_s: float, samples, yaw_rad) -> Reference:
+        """The reference of one step from ``samples (N, 5, 3)`` (pos, vel, acc, jerk,
+        snap: what :meth:`~agiletrack.reference.trajectory.Trajectory.evaluate_all`
+        gives, one row per vehicle) and ``yaw_rad (N,)``: the one place a closed loop
+        (runner, avoid, fly) turns trajectory samples into a :class:`Reference`."""
+        samples = np.asarray(samples)
+        if samples.ndim != 3 or samples.shape[1:] != (5, 3):
+            raise ValueError(f"Reference.from_samples: samples must be (N, 5, 3), "
+                             f"got {samples.shape}")
+        return cls(t_s=t_s, pos_m=samples[:, 0], vel_m_s=samples[:, 1],
+                   acc_m_s2=samples[:, 2], jerk_m_s3=samples[:, 3], snap_m_s4=samples[:, 4],
+                   yaw_rad=np.asarray(yaw_rad, dtype=float))
+
 
 class Controller(abc.ABC):
     """Base class of trackers; subclasses set ``name`` and implement both methods.

@@ -40,27 +40,27 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
 
-from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
-from agiletrack.core import dynamics as dyn
-from agiletrack.core import firmware as fwm
-from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
-from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
-from agiletrack.core.sim import SimConfig, Simulator, tick_once
 from agiletrack.control.attitude_model import (
     ARX_ORDER,
     identify_attitude_response,
     model_step,
-    predict_reduced,
     push_newest,
 )
 from agiletrack.control.base import Controller, Reference
+from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from agiletrack.core import dynamics as dyn
+from agiletrack.core import firmware as fwm
+from agiletrack.core.errors import ConfigError
+from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
+from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
+from agiletrack.core.sim import SimConfig, Simulator, tick_once
+
 
 class CEMModel(enum.Enum):
     REDUCED = "reduced"
@@ -127,39 +127,39 @@ class CEMConfig:
         for name in ints:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
-                raise ValueError(f"CEMConfig.{name}: must be an integer, got {v!r}")  # noqa: TRY004
+                raise ConfigError(f"CEMConfig.{name}: must be an integer, got {v!r}")  # noqa: TRY004
         if self.horizon_steps < 1:
-            raise ValueError(f"CEMConfig.horizon_steps: must be >= 1, got {self.horizon_steps}")
+            raise ConfigError(f"CEMConfig.horizon_steps: must be >= 1, got {self.horizon_steps}")
         if not 2 <= self.n_knots <= self.horizon_steps + 1:
-            raise ValueError(f"CEMConfig.n_knots: must be in 2..horizon_steps+1, got {self.n_knots}")
+            raise ConfigError(f"CEMConfig.n_knots: must be in 2..horizon_steps+1, got {self.n_knots}")
         if self.samples < 2:
-            raise ValueError(f"CEMConfig.samples: must be >= 2, got {self.samples}")
+            raise ConfigError(f"CEMConfig.samples: must be >= 2, got {self.samples}")
         if not 1 <= self.elites < self.samples:
-            raise ValueError(f"CEMConfig.elites: must be >= 1 and < samples ({self.samples}), "
+            raise ConfigError(f"CEMConfig.elites: must be >= 1 and < samples ({self.samples}), "
                              f"got {self.elites}")
         if self.iterations < 1:
-            raise ValueError(f"CEMConfig.iterations: must be >= 1, got {self.iterations}")
+            raise ConfigError(f"CEMConfig.iterations: must be >= 1, got {self.iterations}")
         if self.seed < 0:
-            raise ValueError(f"CEMConfig.seed: must be >= 0, got {self.seed}")
+            raise ConfigError(f"CEMConfig.seed: must be >= 0, got {self.seed}")
         box = self.box_xy_m
         if (len(box) != 4 or not all(math.isfinite(v) for v in box)
                 or box[2] - box[0] <= 2 * self.box_margin_m or box[3] - box[1] <= 2 * self.box_margin_m):
-            raise ValueError(f"CEMConfig.box_xy_m: must be (x_lo, y_lo, x_hi, y_hi) with room "
+            raise ConfigError(f"CEMConfig.box_xy_m: must be (x_lo, y_lo, x_hi, y_hi) with room "
                              f"inside the margin, got {box!r}")
         for f in dataclasses.fields(self):
             if f.name in ints or f.name in ("model", "box_xy_m"):
                 continue
             v = getattr(self, f.name)
             if not math.isfinite(v) or v < 0:
-                raise ValueError(f"CEMConfig.{f.name}: must be finite and >= 0, got {v}")
+                raise ConfigError(f"CEMConfig.{f.name}: must be finite and >= 0, got {v}")
         if self.std_init_deg <= 0:
-            raise ValueError(f"CEMConfig.std_init_deg: must be > 0, got {self.std_init_deg}")
+            raise ConfigError(f"CEMConfig.std_init_deg: must be > 0, got {self.std_init_deg}")
         if not 0 < self.smoothing <= 1:
-            raise ValueError(f"CEMConfig.smoothing: must be in (0, 1], got {self.smoothing}")
+            raise ConfigError(f"CEMConfig.smoothing: must be in (0, 1], got {self.smoothing}")
         if not 0 < self.tilt_limit_deg < 90:
-            raise ValueError(f"CEMConfig.tilt_limit_deg: must be in (0, 90), got {self.tilt_limit_deg}")
+            raise ConfigError(f"CEMConfig.tilt_limit_deg: must be in (0, 90), got {self.tilt_limit_deg}")
         if not isinstance(self.model, CEMModel):
-            raise ValueError(f"CEMConfig.model: must be a CEMModel, got {self.model!r}")  # noqa: TRY004
+            raise ConfigError(f"CEMConfig.model: must be a CEMModel, got {self.model!r}")  # noqa: TRY004
 
 
 # ------------------------------------------------------------ compiled core
@@ -380,7 +380,7 @@ class CEMController(Controller):
 
     def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
         if trajectories is None:
-            raise ValueError("cem needs the trajectories to look ahead (pass them to reset)")
+            raise ConfigError("cem needs the trajectories to look ahead (pass them to reset)")
         c = self.config
         p = self.model_params
         self.n = n

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from agiletrack.core.errors import ConfigError
+
 
 def f_p(thrust_n, phi_rad, theta_rad, psi_rad, mass_kg: float) -> np.ndarray:
     """Eq. 3.4: ``(N, 3)`` acceleration produced by thrust ``T`` at attitude (phi, theta, psi)
@@ -54,7 +56,7 @@ def bryson(max_values) -> np.ndarray:
     """Bryson's rule: ``diag(1 / max_i^2)`` for the largest acceptable value of each entry."""
     m = np.asarray(max_values, dtype=float)
     if np.any(~np.isfinite(m)) or np.any(m <= 0):
-        raise ValueError(f"Bryson's rule needs finite positive maxima, got {m.tolist()}")
+        raise ConfigError(f"Bryson's rule needs finite positive maxima, got {m.tolist()}")
     return np.diag(1.0 / m ** 2)
 
 

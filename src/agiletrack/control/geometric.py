@@ -28,10 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agiletrack.core.setpoints import from_thrust_attitude
-from agiletrack.core.sim import SimConfig
 from agiletrack.control.base import Controller, Reference
 from agiletrack.control.flatness import f_p, f_p_inverse
+from agiletrack.core.errors import ConfigError
+from agiletrack.core.setpoints import from_thrust_attitude
+from agiletrack.core.sim import SimConfig
 
 
 class ThrustMode(enum.Enum):
@@ -83,15 +84,15 @@ class GeometricConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.thrust, ThrustMode):
-            raise ValueError(f"GeometricConfig.thrust: must be a ThrustMode, got {self.thrust!r}")  # noqa: TRY004
+            raise ConfigError(f"GeometricConfig.thrust: must be a ThrustMode, got {self.thrust!r}")  # noqa: TRY004
         for f in dataclasses.fields(self):
             if f.name == "thrust":
                 continue
             v = getattr(self, f.name)
             if not math.isfinite(v) or v < 0:
-                raise ValueError(f"GeometricConfig.{f.name}: must be finite and >= 0, got {v}")
+                raise ConfigError(f"GeometricConfig.{f.name}: must be finite and >= 0, got {v}")
         if not 0 < self.tilt_limit_deg < 90:
-            raise ValueError(f"GeometricConfig.tilt_limit_deg: must be in (0, 90), "
+            raise ConfigError(f"GeometricConfig.tilt_limit_deg: must be in (0, 90), "
                              f"got {self.tilt_limit_deg}")
 
 

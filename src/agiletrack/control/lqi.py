@@ -18,9 +18,9 @@ from typing import ClassVar
 
 import numpy as np
 
-from agiletrack.core.sim import SimConfig
 from agiletrack.control.base import Reference
 from agiletrack.control.lqr import LQI_TUNED, LQR_THESIS, LQRController
+from agiletrack.core.sim import SimConfig
 
 
 class LQIController(LQRController):

@@ -32,11 +32,12 @@ from typing import ClassVar
 
 import numpy as np
 
+from agiletrack.control.base import Controller, Reference
+from agiletrack.control.flatness import bryson, f_p_inverse, lqr_gain, yaw_rate_command
+from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE
 from agiletrack.core.setpoints import from_thrust_attitude
 from agiletrack.core.sim import SimConfig
-from agiletrack.control.base import Controller, Reference
-from agiletrack.control.flatness import bryson, f_p_inverse, lqr_gain, yaw_rate_command
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -78,10 +79,10 @@ class LQRConfig:
             positive = f.name.startswith("max_") or f.name in (
                 "tilt_limit_deg", "integral_limit_m_s", "integral_zone_m")
             if not math.isfinite(v) or v < 0 or (positive and v == 0):
-                raise ValueError(f"LQRConfig.{f.name}: must be finite and "
+                raise ConfigError(f"LQRConfig.{f.name}: must be finite and "
                                  f"{'> 0' if positive else '>= 0'}, got {v}")
         if self.tilt_limit_deg >= 90.0:
-            raise ValueError(f"LQRConfig.tilt_limit_deg: must be < 90, got {self.tilt_limit_deg}")
+            raise ConfigError(f"LQRConfig.tilt_limit_deg: must be < 90, got {self.tilt_limit_deg}")
 
 
 # Thesis-literal: unit maxima on the errors (the thesis names none), the vehicle's
@@ -124,7 +125,7 @@ class LQRController(Controller):
     def __init__(self, config: LQRConfig | str = "tuned"):
         if isinstance(config, str):
             if config not in self.presets:
-                raise ValueError(f"unknown preset {config!r}; choose from: "
+                raise ConfigError(f"unknown preset {config!r}; choose from: "
                                  f"{', '.join(self.presets)}")
             config = self.presets[config]
         self.config = config

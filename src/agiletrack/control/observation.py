@@ -31,6 +31,7 @@ from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before a
 from agiletrack.core._jit import leaf
 from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.checks import parse_enum
+from agiletrack.core.errors import ConfigError
 
 ACTION_SCALE_DEG = 40.0  # action 1.0 commands this tilt
 LOOKAHEAD_S = (0.1, 0.2)  # feedforward observation: reference acceleration this far ahead
@@ -108,17 +109,17 @@ def observe_table(mode: ObservationMode, state, table, k, a1, a2, control_dt_s: 
     ``rows`` (ints) only those rows of ``out`` (given, or a new array) are written."""
     if out is None:
         if rows is not None:
-            raise ValueError("observe_table: rows needs the out array it fills")
+            raise ConfigError("observe_table: rows needs the out array it fills")
         out = np.empty((state.shape[0], OBS_SIZE[mode]), dtype=np.float32)
     if out.shape != (state.shape[0], OBS_SIZE[mode]) or out.dtype != np.float32:
-        raise ValueError(f"observe_table: out must be float32 ({state.shape[0]}, "
+        raise ConfigError(f"observe_table: out must be float32 ({state.shape[0]}, "
                          f"{OBS_SIZE[mode]}), got {out.dtype} {out.shape}")
     if rows is None:
         rows = np.arange(state.shape[0])
     else:
         rows = np.asarray(rows, dtype=np.int64)
         if rows.size and (rows.min() < 0 or rows.max() >= state.shape[0]):
-            raise ValueError(f"observe_table: rows must lie in 0..{state.shape[0] - 1}")
+            raise ConfigError(f"observe_table: rows must lie in 0..{state.shape[0] - 1}")
     ahead = np.array(lookahead_steps(control_dt_s), dtype=np.int64)
     feedforward, wall, scale = observation_flags(mode)
     observe_rows(feedforward, wall, rows, state, table, k, ahead, a1, a2,

@@ -17,10 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from agiletrack.control.base import Controller, Reference
+from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import ALTITUDE, AltitudeGains
 from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
 from agiletrack.core.sim import SimConfig
-from agiletrack.control.base import Controller, Reference
 
 
 def _g(default, unit, source):
@@ -44,7 +45,7 @@ class PIDGains:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if isinstance(v, float) and (not math.isfinite(v) or v < 0):
-                raise ValueError(f"PIDGains.{f.name}: must be finite and >= 0, got {v}")
+                raise ConfigError(f"PIDGains.{f.name}: must be finite and >= 0, got {v}")
 
 
 class PIDController(Controller):

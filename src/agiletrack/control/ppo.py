@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agiletrack.core._jit import leaf
+from agiletrack.control.base import Controller, Reference
 from agiletrack.control.observation import (
     OBS_SIZE,
     ObservationMode,
@@ -40,10 +40,11 @@ from agiletrack.control.observation import (
     lookahead_steps,
     observe_table,
 )
+from agiletrack.control.shield import WallShield, WallShieldConfig
+from agiletrack.core._jit import leaf
+from agiletrack.core.errors import ConfigError
 from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
 from agiletrack.core.sim import SimConfig
-from agiletrack.control.base import Controller, Reference
-from agiletrack.control.shield import WallShield, WallShieldConfig
 
 POLICY_FORMAT = "agiletrack.ppo-policy/1"
 SHIPPED_POLICY = "ppo_tracking.npz"
@@ -63,7 +64,7 @@ def _dense(x, w, b, tanh, out):
             out[n, o] = math.tanh(acc) if tanh else acc
 
 
-class PolicyError(ValueError):
+class PolicyError(ConfigError):
     """A policy file that cannot be used: one line naming the file, field and problem."""
 
     def __init__(self, source, field: str, problem: str):
@@ -83,7 +84,7 @@ class MLPPolicy:
         for j, (w, b) in enumerate(self.weights):  # the compiled layers do not check bounds
             width = self.weights[j - 1][0].shape[0] if j else w.shape[1]
             if w.ndim != 2 or w.shape[1] != width or b.shape != (w.shape[0],):
-                raise ValueError(f"policy: layer {j} has w {w.shape}, b {b.shape}; "
+                raise ConfigError(f"policy: layer {j} has w {w.shape}, b {b.shape}; "
                                  f"it must take {width} inputs")
         self.manifest = manifest
         self.observation = ObservationMode(manifest["observation"])
@@ -94,7 +95,7 @@ class MLPPolicy:
         x = np.ascontiguousarray(obs, dtype=np.float64)
         width = self.weights[0][0].shape[1]
         if x.ndim != 2 or x.shape[1] != width:  # the compiled layers do not check bounds
-            raise ValueError(f"policy: observation must be (N, {width}), got {x.shape}")
+            raise ConfigError(f"policy: observation must be (N, {width}), got {x.shape}")
         last = len(self.weights) - 1
         for j, (w, b) in enumerate(self.weights):
             out = np.empty((x.shape[0], w.shape[0]))
@@ -185,11 +186,11 @@ class PPOController(Controller):
 
     def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
         if trajectories is None:
-            raise ValueError("ppo: needs the trajectories at reset (it looks ahead)")
+            raise ConfigError("ppo: needs the trajectories at reset (it looks ahead)")
         self._dt = config.control_dt_s
         trajectories = list(trajectories)
         if len(trajectories) != n:
-            raise ValueError(f"ppo: {len(trajectories)} trajectories for {n} vehicles")
+            raise ConfigError(f"ppo: {len(trajectories)} trajectories for {n} vehicles")
         tabs = [episode_table(tr, self._dt) for tr in trajectories]
         t_max = max(t.shape[0] for t in tabs)
         self._table = np.empty((n, t_max, 3, 3))

@@ -69,9 +69,15 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from agiletrack.control.attitude_model import (
+    ARX_ORDER,
+    identify_attitude_response,
+    model_step,
+    push_newest,
+)
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
-from agiletrack.control.attitude_model import ARX_ORDER, identify_attitude_response, model_step, push_newest
 
 BRAKE_DEMAND = 2.0  # braking demand in units of g tan(tilt limit): saturates the tilt clip
 MAX_TILT_RAD = math.radians(60.0)  # tilt limits the backup accepts (tan and 1/b_3z stay finite)
@@ -92,24 +98,24 @@ class WallShieldConfig:
         for name in ("margin_m", "travel_fraction", "horizon_s"):
             v = getattr(self, name)
             if not isinstance(v, numbers.Real) or isinstance(v, bool) or not math.isfinite(v):
-                raise ValueError(f"WallShieldConfig.{name}: must be a finite number, got {v!r}")
+                raise ConfigError(f"WallShieldConfig.{name}: must be a finite number, got {v!r}")
         if self.margin_m < 0 or self.travel_fraction < 0:
-            raise ValueError("WallShieldConfig.margin_m and travel_fraction: must be >= 0")
+            raise ConfigError("WallShieldConfig.margin_m and travel_fraction: must be >= 0")
         if self.horizon_s <= 0:
-            raise ValueError(f"WallShieldConfig.horizon_s: must be > 0, got {self.horizon_s}")
+            raise ConfigError(f"WallShieldConfig.horizon_s: must be > 0, got {self.horizon_s}")
         for name, low in (("bisections", 0), ("passes", 1)):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < low:
-                raise ValueError(f"WallShieldConfig.{name}: must be an integer >= {low}, got {v!r}")
+                raise ConfigError(f"WallShieldConfig.{name}: must be an integer >= {low}, got {v!r}")
         box = self.box_xy_m
         if (not isinstance(box, tuple) or len(box) != 4
                 or not all(isinstance(v, numbers.Real) and not isinstance(v, bool)
                            and math.isfinite(v) for v in box)
                 or not (box[0] < box[2] and box[1] < box[3])):
-            raise ValueError("WallShieldConfig.box_xy_m: must be a tuple of four finite numbers "
+            raise ConfigError("WallShieldConfig.box_xy_m: must be a tuple of four finite numbers "
                              f"(x_lo, y_lo, x_hi, y_hi) with lo < hi, got {box!r}")
         if 2.0 * self.margin_m >= min(box[2] - box[0], box[3] - box[1]):
-            raise ValueError(f"WallShieldConfig.margin_m: {self.margin_m} m leaves no room "
+            raise ConfigError(f"WallShieldConfig.margin_m: {self.margin_m} m leaves no room "
                              f"inside the box {box!r}")
 
 
@@ -371,9 +377,9 @@ class WallShield:
         p = self.model_params
         trajectories = list(trajectories)
         if len(trajectories) != n:
-            raise ValueError(f"WallShield.reset: {len(trajectories)} trajectories for {n} vehicles")
+            raise ConfigError(f"WallShield.reset: {len(trajectories)} trajectories for {n} vehicles")
         if not 0.0 < tilt_limit_rad < MAX_TILT_RAD:
-            raise ValueError(f"WallShield.reset: tilt limit must be in (0, "
+            raise ConfigError(f"WallShield.reset: tilt limit must be in (0, "
                              f"{math.degrees(MAX_TILT_RAD):g}) deg, got "
                              f"{math.degrees(tilt_limit_rad):g}")
         self.a_arx, self.b_arx = identify_attitude_response(p, self.model_gains, control_hz)

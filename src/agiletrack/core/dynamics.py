@@ -42,12 +42,10 @@ import numpy as np
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from agiletrack.core._jit import leaf
 from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.core.state import N_EXTENDED, N_STATE, STATE_NAMES  # noqa: F401  (re-exported)
+from agiletrack.core.state import N_MOTORS as N_MOTOR
 
-N_STATE = 12
-N_MOTOR = 4
-N_INTEGRATED = N_STATE + N_MOTOR  # RK4 integrates the rigid body and the motor lags together
-
-STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r")
+N_INTEGRATED = N_EXTENDED  # RK4 integrates the rigid body and the motor lags together
 
 (P_MASS, P_G, P_IXX, P_IYY, P_IZZ, P_ARM, P_CT, P_CD, P_DRAG_K, P_RPM_A, P_RPM_B,
  P_POLE, P_PWM_MAX, P_MOTOR_OFF, P_CRASH_SPEED, P_FX, P_FY, P_FZ,

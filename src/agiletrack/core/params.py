@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from agiletrack.core.errors import ConfigError
+
 
 def _p(default: float, unit: str, source: str):
     return field(default=default, metadata={"unit": unit, "source": source})
@@ -58,11 +60,11 @@ class CrazyflieParams:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if not math.isfinite(v):
-                raise ValueError(f"CrazyflieParams.{f.name}: must be finite, got {v}")
+                raise ConfigError(f"CrazyflieParams.{f.name}: must be finite, got {v}")
             if v <= 0 and f.name != "motor_off_pwm":
-                raise ValueError(f"CrazyflieParams.{f.name}: must be > 0, got {v}")
+                raise ConfigError(f"CrazyflieParams.{f.name}: must be > 0, got {v}")
         if self.max_thrust_n <= self.weight_n:
-            raise ValueError("CrazyflieParams.max_thrust_n: must exceed the weight m*g")
+            raise ConfigError("CrazyflieParams.max_thrust_n: must exceed the weight m*g")
 
     # ------------------------------------------------------------------ derived
     @property
@@ -140,9 +142,9 @@ class FirmwareGains:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if not math.isfinite(v) or v < 0:
-                raise ValueError(f"FirmwareGains.{f.name}: must be finite and >= 0, got {v}")
+                raise ConfigError(f"FirmwareGains.{f.name}: must be finite and >= 0, got {v}")
         if self.attitude_hz <= 0 or self.rate_hz <= 0:
-            raise ValueError("FirmwareGains: loop rates must be > 0 Hz")
+            raise ConfigError("FirmwareGains: loop rates must be > 0 Hz")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 
+from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import ALTITUDE, CRAZYFLIE, AltitudeGains, CrazyflieParams
 
 
@@ -64,7 +65,7 @@ class AltitudeHold:
     def __init__(self, n: int, *, dt_s: float, gains: AltitudeGains = ALTITUDE,
                  params: CrazyflieParams = CRAZYFLIE):
         if dt_s <= 0:
-            raise ValueError(f"AltitudeHold.dt_s: must be > 0, got {dt_s}")
+            raise ConfigError(f"AltitudeHold.dt_s: must be > 0, got {dt_s}")
         self.gains = gains
         self.params = params
         self.dt_s = dt_s

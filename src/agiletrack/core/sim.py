@@ -29,6 +29,7 @@ from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before a
 from agiletrack.core import dynamics as dyn
 from agiletrack.core import firmware as fwm
 from agiletrack.core._jit import leaf
+from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
 
 
@@ -208,29 +209,29 @@ class SimConfig:
     def __post_init__(self) -> None:
         f = np.asarray(self.disturbance_force_n, dtype=float)
         if f.shape != (3,) or not np.all(np.isfinite(f)):
-            raise ValueError(f"SimConfig.disturbance_force_n: must be 3 finite numbers, "
+            raise ConfigError(f"SimConfig.disturbance_force_n: must be 3 finite numbers, "
                              f"got {self.disturbance_force_n!r}")
         g = self.gains
         for name in ("physics_hz", "control_hz", "latency_steps"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
-                raise ValueError(f"SimConfig.{name}: must be an integer, got {v!r}")  # noqa: TRY004
+                raise ConfigError(f"SimConfig.{name}: must be an integer, got {v!r}")  # noqa: TRY004
         if self.physics_hz < g.rate_hz or self.physics_hz % g.rate_hz:
-            raise ValueError(f"SimConfig.physics_hz: must be a multiple of the rate loop's "
+            raise ConfigError(f"SimConfig.physics_hz: must be a multiple of the rate loop's "
                              f"{g.rate_hz} Hz, got {self.physics_hz}")
         if self.physics_hz % g.attitude_hz:
-            raise ValueError(f"SimConfig.physics_hz: must be a multiple of the attitude loop's "
+            raise ConfigError(f"SimConfig.physics_hz: must be a multiple of the attitude loop's "
                              f"{g.attitude_hz} Hz, got {self.physics_hz}")
         if self.control_hz <= 0 or self.physics_hz % self.control_hz:
-            raise ValueError(f"SimConfig.control_hz: must divide physics_hz={self.physics_hz}, "
+            raise ConfigError(f"SimConfig.control_hz: must divide physics_hz={self.physics_hz}, "
                              f"got {self.control_hz}")
         if self.latency_steps < 0:
-            raise ValueError(f"SimConfig.latency_steps: must be >= 0, got {self.latency_steps}")
+            raise ConfigError(f"SimConfig.latency_steps: must be >= 0, got {self.latency_steps}")
         for name in ("position_noise_m", "velocity_noise_m_s", "attitude_noise_rad",
                      "rate_noise_rad_s"):
             v = getattr(self, name)
             if not np.isfinite(v) or v < 0:
-                raise ValueError(f"SimConfig.{name}: must be finite and >= 0, got {v}")
+                raise ConfigError(f"SimConfig.{name}: must be finite and >= 0, got {v}")
 
     @property
     def dt_s(self) -> float:
@@ -265,7 +266,7 @@ class Simulator:
     def __init__(self, n: int, config: SimConfig | None = None, *, seed=None,
                  parallel: bool | None = None):
         if not isinstance(n, (int, np.integer)) or n < 1:
-            raise ValueError(f"Simulator: number of vehicles must be an integer >= 1, got {n!r}")
+            raise ConfigError(f"Simulator: number of vehicles must be an integer >= 1, got {n!r}")
         self.n = int(n)
         self.config = config if config is not None else SimConfig()
         c = self.config
@@ -331,7 +332,7 @@ class Simulator:
         if position_m is None:
             pos[:, 2] = 1.0
         if pos.shape != (self.n, 3) or not np.all(np.isfinite(pos)):
-            raise ValueError(f"Simulator.reset: position_m must be finite with shape ({self.n}, 3)")
+            raise ConfigError(f"Simulator.reset: position_m must be finite with shape ({self.n}, 3)")
         self.tick = 0
         self._reset(np.arange(self.n), pos, yaw_rad)
         self._pending = [self._sp.copy() for _ in range(self.config.latency_steps)]
@@ -345,9 +346,9 @@ class Simulator:
         idx = np.asarray(index, dtype=np.int64).reshape(-1)
         pos = np.asarray(position_m, dtype=float).reshape(idx.shape[0], 3)
         if idx.size and (idx.min() < 0 or idx.max() >= self.n):
-            raise ValueError(f"Simulator.reset_vehicles: index out of range 0..{self.n - 1}")
+            raise ConfigError(f"Simulator.reset_vehicles: index out of range 0..{self.n - 1}")
         if not np.all(np.isfinite(pos)):
-            raise ValueError("Simulator.reset_vehicles: position_m must be finite")
+            raise ConfigError("Simulator.reset_vehicles: position_m must be finite")
         self._reset(idx, pos, yaw_rad)
         for p in self._pending:
             p[idx] = self._sp[idx]
@@ -364,7 +365,7 @@ class Simulator:
         """Overwrite the rigid-body state ``(N, 12)`` (tests, scenarios)."""
         state = np.asarray(state, float)
         if state.shape != (self.n, dyn.N_STATE):
-            raise ValueError(f"Simulator.set_state: expected shape ({self.n}, 12), got {state.shape}")
+            raise ConfigError(f"Simulator.set_state: expected shape ({self.n}, 12), got {state.shape}")
         self._X[:, :dyn.N_STATE] = state
 
     def snapshot(self) -> dict:
@@ -378,7 +379,7 @@ class Simulator:
     def restore(self, snap: dict) -> None:
         """Continue exactly from a :meth:`snapshot` of a simulator of the same size."""
         if snap["X"].shape != self._X.shape:
-            raise ValueError(f"Simulator.restore: snapshot is for {snap['X'].shape[0]} "
+            raise ConfigError(f"Simulator.restore: snapshot is for {snap['X'].shape[0]} "
                              f"vehicles, this simulator has {self.n}")
         self._X[:] = snap["X"]
         self._fw[:] = snap["fw"]
@@ -411,7 +412,7 @@ class Simulator:
         """
         sp = np.asarray(setpoint, dtype=float)
         if sp.shape != (self.n, fwm.N_SETPOINT):
-            raise ValueError(f"Simulator.step: setpoint must have shape ({self.n}, 4), got {sp.shape}")
+            raise ConfigError(f"Simulator.step: setpoint must have shape ({self.n}, 4), got {sp.shape}")
         if self._pending:
             self._pending.append(sp.copy())
             sp = self._pending.pop(0)

@@ -29,6 +29,7 @@ import numpy as np
 from scipy.interpolate import BSpline
 
 from agiletrack.control.base import Reference
+from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
 from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
 from agiletrack.reference.trajectory import DEGREE, Trajectory, check_feasibility
@@ -94,20 +95,20 @@ class AvoidConfig:
                      "replan_accel_ratio", "replan_step_m", "slow_factor", "max_slowdown"):
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0:
-                raise ValueError(f"AvoidConfig.{name}: must be finite and >= 0, got {v}")
+                raise ConfigError(f"AvoidConfig.{name}: must be finite and >= 0, got {v}")
         if not 0 < self.peak_accel_ratio <= 1:
-            raise ValueError(f"AvoidConfig.peak_accel_ratio: must be in (0, 1], got "
+            raise ConfigError(f"AvoidConfig.peak_accel_ratio: must be in (0, 1], got "
                              f"{self.peak_accel_ratio}")
         if not 0 < self.replan_accel_ratio <= 1:
-            raise ValueError(f"AvoidConfig.replan_accel_ratio: must be in (0, 1], got "
+            raise ConfigError(f"AvoidConfig.replan_accel_ratio: must be in (0, 1], got "
                              f"{self.replan_accel_ratio}")
         if not (self.slow_factor >= 1 and self.max_slowdown >= 1):
-            raise ValueError(f"AvoidConfig.slow_factor, max_slowdown: must be >= 1, got "
+            raise ConfigError(f"AvoidConfig.slow_factor, max_slowdown: must be >= 1, got "
                              f"{self.slow_factor}, {self.max_slowdown}")
         if not self.replan_step_m > 0:
-            raise ValueError(f"AvoidConfig.replan_step_m: must be > 0, got {self.replan_step_m}")
+            raise ConfigError(f"AvoidConfig.replan_step_m: must be > 0, got {self.replan_step_m}")
         if not 0 < self.sensor_fov_deg < 360:
-            raise ValueError(f"AvoidConfig.sensor_fov_deg: must be in (0, 360), got "
+            raise ConfigError(f"AvoidConfig.sensor_fov_deg: must be in (0, 360), got "
                              f"{self.sensor_fov_deg}")
 
     @property
@@ -128,7 +129,7 @@ def make_field(config: AvoidConfig, seed: int) -> ObstacleField:
     hi = np.array(GOAL_M)
     area = float(np.prod(hi - lo))
     if config.density_per_m2 * math.pi * config.obstacle_radius_m ** 2 > 1.0:
-        raise ValueError(f"obstacle field: {config.density_per_m2} obstacles per m^2 of radius "
+        raise ConfigError(f"obstacle field: {config.density_per_m2} obstacles per m^2 of radius "
                          f"{config.obstacle_radius_m} m would cover the whole square")
     n = round(config.density_per_m2 * area)
     rng = np.random.Generator(np.random.PCG64(seed))
@@ -138,7 +139,7 @@ def make_field(config: AvoidConfig, seed: int) -> ObstacleField:
     while len(pts) < n:
         tries += 1
         if tries > 1000 * max(n, 1):
-            raise ValueError(f"obstacle field: cannot place {n} obstacles (density "
+            raise ConfigError(f"obstacle field: cannot place {n} obstacles (density "
                              f"{config.density_per_m2}/m^2) outside the start and goal zones")
         p = rng.uniform(lo, hi)
         if np.linalg.norm(p - lo) < clear or np.linalg.norm(p - hi) < clear:
@@ -153,7 +154,7 @@ def check_field(obstacles: ObstacleField, config: AvoidConfig) -> None:
         if obstacles.centers_m.size:
             d = np.linalg.norm(obstacles.centers_m - np.asarray(p), axis=1)
             if np.any(d < config.contact_m):
-                raise ValueError(f"obstacle field: an obstacle covers the {name} {list(p)} m")
+                raise ConfigError(f"obstacle field: an obstacle covers the {name} {list(p)} m")
 
 
 def sense(pos_xy, heading_xy, obstacles: ObstacleField, range_m: float, fov_deg: float):
@@ -440,8 +441,7 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
         planner.update(t, obs[0, 0:2], obs[0, 3:5])
         tr = planner.trajectory
         r = tr.evaluate_all(t)
-        ref = Reference(t_s=t, pos_m=r[:, 0], vel_m_s=r[:, 1], acc_m_s2=r[:, 2],
-                        jerk_m_s3=r[:, 3], snap_m_s4=r[:, 4], yaw_rad=np.zeros(1))
+        ref = Reference.from_samples(t, r, np.zeros(1))
         obs = sim.step(controller(obs, ref))
         x = sim.state[0]
         states[k + 1] = x
@@ -489,7 +489,7 @@ def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfi
                first_seed: int = 0, progress=None) -> dict:
     """``trials`` seeded fields; per-trial reports and the success rate."""
     if not isinstance(trials, (int, np.integer)) or trials < 1:
-        raise ValueError(f"--trials: must be a positive integer, got {trials!r}")
+        raise ConfigError(f"--trials: must be a positive integer, got {trials!r}")
     runs = []
     for i in range(trials):
         runs.append(run_trial(controller_factory(), config, first_seed + i))

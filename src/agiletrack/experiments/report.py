@@ -8,11 +8,12 @@ import json
 
 import numpy as np
 
-from agiletrack.core._io import write_text
 from agiletrack.control import make_controller
-from agiletrack.experiments.runner import run_batch
+from agiletrack.core._io import write_text
+from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE
 from agiletrack.core.sim import SimConfig
+from agiletrack.experiments.runner import run_batch
 from agiletrack.reference.trajectory import WALL_STOP_MARGIN_M, thesis_suite, wall_stop_suite
 
 # Thesis Tables 4.2 and 5.1 (simulation RMS); velocities converted from m/s to cm/s.
@@ -103,12 +104,12 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
     the metrics document.
     """
     if not isinstance(n, (int, np.integer)) or n < 1:
-        raise ValueError(f"--n: must be a positive integer, got {n!r}")
+        raise ConfigError(f"--n: must be a positive integer, got {n!r}")
     names = list(dict.fromkeys(controllers))
     if not names:
-        raise ValueError("--controllers: no controller given")
+        raise ConfigError("--controllers: no controller given")
     if suite not in SUITES:
-        raise ValueError(f"--suite: must be one of {', '.join(SUITES)}, got {suite!r}")
+        raise ConfigError(f"--suite: must be one of {', '.join(SUITES)}, got {suite!r}")
     opts = controller_options or {}
     ctrls = [make_controller(name, **opts.get(name, {})) for name in names]  # fail before work
     if suite == "thesis":
@@ -138,7 +139,9 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
     if out is not None:
         from pathlib import Path
 
-        from agiletrack.experiments import figures as plots  # lazy: matplotlib only when a report is written
+        from agiletrack.experiments import (
+            figures as plots,  # lazy: matplotlib only when a report is written
+        )
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         # figures first: if one fails, no text file claims a complete report

@@ -28,6 +28,7 @@ import numpy as np
 
 from agiletrack.control.base import Controller, Reference
 from agiletrack.core.arena import THESIS_BOX_M
+from agiletrack.core.errors import ConfigError
 from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
 
 BOUNDS_MARGIN_M = 0.5  # decision: margin around a non-thesis trajectory's bounding box
@@ -149,7 +150,7 @@ def run_batch(controller: Controller, trajectories, config: SimConfig | None = N
     trajs = list(trajectories)
     n = len(trajs)
     if n < 1:
-        raise ValueError("run_batch: need at least one trajectory")
+        raise ConfigError("run_batch: need at least one trajectory")
     config = config if config is not None else SimConfig()
     dt = config.control_dt_s
     n_steps_i = np.array([math.floor(tr.duration_s / dt + 1e-9) for tr in trajs])
@@ -209,8 +210,7 @@ def run_batch(controller: Controller, trajectories, config: SimConfig | None = N
             ctrl_ms = ctrl_ms[:k]
             break
 
-        ref = Reference(t_s=k * dt, pos_m=r[:, 0], vel_m_s=r[:, 1], acc_m_s2=r[:, 2],
-                        jerk_m_s3=r[:, 3], snap_m_s4=r[:, 4], yaw_rad=yaw)
+        ref = Reference.from_samples(k * dt, r, yaw)
         t0 = time.perf_counter()
         sp = controller(obs, ref)
         ctrl_ms[k] = (time.perf_counter() - t0) * 1e3 / n

@@ -34,9 +34,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from agiletrack.core.arena import THESIS_BOX_M
-from agiletrack.experiments.runner import run_batch
+from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
 from agiletrack.core.sim import SimConfig
+from agiletrack.experiments.runner import run_batch
 from agiletrack.reference.trajectory import DEGREE, Trajectory, scale_to_feasible
 
 CIRCLE_RADIUS_M = 0.2  # the virtual circle of §3.1.3
@@ -55,10 +56,10 @@ class SwarmScenario:
 def _check_meeting_point(point) -> np.ndarray:
     m = np.asarray(point, dtype=float)
     if m.shape != (3,) or not np.all(np.isfinite(m)):
-        raise ValueError(f"meeting point: must be three finite numbers, got {point!r}")
+        raise ConfigError(f"meeting point: must be three finite numbers, got {point!r}")
     lo, hi = THESIS_BOX_M
     if np.any(m <= lo) or np.any(m >= hi):
-        raise ValueError(f"meeting point: {m.tolist()} lies outside the flight box "
+        raise ConfigError(f"meeting point: {m.tolist()} lies outside the flight box "
                          f"{lo.tolist()}..{hi.tolist()} m")
     return m
 
@@ -94,10 +95,10 @@ def make_scenario(n: int, meeting_point_m=(2.0, 2.0, 1.0), *, radius_min_m: floa
                   params: CrazyflieParams = CRAZYFLIE) -> SwarmScenario:
     """``n`` vehicles on paths through the meeting point (module docstring)."""
     if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
-        raise ValueError(f"number of vehicles: must be an integer >= 1, got {n!r}")
+        raise ConfigError(f"number of vehicles: must be an integer >= 1, got {n!r}")
     m = _check_meeting_point(meeting_point_m)
     if not 0 < radius_min_m <= radius_max_m:
-        raise ValueError(f"radius: need 0 < radius_min ({radius_min_m}) <= radius_max "
+        raise ConfigError(f"radius: need 0 < radius_min ({radius_min_m}) <= radius_max "
                          f"({radius_max_m})")
     rng = np.random.Generator(np.random.PCG64(seed))
     # each path is a line through m, so n paths share 180 degrees of directions
@@ -112,7 +113,7 @@ def make_scenario(n: int, meeting_point_m=(2.0, 2.0, 1.0), *, radius_min_m: floa
     lo, hi = THESIS_BOX_M
     pts = np.concatenate([starts, ends])
     if np.any(pts <= lo) or np.any(pts >= hi):
-        raise ValueError(f"meeting point {m.tolist()}: the paths (radius up to {radius_max_m} m, "
+        raise ConfigError(f"meeting point {m.tolist()}: the paths (radius up to {radius_max_m} m, "
                          f"altitude +-{altitude_spread_m} m) leave the flight box; move it "
                          "inwards or shrink the radius")
     trajs = [path_through(s0, m, e0, params) for s0, e0 in zip(starts, ends)]
@@ -191,11 +192,11 @@ def schedule(trajectories, meeting_point_m, min_gap_s: float = 1.0,
     for i, tr in enumerate(trajectories):
         t_nom[i], d = passing_time(tr, m)
         if d > 1e-6:
-            raise ValueError(f"vehicle {i}: its path misses the meeting point by {d:.3f} m")
+            raise ConfigError(f"vehicle {i}: its path misses the meeting point by {d:.3f} m")
         dist[i] = np.linalg.norm(tr.evaluate(tr.t_start_s)[0] - m)
     order = np.lexsort((np.arange(n), dist))  # closest first; ties by index
     if not min_gap_s >= 0:
-        raise ValueError(f"min_gap_s: must be >= 0, got {min_gap_s}")
+        raise ConfigError(f"min_gap_s: must be >= 0, got {min_gap_s}")
     slot = np.empty(n)
     scale = np.empty(n)
     scheduled: list = [None] * n
@@ -212,7 +213,7 @@ def schedule(trajectories, meeting_point_m, min_gap_s: float = 1.0,
             if _min_distance(stretched, done) >= separation_m:
                 break
         else:
-            raise ValueError(f"vehicle {i}: no slot within {MAX_SLOT_TRIES} s keeps "
+            raise ConfigError(f"vehicle {i}: no slot within {MAX_SLOT_TRIES} s keeps "
                              f"{separation_m} m from the others")
         slot[i], scale[i], scheduled[i] = cand, f, stretched
         done.append(stretched)
@@ -298,7 +299,7 @@ def fly(controller, scenario: SwarmScenario, *, min_gap_s: float = 1.0,
     module doc; the prediction uses ``predict_config`` (default: the nominal
     :class:`SimConfig`), the flight ``config``."""
     if timing not in TIMINGS:
-        raise ValueError(f"timing: must be one of {', '.join(TIMINGS)}, got {timing!r}")
+        raise ConfigError(f"timing: must be one of {', '.join(TIMINGS)}, got {timing!r}")
     sched = schedule(scenario.trajectories, scenario.meeting_point_m, min_gap_s)
     if timing == "tracker":
         sched = compensate_lag(controller, sched, scenario.meeting_point_m,

@@ -76,6 +76,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agiletrack.control.base import Reference
+from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE
 from agiletrack.core.sim import SimConfig
 
@@ -104,7 +105,7 @@ MARGIN_S = 30.0  # log space beyond the planned mission (descents, stops)
 MODE_NAMES = ("unlock", "mission", "descent", "blind-descent", "stop")
 
 
-class FlyError(ValueError):
+class FlyError(ConfigError):
     """Bad input or a failed set-up: one line, nothing sent to the vehicle."""
 
 
@@ -754,9 +755,7 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
             if leg is not None:
                 ref = leg.ref[leg_j]
                 yaw = np.array([leg.traj.yaw_rad])
-                r = Reference(t_s=leg_j * dt, pos_m=ref[None, 0], vel_m_s=ref[None, 1],
-                              acc_m_s2=ref[None, 2], jerk_m_s3=ref[None, 3],
-                              snap_m_s4=ref[None, 4], yaw_rad=yaw)
+                r = Reference.from_samples(leg_j * dt, ref[None], yaw)
                 sp = np.asarray(leg.controller(x[None, :].copy(), r), dtype=float)[0].copy()
                 if leg.name in ("land", "descent") and (
                         ref[0, 2] - ground[2] < LANDED_HEIGHT_M

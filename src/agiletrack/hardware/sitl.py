@@ -76,6 +76,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from agiletrack.core.errors import ConfigError
 from agiletrack.hardware.protocol import (  # noqa: F401  (re-exported: the sitl's wire names)
     DEFAULT_HOST,
     DEFAULT_PORT,
@@ -95,7 +96,6 @@ from agiletrack.hardware.protocol import (  # noqa: F401  (re-exported: the sitl
     quat_to_euler,
     unpack_pose,
 )
-
 
 # CRTP (cflib.crtp.crtpstack.CRTPPort) and the services' command bytes
 PORT_PARAM, PORT_COMMANDER, PORT_MEM, PORT_LOG = 0x02, 0x03, 0x04, 0x05
@@ -326,9 +326,9 @@ class VirtualCrazyflies:
                  pose_offset_m=(0.0, 0.0, 0.0), log: bool = False, on_event=None):
         from agiletrack.core.sim import SimConfig, Simulator
         if n < 1:
-            raise ValueError(f"sitl: number of vehicles must be >= 1, got {n}")
+            raise ConfigError(f"sitl: number of vehicles must be >= 1, got {n}")
         if not (1 <= port and port + n - 1 + POSE_PORT_OFFSET <= 65535):
-            raise ValueError(f"sitl: port {port}: the ports {port}..{port + n - 1} and their pose "
+            raise ConfigError(f"sitl: port {port}: the ports {port}..{port + n - 1} and their pose "
                              f"ports (+{POSE_PORT_OFFSET}) must lie in 1..65535")
         self.n = n
         self.host = host
@@ -338,7 +338,7 @@ class VirtualCrazyflies:
         self.pose_offset_after_s = pose_offset_after_s
         self.pose_offset_m = np.asarray(pose_offset_m, dtype=float)
         if self.pose_offset_m.shape != (3,) or not np.all(np.isfinite(self.pose_offset_m)):
-            raise ValueError("sitl: the pose offset must be 3 finite numbers [m]")
+            raise ConfigError("sitl: the pose offset must be 3 finite numbers [m]")
         self.on_event = on_event
         start = np.zeros((n, 3))
         start[:, 0] = float(start_m[0])

@@ -77,10 +77,6 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from numba import njit, prange
 
-from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
-from agiletrack.core._jit import leaf
-from agiletrack.core.setpoints import AltitudeHold
-from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
 from agiletrack.control.observation import (  # noqa: F401  (re-exported: the environment's observation)
     ACTION_SCALE_DEG,
     BOX_CENTRE_XY_M,
@@ -100,8 +96,13 @@ from agiletrack.control.observation import (  # noqa: F401  (re-exported: the en
     reference_table,
     wall_distance,
 )
+from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from agiletrack.core._jit import leaf
 from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.checks import is_real, parse_enum
+from agiletrack.core.errors import ConfigError
+from agiletrack.core.setpoints import AltitudeHold
+from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
 from agiletrack.reference.trajectory import thesis_trajectory, wall_stop_variant
 
 _FLYING = int(ExitStatus.FLYING)
@@ -118,9 +119,9 @@ WALL_PENALTY_DIST_M = 0.01  # wall_penalty acts within this distance of an x or 
 def check_wall_options(wall_fraction, wall_penalty, owner: str = "") -> None:
     """The wall-experiment options (module doc), or one line naming the bad one."""
     if not (is_real(wall_fraction) and 0.0 <= wall_fraction <= 1.0):
-        raise ValueError(f"{owner}wall_fraction: must be in [0, 1], got {wall_fraction!r}")
+        raise ConfigError(f"{owner}wall_fraction: must be in [0, 1], got {wall_fraction!r}")
     if not (is_real(wall_penalty) and 0.0 <= wall_penalty < math.inf):
-        raise ValueError(f"{owner}wall_penalty: must be finite and >= 0, got {wall_penalty!r}")
+        raise ConfigError(f"{owner}wall_penalty: must be finite and >= 0, got {wall_penalty!r}")
 
 
 class RewardMode(enum.Enum):
@@ -275,7 +276,7 @@ class _Core:
                  parallel=None, box_margin_m: float = 0.0, wall_fraction: float = 0.0,
                  wall_penalty: float = 0.0):
         if not (np.isfinite(box_margin_m) and 0.0 <= box_margin_m < 0.5):
-            raise ValueError(f"box_margin_m: must be in [0, 0.5) m, got {box_margin_m!r}")
+            raise ConfigError(f"box_margin_m: must be in [0, 0.5) m, got {box_margin_m!r}")
         check_wall_options(wall_fraction, wall_penalty)
         self.wall_fraction = float(wall_fraction)
         self.wall_penalty = float(wall_penalty)
@@ -283,7 +284,7 @@ class _Core:
         self._term_box = THESIS_BOX_M + np.array([[box_margin_m], [-box_margin_m]])
         if pool_size is not None and (not isinstance(pool_size, (int, np.integer))
                                       or pool_size < 1):
-            raise ValueError(f"pool_size: must be None or an integer >= 1, got {pool_size!r}")
+            raise ConfigError(f"pool_size: must be None or an integer >= 1, got {pool_size!r}")
         self.pool = (training_pool(int(pool_size), config.control_dt_s, self.wall_fraction)
                      if pool_size else None)
         self.n = n
@@ -466,7 +467,7 @@ class TrackingVectorEnv(VectorEnv):
                  box_margin_m: float = 0.0, wall_fraction: float = 0.0,
                  wall_penalty: float = 0.0):
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"TrackingVectorEnv.num_envs: must be an integer >= 1, got {num_envs!r}")
+            raise ConfigError(f"TrackingVectorEnv.num_envs: must be an integer >= 1, got {num_envs!r}")
         self.num_envs = int(num_envs)
         self.config = config if config is not None else SimConfig()
         self._core = _Core(self.num_envs, self.config, observation, reward, pool_size, parallel,

@@ -38,8 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agiletrack.core._io import atomic_path
 from agiletrack.control.ppo import POLICY_FORMAT, MLPPolicy, PPOController
+from agiletrack.core._io import atomic_path
+from agiletrack.core.errors import ConfigError
+from agiletrack.core.sim import SimConfig
 from agiletrack.experiments.runner import run_batch
 from agiletrack.learning.env import (
     ACTION_SCALE_DEG,
@@ -49,7 +51,6 @@ from agiletrack.learning.env import (
     check_wall_options,
     observation_layout,
 )
-from agiletrack.core.sim import SimConfig
 from agiletrack.reference.trajectory import thesis_trajectory, wall_stop_suite
 
 VALIDATION_SEED0 = 10_000
@@ -59,7 +60,7 @@ CURVE_COLUMNS = ("steps", "wall_s", "x_cm", "y_cm", "vx_cm_s", "vy_cm_s", "crash
                  "out_of_bounds", "wall_failures")
 
 
-class CheckpointError(ValueError):
+class CheckpointError(ConfigError):
     """A checkpoint that cannot be resumed from (one line: path and problem)."""
 
 
@@ -139,18 +140,18 @@ class PPOTrainConfig:
                      "eval_every_steps", "n_validation", "torch_threads"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"PPOTrainConfig.{name}: must be an integer >= 1, got {v!r}")
+                raise ConfigError(f"PPOTrainConfig.{name}: must be an integer >= 1, got {v!r}")
         if (self.n_envs * self.n_steps) % self.n_minibatches:
-            raise ValueError(f"PPOTrainConfig.n_minibatches: must divide n_envs x n_steps = "
+            raise ConfigError(f"PPOTrainConfig.n_minibatches: must divide n_envs x n_steps = "
                              f"{self.n_envs * self.n_steps}, got {self.n_minibatches}")
         for name in ("learning_rate", "clip_range", "reward_scale"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"PPOTrainConfig.{name}: must be > 0, got {v!r}")
+                raise ConfigError(f"PPOTrainConfig.{name}: must be > 0, got {v!r}")
         if not (0 < self.gamma <= 1 and 0 < self.gae_lambda <= 1):
-            raise ValueError("PPOTrainConfig.gamma, gae_lambda: must be in (0, 1]")
+            raise ConfigError("PPOTrainConfig.gamma, gae_lambda: must be in (0, 1]")
         if not self.net_arch or any(not isinstance(w, int) or w < 1 for w in self.net_arch):
-            raise ValueError(f"PPOTrainConfig.net_arch: widths must be integers >= 1, "
+            raise ConfigError(f"PPOTrainConfig.net_arch: widths must be integers >= 1, "
                              f"got {self.net_arch!r}")
         ObservationMode(self.observation)
         RewardMode(self.reward)

@@ -21,7 +21,6 @@ import enum
 import io
 import json
 import math
-import numbers
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +28,7 @@ import numpy as np
 from scipy.interpolate import BSpline, make_lsq_spline
 
 from agiletrack.core.checks import is_int, is_real
+from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
 
 __all__ = [
@@ -93,7 +93,7 @@ _THESIS_RATIO_TOL = 1e-3
 
 
 # --------------------------------------------------------------------- errors
-class TrajectoryError(ValueError):
+class TrajectoryError(ConfigError):
     """Bad trajectory input.
 
     Attributes ``source`` (file name or ``'<memory>'``), ``field`` and
@@ -229,9 +229,9 @@ class Trajectory:
         if t.ndim == 0:
             t = t.reshape(1)
         elif t.ndim != 1:
-            raise ValueError(f"t_s must be a scalar or a 1-D array, got shape {t.shape}")
+            raise ConfigError(f"t_s must be a scalar or a 1-D array, got shape {t.shape}")
         if np.isnan(t).any():
-            raise ValueError("t_s contains NaN")
+            raise ConfigError("t_s contains NaN")
         return t
 
     def _eval(self, order: int, t: np.ndarray) -> np.ndarray:
@@ -251,7 +251,7 @@ class Trajectory:
         jerk [m/s^3], snap [m/s^4].  A scalar t gives shape (1, 3).
         """
         if not is_int(order) or not 0 <= order <= 4:
-            raise ValueError(f"order must be an integer in 0..4, got {order!r}")
+            raise ConfigError(f"order must be an integer in 0..4, got {order!r}")
         return self._eval(order, self._times(t_s))
 
     def evaluate_all(self, t_s) -> np.ndarray:
@@ -272,7 +272,7 @@ class Trajectory:
         """``B^(order)_{i,5}(t)`` (Eq. 2.20-2.21, 2.24) as (T, n):
         ``evaluate(t, order) == basis_matrix(t, order) @ control_points_m``."""
         if not is_int(order) or not 0 <= order <= 4:
-            raise ValueError(f"order must be an integer in 0..4, got {order!r}")
+            raise ConfigError(f"order must be an integer in 0..4, got {order!r}")
         if self._basis is None:
             self._basis = BSpline(self.knots_s, np.eye(self.n_control_points), self.degree)
         t = self._times(t_s)
@@ -286,7 +286,7 @@ class Trajectory:
         """Stretch time by ``factor``: knots ``t0 + (u - t0) * factor``, same
         control points; velocity scales 1/factor, acceleration 1/factor^2."""
         if not is_real(factor) or not math.isfinite(float(factor)) or not factor > 0:
-            raise ValueError(f"time-scale factor must be finite and > 0, got {factor!r}")
+            raise ConfigError(f"time-scale factor must be finite and > 0, got {factor!r}")
         knots = self._t0 + (self.knots_s - self._t0) * float(factor)
         return Trajectory(knots, self.control_points_m, degree=self.degree,
                           yaw_rad=self.yaw_rad, source=self.source)
@@ -560,7 +560,7 @@ def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
       ``k v_i |v_i|`` per inertial axis: an approximation of body-axis drag).
     """
     if not is_real(dt_s) or not math.isfinite(dt_s) or not dt_s > 0:
-        raise ValueError(f"dt_s must be finite and > 0, got {dt_s!r}")
+        raise ConfigError(f"dt_s must be finite and > 0, got {dt_s!r}")
     t_all = _sample_times(traj, float(dt_s), window)
     m, g, k = params.mass_kg, params.gravity_m_s2, params.drag_k_kg_m
     limits = (params.max_forward_speed_m_s, params.max_climb_rate_m_s, None, params.max_thrust_n)
@@ -616,7 +616,7 @@ def scale_to_feasible(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE
             break
         lo, hi = hi, 2.0 * hi
     else:
-        raise ValueError(f"{traj.source}: no feasible time scaling up to {hi:g}")
+        raise ConfigError(f"{traj.source}: no feasible time scaling up to {hi:g}")
     best = cand
     while (hi - lo) > _SCALE_REL_TOL * hi:
         mid = 0.5 * (lo + hi)
@@ -647,7 +647,7 @@ def thesis_trajectory(seed: int, params: CrazyflieParams = CRAZYFLIE) -> Traject
     ``a_h / a_max(v_h)`` (Eq. 2.27) equals a target drawn in [0.50, 0.95].
     Bit-identical for a given seed (fixed-bracket, fixed-step bisection)."""
     if not is_int(seed) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
     cp, knots, target = _thesis_shape(int(seed))
     nominal = Trajectory(knots, cp, source=f"thesis:{int(seed)}")
     tau = np.linspace(0.0, THESIS_NOMINAL_DURATION_S, _THESIS_RATIO_SAMPLES)
@@ -686,7 +686,7 @@ def thesis_suite(n: int = 500, first_seed: int = 0,
     """The Monte Carlo suite: ``thesis_trajectory(s)`` for seeds
     ``first_seed .. first_seed + n - 1`` (docs/spec.md §3)."""
     if not is_int(n) or n < 1:
-        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+        raise ConfigError(f"n must be an integer >= 1, got {n!r}")
     return [thesis_trajectory(first_seed + i, params) for i in range(int(n))]
 
 
@@ -706,7 +706,7 @@ def wall_stop_variant(traj: Trajectory, margin_m: float) -> Trajectory | None:
     room to overshoot its last point (run 330 of the suite stops 0.34 mm from y = 0).
     """
     if not (is_real(margin_m) and 0.0 < margin_m < _WALL_STOP_MARGIN_MAX_M):
-        raise ValueError(f"margin_m: must be in (0, {_WALL_STOP_MARGIN_MAX_M}) m, got {margin_m!r}")
+        raise ConfigError(f"margin_m: must be in (0, {_WALL_STOP_MARGIN_MAX_M}) m, got {margin_m!r}")
     cp = traj.control_points_m
     end = cp[-1]
     ax = int(np.argmin(end[:2]))
@@ -727,7 +727,7 @@ def wall_stop_suite(n: int = 500, first_seed: int = 0,
     have a :func:`wall_stop_variant`, each moved to stop ``WALL_STOP_MARGIN_M`` from a
     wall.  Returns the trajectories and their thesis seeds."""
     if not is_int(n) or n < 1:
-        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+        raise ConfigError(f"n must be an integer >= 1, got {n!r}")
     trajs, seeds = [], []
     seed = int(first_seed)
     while len(trajs) < n:
@@ -785,7 +785,7 @@ def shape_trajectory(name: str, params: CrazyflieParams = CRAZYFLIE) -> Trajecto
         xy = c + 1.2 * np.column_stack([np.cos(th), np.sin(th)])
         z = 0.5 + 1.2 * s
     else:
-        raise ValueError(f"shape: unknown {name!r}; choose from: {', '.join(SHAPES)}")
+        raise ConfigError(f"shape: unknown {name!r}; choose from: {', '.join(SHAPES)}")
     pos = np.column_stack([xy, z])
     traj = Trajectory.fit_samples(2.0 * tau, pos, n_control_points=40, source=name)
     fastest, _ = scale_to_feasible(traj, params)
