@@ -2,6 +2,7 @@
 can tell a problem with what it was given from a bug.
 
 - :class:`AgiletrackError` is the base of every error agiletrack raises on purpose.
+- :class:`MissingExtraError`: an optional dependency is missing (names the extra).
 - :class:`ConfigError` is bad input to a library call: a parameter, option or
   configuration field out of range or of the wrong kind.  It also subclasses
   :class:`ValueError`, so code that catches ``ValueError`` (and the standard
@@ -22,3 +23,8 @@ class AgiletrackError(Exception):
 class ConfigError(AgiletrackError, ValueError):
     """A parameter, option or configuration field that is out of range or of the wrong
     kind; the message names the field."""
+
+
+class MissingExtraError(AgiletrackError, ImportError):
+    """An optional dependency is not installed; the message names the extra to install
+    (``pip install "agiletrack[train]"``)."""
