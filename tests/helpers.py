@@ -1,0 +1,44 @@
+"""Helpers shared by the test folders (on the import path through ``pythonpath`` in
+pyproject): the command line run as a user runs it, and the check of a deliberate
+error (a non-zero exit, one line on stderr, no traceback)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+CLI = [sys.executable, "-m", "agiletrack.cli"]
+CLI_TIMEOUT_S = 180.0  # per command; the first run of a kernel may compile it
+USAGE_ERROR = 2  # the exit code of bad input (a ConfigError or a click usage error)
+
+
+def cli_env() -> dict:
+    """The environment of a command under test: no debug tracebacks (the contract is
+    "no traceback" without ``AGILETRACK_DEBUG``), no display needed for figures."""
+    env = dict(os.environ)
+    env.pop("AGILETRACK_DEBUG", None)
+    env["MPLBACKEND"] = "Agg"
+    return env
+
+
+def run_cli(*args, cwd=None, timeout_s: float = CLI_TIMEOUT_S) -> subprocess.CompletedProcess:
+    """``agiletrack ARGS...`` in a subprocess (text output captured, never raises on
+    a non-zero exit)."""
+    return subprocess.run([*CLI, *map(str, args)], check=False, cwd=cwd, capture_output=True,
+                          text=True, timeout=timeout_s, env=cli_env())
+
+
+def cli_error_line(r: subprocess.CompletedProcess, code: int | None = USAGE_ERROR) -> str:
+    """The one stderr line of a command that failed on purpose, after checking it: exit
+    ``code`` (any non-zero exit when ``None``), no traceback on either stream, exactly one
+    non-blank line on stderr."""
+    shown = f"\nexit={r.returncode}\nstdout={r.stdout!r}\nstderr={r.stderr!r}"
+    if code is None:
+        assert r.returncode != 0, "expected a failure, got exit 0" + shown
+    else:
+        assert r.returncode == code, f"expected exit {code}" + shown
+    assert "Traceback" not in r.stdout and "Traceback" not in r.stderr, shown
+    lines = r.stderr.strip("\n").splitlines()
+    assert len(lines) == 1 and lines[0].strip(), "expected one stderr line" + shown
+    return lines[0]
