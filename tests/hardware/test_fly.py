@@ -17,12 +17,8 @@ from sitl_helpers import CLI, PoseMonitor, Sitl, env, free_port, run_cli
 from agiletrack.control import CONTROLLERS, make_controller
 from agiletrack.experiments.runner import run_batch
 from agiletrack.hardware.fly import FlyError, Geofence, PoseEstimator, min_jerk
-from agiletrack.hardware.sitl import (
-    FLAG_MOTORS_ON,
-    FLAG_WDT_LEVEL,
-    FLAG_WDT_SHUTDOWN,
-    euler_to_quat,
-)
+from agiletrack.hardware.protocol import PoseFlag
+from agiletrack.hardware.sitl import euler_to_quat
 from agiletrack.reference.trajectory import thesis_trajectory
 
 pytest.importorskip("cflib")
@@ -187,8 +183,8 @@ def test_killed_fly_process_lets_the_vehicle_watchdog_stop_the_motors(traj_file,
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
         t_kill = time.perf_counter()
-        level = mon.wait_for(lambda p: p.flags & FLAG_WDT_LEVEL, 3)
-        off = mon.wait_for(lambda p: p.flags & FLAG_WDT_SHUTDOWN, 4)
+        level = mon.wait_for(lambda p: p.flags & PoseFlag.WDT_LEVEL, 3)
+        off = mon.wait_for(lambda p: p.flags & PoseFlag.WDT_SHUTDOWN, 4)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -197,7 +193,7 @@ def test_killed_fly_process_lets_the_vehicle_watchdog_stop_the_motors(traj_file,
     assert level is not None and off is not None
     assert 0.3 < level[0] - t_kill < 0.7  # COMMANDER_WDT_TIMEOUT_STABILIZE 500 ms
     assert 1.8 < off[0] - t_kill < 2.3  # COMMANDER_WDT_TIMEOUT_SHUTDOWN 2000 ms
-    assert not off[1].flags & FLAG_MOTORS_ON
+    assert not off[1].flags & PoseFlag.MOTORS_ON
     assert _event_time(summary, "watchdog: no setpoint for 2 s, motors stopped") is not None
 
 

@@ -13,13 +13,13 @@ import pytest
 from sitl_helpers import free_port, run_cli
 
 from agiletrack.hardware.sitl import (
-    FLAG_MOTORS_ON,
     MAX_THRUST_PWM,
     POSE_PORT_OFFSET,
     POSE_SUBSCRIBE,
     WDT_TIMEOUT_SHUTDOWN_S,
     WDT_TIMEOUT_STABILIZE_S,
     Commander,
+    PoseFlag,
     VirtualCrazyflies,
     euler_to_quat,
     quat_to_euler,
@@ -147,7 +147,7 @@ def test_pose_stream_layout_and_quaternions(server):
     assert poses[1].t_s - poses[0].t_s == pytest.approx(0.01)
     assert poses[0].pos_m.tolist() == pytest.approx([1.5, 2.5, 0.0])
     assert poses[0].quat_wxyz.tolist() == pytest.approx([1, 0, 0, 0])
-    assert not poses[0].flags & FLAG_MOTORS_ON
+    assert not poses[0].flags & PoseFlag.MOTORS_ON
     e = np.array([[0.3, -0.2, 2.0], [-0.1, 0.4, -3.0]])
     q = euler_to_quat(e[:, 0], e[:, 1], e[:, 2])
     assert np.allclose(np.linalg.norm(q, axis=1), 1.0)

@@ -7,15 +7,14 @@ it (values exactly as the trackers output them, see
 :mod:`agiletrack.core.firmware`), and the firmware's attitude stack flies it.
 
 Mission: unlock (zero-thrust setpoints), take off vertically to the height of
-the trajectory's first point, move to that point, hold there (the chosen controller, freshly reset, so
-that the vehicle settles to that controller's own hover and no integral wound
-up in the climb carries over), fly the trajectory (the chosen controller reset
-again at its start),
-hold at its end, land straight down from where the vehicle is, stop the
-motors on touch-down (both the reference and the measured height within
-:data:`LANDED_HEIGHT_M` of the floor; the reference waits below the floor for
-at most :data:`LAND_SETTLE_S`).  Take-off, move and
-landing are minimum-jerk legs (degree-5 B-splines, control points
+the trajectory's first point, move to that point, hold there (the chosen
+controller, freshly reset, so that the vehicle settles to that controller's own
+hover and no integral wound up in the climb carries over), fly the trajectory
+(the chosen controller reset again at its start), hold at its end, land
+straight down from where the vehicle is, stop the motors on touch-down (both
+the reference and the measured height within :data:`LANDED_HEIGHT_M` of the
+floor; the reference waits below the floor for at most :data:`LAND_SETTLE_S`).
+Take-off, move and landing are minimum-jerk legs (degree-5 B-splines, control points
 ``[A, A, A, B, B, B]``) of duration ``1.875 d / v_peak`` (at least
 :data:`TRANSIT_MIN_S`), flown by the transit controller (``lqi`` by default);
 the holds and the trajectory by the chosen controller, reset at the
@@ -68,17 +67,36 @@ defaults; climbing at 1 m/s at 1 m: 7.2 s).
 
 from __future__ import annotations
 
+import enum
+import logging
 import math
+import select
+import socket
 import threading
 import time
 from dataclasses import dataclass, field
+from urllib.parse import urlparse
 
 import numpy as np
 
+from agiletrack.control import make_controller
 from agiletrack.control.base import Reference
-from agiletrack.core.errors import ConfigError
-from agiletrack.core.params import CRAZYFLIE
+from agiletrack.core.errors import ConfigError, MissingExtraError
+from agiletrack.core.firmware import N_SETPOINT, SETPOINT_NAMES
+from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.core.setpoints import pwm_to_thrust, thrust_to_pwm
 from agiletrack.core.sim import SimConfig
+from agiletrack.core.state import ATT, N_STATE, PHI, POS, PSI, THETA, VEL, VZ, P, Q, R, X, Y, Z
+from agiletrack.experiments.runner import M_TO_CM, RMS_KEYS, write_log_csv
+from agiletrack.hardware.protocol import (
+    POSE_PORT_OFFSET,
+    POSE_SUBSCRIBE,
+    POSE_UNSUBSCRIBE,
+    PoseFlag,
+    quat_to_euler,
+    unpack_pose,
+)
+from agiletrack.reference.trajectory import Trajectory, hover_trajectory
 
 VELOCITY_TAU_S = 0.0
 WINDOW_EARLY = 0.9  # a cycle's pose window opens this many periods before its slot ...
@@ -100,9 +118,7 @@ AIRBORNE_M = 0.1  # ... this high above the floor (before any such cycle: m g) .
 HOVER_RANGE = (0.8, 1.25)  # ... and within this range of m g
 RESYNC_PERIODS = 3  # a cycle later than this re-anchors the clock
 MARGIN_S = 30.0  # log space beyond the planned mission (descents, stops)
-
-(MODE_UNLOCK, MODE_MISSION, MODE_DESCENT, MODE_BLIND, MODE_STOP) = range(5)
-MODE_NAMES = ("unlock", "mission", "descent", "blind-descent", "stop")
+_EULER_PSI = PSI - PHI  # yaw's place in an Euler triple (phi, theta, psi)
 
 
 class FlyError(ConfigError):
@@ -187,14 +203,13 @@ class PoseSample:
     pos_m: np.ndarray
     quat_wxyz: np.ndarray
     recv_s: float  # time.perf_counter() at arrival
-    flags: int = 0
+    flags: PoseFlag = PoseFlag.NONE
 
 
 class SitlPoseSource:
     """The virtual Crazyflie's pose stream (see :mod:`agiletrack.hardware.sitl`)."""
 
     def __init__(self, host: str, port: int):
-        import socket
         self.host, self.port = host, port
         self.name = f"the pose stream at {host}:{port}"
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -203,7 +218,6 @@ class SitlPoseSource:
         self._latest: PoseSample | None = None
 
     def open(self, timeout_s: float) -> PoseSample:
-        from agiletrack.hardware.protocol import POSE_SUBSCRIBE
         until = time.perf_counter() + timeout_s
         last_sub = -1.0
         while time.perf_counter() < until:
@@ -220,7 +234,6 @@ class SitlPoseSource:
                        "(is `agiletrack sitl` running on that port?)")
 
     def _drain(self) -> None:
-        from agiletrack.hardware.protocol import unpack_pose
         while True:
             try:
                 data = self._sock.recv(128)
@@ -236,7 +249,6 @@ class SitlPoseSource:
     def wait(self, after_seq: int, until_s: float) -> PoseSample | None:
         """The newest pose with ``seq > after_seq``, waiting until ``until_s``
         (``time.perf_counter()``); ``None`` if none came."""
-        import select
         while True:
             self._drain()
             if self._latest is not None and self._latest.seq > after_seq:
@@ -250,7 +262,6 @@ class SitlPoseSource:
                 pass
 
     def close(self) -> None:
-        from agiletrack.hardware.protocol import POSE_UNSUBSCRIBE
         try:
             self._sock.send(POSE_UNSUBSCRIBE)
         except OSError:
@@ -311,8 +322,8 @@ class MocapPoseSource:
         try:
             import motioncapture  # noqa: F401
         except ImportError:
-            raise FlyError("--mocap needs the motioncapture package: "
-                           "pip install 'agiletrack[fly]'") from None
+            raise MissingExtraError("--mocap needs the motioncapture package: "
+                                    "pip install 'agiletrack[fly]'") from None
         self._thread = threading.Thread(target=self._run, name="mocap", daemon=True)
         self._thread.start()
         until = time.perf_counter() + timeout_s
@@ -363,23 +374,22 @@ class PoseEstimator:
         self.tau_s = tau_s
         self.order = order
         self._prev = None
-        self.state = np.zeros(12)
+        self.state = np.zeros(N_STATE)
         self._t: float | None = None
         self._euler_rate = np.zeros(3)
 
     def update(self, t_s: float, pos_m, quat_wxyz) -> None:
-        from agiletrack.hardware.protocol import quat_to_euler
-        e = quat_to_euler(np.asarray(quat_wxyz, dtype=float))
+        e = quat_to_euler(np.asarray(quat_wxyz, dtype=float))  # (phi, theta, psi)
         s = self.state
         if self._t is None:
-            s[0:3] = pos_m
-            s[6:9] = e
+            s[POS] = pos_m
+            s[ATT] = e
             self._t = t_s
             return
         dt = t_s - self._t
         if dt <= 0:
             return
-        e[2] = s[8] + math.remainder(e[2] - s[8], 2 * math.pi)  # continuous yaw
+        e[_EULER_PSI] = s[PSI] + math.remainder(e[_EULER_PSI] - s[PSI], 2 * math.pi)  # continuous
         a = dt / (self.tau_s + dt)
         pos = np.asarray(pos_m, dtype=float)
         if self._prev is not None and self.order == 2:
@@ -390,21 +400,21 @@ class PoseEstimator:
             c0 = (2 * h1 + h2) / (h1 * (h1 + h2))
             c1 = (h1 + h2) / (h1 * h2)
             c2 = h1 / (h2 * (h1 + h2))
-            raw = c0 * pos - c1 * s[0:3] + c2 * p2
-            raw_e = c0 * e - c1 * s[6:9] + c2 * e2
+            raw = c0 * pos - c1 * s[POS] + c2 * p2
+            raw_e = c0 * e - c1 * s[ATT] + c2 * e2
         else:
-            raw = (pos - s[0:3]) / dt
-            raw_e = (e - s[6:9]) / dt
-        s[3:6] += a * (raw - s[3:6])
+            raw = (pos - s[POS]) / dt
+            raw_e = (e - s[ATT]) / dt
+        s[VEL] += a * (raw - s[VEL])
         self._euler_rate += a * (raw_e - self._euler_rate)
-        self._prev = (self._t, s[0:3].copy(), s[6:9].copy())
-        s[0:3] = pos
-        s[6:9] = e
-        phi, theta = e[0], e[1]
+        self._prev = (self._t, s[POS].copy(), s[ATT].copy())
+        s[POS] = pos
+        s[ATT] = e
+        phi, theta, _ = e
         dphi, dtheta, dpsi = self._euler_rate
-        s[9] = dphi - dpsi * math.sin(theta)
-        s[10] = dtheta * math.cos(phi) + dpsi * math.cos(theta) * math.sin(phi)
-        s[11] = -dtheta * math.sin(phi) + dpsi * math.cos(theta) * math.cos(phi)
+        s[P] = dphi - dpsi * math.sin(theta)
+        s[Q] = dtheta * math.cos(phi) + dpsi * math.cos(theta) * math.sin(phi)
+        s[R] = -dtheta * math.sin(phi) + dpsi * math.cos(theta) * math.cos(phi)
         self._t = t_s
 
 
@@ -421,12 +431,12 @@ class CflibLink:
         self.sent = 0
 
     def open(self, timeout_s: float) -> None:
-        import logging
         try:
             import cflib.crtp
             from cflib.crazyflie import Crazyflie
         except ImportError:
-            raise FlyError("fly needs the cflib package: pip install 'agiletrack[fly]'") from None
+            raise MissingExtraError("fly needs the cflib package: "
+                                    "pip install 'agiletrack[fly]'") from None
         log = logging.getLogger("cflib")
         if not log.handlers:
             log.addHandler(logging.NullHandler())  # cflib logs its warnings; keep them off stderr
@@ -491,7 +501,6 @@ def min_jerk(a_m, b_m, peak_speed_m_s: float, t0_s: float = 0.0):
     """Degree-5 B-spline from ``a`` to ``b`` at rest at both ends, control points
     ``[a, a, a, b, b, b]`` (the minimum-jerk profile), duration
     ``1.875 |b - a| / peak_speed`` but at least :data:`TRANSIT_MIN_S`."""
-    from agiletrack.reference.trajectory import Trajectory
     a = np.asarray(a_m, dtype=float)
     b = np.asarray(b_m, dtype=float)
     d = float(np.linalg.norm(b - a))
@@ -499,15 +508,7 @@ def min_jerk(a_m, b_m, peak_speed_m_s: float, t0_s: float = 0.0):
     return Trajectory([t0_s] * 6 + [t0_s + T] * 6, [a, a, a, b, b, b], source="<leg>")
 
 
-def hold_at(pos_m, duration_s: float):
-    """A constant trajectory at ``pos_m`` for ``duration_s``."""
-    from agiletrack.reference.trajectory import Trajectory
-    p = np.asarray(pos_m, dtype=float)
-    return Trajectory([0.0] * 6 + [duration_s] * 6, [p] * 6, source="<hold>")
-
-
 def _leg(name, controller_name, traj, extra_s, dt, config) -> Leg:
-    from agiletrack.control import make_controller
     n = math.floor(traj.duration_s / dt + 1e-9) + 1 + round(extra_s / dt)
     ref = traj.evaluate_all(traj.t_start_s + np.arange(n) * dt)
     ctrl = make_controller(controller_name)
@@ -528,7 +529,8 @@ def plan_mission(ground_m, traj, controller: str, options: FlightOptions, config
         legs.append(_leg("move", options.transit_controller, min_jerk(above, start, v), 0.0, dt,
                          config))
     if options.hold_s > 0:  # settle, with no integral wound up in the climb
-        legs.append(_leg("hold", controller, hold_at(start, options.hold_s), 0.0, dt, config))
+        legs.append(_leg("hold", controller, hover_trajectory(start, options.hold_s), 0.0, dt,
+                         config))
     legs.append(_leg("track", controller, traj, options.hold_s, dt, config))
     land = np.array([end[0], end[1], g[2] - LAND_BELOW_M])
     legs.append(_leg("land", options.transit_controller, min_jerk(end, land, v),
@@ -558,6 +560,492 @@ class FlightResult:
     safety_event: str | None
 
 
+class Mode(enum.IntEnum):
+    """The flight loop's modes (module docstring); the value is the log's ``mode`` column."""
+
+    UNLOCK = 0  # zero-thrust setpoints: the firmware's thrust lock opens
+    MISSION = 1  # the planned legs: take-off, move, hold, trajectory, landing
+    DESCENT = 2  # controlled descent: a minimum-jerk leg straight down, closed loop
+    BLIND = 3  # blind descent: no pose; level attitude, thrust from the hover force
+    STOP = 4  # motors off: zero setpoints for STOP_S, then the loop ends
+
+    @property
+    def label(self) -> str:
+        """The mode in words, as the documentation names it (``"blind-descent"``)."""
+        return "blind-descent" if self is Mode.BLIND else self.name.lower()
+
+
+AIRBORNE_MODES = (Mode.MISSION, Mode.DESCENT)  # closed loop on the pose
+TRIP_MODES = (Mode.MISSION, Mode.DESCENT, Mode.BLIND)  # the tilt trip watches these
+LANDING_LEGS = ("land", "descent")  # legs that end with a touch-down
+_SP_TILT = slice(SETPOINT_NAMES.index("roll_deg"), SETPOINT_NAMES.index("pitch_deg") + 1)
+_SP_THRUST = SETPOINT_NAMES.index("thrust_pwm")
+_REF_ACC = 2  # a reference sample's rows (5, 3): position, velocity, acceleration, ...
+
+
+def tilt_rad(state) -> float:
+    """The angle between the body's z axis and the vertical [rad], from a state ``(12,)``."""
+    return math.acos(max(-1.0, min(1.0, math.cos(state[PHI]) * math.cos(state[THETA]))))
+
+
+@dataclass(frozen=True)
+class BlindDescent:
+    """An open-loop descent without pose (module docstring): level attitude, the hover
+    force scaled by ``(g + a_z) / g``; ``a_z`` takes the climb rate at the loss to
+    ``-v`` at :data:`BLIND_ACCEL_M_S2`, then is zero; motors off after ``n_cycles``."""
+
+    k0: int  # the cycle it started in
+    t_acc_s: float  # how long it accelerates
+    az_m_s2: float  # the vertical acceleration meanwhile
+    total_s: float  # until the motors stop
+    n_cycles: int
+    force_n: float  # the hover force it starts from
+
+    @classmethod
+    def plan(cls, k0: int, height_m, vz_m_s: float, speed_m_s: float, force_n: float,
+             dt_s: float) -> BlindDescent:
+        v, a = speed_m_s, BLIND_ACCEL_M_S2
+        az = -a if vz_m_s > -v else a  # from the climb rate at the loss to -v
+        t_acc = abs(vz_m_s + v) / a
+        h_acc = max(height_m + vz_m_s * t_acc + 0.5 * az * t_acc * t_acc, 0.0)
+        total = t_acc + h_acc / v + BLIND_SETTLE_S
+        return cls(k0, t_acc, az, total, round(total / dt_s), force_n)
+
+    def thrust_pwm(self, j: int, dt_s: float, params: CrazyflieParams = CRAZYFLIE) -> float:
+        """The thrust of its cycle ``j`` (from 0)."""
+        az = self.az_m_s2 if j * dt_s < self.t_acc_s else 0.0
+        f_n = self.force_n * (params.gravity_m_s2 + az) / params.gravity_m_s2
+        return float(thrust_to_pwm(f_n, params))
+
+
+@dataclass(frozen=True)
+class Cycle:
+    """One control period of :class:`FlightLoop`: the setpoint to send and what the log keeps."""
+
+    t_s: float  # reference time of the cycle, k dt
+    roll_deg: float
+    pitch_deg: float
+    yawrate_deg_s: float
+    thrust_pwm: int  # as sent (0 on a dry run)
+    mode: Mode  # after this cycle's transitions
+    leg: int  # index of the mission leg flown, -1 outside the mission
+    ref: np.ndarray | None  # the reference sample (5, 3) flown, None without one
+    state: np.ndarray  # the estimated state (12,) the cycle used
+    flags: PoseFlag  # of the newest pose
+    pose_recv_s: float  # arrival of the newest pose (the clock of FlightLoop)
+    control_s: float  # time spent in the command
+    fresh: bool  # a new pose came this cycle
+
+
+class FlightLoop:
+    """The flight's state and its control period (module docstring): the mission's
+    legs, the safety envelope's checks and the mode transitions.
+
+    :meth:`step` is one control period: the newest pose (``None`` when none came)
+    in, one :class:`Cycle` (the setpoint) out.  The caller runs the clock, sends
+    the setpoint and keeps the log (:func:`fly`), reports a lost link
+    (:meth:`link_lost`) or a full log (:meth:`log_full`), and ends with
+    :meth:`finish` and :meth:`result`.  ``clock`` (seconds, monotonic) times the
+    command; pose ages are differences of the ``now_s`` given to :meth:`step` and
+    the poses' ``recv_s``, so a test can run the loop on a clock of its own.
+    """
+
+    def __init__(self, traj, controller: str, envelope: SafetyEnvelope | None = None,
+                 options: FlightOptions | None = None, *, first_pose: PoseSample,
+                 on_event=None, clock=time.perf_counter):
+        self.envelope = env = envelope if envelope is not None else SafetyEnvelope()
+        self.options = opt = options if options is not None else FlightOptions()
+        self.config = SimConfig()
+        self.dt_s = dt = self.config.control_dt_s
+        self.params = CRAZYFLIE
+        self.controller_name = controller
+        self._clock = clock
+        self._on_event = on_event
+        if not env.geofence.inside_flight(first_pose.pos_m):
+            x = first_pose.pos_m
+            raise FlyError(f"the vehicle at ({x[0]:.2f}, {x[1]:.2f}, {x[2]:.2f}) m is outside "
+                           f"the geofence {list(env.geofence.lo_m)}..{list(env.geofence.hi_m)} m")
+        self.estimator = PoseEstimator(opt.velocity_tau_s)
+        self.estimator.update(first_pose.t_s, first_pose.pos_m, first_pose.quat_wxyz)
+        self.ground_m = first_pose.pos_m.copy()
+        self.legs = plan_mission(self.ground_m, traj, controller, opt, self.config)
+        self._check_legs_in_fence()
+        self.n_unlock = round(UNLOCK_S / dt)
+        self.n_stop = max(1, round(STOP_S / dt))
+        #: cycles the log holds: the planned mission and MARGIN_S for descents and stops
+        self.n_max = self.n_unlock + sum(leg.n_cycles for leg in self.legs) + round(MARGIN_S / dt)
+        self.events: list = []
+        self.mode = Mode.UNLOCK
+        self.k = 0  # the cycle number
+        self.leg_i = 0  # mission leg ...
+        self.leg_j = 0  # ... and its cycle (the descent's cycle in DESCENT)
+        self.descent: Leg | None = None
+        self.blind: BlindDescent | None = None
+        self.stop_left = self.n_stop
+        self.safety_event: str | None = None  # the first safety event
+        self.completed = False
+        self.crashed = False
+        self.fence_breach = False
+        self.done = False  # the loop has ended: no more cycles
+        self.hover_force_n = self.params.weight_n
+        self._handled_stops = 0
+        self._trip_rad = math.radians(env.trip_tilt_deg)
+        self.last_seq = first_pose.seq
+        self.last_recv_s = first_pose.recv_s
+        self.flags = PoseFlag(first_pose.flags)
+
+    def _check_legs_in_fence(self) -> None:
+        for leg in self.legs:
+            if leg.name != "track":
+                i = self.envelope.geofence.first_outside(
+                    leg.ref[:, 0] + np.array([0, 0, LAND_BELOW_M + 1e-9]))
+                if i is not None:
+                    raise FlyError(f"the {leg.name} leg would leave the geofence at "
+                                   f"{leg.ref[i, 0].round(2).tolist()} m")
+
+    # ---- bookkeeping
+    @property
+    def state(self) -> np.ndarray:
+        """The estimated state ``(12,)``."""
+        return self.estimator.state
+
+    @property
+    def succeeded(self) -> bool:
+        """The mission completed with no safety event."""
+        return self.completed and self.safety_event is None
+
+    def _event(self, t_s: float, text: str) -> None:
+        self.events.append({"t_s": round(t_s, 3), "event": text})
+        if self._on_event is not None:
+            self._on_event(t_s, text)
+
+    def _flag(self, safety_event: str) -> None:
+        """Note a safety event; the first one names the flight's outcome."""
+        self.safety_event = self.safety_event or safety_event
+
+    def take_pose(self, sample: PoseSample) -> None:
+        """A new pose: the state estimate and the pose bookkeeping."""
+        self.estimator.update(sample.t_s, sample.pos_m, sample.quat_wxyz)
+        self.last_seq, self.last_recv_s = sample.seq, sample.recv_s
+        self.flags = PoseFlag(sample.flags)
+
+    # ---- the control period
+    def step(self, sample: PoseSample | None, now_s: float, stop_requests: int = 0) -> Cycle:
+        """One control period: ``sample`` the pose that came (``None``: none), ``now_s``
+        the cycle's start on the poses' ``recv_s`` clock, ``stop_requests`` how many
+        stop requests have come so far.  Sets :attr:`done` when the loop has ended."""
+        if sample is not None:
+            self.take_pose(sample)
+        t_s = self.k * self.dt_s
+        x = self.estimator.state
+        self._check_safety(x, now_s - self.last_recv_s, stop_requests, t_s)
+        c0 = self._clock()
+        sp, ref = self._command(x, t_s)
+        control_s = self._clock() - c0
+        sp = self._limit(sp, t_s)
+        self._track_hover_force(sp, ref, x)
+        thrust = 0 if self.options.dry_run else round(sp[_SP_THRUST])
+        cycle = Cycle(t_s=t_s, roll_deg=float(sp[0]), pitch_deg=float(sp[1]),
+                      yawrate_deg_s=float(sp[2]), thrust_pwm=thrust, mode=self.mode,
+                      leg=self.leg_i if self.mode == Mode.MISSION else -1, ref=ref,
+                      state=x.copy(), flags=self.flags, pose_recv_s=self.last_recv_s,
+                      control_s=control_s, fresh=sample is not None)
+        self.k += 1
+        if self.mode == Mode.STOP:
+            self.stop_left -= 1
+            if self.stop_left <= 0:
+                self.done = True
+        return cycle
+
+    # ---- safety, most severe first
+    def _check_safety(self, x, pose_age_s: float, stop_requests: int, t_s: float) -> None:
+        airborne = self.mode in AIRBORNE_MODES
+        self._on_stop_requests(stop_requests, airborne, t_s)
+        self._check_tilt(x, t_s)
+        if airborne and self.mode != Mode.STOP and pose_age_s > self.envelope.pose_timeout_s:
+            self._flag("pose lost")
+            self._start_blind(f"no pose for {pose_age_s * 1e3:.0f} ms", t_s)
+        self._check_geofence(x, t_s)
+        if self.flags & PoseFlag.CRASHED:  # the virtual vehicle reports a crash
+            self.crashed = True
+
+    def _on_stop_requests(self, count: int, airborne: bool, t_s: float) -> None:
+        """The first stop request: controlled descent; the second (or any on the
+        ground): motors off."""
+        if count <= self._handled_stops:
+            return
+        self._handled_stops = count
+        if self.mode == Mode.STOP:
+            return
+        self._flag("stop requested")
+        if count >= 2 or not airborne:
+            self._start_stop("stop requested", t_s)
+        else:
+            self._start_descent("stop requested (again: motors off)", t_s)
+
+    def _check_tilt(self, x, t_s: float) -> None:
+        tilt = tilt_rad(x)
+        if self.mode in TRIP_MODES and tilt > self._trip_rad and not self.options.dry_run:
+            self._flag("tilt trip")
+            self.crashed = True
+            self._start_stop(f"measured tilt {math.degrees(tilt):.0f} deg over "
+                             f"{self.envelope.trip_tilt_deg:g} deg", t_s)
+
+    def _check_geofence(self, x, t_s: float) -> None:
+        if (self.mode in AIRBORNE_MODES and not self.fence_breach
+                and not self.envelope.geofence.inside_flight(x[POS])):
+            self.fence_breach = True
+            self._flag("geofence")
+            self._start_descent(f"geofence crossed at ({x[X]:.2f}, {x[Y]:.2f}, {x[Z]:.2f}) m",
+                                t_s)
+
+    def link_lost(self, reason: str) -> None:
+        """The link reported a loss: the loop ends (the vehicle's watchdog acts)."""
+        self._flag("link lost")
+        self._event(self.k * self.dt_s, f"link lost ({reason}); the vehicle's watchdog levels "
+                                        "it off after 0.5 s and stops its motors after 2 s")
+        self.done = True
+
+    def log_full(self) -> None:
+        """The log has no room left: the loop ends."""
+        self._flag("log full")
+        self.done = True
+
+    # ---- transitions
+    def _start_descent(self, reason: str, t_s: float) -> None:
+        pos = self.estimator.state[POS].copy()
+        target = np.array([pos[0], pos[1], self.ground_m[2] - LAND_BELOW_M])
+        self.descent = _leg("descent", self.options.transit_controller,
+                            min_jerk(pos, target, self.envelope.descent_speed_m_s),
+                            LAND_SETTLE_S, self.dt_s, self.config)
+        self.leg_j, self.mode = 0, Mode.DESCENT
+        self._event(t_s, f"{reason}: controlled descent from "
+                         f"({pos[0]:.2f}, {pos[1]:.2f}, {pos[2]:.2f}) m")
+
+    def _start_blind(self, reason: str, t_s: float) -> None:
+        x = self.estimator.state
+        self.blind = BlindDescent.plan(self.k, max(x[Z] - self.ground_m[2], 0.0), float(x[VZ]),
+                                       self.envelope.descent_speed_m_s, self.hover_force_n,
+                                       self.dt_s)
+        self.mode = Mode.BLIND
+        self._event(t_s, f"{reason}: blind descent, motors off in {self.blind.total_s:.1f} s")
+
+    def _start_stop(self, reason: str | None, t_s: float) -> None:
+        self.mode, self.stop_left = Mode.STOP, self.n_stop
+        if reason:
+            self._event(t_s, f"{reason}: motors off")
+
+    # ---- command
+    def _command(self, x, t_s: float) -> tuple[np.ndarray, np.ndarray | None]:
+        """This cycle's setpoint ``(4,)`` before the envelope, and the reference sample
+        flown (``None`` without one)."""
+        ref = None
+        if self.mode == Mode.UNLOCK:
+            sp = np.zeros(4)
+            if self.k + 1 >= self.n_unlock:
+                self.mode = Mode.MISSION
+                self._event(t_s, "unlocked; take-off")
+        elif self.mode in AIRBORNE_MODES:
+            sp, ref = self._fly_leg(x, t_s)
+        else:
+            sp = np.zeros(4)
+        if self.mode == Mode.BLIND:
+            sp = self._blind_setpoint(t_s)
+        if self.mode == Mode.STOP:
+            sp = np.zeros(4)
+        return sp, ref
+
+    def _fly_leg(self, x, t_s: float) -> tuple[np.ndarray, np.ndarray | None]:
+        leg = self._current_leg(x, t_s)
+        if leg is None:
+            return np.zeros(4), None
+        ref = leg.ref[self.leg_j]
+        r = Reference.from_samples(self.leg_j * self.dt_s, ref[None], np.array([leg.traj.yaw_rad]))
+        sp = np.asarray(leg.controller(x[None, :].copy(), r), dtype=float)[0].copy()
+        if leg.name in LANDING_LEGS and self._touched_down(ref, x):
+            self.completed = self.mode == Mode.MISSION
+            self._event(t_s, "touch-down")
+            self._start_stop(None, t_s)
+            sp = np.zeros(4)
+        self.leg_j += 1
+        return sp, ref
+
+    def _current_leg(self, x, t_s: float) -> Leg | None:
+        """The leg this cycle flies: the current one; the next one when it is done; or
+        ``None`` after the last (the mission is complete, or the descent timed out:
+        motors off)."""
+        leg = self.legs[self.leg_i] if self.mode == Mode.MISSION else self.descent
+        if self.leg_j < leg.n_cycles:
+            return leg
+        if self.mode == Mode.MISSION and self.leg_i + 1 < len(self.legs):
+            return self._next_leg(x, t_s)
+        self.completed = self.mode == Mode.MISSION
+        self._start_stop(None if self.completed else "descent timed out", t_s)
+        return None
+
+    def _next_leg(self, x, t_s: float) -> Leg:
+        self.leg_i, self.leg_j = self.leg_i + 1, 0
+        leg = self.legs[self.leg_i]
+        if leg.name == "land":  # from where the vehicle is, not where it should be
+            target = leg.ref[-1, 0]
+            leg = self.legs[self.leg_i] = _leg(
+                "land", leg.controller_name,
+                min_jerk(x[POS], target, self.options.transit_speed_m_s), LAND_SETTLE_S,
+                self.dt_s, self.config)
+        self._event(t_s, f"{leg.name} ({leg.controller_name})")
+        return leg
+
+    def _touched_down(self, ref, x) -> bool:
+        """Both the reference and the measured height within LANDED_HEIGHT_M of the floor."""
+        floor = self.ground_m[2]
+        return ref[0, 2] - floor < LANDED_HEIGHT_M and x[Z] - floor < LANDED_HEIGHT_M
+
+    def _blind_setpoint(self, t_s: float) -> np.ndarray:
+        b = self.blind
+        j = self.k - b.k0
+        if j >= b.n_cycles:
+            self._start_stop("blind descent finished", t_s)
+            return np.zeros(4)
+        return np.array([0.0, 0.0, 0.0, b.thrust_pwm(j, self.dt_s, self.params)])
+
+    # ---- envelope
+    def _limit(self, sp: np.ndarray, t_s: float) -> np.ndarray:
+        """A non-finite setpoint stops the motors; roll and pitch each clipped to
+        ``max_tilt_deg``, thrust to ``0..max_thrust_pwm``."""
+        env = self.envelope
+        if not np.all(np.isfinite(sp)):
+            if self.mode != Mode.STOP:
+                self._flag("non-finite setpoint")
+                self._start_stop("non-finite setpoint", t_s)
+            sp = np.zeros(4)
+        sp[_SP_TILT] = np.clip(sp[_SP_TILT], -env.max_tilt_deg, env.max_tilt_deg)
+        sp[_SP_THRUST] = min(max(sp[_SP_THRUST], 0.0), env.max_thrust_pwm)
+        return sp
+
+    def _track_hover_force(self, sp: np.ndarray, ref, x) -> None:
+        """The recent hover force (module docstring), which a blind descent starts from."""
+        if (self.mode == Mode.MISSION and sp[_SP_THRUST] > 0 and ref is not None
+                and abs(ref[_REF_ACC, 2]) < SETTLED_ACC_M_S2 and abs(x[VZ]) < SETTLED_SPEED_M_S
+                and x[Z] - self.ground_m[2] > AIRBORNE_M):
+            p, dt = self.params, self.dt_s
+            f_v = float(pwm_to_thrust(sp[_SP_THRUST], p)) * math.cos(x[PHI]) * math.cos(x[THETA])
+            f = self.hover_force_n + (dt / (HOVER_EMA_S + dt)) * (f_v - self.hover_force_n)
+            self.hover_force_n = min(max(f, HOVER_RANGE[0] * p.weight_n),
+                                     HOVER_RANGE[1] * p.weight_n)
+
+    # ---- the end
+    def finish(self, link_lost: bool) -> None:
+        """The closing event (after the last cycle)."""
+        t_s = self.k * self.dt_s
+        if link_lost:
+            self._event(t_s, "mission ended (link lost: the motors are the vehicle's "
+                             "watchdog's now)")
+        else:
+            self._event(t_s, "motors stopped; mission " + (
+                "complete" if self.succeeded else f"ended ({self.safety_event or 'incomplete'})"))
+
+    def result(self, log: dict, *, setpoints_sent: int, missed_frames: int,
+               resyncs: int) -> FlightResult:
+        """The flight's metrics document (``track``'s, plus the outcome and the loop's
+        timing) from its log (:meth:`FlightLog.as_dict`)."""
+        track_i = next(i for i, leg in enumerate(self.legs) if leg.name == "track")
+        metrics = flight_metrics(log, self.legs[track_i], track_i, self.controller_name,
+                                 self.dt_s)
+        metrics.update({
+            "crashed": bool(self.crashed), "out_of_bounds": bool(self.fence_breach),
+            "completed": bool(self.succeeded), "safety_event": self.safety_event,
+            "dry_run": bool(self.options.dry_run), "setpoints_sent": int(setpoints_sent),
+            "loop": {"rate_hz": self.config.control_hz, "cycles": int(log["t_s"].shape[0]),
+                     "period_ms": _stats_ms(np.diff(log["cycle_s"])),
+                     "pose_age_ms": _stats_ms(log["pose_age_s"][log["fresh"]]),
+                     "pose_to_setpoint_ms": _stats_ms(log["latency_s"][log["fresh"]]),
+                     "missed_frames": int(missed_frames), "resyncs": int(resyncs)},
+        })
+        return FlightResult(metrics, log, self.events, bool(self.succeeded), self.safety_event)
+
+
+class SlotClock:
+    """The cycle clock (module docstring): cycle ``k``'s slot ``t0 + k dt``, its pose
+    window, the phase lock onto the pose stream and the re-anchoring after a stall.
+    Times are on the poses' ``recv_s`` clock."""
+
+    def __init__(self, first_recv_s: float, dt_s: float):
+        self.dt_s = dt_s
+        self.t0_s = first_recv_s + dt_s  # cycle 0 takes the next pose; poses arrive mid-window
+        self.missed = 0  # cycles without a new pose
+        self.resyncs = 0  # cycles so late that the clock re-anchored
+
+    def slot_s(self, k: int) -> float:
+        return self.t0_s + k * self.dt_s
+
+    def window_open_s(self, slot_s: float) -> float:
+        return slot_s - WINDOW_EARLY * self.dt_s
+
+    def window_close_s(self, slot_s: float) -> float:
+        return slot_s + WINDOW_LATE * self.dt_s
+
+    def update(self, k: int, slot_s: float, recv_s: float | None, cycle_s: float) -> None:
+        """Cycle ``k`` (slot ``slot_s``) started at ``cycle_s`` with a pose that arrived at
+        ``recv_s`` (``None``: no new pose)."""
+        dt = self.dt_s
+        if recv_s is not None:
+            self.t0_s += max(-PLL_STEP * dt, min(PLL_STEP * dt, PLL_GAIN * (recv_s - slot_s)))
+        else:
+            self.missed += 1
+        if cycle_s - slot_s > RESYNC_PERIODS * dt:
+            self.resyncs += 1
+            self.t0_s = cycle_s - k * dt
+
+
+class FlightLog:
+    """The per-cycle flight log, preallocated for ``capacity`` cycles (nothing is
+    allocated in flight); :meth:`as_dict` gives the rows written so far."""
+
+    COLUMNS = ("t_s", "x", "ref", "setpoint", "mode", "leg", "cycle_s", "pose_age_s",
+               "latency_s", "control_s", "flags", "fresh")
+
+    def __init__(self, capacity: int):
+        self.capacity = capacity
+        self.n = 0
+        self.t_s = np.full(capacity, np.nan)
+        self.x = np.full((capacity, N_STATE), np.nan)
+        self.ref = np.full((capacity, 2, 3), np.nan)  # reference position and velocity
+        self.setpoint = np.zeros((capacity, N_SETPOINT))  # as sent
+        self.mode = np.zeros(capacity, dtype=np.int8)
+        self.leg = np.full(capacity, -1, dtype=np.int16)
+        self.cycle_s = np.zeros(capacity)  # the cycle's start
+        self.pose_age_s = np.zeros(capacity)  # the newest pose's age at the start
+        self.latency_s = np.zeros(capacity)  # from the newest pose's arrival to the send
+        self.control_s = np.zeros(capacity)
+        self.flags = np.zeros(capacity, dtype=np.int32)
+        self.fresh = np.zeros(capacity, dtype=bool)
+
+    @property
+    def full(self) -> bool:
+        return self.n >= self.capacity
+
+    def record(self, c: Cycle, cycle_s: float, sent_s: float) -> None:
+        """One cycle, started at ``cycle_s``, its setpoint sent at ``sent_s``."""
+        n = self.n
+        self.t_s[n] = c.t_s
+        self.x[n] = c.state
+        if c.ref is not None:
+            self.ref[n] = c.ref[0:2]
+        self.setpoint[n] = (c.roll_deg, c.pitch_deg, c.yawrate_deg_s, c.thrust_pwm)
+        self.mode[n] = c.mode
+        self.leg[n] = c.leg
+        self.cycle_s[n] = cycle_s
+        self.pose_age_s[n] = cycle_s - c.pose_recv_s
+        self.latency_s[n] = sent_s - c.pose_recv_s
+        self.control_s[n] = c.control_s
+        self.flags[n] = c.flags
+        self.fresh[n] = c.fresh
+        self.n += 1
+
+    def as_dict(self) -> dict:
+        return {name: getattr(self, name)[:self.n] for name in self.COLUMNS}
+
+
 def _stats_ms(a) -> dict:
     a = np.asarray(a, dtype=float) * 1e3
     if a.size == 0:
@@ -568,295 +1056,59 @@ def _stats_ms(a) -> dict:
 
 def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = None,
         options: FlightOptions | None = None, *, first_pose: PoseSample,
-        stop_requests=None, on_event=None) -> FlightResult:
+        stop_requests=None, on_event=None, clock=time.perf_counter,
+        sleep=time.sleep) -> FlightResult:
     """Fly ``traj`` with ``controller`` (see the module docstring).
 
     ``link`` sends setpoints (:class:`CflibLink`), ``source`` gives poses
     (:class:`SitlPoseSource`, :class:`MocapPoseSource`), ``first_pose`` is what
     ``source.open`` returned.  ``stop_requests()`` returns how many stop
     requests (Ctrl-C) have come; ``on_event(t_s, text)`` reports events.
+    ``clock`` and ``sleep`` are the wall clock the poses' ``recv_s`` use and its wait.
     """
-    from agiletrack.core.setpoints import pwm_to_thrust, thrust_to_pwm
-    env = envelope if envelope is not None else SafetyEnvelope()
-    opt = options if options is not None else FlightOptions()
-    config = SimConfig()
-    dt = config.control_dt_s
-    p = CRAZYFLIE
-    if not env.geofence.inside_flight(first_pose.pos_m):
-        x = first_pose.pos_m
-        raise FlyError(f"the vehicle at ({x[0]:.2f}, {x[1]:.2f}, {x[2]:.2f}) m is outside the "
-                       f"geofence {list(env.geofence.lo_m)}..{list(env.geofence.hi_m)} m")
-    est = PoseEstimator(opt.velocity_tau_s)
-    est.update(first_pose.t_s, first_pose.pos_m, first_pose.quat_wxyz)
-    ground = first_pose.pos_m.copy()
-    legs = plan_mission(ground, traj, controller, opt, config)
-    for leg in legs:
-        if leg.name != "track":
-            i = env.geofence.first_outside(leg.ref[:, 0] + np.array([0, 0, LAND_BELOW_M + 1e-9]))
-            if i is not None:
-                raise FlyError(f"the {leg.name} leg would leave the geofence at "
-                               f"{leg.ref[i, 0].round(2).tolist()} m")
-    descent_ctrl_name = opt.transit_controller
-    n_unlock = round(UNLOCK_S / dt)
-    n_stop = max(1, round(STOP_S / dt))
-    n_max = n_unlock + sum(leg.n_cycles for leg in legs) + round(MARGIN_S / dt)
-    # preallocated log
-    L_t = np.full(n_max, np.nan)
-    L_x = np.full((n_max, 12), np.nan)
-    L_ref = np.full((n_max, 2, 3), np.nan)
-    L_sp = np.zeros((n_max, 4))
-    L_mode = np.zeros(n_max, dtype=np.int8)
-    L_leg = np.full(n_max, -1, dtype=np.int16)
-    L_cycle = np.zeros(n_max)
-    L_age = np.zeros(n_max)
-    L_lat = np.zeros(n_max)
-    L_ctrl = np.zeros(n_max)
-    L_flags = np.zeros(n_max, dtype=np.int32)
-    L_fresh = np.zeros(n_max, dtype=bool)
-    events: list = []
-
-    def event(t_s, text):
-        events.append({"t_s": round(t_s, 3), "event": text})
-        if on_event is not None:
-            on_event(t_s, text)
-
-    mode = MODE_UNLOCK
-    leg_i, leg_j = 0, 0
-    descent: Leg | None = None
-    blind = None
-    stop_left = n_stop
-    safety: str | None = None
-    handled_stops = 0
-    hover_force = p.weight_n
-    last_seq = first_pose.seq
-    last_recv = first_pose.recv_s
-    flags = first_pose.flags
-    missed = overruns = 0
-    fresh = source.wait(last_seq, time.perf_counter() + 10 * env.pose_timeout_s)
+    loop = FlightLoop(traj, controller, envelope, options, first_pose=first_pose,
+                      on_event=on_event, clock=clock)
+    fresh = source.wait(loop.last_seq, clock() + 10 * loop.envelope.pose_timeout_s)
     if fresh is None:
         raise FlyError(f"no pose from {source.name} after the set-up")
-    est.update(fresh.t_s, fresh.pos_m, fresh.quat_wxyz)
-    last_seq, last_recv, flags = fresh.seq, fresh.recv_s, fresh.flags
-    t_grid0 = fresh.recv_s + dt  # cycle 0 takes the next pose; poses arrive mid-window
-    k = 0
-    n = 0
-    completed = False
-    trip = math.radians(env.trip_tilt_deg)
-    crashed = False
-    fence_breach = False
-
-    def start_descent(reason: str, t_s: float):
-        nonlocal mode, descent, leg_j
-        pos = est.state[0:3].copy()
-        target = np.array([pos[0], pos[1], ground[2] - LAND_BELOW_M])
-        leg = _leg("descent", descent_ctrl_name, min_jerk(pos, target, env.descent_speed_m_s),
-                   LAND_SETTLE_S, dt, config)
-        descent, leg_j, mode = leg, 0, MODE_DESCENT
-        event(t_s, f"{reason}: controlled descent from "
-                   f"({pos[0]:.2f}, {pos[1]:.2f}, {pos[2]:.2f}) m")
-
-    def start_blind(reason: str, t_s: float):
-        nonlocal mode, blind
-        h = max(est.state[2] - ground[2], 0.0)
-        vz0 = float(est.state[5])
-        v, a = env.descent_speed_m_s, BLIND_ACCEL_M_S2
-        az = -a if vz0 > -v else a  # from the climb rate at the loss to -v
-        t_acc = abs(vz0 + v) / a
-        h_acc = max(h + vz0 * t_acc + 0.5 * az * t_acc * t_acc, 0.0)
-        total = t_acc + h_acc / v + BLIND_SETTLE_S
-        blind = {"k0": k, "t_acc": t_acc, "az": az, "n": round(total / dt),
-                 "force": hover_force}
-        mode = MODE_BLIND
-        event(t_s, f"{reason}: blind descent, motors off in {total:.1f} s")
-
-    def start_stop(reason: str | None, t_s: float):
-        nonlocal mode, stop_left
-        mode, stop_left = MODE_STOP, n_stop
-        if reason:
-            event(t_s, f"{reason}: motors off")
-
-    while n < n_max:
-        nominal = t_grid0 + k * dt
-        wait = nominal - WINDOW_EARLY * dt - time.perf_counter()
-        if wait > 0:
-            time.sleep(wait)
-        sample = source.wait(last_seq, nominal + WINDOW_LATE * dt)
-        t_cycle = time.perf_counter()
-        if sample is not None:
-            est.update(sample.t_s, sample.pos_m, sample.quat_wxyz)
-            last_seq, last_recv, flags = sample.seq, sample.recv_s, sample.flags
-            t_grid0 += max(-PLL_STEP * dt, min(PLL_STEP * dt, PLL_GAIN * (last_recv - nominal)))
-        else:
-            missed += 1
-        if t_cycle - nominal > RESYNC_PERIODS * dt:
-            overruns += 1
-            t_grid0 = t_cycle - k * dt
-        t_s = k * dt
-        x = est.state
-        age = t_cycle - last_recv
-        airborne = mode in (MODE_MISSION, MODE_DESCENT)
-        # ---- safety, most severe first
+    loop.take_pose(fresh)
+    slots = SlotClock(fresh.recv_s, loop.dt_s)
+    log = FlightLog(loop.n_max)
+    while not log.full:
+        slot_s = slots.slot_s(loop.k)
+        wait_s = slots.window_open_s(slot_s) - clock()
+        if wait_s > 0:
+            sleep(wait_s)
+        sample = source.wait(loop.last_seq, slots.window_close_s(slot_s))
+        t_cycle = clock()
+        slots.update(loop.k, slot_s, None if sample is None else sample.recv_s, t_cycle)
         stops = stop_requests() if stop_requests is not None else 0
         if link.lost.is_set():
-            safety = safety or "link lost"
-            event(t_s, f"link lost ({link.lost_reason}); the vehicle's watchdog levels it off "
-                       "after 0.5 s and stops its motors after 2 s")
+            loop.link_lost(link.lost_reason)
             break
-        if stops > handled_stops:
-            handled_stops = stops
-            if mode == MODE_STOP:
-                pass
-            elif stops >= 2 or not airborne:
-                safety = safety or "stop requested"
-                start_stop("stop requested", t_s)
-            else:
-                safety = safety or "stop requested"
-                start_descent("stop requested (again: motors off)", t_s)
-        tilt = math.acos(max(-1.0, min(1.0, math.cos(x[6]) * math.cos(x[7]))))
-        if mode in (MODE_MISSION, MODE_DESCENT, MODE_BLIND) and tilt > trip and not opt.dry_run:
-            safety = safety or "tilt trip"
-            crashed = True
-            start_stop(f"measured tilt {math.degrees(tilt):.0f} deg over "
-                       f"{env.trip_tilt_deg:g} deg", t_s)
-        if airborne and mode != MODE_STOP and age > env.pose_timeout_s:
-            safety = safety or "pose lost"
-            start_blind(f"no pose for {age * 1e3:.0f} ms", t_s)
-        if (mode in (MODE_MISSION, MODE_DESCENT) and not fence_breach
-                and not env.geofence.inside_flight(x[0:3])):
-            fence_breach = True
-            safety = safety or "geofence"
-            start_descent(f"geofence crossed at ({x[0]:.2f}, {x[1]:.2f}, {x[2]:.2f}) m", t_s)
-        if flags & 16:  # the virtual vehicle reports a crash
-            crashed = True
-        # ---- command
-        ref = None
-        c0 = time.perf_counter()
-        if mode == MODE_UNLOCK:
-            sp = np.zeros(4)
-            if k + 1 >= n_unlock:
-                mode = MODE_MISSION
-                event(t_s, "unlocked; take-off")
-        elif mode in (MODE_MISSION, MODE_DESCENT):
-            leg = legs[leg_i] if mode == MODE_MISSION else descent
-            if leg_j >= leg.n_cycles:
-                if mode == MODE_MISSION and leg_i + 1 < len(legs):
-                    leg_i, leg_j = leg_i + 1, 0
-                    leg = legs[leg_i]
-                    if leg.name == "land":  # from where the vehicle is, not where it should be
-                        target = leg.ref[-1, 0]
-                        leg = legs[leg_i] = _leg("land", leg.controller_name,
-                                                 min_jerk(x[0:3], target, opt.transit_speed_m_s),
-                                                 LAND_SETTLE_S, dt, config)
-                    event(t_s, f"{leg.name} ({leg.controller_name})")
-                else:
-                    completed = mode == MODE_MISSION
-                    start_stop(None if completed else "descent timed out", t_s)
-                    leg = None
-            if leg is not None:
-                ref = leg.ref[leg_j]
-                yaw = np.array([leg.traj.yaw_rad])
-                r = Reference.from_samples(leg_j * dt, ref[None], yaw)
-                sp = np.asarray(leg.controller(x[None, :].copy(), r), dtype=float)[0].copy()
-                if leg.name in ("land", "descent") and (
-                        ref[0, 2] - ground[2] < LANDED_HEIGHT_M
-                        and x[2] - ground[2] < LANDED_HEIGHT_M):
-                    completed = mode == MODE_MISSION
-                    event(t_s, "touch-down")
-                    start_stop(None, t_s)
-                    sp = np.zeros(4)
-                leg_j += 1
-            else:
-                sp = np.zeros(4)
-        else:
-            sp = np.zeros(4)
-        if mode == MODE_BLIND:
-            j = k - blind["k0"]
-            if j >= blind["n"]:
-                start_stop("blind descent finished", t_s)
-                sp = np.zeros(4)
-            else:
-                az = blind["az"] if j * dt < blind["t_acc"] else 0.0
-                f_n = blind["force"] * (p.gravity_m_s2 + az) / p.gravity_m_s2
-                sp = np.array([0.0, 0.0, 0.0, float(thrust_to_pwm(f_n, p))])
-        if mode == MODE_STOP:
-            sp = np.zeros(4)
-        ctrl_s = time.perf_counter() - c0
-        # ---- envelope
-        if not np.all(np.isfinite(sp)):
-            if mode != MODE_STOP:
-                safety = safety or "non-finite setpoint"
-                start_stop("non-finite setpoint", t_s)
-            sp = np.zeros(4)
-        sp[0:2] = np.clip(sp[0:2], -env.max_tilt_deg, env.max_tilt_deg)
-        sp[3] = min(max(sp[3], 0.0), env.max_thrust_pwm)
-        if (mode == MODE_MISSION and sp[3] > 0 and ref is not None
-                and abs(ref[2, 2]) < SETTLED_ACC_M_S2 and abs(x[5]) < SETTLED_SPEED_M_S
-                and x[2] - ground[2] > AIRBORNE_M):
-            f_v = float(pwm_to_thrust(sp[3], p)) * math.cos(x[6]) * math.cos(x[7])
-            hover_force += (dt / (HOVER_EMA_S + dt)) * (f_v - hover_force)
-            hover_force = min(max(hover_force, HOVER_RANGE[0] * p.weight_n),
-                              HOVER_RANGE[1] * p.weight_n)
-        thrust = 0 if opt.dry_run else round(sp[3])
-        link.send(float(sp[0]), float(sp[1]), float(sp[2]), thrust)
-        t_sent = time.perf_counter()
-        # ---- log (preallocated)
-        L_t[n] = t_s
-        L_x[n] = x
-        if ref is not None:
-            L_ref[n] = ref[0:2]
-        L_sp[n] = (sp[0], sp[1], sp[2], thrust)
-        L_mode[n] = mode
-        L_leg[n] = leg_i if mode == MODE_MISSION else -1
-        L_cycle[n] = t_cycle
-        L_age[n] = t_cycle - last_recv
-        L_lat[n] = t_sent - last_recv
-        L_ctrl[n] = ctrl_s
-        L_flags[n] = flags
-        L_fresh[n] = sample is not None
-        n += 1
-        k += 1
-        if mode == MODE_STOP:
-            stop_left -= 1
-            if stop_left <= 0:
-                break
+        c = loop.step(sample, t_cycle, stops)
+        link.send(c.roll_deg, c.pitch_deg, c.yawrate_deg_s, c.thrust_pwm)
+        log.record(c, t_cycle, clock())
+        if loop.done:
+            break
     else:
-        safety = safety or "log full"
-    if link.lost.is_set():
-        event(k * dt, "mission ended (link lost: the motors are the vehicle's watchdog's now)")
-    else:
-        event(k * dt, "motors stopped; mission " + ("complete" if completed and safety is None
-                                                    else f"ended ({safety or 'incomplete'})"))
-    log = {"t_s": L_t[:n], "x": L_x[:n], "ref": L_ref[:n], "setpoint": L_sp[:n],
-           "mode": L_mode[:n], "leg": L_leg[:n], "cycle_s": L_cycle[:n], "pose_age_s": L_age[:n],
-           "latency_s": L_lat[:n], "control_s": L_ctrl[:n], "flags": L_flags[:n],
-           "fresh": L_fresh[:n]}
-    track_i = next(i for i, leg in enumerate(legs) if leg.name == "track")
-    metrics = flight_metrics(log, legs[track_i], track_i, controller, dt)
-    metrics.update({
-        "crashed": bool(crashed), "out_of_bounds": bool(fence_breach),
-        "completed": bool(completed and safety is None), "safety_event": safety,
-        "dry_run": bool(opt.dry_run), "setpoints_sent": int(link.sent),
-        "loop": {"rate_hz": config.control_hz, "cycles": int(n),
-                 "period_ms": _stats_ms(np.diff(log["cycle_s"])),
-                 "pose_age_ms": _stats_ms(log["pose_age_s"][log["fresh"]]),
-                 "pose_to_setpoint_ms": _stats_ms(log["latency_s"][log["fresh"]]),
-                 "missed_frames": int(missed), "resyncs": int(overruns)},
-    })
-    return FlightResult(metrics, log, events, bool(completed and safety is None), safety)
+        loop.log_full()
+    loop.finish(link_lost=link.lost.is_set())
+    return loop.result(log.as_dict(), setpoints_sent=link.sent, missed_frames=slots.missed,
+                       resyncs=slots.resyncs)
 
 
 def flight_metrics(log: dict, track_leg: Leg, track_index: int, controller: str,
                    dt: float) -> dict:
     """``track``'s metrics document over the trajectory's own span, from the
     measured state (pose, filtered velocity) against the reference."""
-    from agiletrack.experiments.runner import M_TO_CM, RMS_KEYS
     traj = track_leg.traj
     n_span = math.floor(traj.duration_s / dt + 1e-9) + 1
     sel = np.flatnonzero(log["leg"] == track_index)[:n_span]
     ref_all = track_leg.ref[:sel.size]
     if sel.size:
         x = log["x"][sel]
-        err = np.concatenate([ref_all[:, 0] - x[:, 0:3], ref_all[:, 1] - x[:, 3:6]], axis=1)
+        err = np.concatenate([ref_all[:, 0] - x[:, POS], ref_all[:, 1] - x[:, VEL]], axis=1)
         rms = np.sqrt(np.mean(err ** 2, axis=0)) * M_TO_CM
         pe = np.sqrt(np.sum(err[:, 0:3] ** 2, axis=1))
         max_err = float(np.max(pe)) * M_TO_CM
@@ -882,7 +1134,6 @@ def flight_metrics(log: dict, track_leg: Leg, track_index: int, controller: str,
 def write_flight_log(log: dict, path) -> None:
     """The flight log in ``track --log``'s CSV columns, one row per control cycle
     (``t`` from the first setpoint; motor speeds are not measured off board: NaN)."""
-    from agiletrack.experiments.runner import write_log_csv
     n = log["t_s"].shape[0]
     x = np.concatenate([log["x"], np.full((n, 4), np.nan)], axis=1)[:, None, :]
     write_log_csv({"t_s": log["t_s"], "x": x, "setpoint": log["setpoint"][:, None, :]}, path)
@@ -897,9 +1148,6 @@ def parse_mocap(text: str) -> tuple[str, str]:
 
 def sitl_pose_address(uri: str) -> tuple[str, int]:
     """The pose stream of the virtual Crazyflie behind a ``udp://HOST:PORT`` URI."""
-    from urllib.parse import urlparse
-
-    from agiletrack.hardware.protocol import POSE_PORT_OFFSET
     u = urlparse(uri)
     if u.scheme != "udp" or not u.hostname or not u.port:
         raise FlyError(f"--uri {uri}: the virtual vehicle's pose stream needs a udp://HOST:PORT "

@@ -4,7 +4,7 @@ stream (datagram layout, status flags) and the quaternion / Euler conversions bo
 sides use.
 
 Pose datagram (little-endian, ``POSE_STRUCT``): magic ``b"AGP1"``, vehicle (uint16),
-flags (uint16, ``FLAG_*``), sequence number (uint32), sim time [s] (float64),
+flags (uint16, :class:`PoseFlag` bits), sequence number (uint32), sim time [s] (float64),
 position [m] (3 x float64), attitude quaternion w, x, y, z (4 x float64).  A client
 subscribes by sending ``POSE_SUBSCRIBE`` to the pose port (the vehicle's CRTP port +
 ``POSE_PORT_OFFSET``) and leaves with ``POSE_UNSUBSCRIBE``.
@@ -12,6 +12,7 @@ subscribes by sending ``POSE_SUBSCRIBE`` to the pose port (the vehicle's CRTP po
 
 from __future__ import annotations
 
+import enum
 import struct
 from dataclasses import dataclass
 
@@ -25,11 +26,16 @@ POSE_SUBSCRIBE = b"AGPS"
 POSE_UNSUBSCRIBE = b"AGPU"
 POSE_STRUCT = struct.Struct("<4sHHId3d4d")
 
-FLAG_MOTORS_ON = 1
-FLAG_WDT_LEVEL = 2
-FLAG_WDT_SHUTDOWN = 4
-FLAG_THRUST_LOCKED = 8
-FLAG_CRASHED = 16
+
+class PoseFlag(enum.IntFlag):
+    """The pose datagram's status bits.  The values are the wire format: never renumber."""
+
+    NONE = 0
+    MOTORS_ON = 1  # the setpoint in force has thrust
+    WDT_LEVEL = 2  # setpoint watchdog: no setpoint for 0.5 s, levelled off
+    WDT_SHUTDOWN = 4  # setpoint watchdog: no setpoint for 2 s, motors off
+    THRUST_LOCKED = 8  # thrust lock closed (no zero-thrust setpoint since)
+    CRASHED = 16  # the vehicle is no longer flying (the simulator's exit status)
 
 
 def euler_to_quat(phi, theta, psi) -> np.ndarray:
@@ -57,7 +63,7 @@ class Pose:
     """One pose-stream datagram, decoded."""
 
     vehicle: int
-    flags: int
+    flags: PoseFlag
     seq: int
     t_s: float
     pos_m: np.ndarray
@@ -74,5 +80,5 @@ def unpack_pose(data: bytes) -> Pose | None:
     if len(data) != POSE_STRUCT.size or not data.startswith(POSE_MAGIC):
         return None
     v = POSE_STRUCT.unpack(data)
-    return Pose(vehicle=v[1], flags=v[2], seq=v[3], t_s=v[4], pos_m=np.array(v[5:8]),
+    return Pose(vehicle=v[1], flags=PoseFlag(v[2]), seq=v[3], t_s=v[4], pos_m=np.array(v[5:8]),
                 quat_wxyz=np.array(v[8:12]))

@@ -51,7 +51,7 @@ datagram :data:`POSE_STRUCT` (little-endian, 76 bytes)::
 
     magic     4s   b"AGP1"
     vehicle   u16  index i
-    flags     u16  FLAG_* bits (motors on, watchdog level-off / shutdown,
+    flags     u16  PoseFlag bits (motors on, watchdog level-off / shutdown,
                    thrust locked, crashed)
     seq       u32  period counter
     t_s       f64  simulated time of this pose [s]
@@ -77,20 +77,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agiletrack.core.errors import ConfigError
+from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
+from agiletrack.experiments.runner import write_log_csv
 from agiletrack.hardware.protocol import (  # noqa: F401  (re-exported: the sitl's wire names)
     DEFAULT_HOST,
     DEFAULT_PORT,
-    FLAG_CRASHED,
-    FLAG_MOTORS_ON,
-    FLAG_THRUST_LOCKED,
-    FLAG_WDT_LEVEL,
-    FLAG_WDT_SHUTDOWN,
     POSE_MAGIC,
     POSE_PORT_OFFSET,
     POSE_STRUCT,
     POSE_SUBSCRIBE,
     POSE_UNSUBSCRIBE,
     Pose,
+    PoseFlag,
     euler_to_quat,
     pack_pose,
     quat_to_euler,
@@ -172,18 +170,18 @@ class Commander:
     def on_notify_stop(self, remain_valid_ms: int, now_s: float) -> None:
         self.t_last_s = now_s - max(WDT_TIMEOUT_SHUTDOWN_S - remain_valid_ms / 1e3, 0.0)
 
-    def in_force(self, now_s: float) -> tuple[np.ndarray, int]:
+    def in_force(self, now_s: float) -> tuple[np.ndarray, PoseFlag]:
         """The setpoint the stabiliser uses now, and the watchdog flags."""
         age = now_s - self.t_last_s
         if age > WDT_TIMEOUT_SHUTDOWN_S:
             self.priority_disabled = True
-            return np.zeros(4), FLAG_WDT_SHUTDOWN
+            return np.zeros(4), PoseFlag.WDT_SHUTDOWN
         if age > WDT_TIMEOUT_STABILIZE_S:
             self.priority_disabled = True
             sp = self.sp.copy()
             sp[0:3] = 0.0
-            return sp, FLAG_WDT_LEVEL
-        return self.sp.copy(), 0
+            return sp, PoseFlag.WDT_LEVEL
+        return self.sp.copy(), PoseFlag.NONE
 
 
 # ------------------------------------------------------------------ CRTP service
@@ -214,7 +212,7 @@ class VehicleLink:
     client: tuple | None = None
     pose_fault: bool = False
     pose_offset: bool = False
-    last_flags: int = FLAG_THRUST_LOCKED
+    last_flags: PoseFlag = PoseFlag.THRUST_LOCKED
     events: list = field(default_factory=list)
     rtt_ms: list = field(default_factory=list)  # setpoint arrival after the last pose sent
     t_first_thrust_s: float | None = None
@@ -316,15 +314,15 @@ class VirtualCrazyflies:
     ``start_m + i * (0, spacing_m)``, motors stopped.  ``pose_loss_after_s``
     (fault injection) stops every vehicle's pose stream that many seconds after
     its motors first receive thrust; ``pose_offset_after_s`` likewise shifts the
-    streamed position by ``pose_offset_m`` (a motion-capture glitch).  ``on_event(vehicle, t_s, text)`` is called
-    for each event (unlock, first thrust, watchdog, crash, pose fault).
+    streamed position by ``pose_offset_m`` (a motion-capture glitch).
+    ``on_event(vehicle, t_s, text)`` is called for each event (unlock, first
+    thrust, watchdog, crash, pose fault).
     """
 
     def __init__(self, n: int = 1, *, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
                  start_m=(0.0, 0.0), spacing_m: float = 0.5, config=None,
                  pose_loss_after_s: float | None = None, pose_offset_after_s: float | None = None,
                  pose_offset_m=(0.0, 0.0, 0.0), log: bool = False, on_event=None):
-        from agiletrack.core.sim import SimConfig, Simulator
         if n < 1:
             raise ConfigError(f"sitl: number of vehicles must be >= 1, got {n}")
         if not (1 <= port and port + n - 1 + POSE_PORT_OFFSET <= 65535):
@@ -419,9 +417,8 @@ class VirtualCrazyflies:
                 v.subscribers.discard(addr)
 
     def _step(self, now_s: float) -> None:
-        from agiletrack.core.sim import ExitStatus
         sp = np.zeros((self.n, 4))
-        flags = np.zeros(self.n, dtype=int)
+        flags = [PoseFlag.NONE] * self.n
         for v in self.vehicles:
             sp[v.index], flags[v.index] = v.commander.in_force(now_s)
         if self._log:
@@ -439,13 +436,13 @@ class VirtualCrazyflies:
         for v in self.vehicles:
             i = v.index
             c = v.commander
-            f = int(flags[i])
+            f = flags[i]
             if sp[i, 3] > 0:
-                f |= FLAG_MOTORS_ON
+                f |= PoseFlag.MOTORS_ON
             if c.thrust_locked:
-                f |= FLAG_THRUST_LOCKED
+                f |= PoseFlag.THRUST_LOCKED
             if self.sim.status[i] != ExitStatus.FLYING:
-                f |= FLAG_CRASHED
+                f |= PoseFlag.CRASHED
             self._events_for(v, f, sp[i])
             v.last_flags = f
             if (self.pose_loss_after_s is not None and v.t_first_thrust_s is not None
@@ -469,20 +466,21 @@ class VirtualCrazyflies:
                 except OSError:
                     v.subscribers.discard(addr)
 
-    def _events_for(self, v: VehicleLink, f: int, sp) -> None:
+    def _events_for(self, v: VehicleLink, f: PoseFlag, sp) -> None:
         old = v.last_flags
-        if old & FLAG_THRUST_LOCKED and not f & FLAG_THRUST_LOCKED:
+        if PoseFlag.THRUST_LOCKED in old and PoseFlag.THRUST_LOCKED not in f:
             self._event(v, "thrust unlocked")
-        if f & FLAG_MOTORS_ON and v.t_first_thrust_s is None:
+        if PoseFlag.MOTORS_ON in f and v.t_first_thrust_s is None:
             v.t_first_thrust_s = self.t_s
             self._event(v, f"first thrust ({sp[3]:.0f})")
-        if f & FLAG_WDT_LEVEL and not old & FLAG_WDT_LEVEL:
+        if PoseFlag.WDT_LEVEL in f and PoseFlag.WDT_LEVEL not in old:
             self._event(v, "watchdog: no setpoint for 0.5 s, levelling off")
-        if f & FLAG_WDT_SHUTDOWN and not old & FLAG_WDT_SHUTDOWN and v.commander.n_setpoints:
+        if (PoseFlag.WDT_SHUTDOWN in f and PoseFlag.WDT_SHUTDOWN not in old
+                and v.commander.n_setpoints):
             self._event(v, "watchdog: no setpoint for 2 s, motors stopped")
-        if old & FLAG_MOTORS_ON and not f & FLAG_MOTORS_ON:
+        if PoseFlag.MOTORS_ON in old and PoseFlag.MOTORS_ON not in f:
             self._event(v, "motors stopped")
-        if f & FLAG_CRASHED and not old & FLAG_CRASHED:
+        if PoseFlag.CRASHED in f and PoseFlag.CRASHED not in old:
             self._event(v, "crashed")
 
     def serve(self, *, duration_s: float | None = None, should_stop=None, on_ready=None) -> dict:
@@ -529,8 +527,8 @@ class VirtualCrazyflies:
                 "vehicle": v.index, "uri": self.uris()[v.index],
                 "setpoints": c.n_setpoints, "max_thrust_received": c.max_thrust_received,
                 "max_thrust_applied": c.max_thrust_applied,
-                "motors_on": bool(v.last_flags & FLAG_MOTORS_ON),
-                "crashed": bool(v.last_flags & FLAG_CRASHED),
+                "motors_on": PoseFlag.MOTORS_ON in v.last_flags,
+                "crashed": PoseFlag.CRASHED in v.last_flags,
                 "position_m": [float(a) for a in x[v.index, 0:3]],
                 "events": v.events,
                 "setpoint_after_pose_ms": ({"median": float(np.median(rtt)),
@@ -545,7 +543,6 @@ class VirtualCrazyflies:
     def write_log(self, path) -> None:
         """Vehicle 0's per-physics-step log over the last ``LOG_MAX_S`` seconds (at
         most), in ``track --log``'s CSV format (``t`` from the session's start)."""
-        from agiletrack.experiments.runner import write_log_csv
         if not self._log_x:
             lx = np.zeros((0, 1, 16))
             lsp = np.zeros((0, 1, 4))
