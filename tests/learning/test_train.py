@@ -5,6 +5,7 @@ import shutil
 
 import numpy as np
 import pytest
+from helpers import cli_error_line, run_cli
 
 torch = pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
@@ -105,12 +106,10 @@ def test_config_is_validated():
 
 
 def _cli(*args):
-    import subprocess
-    import sys
-    return subprocess.run([sys.executable, "-m", "agiletrack.cli", *args], capture_output=True,
-                          text=True, check=False)
+    return run_cli(*args, timeout_s=600.0)  # a short training run, then its resume
 
 
+@pytest.mark.e2e
 def test_cli_train_then_resume(tmp_path):
     out = str(tmp_path / "run")
     small = ["--n-envs", "8", "--pool-size", "4", "--n-validation", "2", "--eval-every", "512"]
@@ -123,9 +122,9 @@ def test_cli_train_then_resume(tmp_path):
     assert json.loads(r.stdout)["steps"] == 1024
 
 
+@pytest.mark.e2e
 def test_cli_resume_errors_are_one_line(tmp_path):
     r = _cli("train", "ppo", "--out", str(tmp_path / "none"), "--resume")
-    assert r.returncode == 2 and "no checkpoint to resume from" in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1
+    assert "no checkpoint to resume from" in cli_error_line(r)
     r = _cli("train", "ppo", "--out", str(tmp_path / "none"), "--resume", "--n-envs", "8")
-    assert r.returncode == 2 and "keeps its configuration" in r.stderr
+    assert "keeps its configuration" in cli_error_line(r)
