@@ -2,11 +2,10 @@
 
 import itertools
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from helpers import cli_error_line, run_cli
 
 from agiletrack.control.ppo import POLICY_FORMAT, MLPPolicy, PolicyError, PPOController
 from agiletrack.experiments.runner import run_batch
@@ -110,19 +109,16 @@ def test_shipped_policy_loads_and_flies_the_suite_start():
     assert s["rms"]["x_cm"] < 10 and s["rms"]["y_cm"] < 10
 
 
+@pytest.mark.e2e
 def test_cli_bad_policy_is_one_line_and_nonzero(tmp_path):
     traj = tmp_path / "t.json"
     thesis_trajectory(3).save(traj)
     (tmp_path / "bad.npz").write_text("nope")
-    r = subprocess.run([sys.executable, "-m", "agiletrack.cli", "track", "--trajectory",
-                        str(traj), "--controller", "ppo", "--policy", str(tmp_path / "bad.npz"),
-                        "--out", str(tmp_path / "o"), "--no-figure"],
-                       capture_output=True, text=True, check=False)
-    assert r.returncode == 2
-    assert len(r.stderr.strip().splitlines()) == 1 and "bad.npz" in r.stderr
-    assert "Traceback" not in r.stderr and not (tmp_path / "o" / "metrics.json").exists()
-    r = subprocess.run([sys.executable, "-m", "agiletrack.cli", "track", "--trajectory",
-                        str(traj), "--controller", "lqi", "--policy", str(tmp_path / "bad.npz"),
-                        "--out", str(tmp_path / "o")], capture_output=True, text=True, check=False)
-    assert r.returncode == 2 and "only the ppo and ppo-raw controllers take a policy" in r.stderr
+    r = run_cli("track", "--trajectory", traj, "--controller", "ppo", "--policy",
+                tmp_path / "bad.npz", "--out", tmp_path / "o", "--no-figure")
+    assert "bad.npz" in cli_error_line(r)
+    assert not (tmp_path / "o" / "metrics.json").exists()
+    r = run_cli("track", "--trajectory", traj, "--controller", "lqi", "--policy",
+                tmp_path / "bad.npz", "--out", tmp_path / "o")
+    assert "only the ppo and ppo-raw controllers take a policy" in cli_error_line(r)
 
