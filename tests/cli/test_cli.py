@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import cli_env, cli_error_line, run_cli
 
 TIMEOUT_S = 180  # per command; the first run may compile numba kernels
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -35,17 +36,9 @@ CONTROL_DT_S = 0.01    # default --control-hz 100
 
 
 # ------------------------------------------------------------------ helpers
-def _env() -> dict:
-    env = dict(os.environ)
-    env.pop("AGILETRACK_DEBUG", None)  # the contract is "no traceback" without it
-    env["MPLBACKEND"] = "Agg"
-    return env
-
-
 def run(*args, cwd) -> tuple[int, str, str]:
     """``agiletrack ARGS...`` in ``cwd``; returns (exit code, stdout, stderr)."""
-    p = subprocess.run([sys.executable, "-m", "agiletrack.cli", *map(str, args)], check=False,
-                       cwd=cwd, capture_output=True, text=True, timeout=TIMEOUT_S, env=_env())
+    p = run_cli(*args, cwd=cwd, timeout_s=TIMEOUT_S)
     return p.returncode, p.stdout, p.stderr
 
 
@@ -57,15 +50,12 @@ def one_json(stdout: str):
 
 def assert_clean_error(rc, out, err, *words, stdout_empty=True) -> str:
     """Non-zero exit, one non-empty stderr line containing every word, no traceback."""
-    assert rc != 0, f"expected failure, got exit 0\nstdout={out!r}\nstderr={err!r}"
-    assert "Traceback" not in out and "Traceback" not in err, err
-    lines = err.strip("\n").splitlines()
-    assert len(lines) == 1 and lines[0].strip(), f"expected one stderr line, got {err!r}"
+    line = cli_error_line(subprocess.CompletedProcess((), rc, out, err), code=None)
     for w in words:
-        assert w.lower() in lines[0].lower(), f"{w!r} not in {lines[0]!r}"
+        assert w.lower() in line.lower(), f"{w!r} not in {line!r}"
     if stdout_empty:
         assert out == "", f"unexpected stdout {out!r}"
-    return lines[0]
+    return line
 
 
 def dot_files(folder: Path) -> list[str]:
@@ -410,7 +400,7 @@ def test_import_is_light(tmp_path):
     code = ("import agiletrack, sys; print(sorted(m for m in sys.modules "
             "if m.split('.')[0] in ('torch','matplotlib','numba','scipy')))")
     p = subprocess.run([sys.executable, "-c", code], check=False, cwd=tmp_path, capture_output=True,
-                       text=True, timeout=TIMEOUT_S, env=_env())
+                       text=True, timeout=TIMEOUT_S, env=cli_env())
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "[]"
 
@@ -421,7 +411,7 @@ def test_console_script_help_is_fast(tmp_path):
         pytest.skip("console script not installed next to this interpreter")
     t0 = time.perf_counter()
     p = subprocess.run([str(script), "--help"], check=False, cwd=tmp_path, capture_output=True, text=True,
-                       timeout=TIMEOUT_S, env=_env())
+                       timeout=TIMEOUT_S, env=cli_env())
     wall = time.perf_counter() - t0
     assert p.returncode == 0, p.stderr
     assert p.stdout.startswith("Usage: agiletrack")
