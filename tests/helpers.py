@@ -10,7 +10,6 @@ import sys
 
 CLI = [sys.executable, "-m", "agiletrack.cli"]
 CLI_TIMEOUT_S = 180.0  # per command; the first run of a kernel may compile it
-USAGE_ERROR = 2  # the exit code of bad input (a ConfigError or a click usage error)
 
 
 def cli_env() -> dict:
@@ -29,7 +28,7 @@ def run_cli(*args, cwd=None, timeout_s: float = CLI_TIMEOUT_S) -> subprocess.Com
                           text=True, timeout=timeout_s, env=cli_env())
 
 
-def cli_error_line(r: subprocess.CompletedProcess, code: int | None = USAGE_ERROR) -> str:
+def cli_error_line(r: subprocess.CompletedProcess, *, code: int | None) -> str:
     """The one stderr line of a command that failed on purpose, after checking it: exit
     ``code`` (any non-zero exit when ``None``), no traceback on either stream, exactly one
     non-blank line on stderr."""

@@ -116,9 +116,9 @@ def test_cli_bad_policy_is_one_line_and_nonzero(tmp_path):
     (tmp_path / "bad.npz").write_text("nope")
     r = run_cli("track", "--trajectory", traj, "--controller", "ppo", "--policy",
                 tmp_path / "bad.npz", "--out", tmp_path / "o", "--no-figure")
-    assert "bad.npz" in cli_error_line(r)
+    assert "bad.npz" in cli_error_line(r, code=2)
     assert not (tmp_path / "o" / "metrics.json").exists()
     r = run_cli("track", "--trajectory", traj, "--controller", "lqi", "--policy",
                 tmp_path / "bad.npz", "--out", tmp_path / "o")
-    assert "only the ppo and ppo-raw controllers take a policy" in cli_error_line(r)
+    assert "only the ppo and ppo-raw controllers take a policy" in cli_error_line(r, code=2)
 

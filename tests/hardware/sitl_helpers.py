@@ -4,17 +4,18 @@ a subprocess, a pose-stream monitor."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 
+from helpers import CLI, run_cli
+from helpers import cli_env as env
+
 from agiletrack.hardware.sitl import POSE_PORT_OFFSET, POSE_SUBSCRIBE, POSE_UNSUBSCRIBE, unpack_pose
 
-CLI = [sys.executable, "-m", "agiletrack.cli"]
+__all__ = ["CLI", "READY_TIMEOUT_S", "PoseMonitor", "Sitl", "env", "free_port", "run_cli"]
 READY_TIMEOUT_S = 60.0
 
 
@@ -35,12 +36,6 @@ def free_port() -> int:
         except OSError:
             continue
     raise RuntimeError("no free UDP port pair")
-
-
-def env() -> dict:
-    e = dict(os.environ)
-    e.pop("AGILETRACK_DEBUG", None)
-    return e
 
 
 class Sitl:
@@ -121,9 +116,3 @@ class PoseMonitor:
             pass
         self._th.join(timeout=1)
         self.sock.close()
-
-
-def run_cli(*args: str, timeout_s: float = 90.0) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, *args], check=False, capture_output=True, text=True,
-                          timeout=timeout_s,
-                          env=env())

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import cli_error_line
 from sitl_helpers import CLI, PoseMonitor, Sitl, env, free_port, run_cli
 
 from agiletrack.control import CONTROLLERS, make_controller
@@ -47,14 +48,6 @@ def _start_fly(sitl, path, tmp_path, *extra, stderr=subprocess.PIPE):
 def _start_xy(tr) -> str:
     p = tr.evaluate(tr.t_start_s, 0)[0]
     return f"{p[0]},{p[1]}"
-
-
-def _one_error_line(r) -> str:
-    lines = r.stderr.strip().splitlines()
-    assert r.returncode != 0
-    assert "Traceback" not in r.stderr
-    assert len(lines) == 1, r.stderr
-    return lines[0]
 
 
 def _event_time(summary, text, vehicle=0):
@@ -258,7 +251,7 @@ def test_unreachable_uri_is_one_line(traj_file):
     _, path = traj_file
     r = run_cli("fly", "--uri", f"udp://127.0.0.1:{free_port()}", "--trajectory", path,
                 "--connect-timeout-s", "2")
-    assert "cannot connect" in _one_error_line(r) or "no answer" in r.stderr
+    assert "cannot connect" in cli_error_line(r, code=None) or "no answer" in r.stderr
 
 
 @pytest.fixture(scope="module")
@@ -280,8 +273,7 @@ def test_bad_input_is_one_line_and_sends_nothing(args, expect, traj_file, idle_s
         pytest.importorskip("motioncapture")
     _, path = traj_file
     r = run_cli("fly", "--uri", idle_sitl.uri, "--trajectory", path, *args)
-    assert expect in _one_error_line(r)
-    assert r.returncode == 2
+    assert expect in cli_error_line(r, code=2)
     assert idle_sitl.proc.poll() is None
     assert not any("unlocked" in line or "thrust" in line for line in idle_sitl.lines)
 

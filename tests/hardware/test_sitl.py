@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import cli_error_line
 from sitl_helpers import free_port, run_cli
 
 from agiletrack.hardware.sitl import (
@@ -178,6 +179,7 @@ def test_several_vehicles_on_consecutive_ports(server):
     assert srv.sim.state[1, 1] == pytest.approx(1.5)
 
 
+@pytest.mark.e2e
 def test_sitl_cli_refuses_a_busy_port_in_one_line():
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -185,9 +187,7 @@ def test_sitl_cli_refuses_a_busy_port_in_one_line():
         if port + POSE_PORT_OFFSET > 65535:
             pytest.skip("port too high for a pose port")
         r = run_cli("sitl", "--port", str(port), "--duration-s", "1")
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "cannot listen" in lines[0] and "Traceback" not in r.stderr
+    assert "cannot listen" in cli_error_line(r, code=2)
 
 
 def test_log_keeps_vehicle_0_over_the_last_window(tmp_path, monkeypatch):

@@ -125,6 +125,6 @@ def test_cli_train_then_resume(tmp_path):
 @pytest.mark.e2e
 def test_cli_resume_errors_are_one_line(tmp_path):
     r = _cli("train", "ppo", "--out", str(tmp_path / "none"), "--resume")
-    assert "no checkpoint to resume from" in cli_error_line(r)
+    assert "no checkpoint to resume from" in cli_error_line(r, code=2)
     r = _cli("train", "ppo", "--out", str(tmp_path / "none"), "--resume", "--n-envs", "8")
-    assert "keeps its configuration" in cli_error_line(r)
+    assert "keeps its configuration" in cli_error_line(r, code=2)
