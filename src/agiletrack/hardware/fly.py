@@ -63,6 +63,12 @@ the vehicle is airborne and neither climbing nor commanded to, kept within
 ``t_a + h_a / v + BLIND_SETTLE_S``, ``t_a = |w + v| / a`` and ``h_a`` the height
 after it, from the last measured height ``h`` (hovering at 1 m: 4.5 s with the
 defaults; climbing at 1 m/s at 1 m: 7.2 s).
+
+Structure: :class:`FlightLoop` holds the flight's state; its
+:meth:`~FlightLoop.step` is one control period (a pose in, a setpoint out, the
+transitions between the :class:`Mode` values inside).  :class:`SlotClock` is the
+clock above and :class:`FlightLog` the log; :func:`fly` runs the three against a
+link and a pose source.
 """
 
 from __future__ import annotations
