@@ -5,6 +5,7 @@ import pytest
 
 from agiletrack.cli import main
 from agiletrack.control import make_controller
+from agiletrack.core.sim import SimConfig
 from agiletrack.experiments.avoid import (
     AvoidConfig,
     ObstacleField,
@@ -133,3 +134,54 @@ def test_cli_impossible_scenarios_fail_in_one_line(args, match, capsys, tmp_path
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and match in err and "Traceback" not in err
     assert not (tmp_path / "out").exists()
+
+
+def _trial_by_hand(controller, config, seed):
+    """The avoidance loop as it was written before it ran on the ClosedLoop: the
+    simulator, the reference and the controller stepped by hand."""
+    import math
+
+    from agiletrack.control.base import Reference
+    from agiletrack.core.sim import ExitStatus, Simulator
+    from agiletrack.core.state import POS_XY, VEL_XY
+    from agiletrack.experiments.avoid import HOLD_S
+
+    obstacles = make_field(config, seed)
+    sim_config = SimConfig()
+    traj0 = straight_line(config)
+    planner = Planner(traj0, obstacles, config)
+    sim = Simulator(1, sim_config)
+    start = traj0.evaluate(0.0)
+    sim.reset(start)
+    controller.reset(1, sim_config, [traj0])
+    dt = sim_config.control_dt_s
+    n_max = math.ceil((traj0.t_end_s * config.max_slowdown + HOLD_S) / dt)
+    obs = sim.observe()
+    states = [obs[0].copy()]
+    refs = [start[0]]
+    for k in range(n_max):
+        t = k * dt
+        if t >= planner.trajectory.t_end_s + HOLD_S - 1e-9:
+            break
+        planner.update(t, obs[0, POS_XY], obs[0, VEL_XY])
+        tr = planner.trajectory
+        ref = Reference.from_samples(t, tr.evaluate_all(t), np.zeros(1))
+        obs = sim.step(controller(obs, ref))
+        states.append(sim.state[0].copy())
+        refs.append(tr.evaluate(t + dt)[0])
+        if sim.status[0] != ExitStatus.FLYING:
+            break
+    return np.array(states), np.array(refs), planner
+
+
+def test_a_trial_on_the_closed_loop_flies_as_the_loop_written_by_hand():
+    cfg = AvoidConfig()
+    states, refs, planner = _trial_by_hand(make_controller("lqi"), cfg, seed=2)
+    rep = run_trial(make_controller("lqi"), cfg, seed=2, record=True)
+    rec = rep["recording"]
+    assert np.array_equal(rec["state"], states)
+    assert np.array_equal(rec["ref_m"], refs)
+    assert np.array_equal(rec["final"].control_points_m, planner.trajectory.control_points_m)
+    assert np.array_equal(rec["final"].knots_s, planner.trajectory.knots_s)
+    assert rep["replans"] == planner.replans and rep["n_seen"] == len(planner.known)
+    assert rep["duration_s"] == (len(states) - 1) * SimConfig().control_dt_s

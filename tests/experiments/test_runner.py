@@ -6,7 +6,8 @@ import pytest
 from agiletrack.control import Controller, make_controller
 from agiletrack.core.params import CRAZYFLIE
 from agiletrack.core.sim import SimConfig
-from agiletrack.experiments.runner import run_batch
+from agiletrack.core.state import POS
+from agiletrack.experiments.runner import ClosedLoop, run_batch
 from agiletrack.reference.trajectory import hover_trajectory, thesis_suite
 
 
@@ -44,14 +45,14 @@ def test_metrics_against_a_hand_computed_case():
 
 def test_pid_holds_a_hover_reference_within_1_mm():
     res = run_batch(make_controller("pid"), [hover_trajectory()], record=[0])
-    err = res.recording["state"][:, 0, :3] - res.recording["ref_pos_m"][:, 0]
+    err = res.recording["state"][:, 0, POS] - res.recording["ref_pos_m"][:, 0]
     assert np.max(np.linalg.norm(err, axis=1)) < 1e-3
 
 
 def test_pid_recovers_from_an_offset():
     res = run_batch(make_controller("pid"), [hover_trajectory(duration_s=10.0)], record=[0],
                     start_offset_m=[0.05, -0.05, 0.05])
-    err = res.recording["state"][-1, 0, :3] - res.recording["ref_pos_m"][-1, 0]
+    err = res.recording["state"][-1, 0, POS] - res.recording["ref_pos_m"][-1, 0]
     assert np.linalg.norm(err) < 1e-3
 
 
@@ -87,3 +88,65 @@ def test_crash_is_reported_not_raised():
 def test_unknown_controller_lists_the_choices():
     with pytest.raises(ValueError, match="pid"):
         make_controller("nope")
+
+
+def _drive(loop, trajs, record=None):
+    """Drive a ClosedLoop as run_batch does, one sample at a time; the true state
+    ``(T, N, 12)`` after every measurement and the result."""
+    loop.reset(trajs, record=record)
+    dt = loop.dt_s
+    states = []
+    for k in range(loop.n_samples):
+        r = np.stack([tr.evaluate_all(tr.t_start_s + k * dt)[0] for tr in trajs])
+        loop.measure(k, r)
+        states.append(loop.sim.state.copy())
+        if k == loop.n_samples - 1:
+            break
+        loop.step(k * dt, r)
+    return np.stack(states), loop.result()
+
+
+@pytest.mark.parametrize("name", ["pid", "geometric"])
+def test_closed_loop_batch_of_n_equals_n_runs_of_one_bit_for_bit(name):
+    # 9 vehicles: the batch takes the threaded kernel, one vehicle the serial one.
+    # (lqr and lqi are left out: their gain products go through BLAS, whose
+    # summation order depends on the batch size; the loop itself adds no coupling.)
+    trajs = thesis_suite(9, first_seed=20)
+    batch_x, batch = _drive(ClosedLoop(make_controller(name)), trajs, record=[2, 5])
+    for i in (2, 5, 8):
+        one_x, one = _drive(ClosedLoop(make_controller(name)), [trajs[i]], record=[0])
+        t = one_x.shape[0]
+        assert np.array_equal(one_x[:, 0], batch_x[:t, i])
+        for key in batch.rms:
+            assert one.rms[key][0] == batch.rms[key][i], key
+        for field in ("pos_rms_cm", "max_pos_error_cm", "crashed", "out_of_bounds",
+                      "ref_peak_accel_m_s2", "ref_peak_speed_m_s"):
+            assert getattr(one, field)[0] == getattr(batch, field)[i], field
+        if i in (2, 5):
+            j = [2, 5].index(i)
+            for key in ("state", "ref_pos_m", "ref_vel_m_s"):
+                assert np.array_equal(one.recording[key][:, 0], batch.recording[key][:t, j]), key
+            # the last sample of a run alone has no command: there, the setpoint in force
+            assert np.array_equal(one.recording["setpoint"][:-1, 0],
+                                  batch.recording["setpoint"][:t - 1, j])
+
+
+def test_run_batch_is_the_closed_loop_sampled_in_chunks():
+    # run_batch samples the reference 100 steps at a time; by hand, one at a time
+    trajs = thesis_suite(3, first_seed=40)
+    _, by_hand = _drive(ClosedLoop(make_controller("lqi")), trajs, record=[0, 1, 2])
+    res = run_batch(make_controller("lqi"), trajs, record=[0, 1, 2])
+    for key in res.rms:
+        assert np.array_equal(res.rms[key], by_hand.rms[key]), key
+    assert np.array_equal(res.max_pos_error_cm, by_hand.max_pos_error_cm)
+    for key in ("state", "ref_pos_m", "ref_vel_m_s", "setpoint", "t_s"):
+        assert np.array_equal(res.recording[key], by_hand.recording[key]), key
+    assert res.control_ms.shape == by_hand.control_ms.shape
+
+
+def test_closed_loop_records_the_setpoint_in_force_at_the_last_sample():
+    traj = hover_trajectory((1.0, 1.0, 1.0), 0.5)
+    loop = ClosedLoop(make_controller("pid"))
+    _, res = _drive(loop, [traj], record=[0])
+    assert np.array_equal(res.recording["setpoint"][-1], loop.sim.setpoint)
+    assert res.control_ms.shape == (loop.n_samples - 1,)

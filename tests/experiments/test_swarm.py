@@ -64,7 +64,7 @@ def test_priorities_and_slots_on_a_hand_made_case():
     assert np.all(np.diff(slots) >= 1.0)                    # at least 1 s apart, by priority
     assert np.all(sch.slot_time_s >= sch.nominal_time_s)    # only stretched, never sped up
     assert np.all(sch.scale >= 1.0)
-    for tr, slot in zip(sch.trajectories, sch.slot_time_s):
+    for tr, slot in zip(sch.trajectories, sch.slot_time_s, strict=True):
         t, d = passing_time(tr, m)
         assert d < 1e-6 and t == pytest.approx(slot, abs=1e-6)
         assert check_feasibility(tr).feasible
@@ -119,7 +119,7 @@ def test_pid_lags_its_reference_and_tracker_timing_puts_it_on_the_slot():
     assert np.array_equal(comp.slot_time_s, sch.slot_time_s)  # same slots, earlier references
     assert np.all(comp.reference_time_s < comp.slot_time_s)
     assert np.max(np.abs(comp.predicted_time_s - comp.slot_time_s)) < LAG_TOLERANCE_S
-    for tr, t_ref in zip(comp.trajectories, comp.reference_time_s):
+    for tr, t_ref in zip(comp.trajectories, comp.reference_time_s, strict=True):
         t, d = passing_time(tr, sc.meeting_point_m)
         assert d < 1e-6 and t == pytest.approx(t_ref, abs=1e-6)
         assert check_feasibility(tr).feasible

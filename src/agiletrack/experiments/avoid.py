@@ -28,10 +28,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.interpolate import BSpline
 
-from agiletrack.control.base import Reference
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
-from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
+from agiletrack.core.sim import ExitStatus, SimConfig
+from agiletrack.core.state import N_STATE, PHI, POS_XY, THETA, VEL, VEL_XY, P, Q
+from agiletrack.experiments.runner import ClosedLoop
 from agiletrack.reference.trajectory import DEGREE, Trajectory, check_feasibility
 
 START_M = (0.0, 0.0)
@@ -206,7 +207,8 @@ def straight_line(config: AvoidConfig, params: CrazyflieParams = CRAZYFLIE,
     lo, hi = 0.05, 100.0
     for _ in range(60):  # the ratio falls monotonically as the trajectory is stretched
         mid = math.sqrt(lo * hi)
-        if check_feasibility(unit.time_scaled(mid), params).peak_accel_ratio > config.peak_accel_ratio:
+        ratio = check_feasibility(unit.time_scaled(mid), params).peak_accel_ratio
+        if ratio > config.peak_accel_ratio:
             lo = mid
         else:
             hi = mid
@@ -281,7 +283,8 @@ class Planner:
                 self.trajectory, changed, self._stage = new, True, 0
             else:
                 self._failed_with = set(self.known)
-                self._stage = (self._stage + 1) % 3 if c.plateau_fallback else 2 * (self._stage == 0)
+                self._stage = ((self._stage + 1) % 3 if c.plateau_fallback
+                               else 2 * (self._stage == 0))
         self.call_ms.append((time.perf_counter() - t0) * 1e3)
         self.call_cpu_ms.append((time.thread_time() - c0) * 1e3)
         return changed
@@ -368,7 +371,8 @@ class Planner:
         return self._search(spl, movable, w, basis_m(t_seg) @ w, t_seg, normal, away, near,
                             need, (seg_lo, seg_hi))
 
-    def _search(self, spl, movable, w, bump, t_seg, normal, away, near, need, window):
+    def _search(self, spl, movable, w, bump, t_seg, normal, away, near, need,  # noqa: PLR0913
+                window):
         """The least sideways move ``delta x w`` of the movable control points, on
         the side away from the nearest obstacle first, that clears every known
         obstacle and keeps the segment feasible; ``None`` if there is none."""
@@ -413,24 +417,24 @@ def _plateau(t, lo, t_in, t_out, hi):
 def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
               obstacles: ObstacleField | None = None, sim_config: SimConfig | None = None,
               record: bool = False) -> dict:
-    """One avoidance flight: field, sensor, planner and tracker at the control rate."""
+    """One avoidance flight: field, sensor, planner and tracker at the control rate
+    (a :class:`~agiletrack.experiments.runner.ClosedLoop` of one vehicle, its
+    reference re-planned before every step)."""
     obstacles = make_field(config, seed) if obstacles is None else obstacles
     check_field(obstacles, config)
     sim_config = sim_config if sim_config is not None else SimConfig()
     traj0 = straight_line(config)
     planner = Planner(traj0, obstacles, config)
-    sim = Simulator(1, sim_config)
-    start = traj0.evaluate(0.0)
-    sim.reset(start)
-    controller.reset(1, sim_config, [traj0])
-    dt = sim_config.control_dt_s
+    loop = ClosedLoop(controller, sim_config)
+    obs = loop.reset([traj0])
+    sim = loop.sim
+    dt = loop.dt_s
     # the planner may slow the reference down: fly until its (moving) end + HOLD_S
     n_max = math.ceil((traj0.t_end_s * config.max_slowdown + HOLD_S) / dt)
-    obs = sim.observe()
-    states = np.empty((n_max + 1, 12))
+    states = np.empty((n_max + 1, N_STATE))
     refs = np.empty((n_max + 1, 3))
     states[0] = obs[0]
-    refs[0] = start[0]
+    refs[0] = traj0.evaluate(traj0.t_start_s)[0]
     min_clear = math.inf
     for k in range(n_max):
         t = k * dt
@@ -438,16 +442,15 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
             states = states[:k + 1]
             refs = refs[:k + 1]
             break
-        planner.update(t, obs[0, 0:2], obs[0, 3:5])
+        planner.update(t, obs[0, POS_XY], obs[0, VEL_XY])
         tr = planner.trajectory
-        r = tr.evaluate_all(t)
-        ref = Reference.from_samples(t, r, np.zeros(1))
-        obs = sim.step(controller(obs, ref))
+        loop.step(t, tr.evaluate_all(t))
+        obs = loop.obs
         x = sim.state[0]
         states[k + 1] = x
         refs[k + 1] = tr.evaluate(t + dt)[0]
         if obstacles.centers_m.size:
-            d = np.min(np.linalg.norm(obstacles.centers_m - x[0:2], axis=1)) - config.contact_m
+            d = np.min(np.linalg.norm(obstacles.centers_m - x[POS_XY], axis=1)) - config.contact_m
             min_clear = min(min_clear, float(d))
         if sim.status[0] != ExitStatus.FLYING or k == n_max - 1:
             states = states[:k + 2]
@@ -455,8 +458,8 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
             break
     crashed = bool(sim.status[0] != ExitStatus.FLYING)
     collided = min_clear < 0.0
-    end_err = float(np.linalg.norm(states[-1, 0:2] - np.array(GOAL_M)))
-    v = states[:, 3:6]
+    end_err = float(np.linalg.norm(states[-1, POS_XY] - np.array(GOAL_M)))
+    v = states[:, VEL]
     acc = np.diff(v, axis=0) / dt
     calls = np.array(planner.call_ms)
     cpu = np.array(planner.call_cpu_ms)
@@ -466,16 +469,18 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
         "min_clearance_m": min_clear, "n_obstacles": len(obstacles.centers_m),
         "n_seen": len(planner.known), "replans": planner.replans,
         "slowdown": planner.slowdown, "duration_s": float((len(states) - 1) * dt),
-        "peak_speed_m_s": float(np.max(np.linalg.norm(v[:, 0:2], axis=1))),
+        "peak_speed_m_s": float(np.max(np.linalg.norm(v[:, 0:2], axis=1))),  # horizontal
         "peak_accel_m_s2": float(np.max(np.linalg.norm(acc[:, 0:2], axis=1))) if len(acc) else 0.0,
-        "peak_roll_deg": float(np.degrees(np.max(np.abs(states[:, 6])))),
-        "peak_pitch_deg": float(np.degrees(np.max(np.abs(states[:, 7])))),
-        "peak_roll_rate_deg_s": float(np.degrees(np.max(np.abs(states[:, 9])))),
-        "peak_pitch_rate_deg_s": float(np.degrees(np.max(np.abs(states[:, 10])))),
-        "planner_ms_median": float(np.median(calls)), "planner_ms_p99": float(np.percentile(calls, 99)),
+        "peak_roll_deg": float(np.degrees(np.max(np.abs(states[:, PHI])))),
+        "peak_pitch_deg": float(np.degrees(np.max(np.abs(states[:, THETA])))),
+        "peak_roll_rate_deg_s": float(np.degrees(np.max(np.abs(states[:, P])))),
+        "peak_pitch_rate_deg_s": float(np.degrees(np.max(np.abs(states[:, Q])))),
+        "planner_ms_median": float(np.median(calls)),
+        "planner_ms_p99": float(np.percentile(calls, 99)),
         "planner_ms_max": float(np.max(calls)),
         "planner_cpu_ms_median": float(np.median(cpu)),
-        "planner_cpu_ms_p99": float(np.percentile(cpu, 99)), "planner_cpu_ms_max": float(np.max(cpu)),
+        "planner_cpu_ms_p99": float(np.percentile(cpu, 99)),
+        "planner_cpu_ms_max": float(np.max(cpu)),
         "planner_calls_ms": calls, "planner_calls_cpu_ms": cpu,  # per call (run_trials pools them)
     }
     if record:
@@ -489,7 +494,7 @@ def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfi
                first_seed: int = 0, progress=None) -> dict:
     """``trials`` seeded fields; per-trial reports and the success rate."""
     if not isinstance(trials, (int, np.integer)) or trials < 1:
-        raise ConfigError(f"--trials: must be a positive integer, got {trials!r}")
+        raise ConfigError(f"run_trials.trials: must be a positive integer, got {trials!r}")
     runs = []
     for i in range(trials):
         runs.append(run_trial(controller_factory(), config, first_seed + i))

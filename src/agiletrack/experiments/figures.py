@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from agiletrack.core._io import atomic_path
+from agiletrack.core.state import POS, VX, VY, X, Y
 
 
 def _plt():
@@ -64,16 +65,17 @@ def tracking_figure(recordings: dict, path, vehicle: int = 0) -> None:
         x = rec["state"][:, vehicle]
         rp = rec["ref_pos_m"][:, vehicle]
         rv = rec["ref_vel_m_s"][:, vehicle]
-        ax[row, 0].plot(t, 100 * (rp[:, 0] - x[:, 0]), label="x")
-        ax[row, 0].plot(t, 100 * (rp[:, 1] - x[:, 1]), label="y")
+        ax[row, 0].plot(t, 100 * (rp[:, 0] - x[:, X]), label="x")
+        ax[row, 0].plot(t, 100 * (rp[:, 1] - x[:, Y]), label="y")
         ax[row, 0].set(ylabel="error [cm]", title=f"{name}: position error")
-        ax[row, 1].plot(t, 100 * (rv[:, 0] - x[:, 3]), label="vx")
-        ax[row, 1].plot(t, 100 * (rv[:, 1] - x[:, 4]), label="vy")
+        ax[row, 1].plot(t, 100 * (rv[:, 0] - x[:, VX]), label="vx")
+        ax[row, 1].plot(t, 100 * (rv[:, 1] - x[:, VY]), label="vy")
         ax[row, 1].set(ylabel="error [cm/s]", title=f"{name}: velocity error")
-        for col, axis in ((2, 0), (3, 1)):
+        for col, axis in ((2, X), (3, Y)):
             ax[row, col].plot(t, rp[:, axis], "b-", label="reference")
             ax[row, col].plot(t, x[:, axis], "r--", label="flown")
-            ax[row, col].set(ylabel=f"{'xy'[axis]} [m]", title=f"{name}: {'xy'[axis]}-axis tracking")
+            ax[row, col].set(ylabel=f"{'xy'[axis]} [m]",
+                             title=f"{name}: {'xy'[axis]}-axis tracking")
         for a in ax[row]:
             a.set_xlabel("t [s]")
             a.legend(fontsize=8)
@@ -126,7 +128,7 @@ def swarm_figures(report: dict, top_path, xyz_path) -> None:
     plt = _plt()
     rec = report["recording"]
     t = rec["t_s"]
-    pos = rec["state"][:, :, 0:3]
+    pos = rec["state"][:, :, POS]
     ref = rec["ref_pos_m"]
     m = np.asarray(report["meeting_point_m"])
     n = pos.shape[1]
@@ -173,7 +175,7 @@ def avoid_figure(trial: dict, path) -> None:
     p0 = rec["initial"].evaluate(t0)
     ax.plot(p0[:, 0], p0[:, 1], color="purple", lw=1.0, label="initial straight line")
     ax.plot(rec["ref_m"][:, 0], rec["ref_m"][:, 1], "g-", lw=1.2, label="reference (re-planned)")
-    ax.plot(rec["state"][:, 0], rec["state"][:, 1], color="orange", lw=1.2, ls="--",
+    ax.plot(rec["state"][:, X], rec["state"][:, Y], color="orange", lw=1.2, ls="--",
             label="flown")
     ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal",
            title=f"seed {trial['seed']}: {'success' if trial['success'] else 'FAILED'}, "

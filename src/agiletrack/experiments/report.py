@@ -104,12 +104,13 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
     the metrics document.
     """
     if not isinstance(n, (int, np.integer)) or n < 1:
-        raise ConfigError(f"--n: must be a positive integer, got {n!r}")
+        raise ConfigError(f"run_comparison.n: must be a positive integer, got {n!r}")
     names = list(dict.fromkeys(controllers))
     if not names:
-        raise ConfigError("--controllers: no controller given")
+        raise ConfigError("run_comparison.controllers: no controller given")
     if suite not in SUITES:
-        raise ConfigError(f"--suite: must be one of {', '.join(SUITES)}, got {suite!r}")
+        raise ConfigError(f"run_comparison.suite: must be one of {', '.join(SUITES)}, "
+                          f"got {suite!r}")
     opts = controller_options or {}
     ctrls = [make_controller(name, **opts.get(name, {})) for name in names]  # fail before work
     if suite == "thesis":
@@ -118,7 +119,7 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
         trajs, seeds = wall_stop_suite(n, first_seed=seed)
     rep = min(REPRESENTATIVE_RUN, n - 1)
     results = {}
-    for name, ctrl in zip(names, ctrls):
+    for name, ctrl in zip(names, ctrls, strict=True):
         cb = None if progress is None else (lambda d, t, name=name: progress(name, d, t))
         results[name] = run_batch(ctrl, trajs, config, record=[rep], progress=cb)
     summaries = {name: r.summary() for name, r in results.items()}

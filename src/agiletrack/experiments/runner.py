@@ -15,7 +15,10 @@ vehicle-step when batched).
 
 Out of bounds: leaving the trajectory's bounding box grown by
 ``BOUNDS_MARGIN_M`` horizontally and above, or the thesis box
-(0 < x < 4, 0 < y < 4, 0 < z < 2 m, §4.2) when the trajectory lies inside it.
+(:data:`~agiletrack.core.arena.THESIS_BOX_M`, §4.2) when the trajectory lies inside it.
+
+The loop itself is :class:`ClosedLoop`; :func:`run_batch` drives it over fixed
+trajectories, and collision avoidance over a reference it re-plans every step.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from agiletrack.control.base import Controller, Reference
 from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
+from agiletrack.core.state import MOTOR_PWM, N_STATE, POS, VEL, Z
 
 BOUNDS_MARGIN_M = 0.5  # decision: margin around a non-thesis trajectory's bounding box
 REF_CHUNK_STEPS = 100  # control steps of reference sampled per batch evaluation
@@ -45,7 +49,7 @@ def bounds_box(traj) -> np.ndarray:
     if np.all(lo > THESIS_BOX_M[0]) and np.all(hi < THESIS_BOX_M[1]):
         return THESIS_BOX_M.copy()
     box = np.stack([lo - BOUNDS_MARGIN_M, hi + BOUNDS_MARGIN_M])
-    box[0, 2] = 0.0
+    box[0, Z] = 0.0  # down to the floor
     return box
 
 
@@ -127,18 +131,191 @@ def _sample_refs(trajs, t_rel: np.ndarray) -> np.ndarray:
     return out
 
 
-def _record(rec, k, x, r, sp) -> None:
-    ri = rec["vehicles"]
-    rec["state"][k] = x[ri]
-    rec["ref_pos_m"][k] = r[ri, 0]
-    rec["ref_vel_m_s"][k] = r[ri, 1]
-    rec["setpoint"][k] = sp[ri]
+class ClosedLoop:
+    """One controller closing the loop around one batched simulator: the one
+    closed-loop core that :func:`run_batch` and collision avoidance
+    (:func:`agiletrack.experiments.avoid.run_trial`) drive.
+
+    :meth:`reset` builds the simulator for a list of trajectories (vehicle ``i`` on
+    trajectory ``i``), puts each vehicle at rest at its trajectory's first point
+    and resets the controller; :meth:`measure` accumulates the tracking metrics of
+    the true state against one sample of the reference (module doc); :meth:`step`
+    builds the :class:`~agiletrack.control.base.Reference` with
+    :meth:`~agiletrack.control.base.Reference.from_samples`, calls the controller
+    on the observation (timed) and advances the simulator one control period;
+    :meth:`result` is the :class:`BatchResult`.  The driver owns the clock and
+    where the samples come from: :func:`run_batch` samples fixed trajectories in
+    chunks and measures at every control step, avoidance re-plans the reference
+    before every step and keeps its own metrics (clearance, goal error).
+
+    Two other closed loops do not use it, and why:
+
+    - the reinforcement-learning environment (:mod:`agiletrack.learning.env`) is
+      stepped by the learner, one action at a time, and its setpoint comes from
+      the policy's action through the altitude hold in a compiled kernel, not from
+      a :class:`~agiletrack.control.base.Controller`; its reference is a
+      per-episode table the observation kernel reads, each vehicle resets on its
+      own when its episode ends, and a step returns a reward, not metrics;
+    - the flight loop (:func:`agiletrack.hardware.fly.fly`) runs in real time
+      against a radio link and a pose stream: no simulator to step, the state is
+      an estimate from poses that may be late or missing, and each cycle runs
+      safety checks and mission legs (take-off, track, land) with their own
+      controllers.
+
+    What they share with it: the simulator (the environment), the
+    :class:`~agiletrack.reference.trajectory.Trajectory` samples and
+    :meth:`Reference.from_samples <agiletrack.control.base.Reference.from_samples>`
+    (fly), the controllers (fly; the environment trains the policy the ``ppo``
+    controller flies, and training validates it with :func:`run_batch`), the flight
+    box :data:`~agiletrack.core.arena.THESIS_BOX_M`, and the metrics keys
+    (:data:`RMS_KEYS`, :data:`M_TO_CM`: fly's ``flight_metrics`` writes the keys of
+    :meth:`BatchResult.run_metrics`).
+    """
+
+    def __init__(self, controller: Controller, config: SimConfig | None = None, *,
+                 seed=None, log: bool = False):
+        self.controller = controller
+        self.config = config if config is not None else SimConfig()
+        self.seed = seed
+        self.log = log
+        self.sim: Simulator | None = None
+        self.obs: np.ndarray | None = None
+
+    @property
+    def dt_s(self) -> float:
+        return self.config.control_dt_s
+
+    @property
+    def n(self) -> int:
+        return len(self.trajectories)
+
+    def reset(self, trajectories, *, start_offset_m=None, record=None) -> np.ndarray:
+        """A fresh simulator (seeded by ``seed``) with vehicle ``i`` hovering at rest
+        at trajectory ``i``'s first point (displaced by ``start_offset_m`` ``(N, 3)``
+        or ``(3,)``), the controller reset, the metrics cleared.  ``record``: vehicle
+        indices whose time series to keep.  Returns the first observation ``(N, 12)``."""
+        trajs = list(trajectories)
+        n = len(trajs)
+        if n < 1:
+            raise ConfigError("run_batch: need at least one trajectory")
+        config = self.config
+        dt = config.control_dt_s
+        self.trajectories = trajs
+        #: each vehicle's last sample index within its own span: samples k = 0..this
+        self.last_sample = np.array([math.floor(tr.duration_s / dt + 1e-9) for tr in trajs])
+        #: samples of the longest span, inclusive of its end
+        self.n_samples = int(self.last_sample.max()) + 1
+        self.yaw_rad = np.array([tr.yaw_rad for tr in trajs], dtype=float)
+        self._boxes = np.stack([bounds_box(tr) for tr in trajs])  # (N, 2, 3)
+
+        sim = self.sim = Simulator(n, config, seed=self.seed)
+        start = np.stack([tr.evaluate(tr.t_start_s, 0)[0] for tr in trajs])
+        if start_offset_m is not None:
+            start = start + np.broadcast_to(np.asarray(start_offset_m, dtype=float), start.shape)
+        sim.reset(start, self.yaw_rad)
+        self.controller.reset(n, config, trajs)
+
+        self._sq = np.zeros((n, 6))
+        self._count = np.zeros(n)
+        self._max_err = np.zeros(n)
+        self._oob = np.zeros(n, dtype=bool)
+        self._crashed = np.zeros(n, dtype=bool)
+        self._peak_acc = np.zeros(n)
+        self._peak_speed = np.zeros(n)
+        self._ctrl_ms: list[float] = []
+        self._k = -1  # the last sample measured
+        self._stepped = True  # whether the controller was called on it
+        self._rec = None
+        if record is not None:
+            ri = np.asarray(record, dtype=int)
+            m, t = ri.shape[0], self.n_samples
+            self._rec = {"t_s": np.arange(t) * dt, "state": np.empty((t, m, N_STATE)),
+                         "ref_pos_m": np.empty((t, m, 3)), "ref_vel_m_s": np.empty((t, m, 3)),
+                         "setpoint": np.empty((t, m, 4)), "vehicles": ri}
+        self._logs_x: list[np.ndarray] = []
+        self._logs_sp: list[np.ndarray] = []
+        self.obs = sim.observe()
+        return self.obs
+
+    def measure(self, k: int, samples: np.ndarray) -> None:
+        """Accumulate the metrics of sample ``k`` (the reference ``samples``
+        ``(N, 5, 3)`` against the true state, for the vehicles within their own
+        span) and record it."""
+        sim = self.sim
+        r = samples
+        x = sim.state
+        active = k <= self.last_sample
+        err = np.concatenate([r[:, 0] - x[:, POS], r[:, 1] - x[:, VEL]], axis=1)
+        self._sq[active] += err[active] ** 2
+        self._count += active
+        pe = np.sqrt(np.sum(err[:, 0:3] ** 2, axis=1))
+        self._max_err = np.where(active, np.maximum(self._max_err, pe), self._max_err)
+        boxes = self._boxes
+        outside = np.any((x[:, POS] <= boxes[:, 0]) | (x[:, POS] >= boxes[:, 1]), axis=1)
+        self._oob |= active & outside
+        self._crashed |= active & (sim.status != ExitStatus.FLYING)
+        self._peak_acc = np.where(active, np.maximum(self._peak_acc,
+                                                     np.linalg.norm(r[:, 2], axis=1)),
+                                  self._peak_acc)
+        self._peak_speed = np.where(active, np.maximum(self._peak_speed,
+                                                       np.linalg.norm(r[:, 1], axis=1)),
+                                    self._peak_speed)
+        rec = self._rec
+        if rec is not None:
+            ri = rec["vehicles"]
+            rec["state"][k] = x[ri]
+            rec["ref_pos_m"][k] = r[ri, 0]
+            rec["ref_vel_m_s"][k] = r[ri, 1]
+        self._k, self._stepped = k, False
+
+    def step(self, t_s: float, samples: np.ndarray) -> np.ndarray:
+        """One control period: the controller on the last observation and the
+        reference ``samples`` ``(N, 5, 3)`` at ``t_s``, then the simulator.  Returns
+        the setpoint ``(N, 4)``; the new observation is :attr:`obs`."""
+        ref = Reference.from_samples(t_s, samples, self.yaw_rad)
+        t0 = time.perf_counter()
+        sp = self.controller(self.obs, ref)
+        self._ctrl_ms.append((time.perf_counter() - t0) * 1e3 / self.n)
+        if self._rec is not None and not self._stepped:
+            self._rec["setpoint"][self._k] = sp[self._rec["vehicles"]]
+        self._stepped = True
+        if self.log:
+            self.obs, lx, lsp = self.sim.step(sp, log=True)
+            self._logs_x.append(lx)
+            self._logs_sp.append(lsp)
+        else:
+            self.obs = self.sim.step(sp)
+        return sp
+
+    def result(self) -> BatchResult:
+        """The metrics so far (module doc), the recording and the log."""
+        rec = self._rec
+        if rec is not None and not self._stepped:  # the last sample: the setpoint in force
+            rec["setpoint"][self._k] = self.sim.setpoint[rec["vehicles"]]
+        rms_all = np.sqrt(self._sq / np.maximum(self._count, 1)[:, None])
+        scale = np.array([M_TO_CM] * 6)
+        rms_cm = rms_all * scale
+        rms = {key: rms_cm[:, i] for i, key in enumerate(RMS_KEYS)}
+        pos_rms = np.sqrt(np.sum(rms_cm[:, 0:3] ** 2, axis=1))
+        logd = None
+        if self.log:
+            lx = np.concatenate(self._logs_x)
+            logd = {"t_s": np.arange(1, lx.shape[0] + 1) * self.config.dt_s, "x": lx,
+                    "setpoint": np.concatenate(self._logs_sp)}
+        return BatchResult(controller=self.controller.name, rms=rms, pos_rms_cm=pos_rms,
+                           max_pos_error_cm=self._max_err * M_TO_CM, crashed=self._crashed,
+                           out_of_bounds=self._oob, ref_peak_accel_m_s2=self._peak_acc,
+                           ref_peak_speed_m_s=self._peak_speed,
+                           control_ms=np.array(self._ctrl_ms, dtype=float),
+                           recording=rec, log=logd)
 
 
 def run_batch(controller: Controller, trajectories, config: SimConfig | None = None, *,
               seed=None, record=None, log: bool = False, start_offset_m=None,
               progress=None) -> BatchResult:
-    """Fly ``controller`` on every trajectory at once (vehicle ``i`` on trajectory ``i``).
+    """Fly ``controller`` on every trajectory at once (vehicle ``i`` on trajectory ``i``):
+    a :class:`ClosedLoop` measured at every control step ``k = 0 ..`` to the end of
+    the longest trajectory, the reference sampled ``REF_CHUNK_STEPS`` steps at a time.
 
     ``record``: vehicle indices whose time series to keep (``None``: none); the
     recording's vehicle axis follows that list.  ``start_offset_m`` ``(N, 3)``
@@ -147,98 +324,23 @@ def run_batch(controller: Controller, trajectories, config: SimConfig | None = N
 
     ``progress``, if given, is called as ``progress(done_steps, total_steps)``.
     """
-    trajs = list(trajectories)
-    n = len(trajs)
-    if n < 1:
-        raise ConfigError("run_batch: need at least one trajectory")
-    config = config if config is not None else SimConfig()
-    dt = config.control_dt_s
-    n_steps_i = np.array([math.floor(tr.duration_s / dt + 1e-9) for tr in trajs])
-    n_steps = int(n_steps_i.max()) + 1  # samples k = 0..max, inclusive of the end
-    yaw = np.array([tr.yaw_rad for tr in trajs], dtype=float)
-    boxes = np.stack([bounds_box(tr) for tr in trajs])  # (N, 2, 3)
-
-    sim = Simulator(n, config, seed=seed)
-    start = np.stack([tr.evaluate(tr.t_start_s, 0)[0] for tr in trajs])
-    if start_offset_m is not None:
-        start = start + np.broadcast_to(np.asarray(start_offset_m, dtype=float), start.shape)
-    sim.reset(start, yaw)
-    controller.reset(n, config, trajs)
-
-    sq = np.zeros((n, 6))
-    count = np.zeros(n)
-    max_err = np.zeros(n)
-    oob = np.zeros(n, dtype=bool)
-    crashed = np.zeros(n, dtype=bool)
-    peak_acc = np.zeros(n)
-    peak_speed = np.zeros(n)
-    ctrl_ms = np.empty(n_steps)
-    rec = None
-    if record is not None:
-        ri = np.asarray(record, dtype=int)
-        m = ri.shape[0]
-        rec = {"t_s": np.arange(n_steps) * dt, "state": np.empty((n_steps, m, 12)),
-               "ref_pos_m": np.empty((n_steps, m, 3)), "ref_vel_m_s": np.empty((n_steps, m, 3)),
-               "setpoint": np.empty((n_steps, m, 4)), "vehicles": ri}
-    logs_x, logs_sp = [], []
-
+    loop = ClosedLoop(controller, config, seed=seed, log=log)
+    loop.reset(trajectories, start_offset_m=start_offset_m, record=record)
+    trajs, dt, n_steps = loop.trajectories, loop.dt_s, loop.n_samples
     refs = None
-    obs = sim.observe()
     for k in range(n_steps):
         j = k % REF_CHUNK_STEPS
         if j == 0:
             t_rel = (k + np.arange(min(REF_CHUNK_STEPS, n_steps - k))) * dt
             refs = _sample_refs(trajs, t_rel)
         r = refs[j]
-        # metrics on the true state, within each vehicle's own span
-        x = sim.state
-        active = k <= n_steps_i
-        err = np.concatenate([r[:, 0] - x[:, 0:3], r[:, 1] - x[:, 3:6]], axis=1)
-        sq[active] += err[active] ** 2
-        count += active
-        pe = np.sqrt(np.sum(err[:, 0:3] ** 2, axis=1))
-        max_err = np.where(active, np.maximum(max_err, pe), max_err)
-        outside = np.any((x[:, 0:3] <= boxes[:, 0]) | (x[:, 0:3] >= boxes[:, 1]), axis=1)
-        oob |= active & outside
-        crashed |= active & (sim.status != ExitStatus.FLYING)
-        peak_acc = np.where(active, np.maximum(peak_acc, np.linalg.norm(r[:, 2], axis=1)), peak_acc)
-        peak_speed = np.where(active, np.maximum(peak_speed, np.linalg.norm(r[:, 1], axis=1)),
-                              peak_speed)
+        loop.measure(k, r)  # metrics on the true state, within each vehicle's own span
         if k == n_steps - 1:
-            if rec is not None:
-                _record(rec, k, x, r, sim.setpoint)
-            ctrl_ms = ctrl_ms[:k]
             break
-
-        ref = Reference.from_samples(k * dt, r, yaw)
-        t0 = time.perf_counter()
-        sp = controller(obs, ref)
-        ctrl_ms[k] = (time.perf_counter() - t0) * 1e3 / n
-        if rec is not None:
-            _record(rec, k, x, r, sp)
-        if log:
-            obs, lx, lsp = sim.step(sp, log=True)
-            logs_x.append(lx)
-            logs_sp.append(lsp)
-        else:
-            obs = sim.step(sp)
+        loop.step(k * dt, r)
         if progress is not None:
             progress(k + 1, n_steps)
-
-    rms_all = np.sqrt(sq / np.maximum(count, 1)[:, None])
-    scale = np.array([M_TO_CM] * 6)
-    rms_cm = rms_all * scale
-    rms = {key: rms_cm[:, i] for i, key in enumerate(RMS_KEYS)}
-    pos_rms = np.sqrt(np.sum(rms_cm[:, 0:3] ** 2, axis=1))
-    logd = None
-    if log:
-        lx = np.concatenate(logs_x)
-        logd = {"t_s": np.arange(1, lx.shape[0] + 1) * config.dt_s, "x": lx,
-                "setpoint": np.concatenate(logs_sp)}
-    return BatchResult(controller=controller.name, rms=rms, pos_rms_cm=pos_rms,
-                       max_pos_error_cm=max_err * M_TO_CM, crashed=crashed, out_of_bounds=oob,
-                       ref_peak_accel_m_s2=peak_acc, ref_peak_speed_m_s=peak_speed,
-                       control_ms=ctrl_ms, recording=rec, log=logd)
+    return loop.result()
 
 
 LOG_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r",
@@ -254,9 +356,9 @@ def write_log_csv(log: dict, path, params=None, vehicle: int = 0) -> None:
     from agiletrack.core.params import CRAZYFLIE
     p = params if params is not None else CRAZYFLIE
     x = log["x"][:, vehicle]
-    pwm = x[:, 12:16]
+    pwm = x[:, MOTOR_PWM]
     rpm = np.where(pwm < p.motor_off_pwm, 0.0, p.rpm_per_pwm * pwm + p.rpm_offset)
-    table = np.column_stack([log["t_s"], x[:, :12], rpm, log["setpoint"][:, vehicle]])
+    table = np.column_stack([log["t_s"], x[:, :N_STATE], rpm, log["setpoint"][:, vehicle]])
     with atomic_path(path, ".csv") as tmp:
         np.savetxt(tmp, table, delimiter=",", header=",".join(LOG_COLUMNS), comments="",
                    fmt="%.9g")

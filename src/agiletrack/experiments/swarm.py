@@ -37,6 +37,7 @@ from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
 from agiletrack.core.sim import SimConfig
+from agiletrack.core.state import POS
 from agiletrack.experiments.runner import run_batch
 from agiletrack.reference.trajectory import DEGREE, Trajectory, scale_to_feasible
 
@@ -116,7 +117,7 @@ def make_scenario(n: int, meeting_point_m=(2.0, 2.0, 1.0), *, radius_min_m: floa
         raise ConfigError(f"meeting point {m.tolist()}: the paths (radius up to {radius_max_m} m, "
                          f"altitude +-{altitude_spread_m} m) leave the flight box; move it "
                          "inwards or shrink the radius")
-    trajs = [path_through(s0, m, e0, params) for s0, e0 in zip(starts, ends)]
+    trajs = [path_through(s0, m, e0, params) for s0, e0 in zip(starts, ends, strict=True)]
     return SwarmScenario(meeting_point_m=m, trajectories=trajs, starts_m=starts)
 
 
@@ -271,7 +272,7 @@ def compensate_lag(controller, sched: Schedule, meeting_point_m, *,
     for it in range(iterations):
         res = run_batch(controller, trajs, config, record=list(range(n)))
         rec = res.recording
-        predicted, _ = flown_passing(rec["t_s"], rec["state"][:, :, 0:3], m)
+        predicted, _ = flown_passing(rec["t_s"], rec["state"][:, :, POS], m)
         err = predicted - sched.slot_time_s
         if np.max(np.abs(err)) < LAG_TOLERANCE_S or it == iterations - 1:
             break
@@ -316,13 +317,12 @@ def fly_schedule(controller, scenario: SwarmScenario, sched: Schedule, *,
     res = run_batch(controller, sched.trajectories, config, record=list(range(n)))
     rec = res.recording
     m = scenario.meeting_point_m
-    pos = rec["state"][:, :, 0:3]  # (T, N, 3)
+    pos = rec["state"][:, :, POS]  # (T, N, 3)
     t = rec["t_s"]
     t_act, d_pass = flown_passing(t, pos, m)
     t_ref = sched.slot_time_s if sched.reference_time_s is None else sched.reference_time_s
-    vehicles = []
-    for i in range(n):
-        vehicles.append({
+    vehicles = [
+        {
             "vehicle": i, "priority": int(sched.priority[i]),
             "start_m": scenario.starts_m[i].tolist(),
             "nominal_time_s": float(sched.nominal_time_s[i]),
@@ -334,7 +334,9 @@ def fly_schedule(controller, scenario: SwarmScenario, sched: Schedule, *,
             "inside_circle": bool(d_pass[i] <= CIRCLE_RADIUS_M),
             "knot_scale": float(sched.scale[i]),
             "rms_pos_cm": float(res.pos_rms_cm[i]), "crashed": bool(res.crashed[i]),
-        })
+        }
+        for i in range(n)
+    ]
     min_sep = math.inf
     pair = None
     for i in range(n):
