@@ -557,3 +557,16 @@ def test_wall_stop_variant_stops_at_the_wall_and_stays_inside():
         assert wall_stop_variant(thesis_trajectory(s), 0.0005) is None
     with pytest.raises(ValueError, match="margin_m"):
         wall_stop_variant(trajs[0], 0.0)
+
+
+def test_trajectory_module_is_the_face_of_the_reference_modules():
+    from agiletrack.reference import feasibility, files, spline, suites, trajectory
+    for name in trajectory.__all__:
+        homes = [m for m in (spline, files, feasibility, suites) if hasattr(m, name)]
+        assert homes, name
+        assert all(getattr(m, name) is getattr(trajectory, name) for m in homes), name
+    import agiletrack
+    assert agiletrack.thesis_suite is suites.thesis_suite
+    assert agiletrack.Trajectory is spline.Trajectory
+    assert agiletrack.load_trajectory is files.load_trajectory
+    assert agiletrack.check_feasibility is feasibility.check_feasibility

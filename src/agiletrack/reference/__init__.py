@@ -1,4 +1,6 @@
-"""Reference trajectories: degree-5 clamped B-splines, their files, the feasibility
-check, and the suites the experiments fly (thesis distribution, wall-stop, shapes).
+"""Reference trajectories: degree-5 clamped B-splines (:mod:`.spline`), their files
+(:mod:`.files`), the feasibility check (:mod:`.feasibility`), and the suites the
+experiments fly (:mod:`.suites`: thesis distribution, wall-stop, shapes, hover);
+:mod:`.trajectory` re-exports all of them.
 
 Imports only :mod:`agiletrack.core`."""

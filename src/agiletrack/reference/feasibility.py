@@ -1,0 +1,185 @@
+"""The feasibility check of thesis §2.3.2 (Eq. 2.25-2.28) and time scaling to
+feasibility."""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from agiletrack.core.checks import is_real
+from agiletrack.core.errors import ConfigError
+from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.reference.spline import Trajectory
+
+# Feasibility sampling step (non-physical choice): 2 ms is 5x finer than the
+# 100 Hz outer loop; peak errors from sampling are ~1e-5 relative.
+SAMPLE_DT_S = 2e-3
+# Evaluate long trajectories in chunks of this many samples to bound memory.
+_CHUNK_SAMPLES = 65536
+
+# scale_to_feasible: relative bracket width at which bisection stops.
+_SCALE_REL_TOL = 1e-4
+_SCALE_MAX_DOUBLINGS = 64
+
+
+class Constraint(enum.Enum):
+    """Dynamical constraints of §2.3.2, in reporting order."""
+
+    HORIZONTAL_SPEED = "horizontal_speed"
+    CLIMB_RATE = "climb_rate"
+    HORIZONTAL_ACCEL = "horizontal_accel"
+    THRUST = "thrust"
+
+
+_UNITS = {Constraint.HORIZONTAL_SPEED: "m/s", Constraint.CLIMB_RATE: "m/s",
+          Constraint.HORIZONTAL_ACCEL: "m/s^2", Constraint.THRUST: "N"}
+_CONSTRAINTS = tuple(Constraint)
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One violated constraint at one time; ``margin = limit - value`` (< 0)."""
+
+    constraint: Constraint
+    time_s: float
+    value: float
+    limit: float
+    margin: float
+
+    def __str__(self) -> str:
+        return (f"{self.constraint.value} exceeds its limit at t={self.time_s:.3f} s: "
+                f"{self.value:.3f} > {self.limit:.3f} {_UNITS[self.constraint]} "
+                f"(margin {self.margin:.3f})")
+
+    def to_dict(self) -> dict:
+        return {"constraint": self.constraint.value, "time_s": self.time_s,
+                "value": self.value, "limit": self.limit, "margin": self.margin}
+
+
+def _json_float(x: float):
+    return x if math.isfinite(x) else None
+
+
+@dataclass(frozen=True)
+class FeasibilityReport:
+    """Result of :func:`check_feasibility`; peaks over all samples.
+
+    ``peak_accel_ratio`` is max of ``a_h / a_max(v_h)`` (Eq. 2.27); it is
+    ``inf`` where ``a_max(v_h) <= 0`` (beyond the Eq. 2.28b speed).
+    """
+
+    feasible: bool
+    first_violation: Violation | None
+    peak_horizontal_speed_m_s: float
+    peak_climb_rate_m_s: float
+    peak_horizontal_accel_m_s2: float
+    peak_accel_ratio: float
+    peak_speed_m_s: float
+    peak_accel_m_s2: float
+    peak_thrust_n: float
+
+    def to_dict(self) -> dict:
+        """JSON-able dict (Enum as its value, non-finite floats as ``None``)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, Violation):
+                v = v.to_dict()
+            elif isinstance(v, float):
+                v = _json_float(v)
+            out[f.name] = v
+        return out
+
+
+def _sample_times(traj: Trajectory, dt_s: float, window=None) -> np.ndarray:
+    t0, t1 = traj.t_start_s, traj.t_end_s
+    if window is not None:
+        t0, t1 = max(t0, float(window[0])), min(t1, float(window[1]))
+        if t1 <= t0:
+            return np.array([t0])
+    n = math.ceil((t1 - t0) / dt_s - 1e-9) + 1
+    return np.linspace(t0, t1, max(n, 2))
+
+
+def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
+                      dt_s: float = SAMPLE_DT_S, window=None) -> FeasibilityReport:
+    """Check §2.3.2 / docs/spec.md §3 on a uniform grid (endpoints included, step <= dt),
+    over the whole span or only ``window = (t0, t1)`` (a local re-plan):
+
+    - horizontal speed ``|v_xy| <= v_max`` (Eq. 2.28b);
+    - climb rate ``v_z <= v_climb`` (Eq. 2.28a; descent unconstrained);
+    - horizontal acceleration ``|a_xy| <= a_max(|v_xy|)`` (Eq. 2.27);
+    - thrust ``|m (a + g e_z) + k v|v|| <= T_max`` (Eq. 2.25, drag
+      ``k v_i |v_i|`` per inertial axis: an approximation of body-axis drag).
+    """
+    if not is_real(dt_s) or not math.isfinite(dt_s) or not dt_s > 0:
+        raise ConfigError(f"dt_s must be finite and > 0, got {dt_s!r}")
+    t_all = _sample_times(traj, float(dt_s), window)
+    m, g, k = params.mass_kg, params.gravity_m_s2, params.drag_k_kg_m
+    limits = (params.max_forward_speed_m_s, params.max_climb_rate_m_s, None, params.max_thrust_n)
+    peaks = np.full(7, -np.inf)
+    first = None
+    for lo in range(0, t_all.size, _CHUNK_SAMPLES):
+        t = t_all[lo: lo + _CHUNK_SAMPLES]
+        v = traj.evaluate(t, 1)
+        a = traj.evaluate(t, 2)
+        v_h = np.hypot(v[:, 0], v[:, 1])
+        a_h = np.hypot(a[:, 0], a[:, 1])
+        a_lim = np.asarray(params.a_max_m_s2(v_h), dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(a_lim > 0, a_h / a_lim, np.inf)
+        force = m * a + k * v * np.abs(v)
+        force[:, 2] += m * g
+        thrust = np.linalg.norm(force, axis=1)
+        chunk_peaks = (v_h.max(), v[:, 2].max(), a_h.max(), ratio.max(),
+                       np.linalg.norm(v, axis=1).max(), np.linalg.norm(a, axis=1).max(),
+                       thrust.max())
+        peaks = np.maximum(peaks, chunk_peaks)
+        if first is None:
+            values = (v_h, v[:, 2], a_h, thrust)
+            lims = [np.full(t.size, limits[0]), np.full(t.size, limits[1]), a_lim,
+                    np.full(t.size, limits[3])]
+            bad = np.stack([val > lim for val, lim in zip(values, lims, strict=True)])  # (4, T)
+            any_bad = bad.any(axis=0)
+            if any_bad.any():
+                i = int(np.argmax(any_bad))
+                c = int(np.argmax(bad[:, i]))  # first in Constraint order
+                val, lim = float(values[c][i]), float(lims[c][i])
+                first = Violation(_CONSTRAINTS[c], float(t[i]), val, lim, lim - val)
+    return FeasibilityReport(
+        feasible=first is None, first_violation=first,
+        peak_horizontal_speed_m_s=float(peaks[0]), peak_climb_rate_m_s=float(peaks[1]),
+        peak_horizontal_accel_m_s2=float(peaks[2]), peak_accel_ratio=float(peaks[3]),
+        peak_speed_m_s=float(peaks[4]), peak_accel_m_s2=float(peaks[5]),
+        peak_thrust_n=float(peaks[6]))
+
+
+def scale_to_feasible(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE
+                      ) -> tuple[Trajectory, float]:
+    """Smallest time-scale factor >= 1 (to ~1e-4 relative) that makes
+    ``traj`` feasible; returns ``(scaled, factor)``, factor 1.0 if already
+    feasible.  Feasibility is monotone in the factor: speeds scale 1/s,
+    accelerations 1/s^2 and the thrust set is convex in 1/s^2."""
+    if check_feasibility(traj, params).feasible:
+        return traj, 1.0
+    lo, hi = 1.0, 2.0
+    for _ in range(_SCALE_MAX_DOUBLINGS):
+        cand = traj.time_scaled(hi)
+        if check_feasibility(cand, params).feasible:
+            break
+        lo, hi = hi, 2.0 * hi
+    else:
+        raise ConfigError(f"{traj.source}: no feasible time scaling up to {hi:g}")
+    best = cand
+    while (hi - lo) > _SCALE_REL_TOL * hi:
+        mid = 0.5 * (lo + hi)
+        cand = traj.time_scaled(mid)
+        if check_feasibility(cand, params).feasible:
+            hi, best = mid, cand
+        else:
+            lo = mid
+    return best, hi

@@ -1,0 +1,328 @@
+"""Degree-5 clamped B-spline trajectories (thesis §2.3, docs/spec.md §3 and §7).
+
+A trajectory is the flat output ``P(t) = sum_i P_i B_{i,5}(t)`` (Eq. 2.19) on a
+clamped knot vector (Eq. 2.22-2.23) of absolute times in seconds; its
+derivatives (Eq. 2.24) give velocity, acceleration, jerk and snap.  Basis
+functions (Eq. 2.20-2.21) are evaluated by :class:`scipy.interpolate.BSpline`.
+Also here: time scaling, the least-squares fit of samples, and the file document
+(docs/spec.md §7, :meth:`Trajectory.to_dict` / :meth:`Trajectory.from_dict`; reading
+files is :mod:`agiletrack.reference.files`).
+
+Conventions: SI units, NWU inertial frame (z up), times ``(T,)``, outputs
+``(T, 3)``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+from scipy.interpolate import BSpline, make_lsq_spline
+
+from agiletrack.core.checks import is_int, is_real
+from agiletrack.core.errors import ConfigError
+
+FORMAT_TAG = "agiletrack.bspline/1"
+DEGREE = 5  # Eq. 2.19 with p = 5: C^4 continuity, snap is continuous
+
+# fit_samples default: about one control point per this many seconds.
+FIT_SECONDS_PER_CONTROL_POINT = 0.25
+_FIT_MIN_CONTROL_POINTS = DEGREE + 1
+
+
+# --------------------------------------------------------------------- errors
+class TrajectoryError(ConfigError):
+    """Bad trajectory input.
+
+    Attributes ``source`` (file name or ``'<memory>'``), ``field`` and
+    ``problem``; ``str(err) == f"{source}: {field}: {problem}"``, one line.
+    """
+
+    def __init__(self, source, field: str, problem: str):
+        self.source = _one_line(str(source))
+        self.field = _one_line(str(field))
+        self.problem = _one_line(str(problem))
+        super().__init__(f"{self.source}: {self.field}: {self.problem}")
+
+    def __reduce__(self):  # picklable across processes
+        return (type(self), (self.source, self.field, self.problem))
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+# ----------------------------------------------------------------- trajectory
+def _float_array(value, source, field, what):
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise TrajectoryError(source, field,
+                              f"{what} must form a rectangular array of numbers") from None
+    return arr
+
+
+class Trajectory:
+    """Clamped degree-5 B-spline trajectory, Eq. 2.19-2.24.
+
+    ``knots_s`` (M,) absolute times [s], ``control_points_m`` (n, 3) [m],
+    ``M == n + degree + 1``; first and last knots repeated ``degree + 1``
+    times (Eq. 2.23), interior knots strictly increasing (C^4).  Immutable.
+    """
+
+    __slots__ = (
+        "_basis",
+        "_splines",
+        "_t0",
+        "_t1",
+        "control_points_m",
+        "degree",
+        "knots_s",
+        "source",
+        "yaw_rad",
+    )
+
+    def __init__(self, knots_s, control_points_m, *, degree=DEGREE, yaw_rad=0.0,
+                 source="<memory>"):
+        src = str(source)
+        if not is_int(degree) or int(degree) != DEGREE:
+            raise TrajectoryError(src, "degree", f"must be the integer {DEGREE}, got {degree!r}")
+        p = DEGREE
+
+        knots = _float_array(knots_s, src, "knots", "knots")
+        if knots.ndim != 1:
+            raise TrajectoryError(src, "knots", f"must be a 1-D list, got shape {knots.shape}")
+        if not np.all(np.isfinite(knots)):
+            raise TrajectoryError(src, "knots", "contains NaN or infinite values")
+        if knots.size >= 2 and np.any(np.diff(knots) < 0):
+            i = int(np.flatnonzero(np.diff(knots) < 0)[0])
+            raise TrajectoryError(src, "knots", f"decreasing at index {i + 1} "
+                                  f"({float(knots[i + 1]):g} < {float(knots[i]):g})")
+
+        cp = _float_array(control_points_m, src, "control_points", "control points")
+        if cp.ndim != 2 or cp.shape[1] != 3:
+            raise TrajectoryError(src, "control_points",
+                                  f"must be a list of [x, y, z] points, got shape {cp.shape}")
+        if not np.all(np.isfinite(cp)):
+            raise TrajectoryError(src, "control_points", "contains NaN or infinite values")
+        n = cp.shape[0]
+        if n < p + 1:
+            raise TrajectoryError(src, "control_points",
+                                  f"needs at least {p + 1} points, got {n}")
+        if knots.size != n + p + 1:
+            raise TrajectoryError(src, "knots", f"has {knots.size} values, expected "
+                                  f"len(control_points) + degree + 1 = {n + p + 1}")
+        t0, t1 = float(knots[0]), float(knots[-1])
+        if not t1 > t0:
+            raise TrajectoryError(src, "knots", "duration must be > 0 (last knot > first)")
+        if np.any(knots[: p + 1] != t0) or np.any(knots[-(p + 1):] != t1):
+            raise TrajectoryError(src, "knots", f"not clamped: first and last value must "
+                                  f"each be repeated degree + 1 = {p + 1} times")
+        interior = knots[p + 1: -(p + 1)]
+        edges = np.concatenate(([t0], interior, [t1]))
+        if np.any(np.diff(edges) <= 0):
+            raise TrajectoryError(src, "knots", "interior knots must be strictly increasing "
+                                  "and strictly inside (first, last); repeated knots lose C^4")
+
+        if not is_real(yaw_rad) or not math.isfinite(float(yaw_rad)):
+            raise TrajectoryError(src, "yaw", f"must be a finite number, got {yaw_rad!r}")
+
+        knots.setflags(write=False)
+        cp.setflags(write=False)
+        self.knots_s = knots
+        self.control_points_m = cp
+        self.degree = p
+        self.yaw_rad = float(yaw_rad)
+        self.source = src
+        self._t0, self._t1 = t0, t1
+        spline = BSpline(knots, cp, p)
+        # Eq. 2.24: derivative k is itself a B-spline of degree p - k.
+        self._splines = (spline, *(spline.derivative(k) for k in range(1, 5)))
+        self._basis = None
+
+    # ---------------------------------------------------------------- props
+    @property
+    def t_start_s(self) -> float:
+        return self._t0
+
+    @property
+    def t_end_s(self) -> float:
+        return self._t1
+
+    @property
+    def duration_s(self) -> float:
+        return self._t1 - self._t0
+
+    @property
+    def n_control_points(self) -> int:
+        return self.control_points_m.shape[0]
+
+    def __repr__(self) -> str:
+        return (f"Trajectory(n_control_points={self.n_control_points}, "
+                f"t=[{self._t0:.3f}, {self._t1:.3f}] s, source={self.source!r})")
+
+    # ----------------------------------------------------------- evaluation
+    def _times(self, t_s) -> np.ndarray:
+        t = np.asarray(t_s, dtype=float)
+        if t.ndim == 0:
+            t = t.reshape(1)
+        elif t.ndim != 1:
+            raise ConfigError(f"t_s must be a scalar or a 1-D array, got shape {t.shape}")
+        if np.isnan(t).any():
+            raise ConfigError("t_s contains NaN")
+        return t
+
+    def _eval(self, order: int, t: np.ndarray) -> np.ndarray:
+        """Outside the span the reference holds its end point: position clamped,
+        every derivative zero (a clamped spline's jerk and snap are not zero at
+        its ends, and a tracker that feeds them forward must not keep them)."""
+        out = self._splines[order](np.clip(t, self._t0, self._t1))
+        if order > 0:
+            out[(t < self._t0) | (t > self._t1)] = 0.0
+        return out
+
+    def evaluate(self, t_s, order: int = 0) -> np.ndarray:
+        """``P^(order)(t)`` (Eq. 2.19, 2.24), (T, 3).  Outside the span the
+        reference holds: position at the nearer end, derivatives zero.
+
+        order 0..4: position [m], velocity [m/s], acceleration [m/s^2],
+        jerk [m/s^3], snap [m/s^4].  A scalar t gives shape (1, 3).
+        """
+        if not is_int(order) or not 0 <= order <= 4:
+            raise ConfigError(f"order must be an integer in 0..4, got {order!r}")
+        return self._eval(order, self._times(t_s))
+
+    def evaluate_all(self, t_s) -> np.ndarray:
+        """Position..snap stacked: (T, 5, 3), index 1 is order (Eq. 2.24)."""
+        t = self._times(t_s)
+        out = np.empty((t.shape[0], 5, 3))
+        for k in range(5):
+            out[:, k, :] = self._eval(k, t)
+        return out
+
+    def reference(self, t_s) -> dict:
+        """Reference dict: ``pos_m, vel_m_s, acc_m_s2, jerk_m_s3, snap_m_s4``, each (T, 3)."""
+        t = self._times(t_s)
+        keys = ("pos_m", "vel_m_s", "acc_m_s2", "jerk_m_s3", "snap_m_s4")
+        return {key: self._eval(k, t) for k, key in enumerate(keys)}
+
+    def basis_matrix(self, t_s, order: int = 0) -> np.ndarray:
+        """``B^(order)_{i,5}(t)`` (Eq. 2.20-2.21, 2.24) as (T, n):
+        ``evaluate(t, order) == basis_matrix(t, order) @ control_points_m``."""
+        if not is_int(order) or not 0 <= order <= 4:
+            raise ConfigError(f"order must be an integer in 0..4, got {order!r}")
+        if self._basis is None:
+            self._basis = BSpline(self.knots_s, np.eye(self.n_control_points), self.degree)
+        t = self._times(t_s)
+        out = self._basis(np.clip(t, self._t0, self._t1), nu=order)
+        if order > 0:
+            out[(t < self._t0) | (t > self._t1)] = 0.0
+        return out
+
+    # --------------------------------------------------------- time scaling
+    def time_scaled(self, factor) -> Trajectory:
+        """Stretch time by ``factor``: knots ``t0 + (u - t0) * factor``, same
+        control points; velocity scales 1/factor, acceleration 1/factor^2."""
+        if not is_real(factor) or not math.isfinite(float(factor)) or not factor > 0:
+            raise ConfigError(f"time-scale factor must be finite and > 0, got {factor!r}")
+        knots = self._t0 + (self.knots_s - self._t0) * float(factor)
+        return Trajectory(knots, self.control_points_m, degree=self.degree,
+                          yaw_rad=self.yaw_rad, source=self.source)
+
+    # ------------------------------------------------------------- file I/O
+    def to_dict(self) -> dict:
+        """File document (docs/spec.md §7); floats round-trip bit-exactly through JSON."""
+        return {"format": FORMAT_TAG, "degree": self.degree,
+                "knots": [float(u) for u in self.knots_s],
+                "control_points": [[float(v) for v in row] for row in self.control_points_m],
+                "yaw": self.yaw_rad}
+
+    @classmethod
+    def from_dict(cls, d, source="<memory>") -> Trajectory:
+        """Build from a file document (docs/spec.md §7); ``yaw`` is optional (default 0).
+        Unknown keys are ignored."""
+        src = str(source)
+        if not isinstance(d, dict):
+            raise TrajectoryError(src, "document", f"must be a JSON object, got {type(d).__name__}")
+        for key in ("format", "degree", "knots", "control_points"):
+            if key not in d:
+                raise TrajectoryError(src, key, "missing")
+        if d["format"] != FORMAT_TAG:
+            raise TrajectoryError(src, "format", f"expected {FORMAT_TAG!r}, got {d['format']!r}")
+        degree = d["degree"]
+        if not is_int(degree):
+            raise TrajectoryError(src, "degree", f"must be the integer {DEGREE}, got {degree!r}")
+        knots = d["knots"]
+        if not isinstance(knots, list) or not all(is_real(u) for u in knots):
+            raise TrajectoryError(src, "knots", "must be a list of numbers")
+        cps = d["control_points"]
+        if not isinstance(cps, list) or not all(
+                isinstance(row, list) and all(is_real(v) for v in row) for row in cps):
+            raise TrajectoryError(src, "control_points", "must be a list of [x, y, z] number lists")
+        if any(len(row) != 3 for row in cps):
+            i = next(i for i, row in enumerate(cps) if len(row) != 3)
+            raise TrajectoryError(src, "control_points",
+                                  f"point {i} has {len(cps[i])} coordinates, expected 3")
+        yaw = d.get("yaw", 0.0)
+        if not is_real(yaw):
+            raise TrajectoryError(src, "yaw", f"must be a number, got {yaw!r}")
+        return cls(knots, cps, degree=degree, yaw_rad=yaw, source=src)
+
+    def save(self, path) -> None:
+        """Write the JSON file atomically (temporary file + rename), creating
+        the parent folder if needed."""
+        from agiletrack.core._io import write_text
+        write_text(path, json.dumps(self.to_dict(), allow_nan=False) + "\n")
+
+    # ---------------------------------------------------------------- fitting
+    @classmethod
+    def fit_samples(cls, t_s, pos_m, n_control_points=None,
+                    source="<memory>") -> Trajectory:
+        """Least-squares degree-5 fit of samples (T,), (T, 3) on a clamped
+        uniform knot vector (Eq. 2.23).  Default ``n_control_points``: about one
+        per 0.25 s, at least 6, at most T // 2 (never more than T)."""
+        src = str(source)
+        t = _float_array(t_s, src, "t", "times")
+        pos = _float_array(pos_m, src, "pos", "positions")
+        if t.ndim != 1:
+            raise TrajectoryError(src, "t", f"must be 1-D, got shape {t.shape}")
+        if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] != t.shape[0]:
+            raise TrajectoryError(src, "pos", f"must have shape ({t.shape[0]}, 3), got {pos.shape}")
+        if not np.all(np.isfinite(t)):
+            raise TrajectoryError(src, "t", "contains NaN or infinite values")
+        if not np.all(np.isfinite(pos)):
+            raise TrajectoryError(src, "pos", "contains NaN or infinite values")
+        n_samples = t.shape[0]
+        if n_samples < _FIT_MIN_CONTROL_POINTS:
+            raise TrajectoryError(src, "t", f"needs at least {_FIT_MIN_CONTROL_POINTS} samples, "
+                                  f"got {n_samples}")
+        bad = np.flatnonzero(np.diff(t) <= 0)
+        if bad.size:
+            raise TrajectoryError(src, "t", f"must be strictly increasing (sample {bad[0] + 1})")
+        duration = float(t[-1] - t[0])
+        if n_control_points is None:
+            n = round(duration / FIT_SECONDS_PER_CONTROL_POINT) + 1
+            n = min(max(n, _FIT_MIN_CONTROL_POINTS), max(n_samples // 2, _FIT_MIN_CONTROL_POINTS))
+        else:
+            if not is_int(n_control_points):
+                raise TrajectoryError(src, "n_control_points",
+                                      f"must be an integer, got {n_control_points!r}")
+            n = int(n_control_points)
+            if not _FIT_MIN_CONTROL_POINTS <= n <= n_samples:
+                raise TrajectoryError(src, "n_control_points", f"must be in "
+                                      f"{_FIT_MIN_CONTROL_POINTS}..{n_samples}, got {n}")
+        knots = _uniform_clamped_knots(float(t[0]), float(t[-1]), n)
+        try:
+            spline = make_lsq_spline(t, pos, knots, k=DEGREE, axis=0)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise TrajectoryError(src, "t", f"samples cannot be fitted with {n} control "
+                                  f"points: {exc}") from None
+        return cls(knots, spline.c, degree=DEGREE, source=src)
+
+
+def _uniform_clamped_knots(t0_s: float, t1_s: float, n_control_points: int) -> np.ndarray:
+    """Eq. 2.23: ``degree + 1`` copies of each end, uniform interior knots."""
+    n_spans = n_control_points - DEGREE
+    interior = t0_s + (t1_s - t0_s) * (np.arange(1, n_spans) / n_spans)
+    return np.concatenate((np.full(DEGREE + 1, t0_s), interior, np.full(DEGREE + 1, t1_s)))
