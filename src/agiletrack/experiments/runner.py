@@ -156,18 +156,20 @@ class ClosedLoop:
       a :class:`~agiletrack.control.base.Controller`; its reference is a
       per-episode table the observation kernel reads, each vehicle resets on its
       own when its episode ends, and a step returns a reward, not metrics;
-    - the flight loop (:func:`agiletrack.hardware.fly.fly`) runs in real time
-      against a radio link and a pose stream: no simulator to step, the state is
-      an estimate from poses that may be late or missing, and each cycle runs
-      safety checks and mission legs (take-off, track, land) with their own
-      controllers.
+    - the flight loop (:mod:`agiletrack.hardware.fly`) runs in real time against
+      a radio link and a pose stream: no simulator to step (a cycle takes the pose
+      that came, if one did, and gives a setpoint to send), the state is an
+      estimate from poses that may be late or missing, and each cycle runs the
+      safety envelope and the mission's legs (take-off, track, land, descents),
+      each with its own controller and reference.
 
     What they share with it: the simulator (the environment), the
     :class:`~agiletrack.reference.trajectory.Trajectory` samples and
     :meth:`Reference.from_samples <agiletrack.control.base.Reference.from_samples>`
     (fly), the controllers (fly; the environment trains the policy the ``ppo``
     controller flies, and training validates it with :func:`run_batch`), the flight
-    box :data:`~agiletrack.core.arena.THESIS_BOX_M`, and the metrics keys
+    box :data:`~agiletrack.core.arena.THESIS_BOX_M` (the environment's walls), the
+    per-vehicle span (``floor(duration / dt)`` control steps), and the metrics keys
     (:data:`RMS_KEYS`, :data:`M_TO_CM`: fly's ``flight_metrics`` writes the keys of
     :meth:`BatchResult.run_metrics`).
     """
