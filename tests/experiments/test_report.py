@@ -38,7 +38,7 @@ def test_compare_n5_writes_every_file_of_the_report(tmp_path):
 
 
 def test_compare_refuses_bad_n_and_names(tmp_path):
-    with pytest.raises(ValueError, match="run_comparison.n"):
+    with pytest.raises(ValueError, match=r"run_comparison\.n:"):
         run_comparison(["pid"], n=0)
     with pytest.raises(ValueError, match="unknown controller"):
         run_comparison(["pid", "nope"], n=2, out=tmp_path)

@@ -116,7 +116,8 @@ def test_evaluate_shapes_clamping_and_reference():
     traj = random_trajectory(7)
     assert traj.evaluate(0.3).shape == (1, 3)
     assert traj.evaluate(np.array([0.1, 0.2, 0.3]), 2).shape == (3, 3)
-    np.testing.assert_array_equal(traj.evaluate(traj.t_start_s - 5.0), traj.evaluate(traj.t_start_s))
+    np.testing.assert_array_equal(traj.evaluate(traj.t_start_s - 5.0),
+                                  traj.evaluate(traj.t_start_s))
     np.testing.assert_array_equal(traj.evaluate(traj.t_end_s + 5.0),
                                   traj.evaluate(traj.t_end_s))
     # outside the span the reference holds still: every derivative is zero,
@@ -135,18 +136,18 @@ def test_evaluate_shapes_clamping_and_reference():
         np.testing.assert_array_equal(ref[key], traj.evaluate(t, k))
         np.testing.assert_array_equal(allv[:, k], ref[key])
     for bad in (5, -1, 1.0):
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match=r"order must be an integer in 0\.\.4"):
             traj.evaluate(t, bad)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="t_s contains NaN"):
         traj.evaluate(np.nan)
     assert traj.duration_s == pytest.approx(traj.t_end_s - traj.t_start_s)
 
 
 def test_trajectory_is_immutable():
     traj = random_trajectory(1)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="read-only"):
         traj.knots_s[0] = 0.0
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="read-only"):
         traj.control_points_m[0, 0] = 0.0
 
 
@@ -169,7 +170,7 @@ def test_time_scaling_keeps_shape_and_scales_derivatives(factor):
 
 @pytest.mark.parametrize("factor", [0.0, -1.0, math.nan, math.inf])
 def test_time_scaling_rejects_bad_factor(factor):
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="time-scale factor must be finite and > 0"):
         random_trajectory(0).time_scaled(factor)
 
 
@@ -183,7 +184,8 @@ def test_fast_horizontal_move_is_infeasible_in_acceleration():
     assert traj.t_start_s <= v.time_s <= traj.t_end_s
     assert v.margin < 0 and v.value > v.limit
     assert v.margin == pytest.approx(v.limit - v.value)
-    assert v.limit == pytest.approx(CRAZYFLIE.a_max_m_s2(np.hypot(*traj.evaluate(v.time_s, 1)[0, :2])))
+    v_h = np.hypot(*traj.evaluate(v.time_s, 1)[0, :2])
+    assert v.limit == pytest.approx(CRAZYFLIE.a_max_m_s2(v_h))
     assert rep.peak_accel_ratio > 1.0
     assert rep.peak_horizontal_accel_m_s2 > v.limit
     assert "horizontal_accel exceeds its limit at t=" in str(v)
@@ -266,7 +268,7 @@ def test_violation_str():
 
 
 def test_check_feasibility_rejects_bad_dt():
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="dt_s must be finite and > 0"):
         check_feasibility(random_trajectory(0), dt_s=0.0)
 
 
@@ -277,7 +279,7 @@ def test_thesis_trajectory_reproducible_and_seeds_differ():
     assert np.array_equal(a.control_points_m, b.control_points_m)
     c = thesis_trajectory(43)
     assert not np.array_equal(a.control_points_m, c.control_points_m)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="seed must be a non-negative integer"):
         thesis_trajectory(-1)
 
 
@@ -303,7 +305,7 @@ def test_thesis_suite():
     assert len(suite) == 5
     for i, traj in enumerate(suite):
         assert np.array_equal(traj.knots_s, thesis_trajectory(10 + i).knots_s)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="n must be an integer >= 1"):
         thesis_suite(0)
 
 
@@ -344,7 +346,7 @@ def test_csv_fit_within_a_millimetre(tmp_path):
     pos, vel, acc = ref["pos_m"], ref["vel_m_s"], ref["acc_m_s2"]
     lines = ["t,x,y,z,vx,vy,vz,ax,ay,az"]
     lines += [",".join(repr(float(v)) for v in (ti, *p, *v_, *a))
-              for ti, p, v_, a in zip(t, pos, vel, acc)]
+              for ti, p, v_, a in zip(t, pos, vel, acc, strict=True)]
     path = tmp_path / "samples.csv"
     path.write_text("\n".join(lines) + "\n")
     fit = load_trajectory(path)
@@ -404,13 +406,13 @@ def _bad_docs():
     knots = base["knots"]
     yield "format", mod(format="agiletrack.bspline/2")
     yield "knots", mod(knots=knots[:-1])  # len(knots) != len(cp) + degree + 1
-    yield "knots", mod(knots=knots[:7] + [knots[8], knots[7]] + knots[9:])  # decreasing
+    yield "knots", mod(knots=[*knots[:7], knots[8], knots[7], *knots[9:]])  # decreasing
     yield "knots", mod(knots=[0.0] * 5 + [0.5 * knots[6]] + knots[6:])  # start repeated 5x
     yield "knots", mod(knots=[0.0] * 6 + knots[6:-1] + [knots[-1] + 1.0])  # end not clamped
     yield "knots", mod(knots=[0.0] * 16)  # zero duration
     yield "knots", mod(knots="0,1,2")
     yield "control_points", mod(control_points=[p[:2] for p in base["control_points"]])
-    yield "control_points", mod(control_points=[[x for x in p] + [0.0]
+    yield "control_points", mod(control_points=[[*p, 0.0]
                                                 for p in base["control_points"]])
     yield "control_points", mod(control_points=base["control_points"][0])
     yield "control_points", mod(control_points=[[0, 0, "a"]] * n)
@@ -543,7 +545,7 @@ def test_wall_stop_variant_stops_at_the_wall_and_stays_inside():
     from agiletrack.reference.trajectory import wall_stop_suite, wall_stop_variant
     trajs, seeds = wall_stop_suite(12, first_seed=0)
     assert seeds == sorted(set(seeds)) and len(trajs) == 12
-    for tr, seed in zip(trajs, seeds):
+    for tr, seed in zip(trajs, seeds, strict=True):
         orig = thesis_trajectory(seed)
         shift = tr.control_points_m - orig.control_points_m
         assert np.allclose(shift, shift[0]) and np.count_nonzero(shift[0]) == 1  # one axis

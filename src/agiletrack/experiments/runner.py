@@ -169,7 +169,8 @@ class ClosedLoop:
     (fly), the controllers (fly; the environment trains the policy the ``ppo``
     controller flies, and training validates it with :func:`run_batch`), the flight
     box :data:`~agiletrack.core.arena.THESIS_BOX_M` (the environment's walls), the
-    per-vehicle span (``floor(duration / dt)`` control steps), and the metrics keys
+    same span rule (``floor(duration / dt)`` control steps past the first sample,
+    each vehicle its own), and the metrics keys
     (:data:`RMS_KEYS`, :data:`M_TO_CM`: fly's ``flight_metrics`` writes the keys of
     :meth:`BatchResult.run_metrics`).
     """
