@@ -73,6 +73,7 @@ link and a pose source.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import logging
 import math
@@ -228,10 +229,8 @@ class SitlPoseSource:
         last_sub = -1.0
         while time.perf_counter() < until:
             if time.perf_counter() - last_sub > 0.2:
-                try:
+                with contextlib.suppress(OSError):
                     self._sock.send(POSE_SUBSCRIBE)
-                except OSError:
-                    pass
                 last_sub = time.perf_counter()
             s = self.wait(-1, min(until, time.perf_counter() + 0.05))
             if s is not None:
@@ -262,16 +261,12 @@ class SitlPoseSource:
             remaining = until_s - time.perf_counter()
             if remaining <= 0:
                 return None
-            try:
+            with contextlib.suppress(InterruptedError):
                 select.select([self._sock], [], [], remaining)
-            except InterruptedError:
-                pass
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(OSError):
             self._sock.send(POSE_UNSUBSCRIBE)
-        except OSError:
-            pass
         self._sock.close()
 
 

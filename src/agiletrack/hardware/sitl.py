@@ -65,6 +65,7 @@ ground, at rest, motors stopped.
 from __future__ import annotations
 
 import collections
+import contextlib
 import errno
 import math
 import select
@@ -325,7 +326,7 @@ class VirtualCrazyflies:
                  pose_offset_m=(0.0, 0.0, 0.0), log: bool = False, on_event=None):
         if n < 1:
             raise ConfigError(f"sitl: number of vehicles must be >= 1, got {n}")
-        if not (1 <= port and port + n - 1 + POSE_PORT_OFFSET <= 65535):
+        if not (port >= 1 and port + n - 1 + POSE_PORT_OFFSET <= 65535):
             raise ConfigError(f"sitl: port {port}: the ports {port}..{port + n - 1} and their pose "
                              f"ports (+{POSE_PORT_OFFSET}) must lie in 1..65535")
         self.n = n
@@ -398,10 +399,8 @@ class VirtualCrazyflies:
             v.client = addr
             before = v.commander.n_setpoints
             for reply in handle_crtp(v, data, now_s):
-                try:
+                with contextlib.suppress(OSError):
                     v.crtp.sendto(reply, addr)
-                except OSError:
-                    pass
             if v.commander.n_setpoints != before:
                 v.rtt_ms.append((now_s - t_pose_s) * 1e3)
         while True:
@@ -501,10 +500,8 @@ class VirtualCrazyflies:
                 break
             timeout = next_tick - now
             if timeout > 0:
-                try:
+                with contextlib.suppress(InterruptedError):
                     select.select(socks, [], [], timeout)
-                except InterruptedError:
-                    pass
             now = time.perf_counter()
             for v in self.vehicles:
                 self._drain(v, now, t_pose)
