@@ -40,12 +40,28 @@ import math
 import numpy as np
 
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from agiletrack.core import state as sx
 from agiletrack.core._jit import leaf
 from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
-from agiletrack.core.state import N_EXTENDED, N_STATE, STATE_NAMES  # noqa: F401  (re-exported)
+from agiletrack.core.state import (  # noqa: F401  (re-exported)
+    N_EXTENDED,
+    N_STATE,
+    PHI,
+    PSI,
+    STATE_NAMES,
+    THETA,
+    VX,
+    VY,
+    VZ,
+    X,
+    Y,
+    Z,
+)
 from agiletrack.core.state import N_MOTORS as N_MOTOR
+from agiletrack.core.units import rpm_of_pwm
 
 N_INTEGRATED = N_EXTENDED  # RK4 integrates the rigid body and the motor lags together
+M1 = sx.MOTOR_PWM.start  # the first motor's actual PWM in the extended row
 
 (P_MASS, P_G, P_IXX, P_IYY, P_IZZ, P_ARM, P_CT, P_CD, P_DRAG_K, P_RPM_A, P_RPM_B,
  P_POLE, P_PWM_MAX, P_MOTOR_OFF, P_CRASH_SPEED, P_FX, P_FY, P_FZ,
@@ -88,10 +104,9 @@ def pack_params(params: CrazyflieParams = CRAZYFLIE, disturbance_force_n=(0.0, 0
 
 @leaf
 def motor_rpm(pwm_actual, P):
-    """Eq. 2.11, with a stopped motor below ``motor_off_pwm``."""
-    if pwm_actual < P[P_MOTOR_OFF]:
-        return 0.0
-    return P[P_RPM_A] * pwm_actual + P[P_RPM_B]
+    """Eq. 2.11, with a stopped motor below ``motor_off_pwm``
+    (:func:`~agiletrack.core.units.rpm_of_pwm` with the packed parameters)."""
+    return rpm_of_pwm(pwm_actual, P[P_RPM_A], P[P_RPM_B], P[P_MOTOR_OFF])
 
 
 @leaf
@@ -101,12 +116,12 @@ def derivatives(s, pwm_cmd, P, out):
     ``pwm_cmd`` (4,) is the commanded motor PWM, held over the step.
     Eq. 2.2-2.12.
     """
-    phi = s[6]
-    theta = s[7]
-    psi = s[8]
-    p = s[9]
-    q = s[10]
-    r = s[11]
+    phi = s[PHI]
+    theta = s[THETA]
+    psi = s[PSI]
+    p = s[sx.P]
+    q = s[sx.Q]
+    r = s[sx.R]
     cph = math.cos(phi)
     sph = math.sin(phi)
     cth = math.cos(theta)
@@ -125,19 +140,19 @@ def derivatives(s, pwm_cmd, P, out):
     r21 = cph * sth * sps - sph * cps
     r22 = cph * cth
 
-    vx = s[3]
-    vy = s[4]
-    vz = s[5]
+    vx = s[VX]
+    vy = s[VY]
+    vz = s[VZ]
     # body-frame velocity u, v, w
     u = r00 * vx + r01 * vy + r02 * vz
     v = r10 * vx + r11 * vy + r12 * vz
     w = r20 * vx + r21 * vy + r22 * vz
 
     ct = P[P_CT]
-    w1 = motor_rpm(s[12], P)
-    w2 = motor_rpm(s[13], P)
-    w3 = motor_rpm(s[14], P)
-    w4 = motor_rpm(s[15], P)
+    w1 = motor_rpm(s[M1], P)
+    w2 = motor_rpm(s[M1 + 1], P)
+    w3 = motor_rpm(s[M1 + 2], P)
+    w4 = motor_rpm(s[M1 + 3], P)
     w1 *= w1
     w2 *= w2
     w3 *= w3
@@ -150,20 +165,20 @@ def derivatives(s, pwm_cmd, P, out):
     fz = ct * (w1 + w2 + w3 + w4) - k * w * abs(w)
 
     inv_m = P[P_INV_MASS]
-    out[0] = vx
-    out[1] = vy
-    out[2] = vz
+    out[X] = vx
+    out[Y] = vy
+    out[Z] = vz
     # Eq. 2.6 applied to Eq. 2.3: inertial acceleration = (R_b^o F^b + F_ext)/m - g e_z
-    out[3] = (r00 * fx + r10 * fy + r20 * fz + P[P_FX]) * inv_m
-    out[4] = (r01 * fx + r11 * fy + r21 * fz + P[P_FY]) * inv_m
-    out[5] = (r02 * fx + r12 * fy + r22 * fz + P[P_FZ]) * inv_m - P[P_G]
+    out[VX] = (r00 * fx + r10 * fy + r20 * fz + P[P_FX]) * inv_m
+    out[VY] = (r01 * fx + r11 * fy + r21 * fz + P[P_FY]) * inv_m
+    out[VZ] = (r02 * fx + r12 * fy + r22 * fz + P[P_FZ]) * inv_m - P[P_G]
 
     # Eq. 2.10 Euler kinematics
     inv_cth = 1.0 / cth
     yaw_term = (sph * q + cph * r) * inv_cth
-    out[6] = p + yaw_term * sth
-    out[7] = cph * q - sph * r
-    out[8] = yaw_term
+    out[PHI] = p + yaw_term * sth
+    out[THETA] = cph * q - sph * r
+    out[PSI] = yaw_term
 
     # Eq. 2.9 moments, Eq. 2.7-2.8 Euler's equations with diagonal inertia
     lever = P[P_LEVER]
@@ -173,14 +188,14 @@ def derivatives(s, pwm_cmd, P, out):
     ixx = P[P_IXX]
     iyy = P[P_IYY]
     izz = P[P_IZZ]
-    out[9] = (mx + (iyy - izz) * q * r) * P[P_INV_IXX]
-    out[10] = (my + (izz - ixx) * r * p) * P[P_INV_IYY]
-    out[11] = (mz + (ixx - iyy) * p * q) * P[P_INV_IZZ]
+    out[sx.P] = (mx + (iyy - izz) * q * r) * P[P_INV_IXX]
+    out[sx.Q] = (my + (izz - ixx) * r * p) * P[P_INV_IYY]
+    out[sx.R] = (mz + (ixx - iyy) * p * q) * P[P_INV_IZZ]
 
     # Eq. 2.12 first-order motor lag on the PWM
     pole = P[P_POLE]
-    for i in range(4):
-        out[12 + i] = pole * (pwm_cmd[i] - s[12 + i])
+    for i in range(N_MOTOR):
+        out[M1 + i] = pole * (pwm_cmd[i] - s[M1 + i])
 
 
 @leaf
@@ -217,11 +232,11 @@ def ground_contact(s, P):
     touch is a landing: the vehicle rests level with zero velocity and rates
     until its thrust lifts it again.
     """
-    if s[2] >= 0.0:
+    if s[Z] >= 0.0:
         return False
-    speed = math.sqrt(s[3] * s[3] + s[4] * s[4] + s[5] * s[5])
-    s[2] = 0.0
-    for i in (3, 4, 6, 7, 9, 10, 11):
+    speed = math.sqrt(s[VX] * s[VX] + s[VY] * s[VY] + s[VZ] * s[VZ])
+    s[Z] = 0.0
+    for i in (VX, VY, PHI, THETA, sx.P, sx.Q, sx.R):
         s[i] = 0.0
-    s[5] = max(s[5], 0.0)
+    s[VZ] = max(s[VZ], 0.0)
     return speed > P[P_CRASH_SPEED]

@@ -50,6 +50,7 @@ import numpy as np
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from agiletrack.core._jit import leaf
 from agiletrack.core.params import FIRMWARE, FirmwareGains
+from agiletrack.core.state import PHI, THETA, P, Q, R
 
 SETPOINT_NAMES = ("roll_deg", "pitch_deg", "yawrate_deg_s", "thrust_pwm")
 N_SETPOINT = 4
@@ -89,8 +90,8 @@ def attitude_update(s, fw, sp, G):
     """Eq. 2.13-2.14: attitude PI -> body-rate setpoints (deg/s)."""
     dt = G[G_DT_ATT]
     lim = G[G_ATT_ILIM]
-    e_roll = sp[0] - s[6] * RAD2DEG
-    e_pitch = sp[1] - s[7] * RAD2DEG
+    e_roll = sp[0] - s[PHI] * RAD2DEG
+    e_pitch = sp[1] - s[THETA] * RAD2DEG
     fw[FW_I_ROLL] = _clip(fw[FW_I_ROLL] + e_roll * dt, -lim, lim)
     fw[FW_I_PITCH] = _clip(fw[FW_I_PITCH] + e_pitch * dt, -lim, lim)
     fw[FW_P_D] = G[G_ATT_KP] * e_roll + G[G_ATT_KI] * fw[FW_I_ROLL]
@@ -108,11 +109,11 @@ def rate_update(s, fw, sp, G, pwm_max):
         return
     kp = G[G_RATE_KP]
     olim = G[G_OUT_LIM]
-    e_r = fw[FW_R_D] - s[11] * RAD2DEG
+    e_r = fw[FW_R_D] - s[R] * RAD2DEG
     ylim = G[G_YAW_ILIM]
     fw[FW_I_YAWRATE] = _clip(fw[FW_I_YAWRATE] + e_r * G[G_DT_RATE], -ylim, ylim)
-    d_phi = _clip(kp * (fw[FW_P_D] - s[9] * RAD2DEG), -olim, olim)
-    d_theta = _clip(kp * (fw[FW_Q_D] - s[10] * RAD2DEG), -olim, olim)
+    d_phi = _clip(kp * (fw[FW_P_D] - s[P] * RAD2DEG), -olim, olim)
+    d_theta = _clip(kp * (fw[FW_Q_D] - s[Q] * RAD2DEG), -olim, olim)
     d_psi = _clip(kp * e_r + G[G_YAW_KI] * fw[FW_I_YAWRATE], -olim, olim)
     base = min(base, pwm_max)
     hr = 0.5 * d_phi

@@ -76,10 +76,13 @@ class CrazyflieParams:
         """Quadratic body-drag factor ``rho C_D A_eff / 2`` [kg/m] (Eq. 2.5)."""
         return 0.5 * self.air_density_kg_m3 * self.body_drag_coef * self.effective_area_m2
 
+    # Eq. 2.11 and 4 C_T RPM^2 are the compiled kernels of core.units, imported on use
+    # (this module stays free of numba)
     @property
     def hover_rpm(self) -> float:
         """RPM per motor at which four motors carry the weight (``C_T RPM^2 = mg/4``)."""
-        return math.sqrt(self.weight_n / (4.0 * self.thrust_coef_n_rpm2))
+        from agiletrack.core.units import rpm_of_thrust
+        return rpm_of_thrust(self.weight_n, 4.0 * self.thrust_coef_n_rpm2)
 
     @property
     def hover_pwm(self) -> float:
@@ -87,14 +90,17 @@ class CrazyflieParams:
         return self.rpm_to_pwm(self.hover_rpm)
 
     def rpm_to_pwm(self, rpm: float) -> float:
-        return (rpm - self.rpm_offset) / self.rpm_per_pwm
+        """Eq. 2.11 inverted: the PWM at which a motor turns at ``rpm``."""
+        from agiletrack.core.units import pwm_of_rpm
+        return pwm_of_rpm(float(rpm), self.rpm_per_pwm, self.rpm_offset)
 
     @property
     def motor_max_thrust_n(self) -> float:
         """Total thrust of four motors at full PWM (Eq. 2.11 at 65535); larger than
         the Table 2.2 ``T_max`` used for feasibility."""
-        rpm = self.rpm_per_pwm * self.pwm_max + self.rpm_offset
-        return 4.0 * self.thrust_coef_n_rpm2 * rpm * rpm
+        from agiletrack.core.units import rpm_of_pwm, thrust_of_rpm
+        rpm = rpm_of_pwm(self.pwm_max, self.rpm_per_pwm, self.rpm_offset, self.motor_off_pwm)
+        return thrust_of_rpm(rpm, 4.0 * self.thrust_coef_n_rpm2)
 
     @property
     def max_forward_speed_m_s(self) -> float:

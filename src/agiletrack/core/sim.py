@@ -31,6 +31,8 @@ from agiletrack.core import firmware as fwm
 from agiletrack.core._jit import leaf
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
+from agiletrack.core.state import ATT, MOTOR_PWM, N_STATE, POS, PSI, RATES, VEL, Z
+from agiletrack.core.units import motor_rpm
 
 
 class ExitStatus(enum.IntEnum):
@@ -135,7 +137,7 @@ def _reset_rows(idx, pos, yaw, set_yaw, hover, tick, X, fw, sp, status, counts, 
         for c in range(3):
             X[i, c] = pos[j, c]
         if set_yaw:
-            X[i, 8] = yaw[j]
+            X[i, PSI] = yaw[j]
         for c in range(fw.shape[1]):
             fw[i, c] = hover if fwm.FW_PWM1 <= c <= fwm.FW_PWM4 else 0.0
         for c in range(sp.shape[1]):
@@ -291,19 +293,18 @@ class Simulator:
     @property
     def state(self) -> np.ndarray:
         """True state ``(N, 12)`` (a view; do not modify)."""
-        return self._X[:, :dyn.N_STATE]
+        return self._X[:, :N_STATE]
 
     @property
     def motor_pwm(self) -> np.ndarray:
         """Actual (lagged) motor PWM ``(N, 4)``."""
-        return self._X[:, dyn.N_STATE:]
+        return self._X[:, MOTOR_PWM]
 
     @property
     def motor_rpm(self) -> np.ndarray:
-        pwm = self.motor_pwm
-        P = self._P
-        rpm = P[dyn.P_RPM_A] * pwm + P[dyn.P_RPM_B]
-        return np.where(pwm < P[dyn.P_MOTOR_OFF], 0.0, rpm)
+        """Each motor's RPM ``(N, 4)`` (Eq. 2.11 at the actual PWM)."""
+        p = self.config.params
+        return motor_rpm(self.motor_pwm, p.rpm_per_pwm, p.rpm_offset, p.motor_off_pwm)
 
     @property
     def setpoint(self) -> np.ndarray:
@@ -330,7 +331,7 @@ class Simulator:
         at hover PWM, every integrator zero, clock at 0.  Returns the observation."""
         pos = np.zeros((self.n, 3)) if position_m is None else np.asarray(position_m, float)
         if position_m is None:
-            pos[:, 2] = 1.0
+            pos[:, Z] = 1.0
         if pos.shape != (self.n, 3) or not np.all(np.isfinite(pos)):
             raise ConfigError(f"Simulator.reset: position_m must be finite with shape ({self.n}, 3)")
         self.tick = 0
@@ -364,9 +365,9 @@ class Simulator:
     def set_state(self, state: np.ndarray) -> None:
         """Overwrite the rigid-body state ``(N, 12)`` (tests, scenarios)."""
         state = np.asarray(state, float)
-        if state.shape != (self.n, dyn.N_STATE):
+        if state.shape != (self.n, N_STATE):
             raise ConfigError(f"Simulator.set_state: expected shape ({self.n}, 12), got {state.shape}")
-        self._X[:, :dyn.N_STATE] = state
+        self._X[:, :N_STATE] = state
 
     def snapshot(self) -> dict:
         """Every array the simulation continues from (for checkpoints; the noise
@@ -396,10 +397,10 @@ class Simulator:
         c = self.config
         if c.noisy:
             r = self._rng
-            obs[:, 0:3] += c.position_noise_m * r.standard_normal((self.n, 3))
-            obs[:, 3:6] += c.velocity_noise_m_s * r.standard_normal((self.n, 3))
-            obs[:, 6:9] += c.attitude_noise_rad * r.standard_normal((self.n, 3))
-            obs[:, 9:12] += c.rate_noise_rad_s * r.standard_normal((self.n, 3))
+            obs[:, POS] += c.position_noise_m * r.standard_normal((self.n, 3))
+            obs[:, VEL] += c.velocity_noise_m_s * r.standard_normal((self.n, 3))
+            obs[:, ATT] += c.attitude_noise_rad * r.standard_normal((self.n, 3))
+            obs[:, RATES] += c.rate_noise_rad_s * r.standard_normal((self.n, 3))
         return obs
 
     # ---------------------------------------------------------------- stepping
