@@ -4,7 +4,15 @@ import numpy as np
 import pytest
 
 from agiletrack.control import CONTROLLERS, make_controller
-from agiletrack.control.flatness import bryson, f_p, f_p_inverse, lqr_gain, riccati_residual
+from agiletrack.control.flatness import (
+    bryson,
+    clip_tilt,
+    f_p,
+    f_p_inverse,
+    lqr_gain,
+    riccati_residual,
+    tilt_clip_scale,
+)
 from agiletrack.control.geometric import GeometricConfig
 from agiletrack.control.lqi import LQIController
 from agiletrack.control.lqr import LQRConfig, LQRController, flat_model
@@ -53,6 +61,26 @@ def test_inverse_map_round_trips_including_large_tilt():
     T, phi, theta = f_p_inverse(u, psi, M)
     assert np.max(np.degrees(np.hypot(phi, theta))) > 60  # large tilts were covered
     assert np.allclose(f_p(T, phi, theta, psi, M), u, rtol=0, atol=1e-10)
+
+
+def test_tilt_clip_batched_equals_the_kernel_looped_and_keeps_the_vertical_part():
+    rng = np.random.Generator(np.random.PCG64(4))
+    u = rng.normal(0.0, 8.0, (3000, 3))
+    u[:, 2] = np.abs(u[:, 2]) + 0.5
+    u[:10, 0:2] = 0.0
+    got = u.copy()
+    saturated = clip_tilt(got, 40.0)
+    lim = np.tan(np.radians(40.0))
+    for i in range(u.shape[0]):
+        scale = tilt_clip_scale(u[i, 0], u[i, 1], u[i, 2], lim)
+        assert saturated[i] == (scale < 1.0)
+        assert got[i, 0] == u[i, 0] * scale and got[i, 1] == u[i, 1] * scale
+    assert np.array_equal(got[:, 2], u[:, 2])
+    tilt = np.degrees(np.arctan2(np.hypot(got[:, 0], got[:, 1]), got[:, 2]))
+    assert np.all(tilt <= 40.0 + 1e-9) and np.allclose(tilt[saturated], 40.0)
+    assert np.array_equal(got[~saturated], u[~saturated])
+    with pytest.raises(ValueError, match="clip_tilt"):
+        clip_tilt(np.zeros((3, 2)), 40.0)
 
 
 def test_inverse_map_signs_eq_3_9_3_10():

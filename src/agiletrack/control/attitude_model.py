@@ -20,6 +20,7 @@ from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before a
 from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
 from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
 from agiletrack.core.sim import SimConfig, Simulator
+from agiletrack.core.state import TILT
 
 ARX_ORDER = 4  # past angles and commands in the identified attitude model
 
@@ -60,10 +61,10 @@ def identify_attitude_response(params: CrazyflieParams = CRAZYFLIE,
     ang = np.zeros((n_steps + 1, 2))
     obs = sim.observe()
     for k in range(n_steps):
-        ang[k] = obs[0, 6:8]
+        ang[k] = obs[0, TILT]
         sp = from_attitude_altitude(cmd[k, 0:1], cmd[k, 1:2], obs, hold, np.ones(1))
         obs = sim.step(sp)
-    ang[n_steps] = obs[0, 6:8]
+    ang[n_steps] = obs[0, TILT]
     n = ARX_ORDER
     a = np.zeros((2, n))
     b = np.zeros((2, n))

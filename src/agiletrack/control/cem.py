@@ -57,9 +57,11 @@ from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before a
 from agiletrack.core import dynamics as dyn
 from agiletrack.core import firmware as fwm
 from agiletrack.core.errors import ConfigError
+from agiletrack.core.frames import yaw_frame
 from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
 from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
 from agiletrack.core.sim import SimConfig, Simulator, tick_once
+from agiletrack.core.state import POS_XY, PSI, TILT, VX, VY, X, Y
 
 
 class CEMModel(enum.Enum):
@@ -255,7 +257,7 @@ def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_d
         for _ in range(n_ticks):
             tick_once(s, f, pwm, sp, tick, dt, att_div, rate_div, P, G, work)
             tick += 1
-        cost += _stage_cost(ref[j], s[0], s[1], s[3], s[4], w_v, box)
+        cost += _stage_cost(ref[j], s[X], s[Y], s[VX], s[VY], w_v, box)
     return cost
 
 
@@ -403,9 +405,7 @@ class CEMController(Controller):
             self.ref_table[i, :, 2:4] = r[:, 1, 0:2]
             # flatness attitude of the reference (first plan and new knots)
             acc = r[:, 2, 0:2] + drag_c * r[:, 1, 0:2] * np.abs(r[:, 1, 0:2])
-            psi = tr.yaw_rad
-            fwd = math.cos(psi) * acc[:, 0] + math.sin(psi) * acc[:, 1]
-            left = -math.sin(psi) * acc[:, 0] + math.cos(psi) * acc[:, 1]
+            fwd, left = yaw_frame(tr.yaw_rad, acc[:, 0], acc[:, 1])
             self.ff_table[i, :, 1] = np.arctan2(fwd, g)
             self.ff_table[i, :, 0] = -np.arctan2(left * np.cos(self.ff_table[i, :, 1]), g)
         self.spacing = H / (c.n_knots - 1)
@@ -470,11 +470,11 @@ class CEMController(Controller):
         H = c.horizon_steps
         k = self.step_index
         # model state: the ARX history holds the measured angles (newest first)
-        self.hist_y = push_newest(self.hist_y, state[:, 6:8])
+        self.hist_y = push_newest(self.hist_y, state[:, TILT])
         idx = np.minimum(k + 1 + np.arange(H), self.n_ref - 1)
         ref = np.ascontiguousarray(self.ref_table[:, idx])
-        x0 = np.ascontiguousarray(state[:, [0, 1, 3, 4]])
-        psi = np.ascontiguousarray(state[:, 8])
+        x0 = np.ascontiguousarray(state[:, [X, Y, VX, VY]])
+        psi = np.ascontiguousarray(state[:, PSI])
         if self._full:  # the full model starts from the shadow motor and firmware state
             X0 = np.concatenate([state, self._shadow.motor_pwm], axis=1)
             fw0 = self._shadow.firmware_state.copy()
@@ -494,7 +494,7 @@ class CEMController(Controller):
             self._shift()
         u = self.solve(state)
         # Fig. 5.1 compensator: PI on the measured position error, in the yaw frame
-        e = ref.pos_m[:, 0:2] - state[:, 0:2]
+        e = ref.pos_m[:, 0:2] - state[:, POS_XY]
         lim = math.radians(c.comp_limit_deg)
         if c.comp_ki_rad_per_m_s > 0:
             # anti-windup: integrate only near the reference, and never past the clamp
@@ -503,9 +503,7 @@ class CEMController(Controller):
             self.integral_m_s = np.where(
                 grow, np.clip(self.integral_m_s + e * self.dt_s, -i_lim, i_lim), self.integral_m_s)
         corr = c.comp_kp_rad_per_m * e + c.comp_ki_rad_per_m_s * self.integral_m_s
-        psi = state[:, 8]
-        fwd = np.cos(psi) * corr[:, 0] + np.sin(psi) * corr[:, 1]
-        left = -np.sin(psi) * corr[:, 0] + np.cos(psi) * corr[:, 1]
+        fwd, left = yaw_frame(state[:, PSI], corr[:, 0], corr[:, 1])
         tilt = math.radians(c.tilt_limit_deg)
         phi = np.clip(u[:, 0] + np.clip(-left, -lim, lim), -tilt, tilt)
         theta = np.clip(u[:, 1] + np.clip(fwd, -lim, lim), -tilt, tilt)

@@ -3,6 +3,8 @@
 - :func:`f_p`: Eq. 3.4, the acceleration ``u_p = R_b^i(psi, theta, phi) [0, 0, T/m]``.
 - :func:`f_p_inverse`: Eq. 3.7, 3.9, 3.10, ``u_p -> (T, phi, theta)`` for a yaw ``psi``.
 - :func:`yaw_rate_command`: Eq. 3.11, ``r = psi_dot cos(theta) cos(phi) - theta_dot sin(phi)``.
+- :func:`clip_tilt`: a thrust direction clipped to a tilt limit, its vertical part kept
+  (compiled: :func:`tilt_clip_scale` per vehicle).
 - :func:`lqr_gain`: the continuous algebraic Riccati equation (scipy) and its gain.
 - :func:`bryson`: Bryson's rule, ``diag(1 / max_i^2)``.
 
@@ -11,9 +13,14 @@ All functions are batch-first: ``(N, 3)`` accelerations, ``(N,)`` angles.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from agiletrack.core._jit import leaf
 from agiletrack.core.errors import ConfigError
+from agiletrack.core.frames import yaw_frame
 
 
 def f_p(thrust_n, phi_rad, theta_rad, psi_rad, mass_kg: float) -> np.ndarray:
@@ -37,9 +44,9 @@ def f_p_inverse(u_p, psi_rad, mass_kg: float):
     norm = np.linalg.norm(u_p, axis=-1)
     thrust = mass_kg * norm
     safe = np.where(norm > 0, norm, 1.0)
-    c, s = np.cos(psi_rad), np.sin(psi_rad)
-    z1 = (c * u_p[..., 0] + s * u_p[..., 1]) / safe
-    z2 = (-s * u_p[..., 0] + c * u_p[..., 1]) / safe
+    fwd, left = yaw_frame(psi_rad, u_p[..., 0], u_p[..., 1])
+    z1 = fwd / safe
+    z2 = left / safe
     z3 = u_p[..., 2] / safe
     phi = np.arcsin(np.clip(-z2, -1.0, 1.0))
     theta = np.arctan2(z1, z3)
@@ -50,6 +57,33 @@ def yaw_rate_command(psi_dot_rad_s, phi_rad, theta_rad, theta_dot_rad_s=0.0) -> 
     """Eq. 3.11: body yaw rate ``r`` that realises the Euler yaw rate ``psi_dot``."""
     return (psi_dot_rad_s * np.cos(theta_rad) * np.cos(phi_rad)
             - theta_dot_rad_s * np.sin(phi_rad))
+
+
+@leaf
+def tilt_clip_scale(ux, uy, uz, tan_limit):
+    """The factor (<= 1) on the horizontal part ``(ux, uy)`` of a thrust direction with
+    vertical part ``uz`` > 0 that brings its tilt to at most ``atan(tan_limit)``."""
+    return min(tan_limit * uz / max(math.hypot(ux, uy), 1e-12), 1.0)
+
+
+@leaf
+def _clip_tilt_all(u, tan_limit, saturated):
+    for i in range(u.shape[0]):
+        scale = tilt_clip_scale(u[i, 0], u[i, 1], u[i, 2], tan_limit)
+        saturated[i] = scale < 1.0
+        u[i, 0] *= scale
+        u[i, 1] *= scale
+
+
+def clip_tilt(u, tilt_limit_deg: float) -> np.ndarray:
+    """Clip the thrust directions ``u (N, 3)`` (float64, vertical part > 0) in place to
+    ``tilt_limit_deg``, keeping each vertical part; returns which were clipped ``(N,)``."""
+    if not (isinstance(u, np.ndarray) and u.ndim == 2 and u.shape[1] == 3
+            and u.dtype == np.float64):
+        raise ConfigError(f"clip_tilt: u must be a float64 (N, 3) array, got {u!r:.60}")
+    saturated = np.empty(u.shape[0], dtype=bool)
+    _clip_tilt_all(u, math.tan(math.radians(tilt_limit_deg)), saturated)
+    return saturated
 
 
 def bryson(max_values) -> np.ndarray:

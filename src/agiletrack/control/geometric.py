@@ -29,10 +29,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from agiletrack.control.base import Controller, Reference
-from agiletrack.control.flatness import f_p, f_p_inverse
+from agiletrack.control.flatness import clip_tilt, f_p, f_p_inverse
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.setpoints import from_thrust_attitude
 from agiletrack.core.sim import SimConfig
+from agiletrack.core.state import PHI, POS, PSI, THETA, VEL
+from agiletrack.core.units import wrap_angle
 
 
 class ThrustMode(enum.Enum):
@@ -111,8 +113,8 @@ class GeometricController(Controller):
     def __call__(self, state, ref: Reference) -> np.ndarray:
         c = self.config
         p = self.params
-        e_p = ref.pos_m - state[:, 0:3]
-        e_v = ref.vel_m_s - state[:, 3:6]
+        e_p = ref.pos_m - state[:, POS]
+        e_v = ref.vel_m_s - state[:, VEL]
         if c.ki_1_s3 > 0:
             grow = ~self.saturated
             self.integral_m_s[grow] = np.clip(self.integral_m_s[grow] + e_p[grow] * self.dt_s,
@@ -121,14 +123,10 @@ class GeometricController(Controller):
         f = (ref.acc_m_s2 + c.lead_s * ref.jerk_m_s3 + c.lead2_s2 * ref.snap_m_s4 + drag
              + c.kp_1_s2 * e_p + c.kd_1_s * e_v + c.ki_1_s3 * self.integral_m_s)
         f[:, 2] = np.maximum(f[:, 2] + p.gravity_m_s2, 0.1 * p.gravity_m_s2)
-        lim = math.tan(math.radians(c.tilt_limit_deg))
-        h = np.hypot(f[:, 0], f[:, 1])
-        scale = np.minimum(1.0, lim * f[:, 2] / np.maximum(h, 1e-12))
-        self.saturated = scale < 1.0
-        f[:, 0:2] *= scale[:, None]
-        _, phi, theta = f_p_inverse(f, state[:, 8], p.mass_kg)
-        b3 = f_p(np.full(state.shape[0], p.mass_kg), state[:, 6], state[:, 7], state[:, 8],
-                 p.mass_kg)
+        self.saturated = clip_tilt(f, c.tilt_limit_deg)
+        _, phi, theta = f_p_inverse(f, state[:, PSI], p.mass_kg)
+        b3 = f_p(np.full(state.shape[0], p.mass_kg), state[:, PHI], state[:, THETA],
+                 state[:, PSI], p.mass_kg)
         if c.thrust is ThrustMode.PROJECT:
             thrust = p.mass_kg * np.maximum(np.sum(f * b3, axis=1), 0.0)
         elif c.thrust is ThrustMode.NORM:
@@ -136,5 +134,5 @@ class GeometricController(Controller):
         else:
             thrust = p.mass_kg * f[:, 2] / np.maximum(b3[:, 2], 0.5)
         self.saturated |= thrust > p.motor_max_thrust_n
-        yaw_err = np.angle(np.exp(1j * (ref.yaw_rad - state[:, 8])))
+        yaw_err = wrap_angle(ref.yaw_rad - state[:, PSI])
         return from_thrust_attitude(thrust, phi, theta, c.yaw_kp_1_s * yaw_err, p)

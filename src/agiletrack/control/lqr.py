@@ -33,11 +33,19 @@ from typing import ClassVar
 import numpy as np
 
 from agiletrack.control.base import Controller, Reference
-from agiletrack.control.flatness import bryson, f_p_inverse, lqr_gain, yaw_rate_command
+from agiletrack.control.flatness import (
+    bryson,
+    clip_tilt,
+    f_p_inverse,
+    lqr_gain,
+    yaw_rate_command,
+)
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE
 from agiletrack.core.setpoints import from_thrust_attitude
 from agiletrack.core.sim import SimConfig
+from agiletrack.core.state import POS, PSI, VEL
+from agiletrack.core.units import wrap_angle
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -149,9 +157,9 @@ class LQRController(Controller):
     def error_state(self, state, ref: Reference) -> np.ndarray:
         """``X~ = X - X^r`` (Eq. 3.15), ``(N, 7)``; yaw error wrapped to (-pi, pi]."""
         e = np.empty((state.shape[0], 7))
-        e[:, 0:3] = state[:, 0:3] - ref.pos_m
-        e[:, 3:6] = state[:, 3:6] - ref.vel_m_s
-        e[:, 6] = np.angle(np.exp(1j * (state[:, 8] - ref.yaw_rad)))
+        e[:, 0:3] = state[:, POS] - ref.pos_m
+        e[:, 3:6] = state[:, VEL] - ref.vel_m_s
+        e[:, 6] = wrap_angle(state[:, PSI] - ref.yaw_rad)
         return e
 
     def feed_forward(self, ref: Reference) -> np.ndarray:
@@ -168,12 +176,8 @@ class LQRController(Controller):
         u_p = u[:, 0:3].copy()
         u_p[:, 2] = np.maximum(u_p[:, 2], 0.1 * p.gravity_m_s2)  # never command a flip
         # clip the tilt at the limit, keeping the vertical component
-        lim = math.tan(math.radians(self.config.tilt_limit_deg))
-        h = np.hypot(u_p[:, 0], u_p[:, 1])
-        scale = np.minimum(1.0, lim * u_p[:, 2] / np.maximum(h, 1e-12))
-        self.saturated = scale < 1.0
-        u_p[:, 0:2] *= scale[:, None]
-        thrust, phi, theta = f_p_inverse(u_p, state[:, 8], p.mass_kg)
+        self.saturated = clip_tilt(u_p, self.config.tilt_limit_deg)
+        thrust, phi, theta = f_p_inverse(u_p, state[:, PSI], p.mass_kg)
         self.saturated |= thrust > p.motor_max_thrust_n
         theta_dot = 0.0 if self.theta_prev is None else (theta - self.theta_prev) / self.dt_s
         self.theta_prev = theta

@@ -32,6 +32,8 @@ from agiletrack.core._jit import leaf
 from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.checks import parse_enum
 from agiletrack.core.errors import ConfigError
+from agiletrack.core.frames import to_yaw_frame
+from agiletrack.core.state import PHI, PSI, THETA, VX, VY, P, Q, X, Y, Z
 
 ACTION_SCALE_DEG = 40.0  # action 1.0 commands this tilt
 LOOKAHEAD_S = (0.1, 0.2)  # feedforward observation: reference acceleration this far ahead
@@ -131,17 +133,17 @@ def observe_table(mode: ObservationMode, state, table, k, a1, a2, control_dt_s: 
 @leaf
 def wall_distance(state, i, j, box):
     """Vehicle ``i``'s distance to the nearer wall of ``box (2, 3)`` along axis ``j``."""
-    return min(state[i, j] - box[0, j], box[1, j] - state[i, j])
+    return min(state[i, X + j] - box[0, j], box[1, j] - state[i, X + j])
 
 
 @leaf
 def observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
                  centre, box, out):
     kk = k[i]
-    ex = table[i, kk, 0, 0] - state[i, 0]
-    ey = table[i, kk, 0, 1] - state[i, 1]
-    evx = table[i, kk, 1, 0] - state[i, 3]
-    evy = table[i, kk, 1, 1] - state[i, 4]
+    ex = table[i, kk, 0, 0] - state[i, X]
+    ey = table[i, kk, 0, 1] - state[i, Y]
+    evx = table[i, kk, 1, 0] - state[i, VX]
+    evy = table[i, kk, 1, 1] - state[i, VY]
     if not feedforward:
         out[i, 0] = ex
         out[i, 1] = ey
@@ -149,34 +151,34 @@ def observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad,
         out[i, 3] = evy
         out[i, 4] = a1[i, 0] - a2[i, 0]
         out[i, 5] = a1[i, 1] - a2[i, 1]
-        out[i, 6] = state[i, 0]
-        out[i, 7] = state[i, 1]
-        out[i, 8] = state[i, 2]
+        out[i, 6] = state[i, X]
+        out[i, 7] = state[i, Y]
+        out[i, 8] = state[i, Z]
         return
-    c = math.cos(state[i, 8])
-    s = math.sin(state[i, 8])
-    out[i, 0] = (c * ex + s * ey) / ff_scale[0]
-    out[i, 1] = (-s * ex + c * ey) / ff_scale[1]
-    out[i, 2] = (c * evx + s * evy) / ff_scale[2]
-    out[i, 3] = (-s * evx + c * evy) / ff_scale[3]
-    ax = table[i, kk, 2, 0]
-    ay = table[i, kk, 2, 1]
-    out[i, 4] = (c * ax + s * ay) / ff_scale[4]
-    out[i, 5] = (-s * ax + c * ay) / ff_scale[5]
+    c = math.cos(state[i, PSI])
+    s = math.sin(state[i, PSI])
+    fwd, left = to_yaw_frame(c, s, ex, ey)
+    out[i, 0] = fwd / ff_scale[0]
+    out[i, 1] = left / ff_scale[1]
+    fwd, left = to_yaw_frame(c, s, evx, evy)
+    out[i, 2] = fwd / ff_scale[2]
+    out[i, 3] = left / ff_scale[3]
+    fwd, left = to_yaw_frame(c, s, table[i, kk, 2, 0], table[i, kk, 2, 1])
+    out[i, 4] = fwd / ff_scale[4]
+    out[i, 5] = left / ff_scale[5]
     for j in range(ahead.shape[0]):
-        ax = table[i, kk + ahead[j], 2, 0]
-        ay = table[i, kk + ahead[j], 2, 1]
-        out[i, 6 + 2 * j] = (c * ax + s * ay) / ff_scale[6 + 2 * j]
-        out[i, 7 + 2 * j] = (-s * ax + c * ay) / ff_scale[7 + 2 * j]
+        fwd, left = to_yaw_frame(c, s, table[i, kk + ahead[j], 2, 0], table[i, kk + ahead[j], 2, 1])
+        out[i, 6 + 2 * j] = fwd / ff_scale[6 + 2 * j]
+        out[i, 7 + 2 * j] = left / ff_scale[7 + 2 * j]
     m = 6 + 2 * ahead.shape[0]
-    out[i, m] = state[i, 6] / ff_scale[m]
-    out[i, m + 1] = state[i, 7] / ff_scale[m + 1]
-    out[i, m + 2] = state[i, 9] / ff_scale[m + 2]
-    out[i, m + 3] = state[i, 10] / ff_scale[m + 3]
+    out[i, m] = state[i, PHI] / ff_scale[m]
+    out[i, m + 1] = state[i, THETA] / ff_scale[m + 1]
+    out[i, m + 2] = state[i, P] / ff_scale[m + 2]
+    out[i, m + 3] = state[i, Q] / ff_scale[m + 3]
     out[i, m + 4] = (a1[i, 0] / scale_rad) / ff_scale[m + 4]
     out[i, m + 5] = (a1[i, 1] / scale_rad) / ff_scale[m + 5]
-    out[i, m + 6] = (state[i, 0] - centre[0]) / ff_scale[m + 6]
-    out[i, m + 7] = (state[i, 1] - centre[1]) / ff_scale[m + 7]
+    out[i, m + 6] = (state[i, X] - centre[0]) / ff_scale[m + 6]
+    out[i, m + 7] = (state[i, Y] - centre[1]) / ff_scale[m + 7]
     if wall:
         for j in range(2):
             out[i, m + 8 + j] = min(wall_distance(state, i, j, box) / ff_scale[m + 8 + j], 1.0)

@@ -19,9 +19,11 @@ import numpy as np
 
 from agiletrack.control.base import Controller, Reference
 from agiletrack.core.errors import ConfigError
+from agiletrack.core.frames import yaw_frame
 from agiletrack.core.params import ALTITUDE, AltitudeGains
 from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
 from agiletrack.core.sim import SimConfig
+from agiletrack.core.state import POS_XY, PSI, VEL_XY
 
 
 def _g(default, unit, source):
@@ -62,15 +64,13 @@ class PIDController(Controller):
 
     def __call__(self, state: np.ndarray, ref: Reference) -> np.ndarray:
         g = self.gains
-        v_sp = ref.vel_m_s[:, :2] + g.pos_kp_1_s * (ref.pos_m[:, :2] - state[:, :2])
-        ev = v_sp - state[:, 3:5]
+        v_sp = ref.vel_m_s[:, :2] + g.pos_kp_1_s * (ref.pos_m[:, :2] - state[:, POS_XY])
+        ev = v_sp - state[:, VEL_XY]
         self.integral_m = np.clip(self.integral_m + ev * self.dt_s,
                                   -g.vel_i_limit_m, g.vel_i_limit_m)
         cmd = g.vel_kp_deg_per_m_s * ev + g.vel_ki_deg_per_m * self.integral_m
-        psi = state[:, 8]
-        c, s = np.cos(psi), np.sin(psi)
-        fwd = c * cmd[:, 0] + s * cmd[:, 1]      # along body x (yaw frame)
-        left = -s * cmd[:, 0] + c * cmd[:, 1]    # along body y
+        # along body x and body y (yaw frame)
+        fwd, left = yaw_frame(state[:, PSI], cmd[:, 0], cmd[:, 1])
         lim = g.tilt_limit_deg
         theta_deg = np.clip(fwd, -lim, lim)      # +pitch accelerates forward
         phi_deg = np.clip(-left, -lim, lim)      # +roll accelerates to the right (-y)

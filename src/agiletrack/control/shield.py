@@ -77,7 +77,9 @@ from agiletrack.control.attitude_model import (
 )
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from agiletrack.core.errors import ConfigError
+from agiletrack.core.frames import to_yaw_frame
 from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
+from agiletrack.core.state import PSI, TILT, VX, VY, X, Y
 
 BRAKE_DEMAND = 2.0  # braking demand in units of g tan(tilt limit): saturates the tilt clip
 MAX_TILT_RAD = math.radians(60.0)  # tilt limits the backup accepts (tan and 1/b_3z stay finite)
@@ -135,8 +137,7 @@ def _accel_of(phi, theta, cps, sps, g):
 def _tilt_of(ax, ay, cps, sps, g, lim):
     """Inverse of :func:`_accel_of` (the flatness attitude), tilts clipped to ``lim``:
     pitch first, then the roll that gives the sideways acceleration at that pitch."""
-    fwd = cps * ax + sps * ay
-    left = -sps * ax + cps * ay
+    fwd, left = to_yaw_frame(cps, sps, ax, ay)
     theta = min(max(math.atan2(fwd, g), -lim), lim)
     phi = -math.atan2(left * math.cos(theta), g)
     return min(max(phi, -lim), lim), theta
@@ -338,12 +339,12 @@ def _shield_batch(cmd, state, hist_y, hist_u, active, lo, hi, n_steps, dt, g, dr
     for i in range(cmd.shape[0]):
         if not active[i]:
             continue
-        x0[0] = state[i, 0]
-        x0[1] = state[i, 1]
-        x0[2] = state[i, 3]
-        x0[3] = state[i, 4]
-        phi, theta = _shield_one(x0, hist_y[i], hist_u[i], math.cos(state[i, 8]),
-                                 math.sin(state[i, 8]), cmd[i, 0], cmd[i, 1], lo, hi, n_steps,
+        x0[0] = state[i, X]
+        x0[1] = state[i, Y]
+        x0[2] = state[i, VX]
+        x0[3] = state[i, VY]
+        phi, theta = _shield_one(x0, hist_y[i], hist_u[i], math.cos(state[i, PSI]),
+                                 math.sin(state[i, PSI]), cmd[i, 0], cmd[i, 1], lo, hi, n_steps,
                                  dt, g, drag_c, a_arx, b_arx, lim, margin, kappa, bisections,
                                  passes, st, y, u)
         if phi != cmd[i, 0] or theta != cmd[i, 1]:
@@ -400,7 +401,7 @@ class WallShield:
         """Shielded copy of ``cmd_rad (N, 2)`` [roll, pitch] for ``state (N, 12)``."""
         c = self.config
         p = self.model_params
-        self.hist_y = push_newest(self.hist_y, state[:, 6:8])
+        self.hist_y = push_newest(self.hist_y, state[:, TILT])
         out = np.array(cmd_rad, dtype=float)
         _shield_batch(out, np.ascontiguousarray(state, dtype=float), self.hist_y, self.hist_u,
                       self.active, self._lo, self._hi, self._n_steps, self._dt, p.gravity_m_s2,
