@@ -99,8 +99,20 @@ def test_corrected_reward_is_the_printed_one_plus_ten_and_positive():
     assert r == pytest.approx(10 + 2 * (math.exp(-0.108) - 1), rel=1e-12)
     rng = np.random.Generator(np.random.PCG64(1))
     p, v, a = rng.normal(size=(50, 2)), rng.normal(size=(50, 2)), rng.normal(size=(50, 2))
-    assert np.allclose(corrected_reward(p, v, a), thesis_reward(p, v, a) + 10.0, rtol=0, atol=1e-12)
+    # one kernel: the corrected reward is the printed one plus ten, to the bit
+    assert np.array_equal(corrected_reward(p, v, a), thesis_reward(p, v, a) + 10.0)
     assert np.all(corrected_reward(p, v, a) >= 0)
+
+
+def test_reward_functions_are_the_step_kernel_looped():
+    from agiletrack.learning.env import ALPHA, corrected_reward, step_reward
+    rng = np.random.Generator(np.random.PCG64(8))
+    p, v, a = rng.normal(size=(3000, 2)), rng.normal(size=(3000, 2)), rng.normal(size=(3000, 2))
+    for corrected, fn in ((False, thesis_reward), (True, corrected_reward)):
+        want = [step_reward(*p[i], *v[i], *a[i], corrected, ALPHA) for i in range(3000)]
+        assert np.array_equal(fn(p, v, a).view(np.uint64), np.array(want).view(np.uint64))
+    with pytest.raises(ValueError, match="reward"):
+        thesis_reward(np.zeros((2, 2)), np.zeros((3, 2)), np.zeros((2, 2)))
 
 
 def test_unknown_variants_fail_at_construction():
@@ -219,7 +231,7 @@ def numpy_observation(observation, state, now, ahead, a1, a2):
 def test_compiled_step_equals_the_numpy_reference_functions(observation, reward):
     """The environment's compiled observation / reward / setpoint loops against the
     module doc's layouts in numpy, the reward functions and AltitudeHold +
-    from_attitude_altitude."""
+    from_attitude_altitude: the same kernels, so the same bits."""
     from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
     venv = TrackingVectorEnv(8, observation=observation, reward=reward, pool_size=8)
     venv.reset(seed=2)
@@ -239,12 +251,12 @@ def test_compiled_step_equals_the_numpy_reference_functions(observation, reward)
                                         now[:, 1, 2], now[:, 2, 2])
         a1_before = c.a1.copy()
         _, rew, term, _, _ = venv.step(act)
-        assert np.allclose(c.sim.setpoint, sp_ref, rtol=1e-12, atol=1e-9)
+        assert np.array_equal(c.sim.setpoint, sp_ref)
         now = c.table[rows, np.minimum(c.k, c.table.shape[1] - 1)]
         want = fn(now[:, 0, 0:2] - c.state[:, 0:2], now[:, 1, 0:2] - c.state[:, 3:5],
                   (c.a1 - a1_before) / c.config.control_dt_s)
         ok = ~term & (c.k > 0)  # vehicles that did not just reset
-        assert np.allclose(rew[ok], want[ok], rtol=1e-12, atol=1e-12)
+        assert np.array_equal(rew[ok], want[ok])
 
 
 def test_box_margin_ends_episodes_inside_the_thesis_box():

@@ -101,8 +101,9 @@ from agiletrack.core._jit import leaf
 from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.checks import is_real, parse_enum
 from agiletrack.core.errors import ConfigError
-from agiletrack.core.setpoints import AltitudeHold
+from agiletrack.core.setpoints import AltitudeHold, altitude_thrust, radio_setpoint
 from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
+from agiletrack.core.state import PHI, THETA, VX, VY, VZ, X, Y, Z
 from agiletrack.reference.trajectory import thesis_trajectory, wall_stop_variant
 
 _FLYING = int(ExitStatus.FLYING)
@@ -132,19 +133,26 @@ class RewardMode(enum.Enum):
 
 def thesis_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
     """Eq. 4.4 as printed (``(N,)``): position ``(N, 2)`` [m], velocity ``(N, 2)`` [m/s]
-    errors and action change rate ``(N, 2)`` [rad/s], converted to cm, cm/s, deg/s."""
-    omega = np.empty((np.shape(pos_err_m)[0], 5))
-    omega[:, 0:2] = np.abs(pos_err_m) * M_TO_CM
-    omega[:, 2:4] = np.abs(vel_err_m_s) * M_TO_CM
-    omega[:, 4] = np.degrees(np.linalg.norm(action_rate_rad_s, axis=1))
-    return 2.0 * np.sum(np.exp(-ALPHA * omega) - 1.0, axis=1)
+    errors and action change rate ``(N, 2)`` [rad/s], converted to cm, cm/s, deg/s
+    (:func:`step_reward`, the environment's own kernel, per row)."""
+    return _rewards(pos_err_m, vel_err_m_s, action_rate_rad_s, False)
 
 
 def corrected_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
     """Eq. 4.4 without the ``-1`` (``(N,)``, 0..10): positive, as Table 4.1 says."""
-    return thesis_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) + 2.0 * ALPHA.shape[0]
+    return _rewards(pos_err_m, vel_err_m_s, action_rate_rad_s, True)
 
 
+def _rewards(pos_err_m, vel_err_m_s, action_rate_rad_s, corrected: bool) -> np.ndarray:
+    e = [np.ascontiguousarray(a, dtype=float) for a in (pos_err_m, vel_err_m_s,
+                                                         action_rate_rad_s)]
+    n = e[0].shape[0]
+    if any(a.shape != (n, 2) for a in e):
+        raise ConfigError(f"reward: errors and action rates must be (N, 2), got "
+                          f"{[a.shape for a in e]}")
+    out = np.empty(n)
+    _reward_all(*e, corrected, ALPHA, out)
+    return out
 
 
 def training_trajectory(seed: int, wall_fraction: float = 0.0):
@@ -175,47 +183,57 @@ def training_pool(size: int, control_dt_s: float = 0.01, wall_fraction: float = 
 
 # ------------------------------------------------------------ compiled step pieces
 # The environment's per-step work as compiled functions of one vehicle ``i``
-# (altitude PID + setpoint; reward + out-of-box flag; observation): the same
-# formulas as AltitudeHold, from_attitude_altitude and the reward functions above,
-# to rounding (tested); ``observe_row`` is the only implementation of the
-# observation.  Each step runs them over the batch in two passes (before and after
-# the simulator), serial or threaded like the simulator itself.
+# (altitude PID + setpoint; reward + out-of-box flag; observation), each calling the
+# one kernel of its formula: AltitudeHold's and from_attitude_altitude's
+# (core.setpoints), the reward functions' (step_reward) and the ppo tracker's
+# observation (observe_row).  Each step runs them over the batch in two passes
+# (before and after the simulator), serial or threaded like the simulator itself.
+
+@leaf
+def step_reward(ex, ey, evx, evy, rate_x, rate_y, corrected, alpha):
+    """Eq. 4.4 of one vehicle (module doc): position errors ``ex, ey`` [m], velocity
+    errors ``evx, evy`` [m/s], action change rate [rad/s]; ``corrected``: + 10."""
+    r = 0.0  # summed in numpy's order, term by term
+    r += math.exp(-alpha[0] * (abs(ex) * M_TO_CM)) - 1.0
+    r += math.exp(-alpha[1] * (abs(ey) * M_TO_CM)) - 1.0
+    r += math.exp(-alpha[2] * (abs(evx) * M_TO_CM)) - 1.0
+    r += math.exp(-alpha[3] * (abs(evy) * M_TO_CM)) - 1.0
+    r += math.exp(-alpha[4] * math.degrees(math.sqrt(rate_x * rate_x + rate_y * rate_y))) - 1.0
+    r *= 2.0
+    if corrected:
+        r += 2.0 * alpha.shape[0]
+    return r
+
+
+@leaf
+def _reward_all(pos_err, vel_err, rate, corrected, alpha, out):
+    for i in range(out.shape[0]):
+        out[i] = step_reward(pos_err[i, 0], pos_err[i, 1], vel_err[i, 0], vel_err[i, 1],
+                             rate[i, 0], rate[i, 1], corrected, alpha)
+
 
 @leaf
 def _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
                   min_cos, mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out):
+    """AltitudeHold + from_attitude_altitude for vehicle ``i`` (their kernels)."""
     for j in range(2):
         a = min(max(action[i, j], -1.0), 1.0)
         a_out[i, j] = a * scale_rad
     kk = k[i]
-    ez = table[i, kk, 0, 2] - state[i, 2]
-    evz = table[i, kk, 1, 2] - state[i, 5]
-    integral[i] = min(max(integral[i] + ez * dt, -i_lim), i_lim)
-    az = table[i, kk, 2, 2] + kp * ez + kd * evz + ki * integral[i]
-    tilt = max(math.cos(state[i, 6]) * math.cos(state[i, 7]), min_cos)
-    thrust = max(mass * (g + az) / tilt, 0.0)
-    pwm = (math.sqrt(thrust / ct4) - rpm_off) / rpm_per_pwm
-    sp_out[i, 0] = math.degrees(a_out[i, 0])
-    sp_out[i, 1] = math.degrees(a_out[i, 1])
-    sp_out[i, 2] = -0.0
-    sp_out[i, 3] = min(max(pwm, 0.0), pwm_max)
+    thrust, integral[i] = altitude_thrust(
+        table[i, kk, 0, 2] - state[i, Z], table[i, kk, 1, 2] - state[i, VZ], table[i, kk, 2, 2],
+        state[i, PHI], state[i, THETA], integral[i], dt, kp, kd, ki, i_lim, min_cos, mass, g)
+    radio_setpoint(thrust, a_out[i, 0], a_out[i, 1], 0.0, ct4, rpm_per_pwm, rpm_off, pwm_max,
+                   sp_out[i])
 
 
 @leaf
 def _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, wall_w, wall_d, box, reward,
                 outside):
     kk = k[i]
-    rx = (a1[i, 0] - a2[i, 0]) / dt
-    ry = (a1[i, 1] - a2[i, 1]) / dt
-    r = 0.0  # summed in numpy's order, term by term (same bits as thesis_reward)
-    r += math.exp(-alpha[0] * (abs(table[i, kk, 0, 0] - state[i, 0]) * M_TO_CM)) - 1.0
-    r += math.exp(-alpha[1] * (abs(table[i, kk, 0, 1] - state[i, 1]) * M_TO_CM)) - 1.0
-    r += math.exp(-alpha[2] * (abs(table[i, kk, 1, 0] - state[i, 3]) * M_TO_CM)) - 1.0
-    r += math.exp(-alpha[3] * (abs(table[i, kk, 1, 1] - state[i, 4]) * M_TO_CM)) - 1.0
-    r += math.exp(-alpha[4] * math.degrees(math.sqrt(rx * rx + ry * ry))) - 1.0
-    r *= 2.0
-    if corrected:
-        r += 2.0 * alpha.shape[0]
+    r = step_reward(table[i, kk, 0, 0] - state[i, X], table[i, kk, 0, 1] - state[i, Y],
+                    table[i, kk, 1, 0] - state[i, VX], table[i, kk, 1, 1] - state[i, VY],
+                    (a1[i, 0] - a2[i, 0]) / dt, (a1[i, 1] - a2[i, 1]) / dt, corrected, alpha)
     if wall_w > 0.0:  # wall proximity: quadratic from wall_d to wall_w at the wall
         for j in range(2):
             d = wall_distance(state, i, j, box)
@@ -225,7 +243,7 @@ def _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, wall_w, wall_d
     reward[i] = r
     out = False
     for j in range(3):
-        if state[i, j] <= box[0, j] or state[i, j] >= box[1, j]:
+        if state[i, X + j] <= box[0, j] or state[i, X + j] >= box[1, j]:
             out = True
     outside[i] = out
 
