@@ -13,10 +13,8 @@ CLI_TIMEOUT_S = 180.0  # per command; the first run of a kernel may compile it
 
 
 def cli_env() -> dict:
-    """The environment of a command under test: no debug tracebacks (the contract is
-    "no traceback" without ``AGILETRACK_DEBUG``), no display needed for figures."""
+    """The environment of a command under test: no display needed for figures."""
     env = dict(os.environ)
-    env.pop("AGILETRACK_DEBUG", None)
     env["MPLBACKEND"] = "Agg"
     return env
 

@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from agiletrack.core.errors import MissingExtraError
 from agiletrack.core.params import CRAZYFLIE
 from agiletrack.core.sim import SimConfig, Simulator
 
@@ -164,10 +165,10 @@ def ppo_train_steps_per_s(rollouts: int = 6) -> dict | None:
     """End-to-end PPO throughput at the default training configuration (collection
     + updates, validation excluded): median vehicle-steps/s over ``rollouts``
     rollouts after the first.  ``None`` without the ``train`` extra."""
+    from agiletrack.learning.train import PPOTrainConfig, require_torch, train
     try:
-        from agiletrack.learning.train import PPOTrainConfig, require_torch, train
         require_torch()
-    except ImportError:
+    except MissingExtraError:
         return None
     cfg = PPOTrainConfig()
     per_rollout = cfg.n_envs * cfg.n_steps

@@ -278,6 +278,21 @@ def test_compare_bad_n(n, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("args, words", [
+    (["track", "--trajectory", "t.json", "--physics-hz", "7", "--out", "o"],
+     ["--physics-hz", "SimConfig.physics_hz", "got 7"]),
+    (["compare", "--n", "1", "--controllers", "pid", "--mass-scale", "0", "--out", "o"],
+     ["--mass-scale", "mass_kg", "> 0"]),
+    (["train", "ppo", "--out", "o", "--n-envs", "0"], ["--n-envs", "got 0"]),
+], ids=["physics-hz", "mass-scale", "n-envs"])
+def test_a_bad_field_names_its_flag_before_any_work(args, words, files, tmp_path):
+    assert copy_in(files["valid"], tmp_path) == "t.json"
+    rc, out, err = run(*args, cwd=tmp_path)
+    assert rc == 2
+    assert_clean_error(rc, out, err, *words)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.json"]
+
+
 def test_track_infeasible_refused(files, tmp_path):
     name = copy_in(files["fast"], tmp_path)
     rc, out, err = run("track", "--trajectory", name, "--json", "--log", "log.csv",

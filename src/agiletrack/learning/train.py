@@ -40,7 +40,8 @@ import numpy as np
 
 from agiletrack.control.ppo import POLICY_FORMAT, MLPPolicy, PPOController
 from agiletrack.core._io import atomic_path
-from agiletrack.core.errors import ConfigError
+from agiletrack.core.checks import parse_enum
+from agiletrack.core.errors import ConfigError, MissingExtraError
 from agiletrack.core.sim import SimConfig
 from agiletrack.experiments.runner import run_batch
 from agiletrack.learning.env import (
@@ -65,13 +66,14 @@ class CheckpointError(ConfigError):
 
 
 def require_torch():
-    """Import torch and stable-baselines3, or fail naming the extra to install."""
+    """Import torch and stable-baselines3, or :class:`MissingExtraError` naming the
+    extra to install."""
     try:
         import stable_baselines3
         import torch
     except ImportError as exc:
-        raise ImportError(f"training needs the 'train' extra: pip install \"agiletrack[train]\" "
-                          f"({exc.name} is missing)") from None
+        raise MissingExtraError(f"training needs the 'train' extra: pip install "
+                                f"\"agiletrack[train]\" ({exc.name} is missing)") from None
     return torch, stable_baselines3
 
 
@@ -153,8 +155,8 @@ class PPOTrainConfig:
         if not self.net_arch or any(not isinstance(w, int) or w < 1 for w in self.net_arch):
             raise ConfigError(f"PPOTrainConfig.net_arch: widths must be integers >= 1, "
                              f"got {self.net_arch!r}")
-        ObservationMode(self.observation)
-        RewardMode(self.reward)
+        parse_enum(ObservationMode, self.observation, "PPOTrainConfig.observation")
+        parse_enum(RewardMode, self.reward, "PPOTrainConfig.reward")
         check_wall_options(self.wall_fraction, self.wall_penalty, "PPOTrainConfig.")
 
     @property

@@ -1,0 +1,266 @@
+"""``agiletrack sitl`` (virtual Crazyflies on UDP) and ``agiletrack fly`` (a flight
+through cflib, on a Crazyflie or the sitl)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+import click
+
+from agiletrack.cli.options import (
+    TRACKER,
+    LibraryDefault,
+    comma_separated,
+    general,
+    load_checked,
+    option,
+    parse_floats,
+    positive_int,
+)
+from agiletrack.cli.output import emit_json, print_table
+
+SITL = "agiletrack.hardware.sitl:VirtualCrazyflies"
+ENVELOPE = "agiletrack.hardware.fly:SafetyEnvelope"
+OPTIONS = "agiletrack.hardware.fly:FlightOptions"
+
+
+def _geofence_text(fence) -> str:
+    return comma_separated((*fence.lo_m, *fence.hi_m), general)
+
+
+def _coordinates(value: str, n: int, what: str, hint: str):
+    """``n`` finite numbers from ``value``, or a usage error naming ``hint``."""
+    v = parse_floats(value, n)
+    if v is None or not all(math.isfinite(a) for a in v):
+        raise click.BadParameter(f"expected {what} in metres, got {value!r}", param_hint=hint)
+    return v
+
+
+@click.command()
+@option("--port", type=click.IntRange(1, 64535), default=LibraryDefault(f"{SITL}.port"),
+        show_default=True,
+        help="UDP port of vehicle 0 (vehicle i: PORT + i; pose stream: +1000).")
+@option("--host", type=str, default=LibraryDefault(f"{SITL}.host"), show_default=True,
+        help="Address to listen on.")
+@option("--n", type=int, default=LibraryDefault(f"{SITL}.n"), show_default=True,
+        callback=positive_int,  # the sitl's own check names no field
+        help="Number of vehicles, on consecutive ports.")
+@option("--start", "start_xy", type=str,
+        default=LibraryDefault(f"{SITL}.start_m", lambda v: comma_separated(v, general)),
+        show_default=True,
+        help="x,y [m] of vehicle 0 on the ground; vehicle i is SPACING further along +y.")
+@option("--spacing-m", type=float, default=LibraryDefault(f"{SITL}.spacing_m"),
+        show_default=True)
+@click.option("--duration-s", type=float, default=None,
+              help="Stop after this many seconds (default: run until Ctrl-C or SIGTERM).")
+@click.option("--pose-loss-after-s", type=float, default=None,
+              help="Fault injection: stop the pose stream this long after the first thrust.")
+@click.option("--pose-offset-after-s", type=float, default=None,
+              help="Fault injection: shift the streamed position by --pose-offset-m then.")
+@option("--pose-offset-m", type=str,
+        default=LibraryDefault(f"{SITL}.pose_offset_m", lambda v: comma_separated(v, general)),
+        show_default=True, help="dx,dy,dz [m].")
+@click.option("--summary", "summary_file", type=click.Path(dir_okay=False), default=None,
+              help="Write the session summary (events, setpoints, timing) as JSON on exit.")
+@click.option("--log", "log_file", type=click.Path(dir_okay=False), default=None,
+              help="Write vehicle 0's per-physics-step log (track's CSV format; the last "
+                   "10 min at most) on exit.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON document.")
+def sitl(port, host, n, start_xy, spacing_m, duration_s, pose_loss_after_s, pose_offset_after_s,
+         pose_offset_m, summary_file, log_file, as_json):
+    """Virtual Crazyflies that cflib connects to over UDP (udp://HOST:PORT), in real time."""
+    import signal
+
+    from agiletrack.core._io import write_text
+    from agiletrack.hardware.sitl import POSE_PORT_OFFSET, VirtualCrazyflies
+    # the start and the fault times go unchecked into the virtual vehicles
+    start = _coordinates(start_xy, 2, "x,y", "--start")
+    offset = parse_floats(pose_offset_m, 3)
+    if offset is None:
+        raise click.BadParameter(f"expected dx,dy,dz in metres, got {pose_offset_m!r}",
+                                 param_hint="--pose-offset-m")
+    for name, v in (("--duration-s", duration_s), ("--pose-loss-after-s", pose_loss_after_s),
+                    ("--pose-offset-after-s", pose_offset_after_s)):
+        if v is not None and not (0 <= v < float("inf")):
+            raise click.BadParameter(f"must be a number >= 0, got {v}", param_hint=name)
+    out = sys.stderr if as_json else sys.stdout
+
+    def say(text):
+        out.write(text + "\n")
+        out.flush()
+
+    srv = VirtualCrazyflies(n, host=host, port=port, start_m=start, spacing_m=spacing_m,
+                            pose_loss_after_s=pose_loss_after_s,
+                            pose_offset_after_s=pose_offset_after_s, pose_offset_m=offset,
+                            log=log_file is not None,
+                            on_event=lambda i, t, text: say(f"t={t:8.3f} s  vehicle {i}: {text}"))
+    stop = []
+
+    def handler(signum, frame):
+        stop.append(signum)
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def ready(uris):
+        for i, u in enumerate(uris):
+            say(f"vehicle {i}: {u} (pose stream: udp port {port + i + POSE_PORT_OFFSET})")
+        say("ready")
+
+    try:
+        summary = srv.serve(duration_s=duration_s, should_stop=lambda: bool(stop),
+                            on_ready=ready)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        srv.close()
+    if summary_file:
+        write_text(summary_file, json.dumps(summary, indent=1))
+    if log_file:
+        srv.write_log(log_file)
+    if as_json:
+        emit_json(summary)
+    else:
+        say(f"stopped after {summary['t_s']:.2f} s"
+            + (f"; wrote {summary_file}" if summary_file else "")
+            + (f", {log_file}" if log_file else ""))
+
+
+@click.command()
+@click.option("--uri", required=True,
+              help="cflib URI: radio://0/80/2M/E7E7E7E7E7, or udp://127.0.0.1:19850 (sitl).")
+@click.option("--trajectory", "traj_file", required=True, help="Trajectory file (JSON or CSV).")
+@click.option("--controller", type=TRACKER, default="lqi", show_default=True,
+              help="Tracker for the trajectory.")
+@click.option("--mocap", default=None,
+              help="Motion capture TYPE:HOST (motioncapture's names: vicon, optitrack, "
+                   "qualisys, ...); default for udp:// URIs: the sitl's pose stream.")
+@click.option("--body", default=None, help="Rigid-body name in the motion capture.")
+@option("--geofence", type=str, default=LibraryDefault(f"{ENVELOPE}.geofence", _geofence_text),
+        show_default=True,
+        help="xmin,ymin,zmin,xmax,ymax,zmax [m]: leaving it starts a controlled descent.")
+@option("--max-tilt-deg", type=float, default=LibraryDefault(f"{ENVELOPE}.max_tilt_deg"),
+        show_default=True, help="Roll and pitch setpoints are each clipped to this.")
+@option("--max-thrust-pwm", type=float, default=LibraryDefault(f"{ENVELOPE}.max_thrust_pwm"),
+        show_default=True)
+@option("--pose-timeout-s", type=float, default=LibraryDefault(f"{ENVELOPE}.pose_timeout_s"),
+        show_default=True, help="No new pose for this long: blind descent.")
+@option("--descent-speed-m-s", type=float,
+        default=LibraryDefault(f"{ENVELOPE}.descent_speed_m_s"), show_default=True)
+@option("--hold-s", type=float, default=LibraryDefault(f"{OPTIONS}.hold_s"), show_default=True,
+        help="Hover before and after the trajectory.")
+@option("--transit-controller", type=TRACKER,
+        default=LibraryDefault(f"{OPTIONS}.transit_controller"), show_default=True,
+        help="Tracker for take-off, move, landing and descents.")
+@option("--transit-speed-m-s", type=float,
+        default=LibraryDefault(f"{OPTIONS}.transit_speed_m_s"), show_default=True,
+        help="Peak speed of the take-off, move and landing legs.")
+@option("--velocity-tau-s", type=float, default=LibraryDefault(f"{OPTIONS}.velocity_tau_s"),
+        show_default=True, help="Time constant of the velocity low-pass filter.")
+@click.option("--connect-timeout-s", type=float, default=5.0, show_default=True)
+@click.option("--dry-run", is_flag=True, help="Run everything but send zero thrust.")
+@click.option("--allow-infeasible", is_flag=True, help="Fly an infeasible trajectory anyway.")
+@click.option("--log", "log_file", type=click.Path(dir_okay=False), default=None,
+              help="Write a CSV log (track's columns), one row per control cycle.")
+@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-fly",
+              show_default=True, help="Folder for metrics.json.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thrust_pwm,
+        pose_timeout_s, descent_speed_m_s, hold_s, transit_controller, transit_speed_m_s,
+        velocity_tau_s, connect_timeout_s, dry_run, allow_infeasible, log_file, out, as_json):
+    """Fly a trajectory on a Crazyflie (or the sitl) through cflib: take off, track, land."""
+    import signal
+    from pathlib import Path
+
+    from agiletrack.core._io import write_text
+    from agiletrack.core.sim import SimConfig
+    from agiletrack.hardware import fly as fl
+    # the flight options and the link take these unchecked
+    if not (hold_s >= 0 and hold_s < float("inf")):
+        raise click.BadParameter(f"must be >= 0, got {hold_s}", param_hint="--hold-s")
+    if not (connect_timeout_s > 0 and connect_timeout_s < float("inf")):
+        raise click.BadParameter(f"must be > 0, got {connect_timeout_s}",
+                                 param_hint="--connect-timeout-s")
+    traj, _ = load_checked(traj_file, allow_infeasible)
+    env = fl.SafetyEnvelope(geofence=fl.Geofence.parse(geofence), max_tilt_deg=max_tilt_deg,
+                            max_thrust_pwm=max_thrust_pwm, pose_timeout_s=pose_timeout_s,
+                            descent_speed_m_s=descent_speed_m_s)
+    if not (transit_speed_m_s > 0 and transit_speed_m_s < float("inf")):
+        raise click.BadParameter(f"must be > 0, got {transit_speed_m_s}",
+                                 param_hint="--transit-speed-m-s")
+    opts = fl.FlightOptions(hold_s=hold_s, transit_controller=transit_controller,
+                            transit_speed_m_s=transit_speed_m_s,
+                            velocity_tau_s=velocity_tau_s, dry_run=dry_run)
+    fl.PoseEstimator(velocity_tau_s)  # validates the time constant
+    fl.check_trajectory_in_fence(traj, env.geofence, SimConfig().control_dt_s)
+    err = sys.stderr
+
+    def say(text):
+        err.write(text + "\n")
+        err.flush()
+
+    source = link = None
+    try:
+        first = None
+        if mocap is not None:
+            kind, host = fl.parse_mocap(mocap)
+            if not body:
+                raise click.BadParameter("--mocap needs --body NAME", param_hint="--body")
+            source = fl.MocapPoseSource(kind, host, body)
+            first = source.open(connect_timeout_s)
+        else:
+            source = fl.SitlPoseSource(*fl.sitl_pose_address(uri))
+        link = fl.CflibLink(uri)
+        link.open(connect_timeout_s)
+        say(f"connected to {uri}; pose from {source.name}")
+        if first is None:
+            first = source.open(connect_timeout_s)
+        stops = []
+        old = signal.signal(signal.SIGINT, lambda signum, frame: stops.append(signum))
+        try:
+            res = fl.fly(link, source, traj, controller, env, opts, first_pose=first,
+                         stop_requests=lambda: len(stops),
+                         on_event=lambda t, text: say(f"t={t:7.2f} s  {text}"))
+        finally:
+            signal.signal(signal.SIGINT, old)
+    except KeyboardInterrupt:
+        raise click.Abort() from None
+    finally:
+        if link is not None:
+            link.close()
+        if source is not None:
+            source.close()
+    doc = res.metrics
+    doc["trajectory"] = traj_file
+    doc["uri"] = uri
+    doc["events"] = res.events
+    outp = Path(out)
+    write_text(outp / "metrics.json", json.dumps(doc, indent=1))
+    if log_file:
+        fl.write_flight_log(res.log, log_file)
+    if as_json:
+        emit_json(doc)
+    else:
+        r = doc["rms"]
+        lp = doc["loop"]
+
+        def f3(v):
+            return "n/a" if v is None else f"{v:.3f}"
+        rows = [["metric", "value"]] + [[k, f3(v)] for k, v in r.items()] + [
+            ["max_pos_error_cm", f3(doc["max_pos_error_cm"])],
+            ["crashed", str(doc["crashed"])], ["out_of_bounds", str(doc["out_of_bounds"])],
+            ["ref_peak_accel_m_s2", f"{doc['ref_peak_accel_m_s2']:.3f}"],
+            ["ref_peak_speed_m_s", f"{doc['ref_peak_speed_m_s']:.3f}"],
+            ["control_ms mean / p99",
+             f"{doc['control_ms']['mean']:.4f} / {doc['control_ms']['p99']:.4f}"],
+            ["loop period ms median / p99",
+             f"{lp['period_ms']['median']:.2f} / {lp['period_ms']['p99']:.2f}"],
+            ["pose to setpoint ms median / p99",
+             f"{lp['pose_to_setpoint_ms']['median']:.2f} / {lp['pose_to_setpoint_ms']['p99']:.2f}"],
+            ["missed frames", str(lp["missed_frames"])]]
+        print_table(f"{controller} on {traj_file} via {uri}" + (" (dry run)" if dry_run else ""),
+                     rows)
+        click.echo(f"wrote {outp / 'metrics.json'}" + (f", {log_file}" if log_file else ""))
+    if not res.completed:
+        say(f"agiletrack: flight ended early: {res.safety_event}")
+        sys.exit(1)

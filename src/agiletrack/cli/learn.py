@@ -1,0 +1,121 @@
+"""``agiletrack train``: train a learning tracker (the ``train`` extra)."""
+
+from __future__ import annotations
+
+import click
+
+from agiletrack.cli.options import LibraryChoice, LibraryDefault, grouped, option
+from agiletrack.cli.output import LazyProgress, emit_json, print_table
+
+TRAIN_CONFIG = "agiletrack.learning.train:PPOTrainConfig"
+
+
+def _documented(field: str, show=None) -> LibraryDefault:
+    """The training configuration's default for ``field``, for the help text (the
+    option itself stays unset, so that the configuration applies its own)."""
+    return LibraryDefault(f"{TRAIN_CONFIG}.{field}", show)
+
+
+@click.group()
+def train():
+    """Train a learning tracker (needs the 'train' extra: torch, stable-baselines3)."""
+
+
+@train.command("ppo")
+@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-train",
+              show_default=True, help="Folder for checkpoints, curve and policies.")
+@option("--steps", type=int, default=None, help="Total vehicle-steps (default {}).",
+        help_default=_documented("total_steps", grouped))
+@click.option("--resume", is_flag=True, help="Continue from the newest checkpoint in --out.")
+@option("--observation", type=LibraryChoice("agiletrack.learning.env:ObservationMode", sort=True),
+        default=None, help="Observation variant (default {}).",
+        help_default=_documented("observation"))
+@option("--reward", type=LibraryChoice("agiletrack.learning.env:RewardMode", sort=True),
+        default=None, help="Reward variant (default {}).", help_default=_documented("reward"))
+@option("--n-envs", type=int, default=None,
+        help="Vehicles in the vector environment (default {}).",
+        help_default=_documented("n_envs", grouped))
+@option("--eval-every", type=int, default=None,
+        help="Validation and checkpoint interval in steps (default {}).",
+        help_default=_documented("eval_every_steps", grouped))
+@option("--pool-size", type=int, default=None,
+        help="Training trajectories in the pool (default {}).",
+        help_default=_documented("pool_size", grouped))
+@option("--n-validation", type=int, default=None,
+        help="Validation trajectories (default {}).",
+        help_default=_documented("n_validation", grouped))
+@click.option("--no-advantage-norm", is_flag=True,
+              help="Skip per-minibatch advantage normalisation (no late degradation; README).")
+@click.option("--wall-fraction", type=click.FloatRange(0.0, 1.0), default=None,
+              help="Share of training trajectories moved to stop at a wall (README).")
+@click.option("--wall-penalty", type=click.FloatRange(0.0), default=None,
+              help="Reward lost per step at an x/y wall, fading out 1 cm from it (README).")
+@option("--seed", type=int, default=None, help="Seed (default {}).",
+        help_default=_documented("seed"))
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document at the end.")
+def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_size,
+              n_validation, no_advantage_norm, wall_fraction, wall_penalty, seed, as_json):
+    """PPO on the thesis trajectory distribution (thesis §4), with validation curve and
+    checkpoints; writes best_policy.npz, policy.npz, curve.csv and curve.png."""
+    from pathlib import Path
+
+    from agiletrack.learning.train import PPOTrainConfig, latest_checkpoint, require_torch
+    from agiletrack.learning.train import train as run_training
+    given = {k: v for k, v in (("observation", observation), ("reward", reward),
+                               ("n_envs", n_envs), ("eval_every_steps", eval_every),
+                               ("pool_size", pool_size), ("n_validation", n_validation),
+                               ("normalize_advantage", False if no_advantage_norm else None),
+                               ("wall_fraction", wall_fraction), ("wall_penalty", wall_penalty),
+                               ("seed", seed))
+             if v is not None}
+    if resume and given:
+        raise click.BadParameter("a resumed run keeps its configuration; only --steps may "
+                                 "change", param_hint="--resume")
+    if resume:
+        if steps is not None:
+            PPOTrainConfig(total_steps=steps)  # the configuration checks --steps now
+        cfg = None
+        latest_checkpoint(out)  # no checkpoint: one line before anything starts
+    else:
+        cfg = PPOTrainConfig(**given, **({} if steps is None else {"total_steps": steps}))
+    require_torch()
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from agiletrack.cli.output import console
+    with LazyProgress(TextColumn("ppo"), BarColumn(), TextColumn("{task.completed:,.0f} steps"),
+                      TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[val]}"),
+                      TimeElapsedColumn(), TimeRemainingColumn(), console=console()) as bars:
+        state = {}
+
+        def progress(done, total, record):
+            import time
+            now = time.perf_counter()
+            if "t0" not in state:
+                state["t0"], state["s0"] = now, done
+                state["task"] = bars.bar.add_task("ppo", total=None, rate="", val="")
+            rate = (done - state["s0"]) / max(now - state["t0"], 1e-9)
+            last = record["curve"][-1] if record["curve"] else None
+            val = "" if last is None else f"val x {last['x_cm']:.2f} y {last['y_cm']:.2f} cm"
+            bars.bar.update(state["task"], total=total, completed=done,
+                            rate=f"{rate:,.0f} steps/s", val=val)
+        record = run_training(cfg, out, resume=resume, total_steps=steps if resume else None,
+                              progress=progress)
+    from agiletrack.experiments import figures as plots
+    outp = Path(out)
+    plots.training_curve_figure(record["curve"], outp / "curve.png")
+    if as_json:
+        emit_json(record)
+        return
+    best = record["best"]
+    print_table(f"ppo: {record['steps']:,} steps in {record['wall_s']:.0f} s", [
+        ["validation (mean RMS)", "x [cm]", "y [cm]", "vx [cm/s]", "vy [cm/s]", "crash/OOB",
+         "wall-stop failures"],
+        ["final"] + [f"{record['curve'][-1][k]:.2f}" for k in ("x_cm", "y_cm", "vx_cm_s",
+                                                                "vy_cm_s")]
+        + [f"{record['curve'][-1]['crashed']}/{record['curve'][-1]['out_of_bounds']}",
+           str(record['curve'][-1].get('wall_failures', '-'))],
+        [f"best (step {best['steps']:,})"] + [f"{best[k]:.2f}" for k in ("x_cm", "y_cm",
+                                                                        "vx_cm_s", "vy_cm_s")]
+        + [f"{best['crashed']}/{best['out_of_bounds']}", str(best.get('wall_failures', '-'))]])
+    click.echo(f"wrote {outp / 'best_policy.npz'}, {outp / 'policy.npz'}, {outp / 'curve.csv'}, "
+               f"{outp / 'curve.png'}, {outp / 'checkpoints'}/")

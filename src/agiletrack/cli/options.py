@@ -1,0 +1,216 @@
+"""From flags to library inputs: options whose defaults and choices are the library's,
+tracker names, and the few checks that belong to the command line itself.
+
+The library validates its inputs (dataclasses at construction, functions on entry)
+and its messages name the field; the command line passes the values on and maps
+the field to the flag (:mod:`agiletrack.cli.errors`).  What stays here is what no
+library call checks, or checks in words that name no field (marked where it is done).
+
+Defaults the library defines are read from it on first use (:class:`LibraryDefault`),
+not typed again; reading them imports the defining module, so ``agiletrack --help``
+stays light and ``agiletrack VERB --help`` imports what the verb imports anyway.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import inspect
+
+import click
+
+
+# ------------------------------------------------------------- library defaults
+def library_value(ref: str):
+    """The value ``ref`` names: ``"module:Owner.name"`` a field of dataclass ``Owner``
+    (its default) or a parameter of function or class ``Owner`` (its default), or
+    ``"module:NAME"`` a module attribute."""
+    module, _, path = ref.partition(":")
+    obj = importlib.import_module(module)
+    *owner, name = path.split(".")
+    for part in owner:
+        obj = getattr(obj, part)
+    if not owner:
+        return getattr(obj, name)
+    if dataclasses.is_dataclass(obj):
+        f = {f.name: f for f in dataclasses.fields(obj)}[name]
+        return f.default if f.default is not dataclasses.MISSING else f.default_factory()
+    default = inspect.signature(obj).parameters[name].default
+    if default is inspect.Parameter.empty:
+        raise LookupError(f"{ref}: no default")
+    return default
+
+
+class LibraryDefault:
+    """An option's default, read from the library on first use: ``show`` turns the
+    library's value into the option's (``(0.0, 0.0)`` -> ``"0,0"``)."""
+
+    def __init__(self, ref: str, show=None):
+        self.ref = ref
+        self.show = show
+        self._value = None
+        self._read = False
+
+    def __call__(self):
+        if not self._read:
+            v = library_value(self.ref)
+            self._value = v if self.show is None else self.show(v)
+            self._read = True
+        return self._value
+
+
+class LibraryOption(click.Option):
+    """A click option whose ``default`` may be a :class:`LibraryDefault` (shown in the
+    help like a typed one), and whose help may say ``{}`` where ``help_default`` goes
+    (an option left unset, the library applying its own default)."""
+
+    def __init__(self, *decls, help_default: LibraryDefault | None = None, **attrs):
+        super().__init__(*decls, **attrs)
+        self.help_default = help_default
+
+    def get_default(self, ctx, call: bool = True):
+        value = super().get_default(ctx, call=call)
+        return value() if isinstance(value, LibraryDefault) else value
+
+    def get_help_record(self, ctx):
+        if self.help_default is not None:
+            self.help = self.help.format(self.help_default())
+            self.help_default = None
+        return super().get_help_record(ctx)
+
+
+def option(*decls, **attrs):
+    """``click.option`` with :class:`LibraryOption`."""
+    return click.option(*decls, cls=LibraryOption, **attrs)
+
+
+def comma_separated(values, number=str) -> str:
+    return ",".join(number(v) for v in values)
+
+
+def general(v) -> str:
+    """``0.0`` as ``0``, ``1.5`` as ``1.5``."""
+    return f"{v:g}"
+
+
+def grouped(n: int) -> str:
+    """``6000000`` as ``6 000 000``; below 10 000 ungrouped (``4096``)."""
+    return f"{n:,}".replace(",", " ") if n >= 10_000 else str(n)
+
+
+class LibraryChoice(click.Choice):
+    """``click.Choice`` among the names the library lists (a tuple in its order, or an
+    enum's values, ``sort``-ed if asked), read on first use."""
+
+    def __init__(self, ref: str, *, sort: bool = False):
+        self.ref = ref
+        self.sort = sort
+        self.case_sensitive = True
+        self._choices = None
+
+    @property
+    def choices(self):
+        if self._choices is None:
+            v = library_value(self.ref)
+            names = [m.value for m in v] if inspect.isclass(v) else list(v)
+            self._choices = tuple(sorted(names) if self.sort else names)
+        return self._choices
+
+
+# ------------------------------------------------------------------- trackers
+def _unknown_tracker(name: str) -> str | None:
+    from agiletrack.control import CONTROLLERS
+    if name in CONTROLLERS:
+        return None
+    return f"unknown controller {name!r}; choose from: {', '.join(sorted(CONTROLLERS))}"
+
+
+class TrackerName(click.ParamType):
+    """A tracker of the registry (``agiletrack.control.CONTROLLERS``), checked while
+    parsing: an unknown name fails naming its flag, before any work."""
+
+    name = "text"
+
+    def convert(self, value, param, ctx):
+        problem = _unknown_tracker(value)
+        if problem:
+            self.fail(problem, param, ctx)
+        return value
+
+
+class TrackerNames(click.ParamType):
+    """Comma-separated tracker names (blanks dropped), each checked as
+    :class:`TrackerName`."""
+
+    name = "text"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, list):
+            return value
+        names = [c.strip() for c in value.split(",") if c.strip()]
+        for name in names:
+            problem = _unknown_tracker(name)
+            if problem:
+                self.fail(problem, param, ctx)
+        return names
+
+
+TRACKER = TrackerName()
+TRACKERS = TrackerNames()
+
+
+def policy_option(controller: str, policy) -> dict:
+    """``--policy`` becomes the ppo factories' argument; for other trackers it is an error."""
+    from agiletrack.control import POLICY_TRACKERS
+    if policy is None:
+        return {}
+    if controller not in POLICY_TRACKERS:
+        raise click.BadParameter(f"only the {' and '.join(POLICY_TRACKERS)} controllers take a "
+                                 f"policy, not {controller!r}", param_hint="--policy")
+    return {"policy": policy}
+
+
+# --------------------------------------------------------------- other inputs
+def positive_int(ctx, param, value):
+    """Callback: a count >= 1 where the library's own check names no field."""
+    if value is not None and value < 1:
+        raise click.BadParameter(f"must be a positive integer, got {value}")
+    return value
+
+
+def check_seed(seed: int) -> None:
+    """``--seed`` >= 0: ``thesis_trajectory`` refuses a negative seed in words that name
+    no field, swarm's and avoid's random generators with numpy's own error."""
+    if seed < 0:
+        raise click.BadParameter(f"must be >= 0, got {seed}", param_hint="--seed")
+
+
+def parse_floats(text: str, n: int) -> list[float] | None:
+    """``text`` as ``n`` comma-separated numbers, or ``None``."""
+    try:
+        v = [float(a) for a in text.split(",")]
+    except ValueError:
+        return None
+    return v if len(v) == n else None
+
+
+def plant_config(mass_scale: float, drag_scale: float):
+    """SimConfig whose plant differs from the nominal vehicle by the given factors
+    (the vehicle's parameters check the scaled mass and area)."""
+    from agiletrack.core.params import CRAZYFLIE
+    from agiletrack.core.sim import SimConfig
+    plant = dataclasses.replace(CRAZYFLIE, mass_kg=CRAZYFLIE.mass_kg * mass_scale,
+                                effective_area_m2=CRAZYFLIE.effective_area_m2 * drag_scale)
+    return SimConfig(params=plant)
+
+
+def load_checked(path: str, allow_infeasible: bool):
+    """Load a trajectory file; refuse it if infeasible unless allowed."""
+    from agiletrack.reference.trajectory import TrajectoryError, check_feasibility, load_trajectory
+    traj = load_trajectory(path)
+    rep = check_feasibility(traj)
+    if not rep.feasible and not allow_infeasible:
+        raise TrajectoryError(path, "trajectory",
+                              f"infeasible: {rep.first_violation} "
+                              "(time-scale it, or pass --allow-infeasible)")
+    return traj, rep

@@ -1,0 +1,136 @@
+"""``agiletrack track`` (one trajectory, one tracker) and ``agiletrack compare``
+(the Monte Carlo comparison)."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from agiletrack.cli.options import (
+    TRACKER,
+    TRACKERS,
+    LibraryChoice,
+    LibraryDefault,
+    check_seed,
+    load_checked,
+    option,
+    plant_config,
+    policy_option,
+)
+from agiletrack.cli.output import LazyProgress, emit_json, print_table
+
+SIM_CONFIG = "agiletrack.core.sim:SimConfig"
+COMPARISON = "agiletrack.experiments.report:run_comparison"
+
+
+@click.command()
+@click.option("--trajectory", "traj_file", required=True, help="Trajectory file (JSON or CSV).")
+@click.option("--controller", type=TRACKER, default="pid", show_default=True, help="Tracker name.")
+@click.option("--log", "log_file", type=click.Path(dir_okay=False), default=None,
+              help="Write a CSV log, one row per physics step.")
+@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-track",
+              show_default=True, help="Folder for metrics.json and tracking.png.")
+@click.option("--no-figure", is_flag=True, help="Skip the PNG.")
+@click.option("--allow-infeasible", is_flag=True, help="Fly an infeasible trajectory anyway.")
+@option("--physics-hz", type=int, default=LibraryDefault(f"{SIM_CONFIG}.physics_hz"),
+        show_default=True)
+@option("--control-hz", type=int, default=LibraryDefault(f"{SIM_CONFIG}.control_hz"),
+        show_default=True)
+@click.option("--policy", type=str, default=None,
+              help="ppo or ppo-raw only: a policy .npz of your own (default: the shipped one).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, physics_hz,
+          control_hz, policy, as_json):
+    """Fly one trajectory with one controller: metrics, a tracking figure, a log."""
+    from pathlib import Path
+
+    from agiletrack.control import make_controller
+    from agiletrack.core._io import write_text
+    from agiletrack.core.sim import SimConfig
+    from agiletrack.experiments.runner import run_batch, write_log_csv
+    ctrl = make_controller(controller, **policy_option(controller, policy))
+    cfg = SimConfig(physics_hz=physics_hz, control_hz=control_hz)
+    traj, _ = load_checked(traj_file, allow_infeasible)
+    res = run_batch(ctrl, [traj], cfg, record=[0], log=log_file is not None)
+    doc = res.run_metrics(0)
+    doc["trajectory"] = traj_file
+    outp = Path(out)
+    write_text(outp / "metrics.json", json.dumps(doc, indent=1))
+    if not no_figure:
+        from agiletrack.experiments import figures as plots
+        plots.tracking_figure({controller: res.recording}, outp / "tracking.png")
+    if log_file:
+        write_log_csv(res.log, log_file, cfg.params)
+    if as_json:
+        emit_json(doc)
+        return
+    r = doc["rms"]
+    rows = [["metric", "value"]] + [[k, f"{v:.3f}"] for k, v in r.items()] + [
+        ["max_pos_error_cm", f"{doc['max_pos_error_cm']:.3f}"],
+        ["crashed", str(doc["crashed"])], ["out_of_bounds", str(doc["out_of_bounds"])],
+        ["ref_peak_accel_m_s2", f"{doc['ref_peak_accel_m_s2']:.3f}"],
+        ["ref_peak_speed_m_s", f"{doc['ref_peak_speed_m_s']:.3f}"],
+        ["control_ms mean / p99",
+         f"{doc['control_ms']['mean']:.4f} / {doc['control_ms']['p99']:.4f}"]]
+    print_table(f"{controller} on {traj_file}", rows)
+    click.echo(f"wrote {outp / 'metrics.json'}"
+               + ("" if no_figure else f", {outp / 'tracking.png'}")
+               + (f", {log_file}" if log_file else ""))
+
+
+@click.command()
+@click.option("--controllers", type=TRACKERS, default=None,
+              help="Comma-separated tracker names (default: all available).")
+@option("--n", "n", type=int, default=None,
+        help="Runs of the suite (default {}; 500 for the thesis protocol).",
+        help_default=LibraryDefault("agiletrack.experiments.report:DEFAULT_N"))
+@option("--seed", type=int, default=LibraryDefault(f"{COMPARISON}.seed"), show_default=True,
+        help="First seed of the suite.")
+@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-report",
+              show_default=True, help="Report folder.")
+@click.option("--mass-scale", type=float, default=1.0, show_default=True,
+              help="Plant mass = nominal x this (trackers keep the nominal model).")
+@click.option("--drag-scale", type=float, default=1.0, show_default=True,
+              help="Plant body drag = nominal x this (trackers keep the nominal model).")
+@click.option("--policy", type=str, default=None,
+              help="Policy .npz for ppo and ppo-raw (default: the shipped one).")
+@option("--suite", type=LibraryChoice("agiletrack.experiments.report:SUITES"),
+        default=LibraryDefault(f"{COMPARISON}.suite"), show_default=True,
+        help="thesis: the Monte Carlo suite; wall-stop: its runs that can be moved to "
+             "stop 0.5 mm from a wall (stress).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, as_json):
+    """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1), or on
+    the wall-stop stress suite."""
+    from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
+
+    from agiletrack.cli.output import console
+    from agiletrack.control import CONTROLLERS, POLICY_TRACKERS
+    from agiletrack.experiments.report import DEFAULT_N, run_comparison
+    names = sorted(CONTROLLERS) if controllers is None else controllers
+    check_seed(seed)
+    takers = [name for name in names if name in POLICY_TRACKERS]
+    if policy is not None and not takers:
+        raise click.BadParameter(f"only the {' and '.join(POLICY_TRACKERS)} trackers take a "
+                                 "policy; add one to --controllers", param_hint="--policy")
+    n = DEFAULT_N if n is None else n
+    config = plant_config(mass_scale, drag_scale)
+    with LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
+                      console=console(), transient=True) as bars:
+        tasks = {}
+
+        def progress(name, done, total):
+            if name not in tasks:
+                tasks[name] = bars.bar.add_task(f"{name} x {n} runs", total=total)
+            bars.bar.update(tasks[name], completed=done)
+        doc = run_comparison(names, n=n, seed=seed, out=out, progress=progress, config=config,
+                             controller_options={name: policy_option(name, policy)
+                                                 for name in takers},
+                             suite=suite)
+    if as_json:
+        emit_json(doc)
+        return
+    print_table(f"RMS over {doc['suite']['title']}", doc["table"])
+    click.echo(f"report written to {out}/ (summary.md, summary.csv, metrics.json, "
+               "tracking.png, rms_distribution.png)")

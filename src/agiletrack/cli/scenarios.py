@@ -1,0 +1,146 @@
+"""``agiletrack swarm`` (a time-synchronised pass of several vehicles) and
+``agiletrack avoid`` (collision avoidance in an obstacle field)."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from agiletrack.cli.options import (
+    TRACKER,
+    LibraryChoice,
+    LibraryDefault,
+    check_seed,
+    comma_separated,
+    option,
+    parse_floats,
+    plant_config,
+)
+from agiletrack.cli.output import LazyProgress, emit_json, print_table
+
+SWARM = "agiletrack.experiments.swarm"
+AVOID = "agiletrack.experiments.avoid"
+
+
+def _point(value: str, hint: str):
+    pt = parse_floats(value, 3)
+    if pt is None:
+        raise click.BadParameter(f"must be X,Y,Z in metres, got {value!r}", param_hint=hint)
+    return pt
+
+
+@click.command()
+@click.option("--n", "n", type=int, default=3, show_default=True, help="Number of vehicles.")
+@click.option("--controller", type=TRACKER, default="lqi", show_default=True, help="Tracker name.")
+@option("--meeting-point", type=str,
+        default=LibraryDefault(f"{SWARM}:make_scenario.meeting_point_m", comma_separated),
+        show_default=True, help="Centre of the 20 cm circle, X,Y,Z [m].")
+@option("--seed", type=int, default=LibraryDefault(f"{SWARM}:make_scenario.seed"),
+        show_default=True, help="Seed of the start layout.")
+@option("--min-gap", type=float, default=LibraryDefault(f"{SWARM}:fly.min_gap_s"),
+        show_default=True, help="Least time between two passes [s].")
+@option("--timing", type=LibraryChoice(f"{SWARM}:TIMINGS"),
+        default=LibraryDefault(f"{SWARM}:fly.timing"),
+        show_default=True, help="Put each vehicle's predicted flown crossing on its slot "
+        "(tracker), or its reference's crossing, as the thesis does (reference).")
+@click.option("--mass-scale", type=float, default=1.0, show_default=True,
+              help="Flown plant mass = nominal x this (the timing prediction keeps the nominal).")
+@click.option("--drag-scale", type=float, default=1.0, show_default=True,
+              help="Flown plant body drag = nominal x this (prediction: nominal).")
+@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-swarm",
+              show_default=True, help="Folder for report.json and the figures.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_scale, out,
+          as_json):
+    """Time-synchronised pass of N vehicles through a 20 cm circle (thesis §3.1.3)."""
+    from pathlib import Path
+
+    from agiletrack.control import make_controller
+    from agiletrack.core._io import write_text
+    from agiletrack.experiments import figures as plots
+    from agiletrack.experiments.swarm import fly, make_scenario
+    check_seed(seed)
+    ctrl = make_controller(controller)
+    scenario = make_scenario(n, _point(meeting_point, "--meeting-point"), seed=seed)
+    plant = plant_config(mass_scale, drag_scale)
+    report = fly(ctrl, scenario, min_gap_s=min_gap, timing=timing, config=plant)
+    outp = Path(out)
+    plots.swarm_figures(report, outp / "top_view.png", outp / "xyz.png")
+    doc = {k: v for k, v in report.items() if k != "recording"}
+    write_text(outp / "report.json", json.dumps(doc, indent=1))
+    if as_json:
+        emit_json(doc)
+        return
+    rows = [["vehicle", "priority", "planned [s]", "reference [s]", "actual [s]", "error [s]",
+             "pass [cm]", "in circle", "knot scale"]]
+    rows += [[v["vehicle"], v["priority"], f"{v['planned_time_s']:.0f}",
+              f"{v['reference_time_s']:.3f}", f"{v['actual_time_s']:.3f}",
+              f"{v['timing_error_s']:.3f}",
+              f"{100 * v['pass_distance_m']:.1f}", "yes" if v["inside_circle"] else "NO",
+              f"{v['knot_scale']:.2f}"] for v in doc["vehicles"]]
+    print_table(f"{controller}: {n} vehicles through {doc['meeting_point_m']} "
+                f"({timing} timing)", rows)
+    sep = doc["min_separation_m"]
+    click.echo(f"mean timing error {doc['mean_timing_error_s']:.3f} s (max "
+               f"{doc['max_timing_error_s']:.3f} s); every pass in the circle: "
+               f"{'yes' if doc['all_inside_circle'] else 'NO'}; minimum separation "
+               f"{'-' if sep is None else f'{sep:.2f} m'}; conflicts predicted before / after "
+               f"scheduling: {len(doc['conflicts_before'])} / {len(doc['conflicts_after'])}")
+    click.echo(f"wrote {outp / 'report.json'}, {outp / 'top_view.png'}, {outp / 'xyz.png'}")
+
+
+@click.command()
+@click.option("--trials", type=int, default=10, show_default=True, help="Seeded obstacle fields.")
+@click.option("--controller", type=TRACKER, default="lqi", show_default=True, help="Tracker name.")
+@option("--density", type=float, default=LibraryDefault(f"{AVOID}:AvoidConfig.density_per_m2"),
+        show_default=True, help="Obstacles per m^2 between start and goal.")
+@option("--seed", type=int, default=LibraryDefault(f"{AVOID}:run_trials.first_seed"),
+        show_default=True, help="First seed.")
+@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-avoid",
+              show_default=True, help="Folder for report.json and the figure.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def avoid(trials, controller, density, seed, out, as_json):
+    """Collision avoidance through a random obstacle field with a 1 m, 20 deg sensor (§3.2.1)."""
+    from pathlib import Path
+
+    from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
+
+    from agiletrack.cli.output import console
+    from agiletrack.control import make_controller
+    from agiletrack.core._io import write_text
+    from agiletrack.experiments import figures as plots
+    from agiletrack.experiments.avoid import AvoidConfig, run_trial, run_trials
+    check_seed(seed)
+    cfg = AvoidConfig(density_per_m2=density)
+    with LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
+                      console=console(), transient=True) as bars:
+        tasks = []
+
+        def progress(done, total):
+            if not tasks:
+                tasks.append(bars.bar.add_task(f"avoid x {trials} trials", total=trials))
+            bars.bar.update(tasks[0], completed=done)
+        doc = run_trials(lambda: make_controller(controller), trials, cfg, first_seed=seed,
+                         progress=progress)
+    doc["controller"] = controller
+    outp = Path(out)
+    write_text(outp / "report.json", json.dumps(doc, indent=1))
+    shown = run_trial(make_controller(controller), cfg, seed, record=True)
+    plots.avoid_figure(shown, outp / "avoid.png")
+    if as_json:
+        emit_json(doc)
+        return
+    ok_v, ok_a = doc["success_peak_speed_m_s"], doc["success_peak_accel_m_s2"]
+    ok = "-" if ok_v is None else f"{ok_v:.2f} m/s, {ok_a:.1f} m/s^2"
+    click.echo(f"{controller}: success {100 * doc['success_rate']:.0f} % of {trials} "
+               f"({doc['collisions']} collisions, {doc['crashes']} crashes); peak speed "
+               f"{doc['peak_speed_m_s']:.2f} m/s, peak acceleration {doc['peak_accel_m_s2']:.1f} "
+               f"m/s^2 ({ok} over the successful trials; thesis flight: 3.74 m/s, 7.8 m/s^2); "
+               f"re-planner over all "
+               f"{doc['planner_calls']} calls: median / p99 / max "
+               f"{doc['planner_ms_all_median']:.3f}"
+               f" / {doc['planner_ms_all_p99']:.2f} / {doc['planner_ms_max']:.2f} ms wall clock, "
+               f"{doc['planner_cpu_ms_all_median']:.3f} / {doc['planner_cpu_ms_all_p99']:.2f} / "
+               f"{doc['planner_cpu_ms_all_max']:.2f} ms CPU")
+    click.echo(f"wrote {outp / 'report.json'}, {outp / 'avoid.png'}")

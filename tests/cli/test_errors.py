@@ -1,0 +1,217 @@
+"""The command line's error contract, in process (``agiletrack.cli.main``): a
+deliberate error (:class:`~agiletrack.core.errors.AgiletrackError`), a file error
+(:class:`OSError`) or a usage error is one line and exit 2; anything else is a bug,
+shown with its traceback and a request to report it, exit 3.  Library messages name
+fields; the field-to-flag table turns them into the flag the user typed, and every
+entry of it is checked against what the library really raises."""
+
+from __future__ import annotations
+
+import click
+import pytest
+
+from agiletrack.cli import cli, main
+from agiletrack.cli.errors import BUG_REPORT, EXIT_BAD_INPUT, EXIT_BUG, FIELD_FLAGS, user_message
+from agiletrack.cli.options import LibraryDefault, LibraryOption, plant_config
+from agiletrack.core.errors import AgiletrackError, ConfigError, MissingExtraError
+
+
+def run_main(capsys, *argv) -> tuple[int, str, str]:
+    """``main(argv)`` in process: (exit code, stdout, stderr)."""
+    with pytest.raises(SystemExit) as e:
+        main(list(argv))
+    out, err = capsys.readouterr()
+    return e.value.code, out, err
+
+
+def one_error_line(code, err, expected_code) -> str:
+    assert code == expected_code, err
+    assert "Traceback" not in err
+    lines = err.strip("\n").splitlines()
+    assert len(lines) == 1 and lines[0].startswith("agiletrack: error: "), err
+    return lines[0]
+
+
+@pytest.fixture
+def raising(monkeypatch):
+    """``raising(exc)``: an ``agiletrack boom`` command that raises ``exc``."""
+    def make(exc):
+        @click.command("boom")
+        def boom():
+            raise exc
+        monkeypatch.setitem(cli.commands, "boom", boom)
+    return make
+
+
+# ------------------------------------------------------------- error mapping
+@pytest.mark.parametrize("exc", [
+    AgiletrackError("t.json: trajectory: infeasible"),
+    ConfigError("obstacle field: would cover the whole square"),
+    MissingExtraError('training needs the \'train\' extra: pip install "agiletrack[train]"'),
+], ids=["AgiletrackError", "ConfigError", "MissingExtraError"])
+def test_a_deliberate_error_is_one_line_and_exit_2(exc, raising, capsys):
+    raising(exc)
+    code, out, err = run_main(capsys, "boom")
+    assert one_error_line(code, err, EXIT_BAD_INPUT) == f"agiletrack: error: {exc}"
+    assert out == ""
+
+
+def test_a_multi_line_message_is_still_one_line(raising, capsys):
+    raising(ConfigError("first\nsecond"))
+    code, _, err = run_main(capsys, "boom")
+    assert one_error_line(code, err, EXIT_BAD_INPUT) == "agiletrack: error: first second"
+
+
+def test_an_os_error_is_one_line_and_exit_2(raising, capsys):
+    raising(FileNotFoundError(2, "No such file or directory", "nope.csv"))
+    code, _, err = run_main(capsys, "boom")
+    line = one_error_line(code, err, EXIT_BAD_INPUT)
+    assert "nope.csv" in line and "No such file" in line
+
+
+def test_a_usage_error_is_one_line_and_exit_2(capsys):
+    code, _, err = run_main(capsys, "nosuchverb")
+    assert "nosuchverb" in one_error_line(code, err, EXIT_BAD_INPUT)
+    code, _, err = run_main(capsys, "track")
+    assert "--trajectory" in one_error_line(code, err, EXIT_BAD_INPUT)
+
+
+@pytest.mark.parametrize("exc", [RuntimeError("kernel state corrupt"),
+                                 ValueError("operands could not be broadcast"),
+                                 ImportError("cannot import name 'x'")],
+                         ids=["RuntimeError", "ValueError", "ImportError"])
+def test_anything_else_is_a_bug_with_traceback_and_report_line(exc, raising, capsys):
+    raising(exc)
+    code, _, err = run_main(capsys, "boom")
+    assert code == EXIT_BUG
+    lines = err.strip("\n").splitlines()
+    assert lines[0] == "Traceback (most recent call last):"
+    assert f"{type(exc).__name__}: {exc}" in lines
+    assert lines[-1] == BUG_REPORT
+    assert "report" in BUG_REPORT and "traceback" in BUG_REPORT
+
+
+def test_a_field_in_the_message_becomes_its_flag(raising, capsys):
+    raising(ConfigError("SimConfig.physics_hz: must be a multiple of the rate loop's 500 Hz, "
+                        "got 7"))
+    code, _, err = run_main(capsys, "boom")
+    assert one_error_line(code, err, EXIT_BAD_INPUT) == (
+        "agiletrack: error: --physics-hz (SimConfig.physics_hz): must be a multiple of the "
+        "rate loop's 500 Hz, got 7")
+
+
+# ------------------------------------------------------------ field -> flag
+def test_user_message_names_the_flag_and_keeps_the_field():
+    assert user_message(ConfigError("PPOTrainConfig.n_envs: must be an integer >= 1, got 0")) \
+        == "--n-envs (PPOTrainConfig.n_envs): must be an integer >= 1, got 0"
+    # a field that is the flag in words is not repeated
+    assert user_message(ConfigError("meeting point: [5.0, 2.0, 1.0] lies outside the box")) \
+        == "--meeting-point: [5.0, 2.0, 1.0] lies outside the box"
+
+
+@pytest.mark.parametrize("text", [
+    "t.json: knots: decreasing at index 7",           # a file's message: source first
+    "PPOTrainConfig.n_minibatches: must divide 448",  # a field no flag sets
+    "SimConfig.physics_hz must be positive",          # no "field: " in front
+])
+def test_user_message_leaves_other_messages_alone(text):
+    assert user_message(ConfigError(text)) == text
+
+
+def _swarm_scenario():
+    from agiletrack.experiments.swarm import make_scenario
+    return make_scenario(2)
+
+
+def _raises(call):
+    """What ``call`` raises: the field in front of its message."""
+    with pytest.raises(AgiletrackError) as e:
+        call()
+    return str(e.value).partition(": ")[0]
+
+
+def _cases():
+    """(field, a library call that fails on it) for every entry of FIELD_FLAGS."""
+    from agiletrack.core.sim import SimConfig
+    from agiletrack.experiments.avoid import AvoidConfig, run_trials
+    from agiletrack.experiments.report import run_comparison
+    from agiletrack.experiments.swarm import make_scenario, schedule
+    from agiletrack.learning.train import PPOTrainConfig
+    return {
+        "SimConfig.physics_hz": lambda: SimConfig(physics_hz=7),
+        "SimConfig.control_hz": lambda: SimConfig(control_hz=7),
+        "CrazyflieParams.mass_kg": lambda: plant_config(0.0, 1.0),
+        "CrazyflieParams.effective_area_m2": lambda: plant_config(1.0, -1.0),
+        "CrazyflieParams.max_thrust_n": lambda: plant_config(100.0, 1.0),
+        "run_comparison.n": lambda: run_comparison(["pid"], n=0),
+        "run_comparison.controllers": lambda: run_comparison([], n=1),
+        "number of vehicles": lambda: make_scenario(0),
+        "meeting point": lambda: make_scenario(2, (5.0, 2.0, 1.0)),
+        "min_gap_s": lambda: schedule(_swarm_scenario().trajectories, (2.0, 2.0, 1.0), -1.0),
+        "AvoidConfig.density_per_m2": lambda: AvoidConfig(density_per_m2=-1.0),
+        "run_trials.trials": lambda: run_trials(None, 0),
+        "PPOTrainConfig.total_steps": lambda: PPOTrainConfig(total_steps=0),
+        "PPOTrainConfig.n_envs": lambda: PPOTrainConfig(n_envs=0),
+        "PPOTrainConfig.eval_every_steps": lambda: PPOTrainConfig(eval_every_steps=0),
+        "PPOTrainConfig.pool_size": lambda: PPOTrainConfig(pool_size=0),
+        "PPOTrainConfig.n_validation": lambda: PPOTrainConfig(n_validation=0),
+        "PPOTrainConfig.wall_fraction": lambda: PPOTrainConfig(wall_fraction=2.0),
+        "PPOTrainConfig.wall_penalty": lambda: PPOTrainConfig(wall_penalty=float("inf")),
+    }
+
+
+def test_every_table_entry_is_tested():
+    assert set(_cases()) == set(FIELD_FLAGS)
+
+
+@pytest.mark.parametrize("field", sorted(FIELD_FLAGS))
+def test_the_library_names_each_tabled_field(field):
+    assert _raises(_cases()[field]) == field
+
+
+def _option_flags(command) -> set[str]:
+    flags = set()
+    for p in command.params:
+        flags.update(p.opts)
+    for sub in getattr(command, "commands", {}).values():
+        flags |= _option_flags(sub)
+    return flags
+
+
+def test_every_tabled_flag_is_an_option():
+    assert set(FIELD_FLAGS.values()) <= _option_flags(cli)
+
+
+# ---------------------------------------------------------- library defaults
+def _library_options(command, path=()):
+    for p in command.params:
+        if isinstance(p, LibraryOption):
+            yield " ".join(path), p
+    for name, sub in getattr(command, "commands", {}).items():
+        yield from _library_options(sub, (*path, name))
+
+
+@pytest.mark.parametrize("verb, option", list(_library_options(cli)),
+                         ids=lambda x: x if isinstance(x, str) else x.opts[0])
+def test_every_library_default_exists(verb, option):
+    # a renamed field or parameter fails here, not in a user's --help
+    defaults = [d for d in (option.default, option.help_default) if isinstance(d, LibraryDefault)]
+    assert defaults, f"{verb} {option.opts[0]}: no library default"
+    for d in defaults:
+        assert d() is not None
+
+
+def test_defaults_are_the_library_s():
+    from agiletrack.core.sim import SimConfig
+    from agiletrack.hardware.fly import FlightOptions, SafetyEnvelope
+    ctx = click.Context(cli)
+    track = cli.commands["track"]
+    fly = cli.commands["fly"]
+
+    def default(command, name):
+        return next(p for p in command.params if p.name == name).get_default(ctx)
+    assert default(track, "physics_hz") == SimConfig().physics_hz
+    assert default(track, "control_hz") == SimConfig().control_hz
+    assert default(fly, "max_tilt_deg") == SafetyEnvelope().max_tilt_deg
+    assert default(fly, "hold_s") == FlightOptions().hold_s
+    assert default(fly, "geofence") == "0,0,0,4,4,2"
