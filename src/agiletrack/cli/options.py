@@ -103,6 +103,7 @@ class LibraryChoice(click.Choice):
     enum's values, ``sort``-ed if asked), read on first use."""
 
     def __init__(self, ref: str, *, sort: bool = False):
+        # click.Choice.__init__ would store the choices now; they are read on first use
         self.ref = ref
         self.sort = sort
         self.case_sensitive = True
