@@ -20,7 +20,8 @@ import importlib
 __version__ = "0.1.0"
 
 _LAZY = {
-    "CrazyflieParams": "core.params", "FirmwareGains": "core.params", "AltitudeGains": "core.params",
+    "CrazyflieParams": "core.params", "FirmwareGains": "core.params",
+    "AltitudeGains": "core.params",
     "CRAZYFLIE": "core.params",
     "Simulator": "core.sim", "SimConfig": "core.sim", "ExitStatus": "core.sim",
     "Trajectory": "reference.trajectory", "load_trajectory": "reference.trajectory",

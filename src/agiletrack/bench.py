@@ -231,8 +231,8 @@ def machine() -> dict:
 def run_bench(*, quick: bool = False, progress=None) -> dict:
     """All benchmark figures as one JSON-able document.
 
-    ``quick`` skips the 500-run comparison and the 10 000-vehicle memory run.  ``progress(label)`` is called
-    before each part.
+    ``quick`` skips the 500-run comparison and the 10 000-vehicle memory run.
+    ``progress(label)`` is called before each part.
     """
     out = {"sim_steps_per_s": {}, "sim_steps_per_s_spread": {}}
     for batch in (1, 64, 4096):

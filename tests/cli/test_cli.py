@@ -174,7 +174,7 @@ def test_show_writes_png(files, tmp_path):
 def test_track_json(tracked):
     assert tracked["rc"] == 0, tracked["err"]
     doc = one_json(tracked["out"])
-    assert METRICS_KEYS <= doc.keys()
+    assert doc.keys() >= METRICS_KEYS
     assert doc["controller"] == "pid" and doc["n_runs"] == 1
     assert set(doc["rms"]) == RMS_KEYS
     assert all(math.isfinite(v) and v >= 0 for v in doc["rms"].values())
@@ -370,9 +370,9 @@ def test_compare_report(tmp_path):
     pid = doc["controllers"]["pid"]
     assert pid["n_runs"] == 2
     assert len(pid["runs"]) == 2
-    assert METRICS_KEYS <= pid.keys() and set(pid["rms"]) == RMS_KEYS
+    assert pid.keys() >= METRICS_KEYS and set(pid["rms"]) == RMS_KEYS
     for r in pid["runs"]:
-        assert METRICS_KEYS <= r.keys() and r["n_runs"] == 1
+        assert r.keys() >= METRICS_KEYS and r["n_runs"] == 1
     rep = tmp_path / "rep"
     assert sorted(p.name for p in rep.iterdir()) == sorted(
         ["summary.md", "summary.csv", "metrics.json", "tracking.png", "rms_distribution.png"])
@@ -425,8 +425,8 @@ def test_console_script_help_is_fast(tmp_path):
     if not script.exists():
         pytest.skip("console script not installed next to this interpreter")
     t0 = time.perf_counter()
-    p = subprocess.run([str(script), "--help"], check=False, cwd=tmp_path, capture_output=True, text=True,
-                       timeout=TIMEOUT_S, env=cli_env())
+    p = subprocess.run([str(script), "--help"], check=False, cwd=tmp_path, capture_output=True,
+                       text=True, timeout=TIMEOUT_S, env=cli_env())
     wall = time.perf_counter() - t0
     assert p.returncode == 0, p.stderr
     assert p.stdout.startswith("Usage: agiletrack")

@@ -56,7 +56,7 @@ def test_inverse_map_round_trips_including_large_tilt():
     n = 2000
     a = rng.uniform(-25, 25, (n, 3))
     a[:, 2] = rng.uniform(-0.9 * 9.81, 25, n)
-    u = a + [0, 0, 9.81]
+    u = a + np.array([0, 0, 9.81])
     psi = rng.uniform(-np.pi, np.pi, n)
     T, phi, theta = f_p_inverse(u, psi, M)
     assert np.max(np.degrees(np.hypot(phi, theta))) > 60  # large tilts were covered
@@ -85,9 +85,9 @@ def test_tilt_clip_batched_equals_the_kernel_looped_and_keeps_the_vertical_part(
 
 def test_inverse_map_signs_eq_3_9_3_10():
     g = np.array([[0, 0, 9.81]])
-    _, phi, theta = f_p_inverse(g + [[2.0, 0, 0]], np.zeros(1), M)
+    _, phi, theta = f_p_inverse(g + np.array([[2.0, 0, 0]]), np.zeros(1), M)
     assert theta[0] > 0 and abs(phi[0]) < 1e-12       # forward: pitch nose down
-    _, phi, theta = f_p_inverse(g + [[0, 2.0, 0]], np.zeros(1), M)
+    _, phi, theta = f_p_inverse(g + np.array([[0, 2.0, 0]]), np.zeros(1), M)
     assert phi[0] < 0 and abs(theta[0]) < 1e-12       # left (+y): negative roll
 
 

@@ -65,7 +65,7 @@ def test_missing_or_non_npz_policy_is_one_clear_error(tmp_path):
     with pytest.raises(PolicyError, match="file: not found"):
         MLPPolicy.load(tmp_path / "none.npz")
     (tmp_path / "junk.npz").write_bytes(b"\x80\x04junk")
-    with pytest.raises(PolicyError, match="not a readable .npz"):
+    with pytest.raises(PolicyError, match=r"not a readable \.npz"):
         MLPPolicy.load(tmp_path / "junk.npz")
 
 
@@ -76,7 +76,7 @@ def test_a_pickled_object_array_is_refused(tmp_path):
         arrays[f"w{j}"], arrays[f"b{j}"] = w, b
     arrays["w0"] = np.array([object()], dtype=object)
     np.savez(tmp_path / "pickled.npz", **arrays)
-    with pytest.raises(PolicyError, match="not a readable .npz"):
+    with pytest.raises(PolicyError, match=r"not a readable \.npz"):
         MLPPolicy.load(tmp_path / "pickled.npz")
 
 

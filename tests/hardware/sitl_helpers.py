@@ -3,6 +3,7 @@ a subprocess, a pose-stream monitor."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import socket
@@ -32,9 +33,9 @@ def free_port() -> int:
                     socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
                 a.bind(("127.0.0.1", p))
                 b.bind(("127.0.0.1", p + POSE_PORT_OFFSET))
-            return p
         except OSError:
             continue
+        return p
     raise RuntimeError("no free UDP port pair")
 
 
@@ -110,9 +111,7 @@ class PoseMonitor:
 
     def close(self) -> None:
         self._stop = True
-        try:
+        with contextlib.suppress(OSError):
             self.sock.send(POSE_UNSUBSCRIBE)
-        except OSError:
-            pass
         self._th.join(timeout=1)
         self.sock.close()

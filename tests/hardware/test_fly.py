@@ -113,7 +113,8 @@ def test_fly_through_cflib_matches_track(name, traj_file, tmp_path):
     print(f"\n{name}: fly RMS {fly_cm:.2f} cm vs track {track_cm:.2f} cm "
           f"({fly_cm / track_cm:.2f}x); loop period median {lp['period_ms']['median']:.2f} ms, "
           f"p99 {lp['period_ms']['p99']:.2f} ms; pose->setpoint median "
-          f"{lp['pose_to_setpoint_ms']['median']:.2f} ms, p99 {lp['pose_to_setpoint_ms']['p99']:.2f}"
+          f"{lp['pose_to_setpoint_ms']['median']:.2f} ms, "
+          f"p99 {lp['pose_to_setpoint_ms']['p99']:.2f}"
           f" ms; at the vehicle: setpoint {rtt['median']:.2f} ms (p99 {rtt['p99']:.2f}) after "
           f"its pose; missed frames {lp['missed_frames']}")
     assert fly_cm <= RMS_FACTOR * track_cm

@@ -60,9 +60,10 @@ def free_port_block(n: int) -> int:
                     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                     socks.append(s)
                     s.bind(("127.0.0.1", q))
-            return p
         except OSError:
             continue
+        else:
+            return p
         finally:
             for s in socks:
                 s.close()

@@ -55,7 +55,7 @@ def test_the_trajectory_end_truncates():
     cp = np.tile([2.0, 2.0, 1.0], (6, 1))
     traj = Trajectory(np.r_[np.zeros(6), np.full(6, 0.5)], cp)
     env.reset(seed=0, options={"trajectory": traj})
-    for k in range(50):
+    for k in range(50):  # noqa: B007  (k is the step count checked after the loop)
         _, reward, terminated, truncated, _ = env.step(np.zeros(2))
         assert not terminated
         if truncated:
@@ -349,7 +349,7 @@ def test_observe_table_checks_rows_and_out():
     with pytest.raises(ValueError, match="rows needs"):
         observe_table(*args, rows=[0])
     out = np.zeros((2, 18), dtype=np.float32)
-    with pytest.raises(ValueError, match="0..1"):
+    with pytest.raises(ValueError, match=r"0\.\.1"):
         observe_table(*args, rows=[2], out=out)
     with pytest.raises(ValueError, match="float32"):
         observe_table(*args, out=np.zeros((2, 18)))

@@ -75,7 +75,8 @@ def test_resume_picks_up_the_step_count_and_continues_exactly(trained, tmp_path)
     assert rec["steps"] == 2048
     a = MLPPolicy.load(out / "a" / "policy.npz")
     b = MLPPolicy.load(tmp_path / "b" / "policy.npz")
-    for (wa, ba), (wb, bb) in zip(a.weights, b.weights):  # interrupted == uninterrupted
+    # interrupted == uninterrupted
+    for (wa, ba), (wb, bb) in zip(a.weights, b.weights, strict=True):
         assert np.array_equal(wa, wb) and np.array_equal(ba, bb)
 
 
@@ -91,10 +92,10 @@ def test_a_corrupted_checkpoint_is_a_clear_error(trained, tmp_path):
     shutil.copytree(out / "a", c)
     ck = latest_checkpoint(c)
     (ck / "model.zip").write_bytes(b"not a zip")
-    with pytest.raises(CheckpointError, match="model.zip: cannot load the model"):
+    with pytest.raises(CheckpointError, match=r"model\.zip: cannot load the model"):
         train(None, c, resume=True)
     (ck / "record.json").write_text("{")
-    with pytest.raises(CheckpointError, match="record.json: unreadable"):
+    with pytest.raises(CheckpointError, match=r"record\.json: unreadable"):
         train(None, c, resume=True)
 
 

@@ -45,11 +45,11 @@ def train():
         help="Validation trajectories (default {}).",
         help_default=_documented("n_validation", grouped))
 @click.option("--no-advantage-norm", is_flag=True,
-              help="Skip per-minibatch advantage normalisation (no late degradation; README).")
+              help="Skip per-minibatch advantage normalisation (no late degradation; docs/ppo.md).")
 @click.option("--wall-fraction", type=click.FloatRange(0.0, 1.0), default=None,
-              help="Share of training trajectories moved to stop at a wall (README).")
+              help="Share of training trajectories moved to stop at a wall (docs/ppo.md).")
 @click.option("--wall-penalty", type=click.FloatRange(0.0), default=None,
-              help="Reward lost per step at an x/y wall, fading out 1 cm from it (README).")
+              help="Reward lost per step at an x/y wall, fading out 1 cm from it (docs/ppo.md).")
 @option("--seed", type=int, default=None, help="Seed (default {}).",
         help_default=_documented("seed"))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document at the end.")

@@ -43,7 +43,8 @@ def make_controller(name: str, **kwargs) -> Controller:
     """A new controller by name; unknown names raise ``ValueError`` listing the choices."""
     factory = CONTROLLERS.get(name)
     if factory is None:
-        raise ConfigError(f"unknown controller {name!r}; choose from: {', '.join(sorted(CONTROLLERS))}")
+        choices = ", ".join(sorted(CONTROLLERS))
+        raise ConfigError(f"unknown controller {name!r}; choose from: {choices}")
     ctrl = factory(**kwargs)
     ctrl.name = name
     return ctrl

@@ -73,7 +73,7 @@ class CEMModel(enum.Enum):
 class CEMConfig:
     """Every parameter of the cross-entropy tracker.
 
-    Defaults chosen by sweeps on validation seeds 10000..10029 (README): one
+    Defaults chosen by sweeps on validation seeds 10000..10029 (docs/cem.md): one
     parameter at a time around a first guess, then combinations.  The velocity
     weight is the one departure from Eq. 5.1: equal weights (w_v = 1) give
     1.26 / 1.63 cm there, w_v = 0.1 gives 0.53 / 0.68 cm (and 2.2 / 2.6 cm/s).
@@ -129,11 +129,12 @@ class CEMConfig:
         for name in ints:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
-                raise ConfigError(f"CEMConfig.{name}: must be an integer, got {v!r}")  # noqa: TRY004
+                raise ConfigError(f"CEMConfig.{name}: must be an integer, got {v!r}")
         if self.horizon_steps < 1:
             raise ConfigError(f"CEMConfig.horizon_steps: must be >= 1, got {self.horizon_steps}")
         if not 2 <= self.n_knots <= self.horizon_steps + 1:
-            raise ConfigError(f"CEMConfig.n_knots: must be in 2..horizon_steps+1, got {self.n_knots}")
+            raise ConfigError(f"CEMConfig.n_knots: must be in 2..horizon_steps+1, "
+                              f"got {self.n_knots}")
         if self.samples < 2:
             raise ConfigError(f"CEMConfig.samples: must be >= 2, got {self.samples}")
         if not 1 <= self.elites < self.samples:
@@ -145,7 +146,8 @@ class CEMConfig:
             raise ConfigError(f"CEMConfig.seed: must be >= 0, got {self.seed}")
         box = self.box_xy_m
         if (len(box) != 4 or not all(math.isfinite(v) for v in box)
-                or box[2] - box[0] <= 2 * self.box_margin_m or box[3] - box[1] <= 2 * self.box_margin_m):
+                or box[2] - box[0] <= 2 * self.box_margin_m
+                or box[3] - box[1] <= 2 * self.box_margin_m):
             raise ConfigError(f"CEMConfig.box_xy_m: must be (x_lo, y_lo, x_hi, y_hi) with room "
                              f"inside the margin, got {box!r}")
         for f in dataclasses.fields(self):
@@ -159,9 +161,10 @@ class CEMConfig:
         if not 0 < self.smoothing <= 1:
             raise ConfigError(f"CEMConfig.smoothing: must be in (0, 1], got {self.smoothing}")
         if not 0 < self.tilt_limit_deg < 90:
-            raise ConfigError(f"CEMConfig.tilt_limit_deg: must be in (0, 90), got {self.tilt_limit_deg}")
+            raise ConfigError(f"CEMConfig.tilt_limit_deg: must be in (0, 90), "
+                              f"got {self.tilt_limit_deg}")
         if not isinstance(self.model, CEMModel):
-            raise ConfigError(f"CEMConfig.model: must be a CEMModel, got {self.model!r}")  # noqa: TRY004
+            raise ConfigError(f"CEMConfig.model: must be a CEMModel, got {self.model!r}")
 
 
 # ------------------------------------------------------------ compiled core
@@ -427,7 +430,8 @@ class CEMController(Controller):
         self._G = fwm.pack_gains(self.model_gains)
         self._ints = np.array([c.samples, c.elites, c.iterations,
                                1 if c.model is CEMModel.FULL else 0,
-                               config.ticks_per_control, config.physics_hz // self.model_gains.attitude_hz,
+                               config.ticks_per_control,
+                               config.physics_hz // self.model_gains.attitude_hz,
                                config.physics_hz // self.model_gains.rate_hz], dtype=np.int64)
         self._reals = np.array([self.spacing, self.dt_s, p.gravity_m_s2, drag_c, c.vel_weight,
                                 c.smooth_weight, math.radians(c.std_init_deg),

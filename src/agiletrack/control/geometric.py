@@ -86,7 +86,7 @@ class GeometricConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.thrust, ThrustMode):
-            raise ConfigError(f"GeometricConfig.thrust: must be a ThrustMode, got {self.thrust!r}")  # noqa: TRY004
+            raise ConfigError(f"GeometricConfig.thrust: must be a ThrustMode, got {self.thrust!r}")
         for f in dataclasses.fields(self):
             if f.name == "thrust":
                 continue

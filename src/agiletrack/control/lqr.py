@@ -20,7 +20,7 @@ Two presets (:data:`LQR_THESIS`, :data:`LQR_TUNED`; LQI adds :data:`LQI_TUNED`):
   (not the 500-run suite), and a lead on the feed-forward that inverts the
   firmware attitude loop's lag: ``u^r = a_r + tau_1 j_r + tau_2 s_r + g e_z`` with
   the reference jerk ``j_r`` and snap ``s_r``.  The lag is what separates the
-  thesis's 20-35 cm classical results from its model-based ones (README).
+  thesis's 20-35 cm classical results from its model-based ones (docs/spec.md §4).
 """
 
 from __future__ import annotations

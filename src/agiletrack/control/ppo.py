@@ -140,10 +140,12 @@ class MLPPolicy:
                               f"unknown activation {manifest.get('activation')!r}")
         scale = manifest.get("action_scale_deg")
         if not isinstance(scale, (int, float)) or not 0 < scale <= 90:
-            raise PolicyError(src, "manifest.action_scale_deg", f"must be in (0, 90], got {scale!r}")
+            raise PolicyError(src, "manifest.action_scale_deg",
+                              f"must be in (0, 90], got {scale!r}")
         n_layers = manifest.get("n_layers")
         if not isinstance(n_layers, int) or n_layers < 1:
-            raise PolicyError(src, "manifest.n_layers", f"must be an integer >= 1, got {n_layers!r}")
+            raise PolicyError(src, "manifest.n_layers",
+                              f"must be an integer >= 1, got {n_layers!r}")
         weights = []
         width = OBS_SIZE[ObservationMode(obs)]
         for j in range(n_layers):
@@ -182,7 +184,8 @@ class PPOController(Controller):
         self._scale_rad = math.radians(self.policy.action_scale_deg)
         if shield is not None and not isinstance(shield, WallShieldConfig):
             raise TypeError(f"ppo: shield must be a WallShieldConfig or None, got {shield!r}")
-        self.shield = WallShield(shield, model_params=self.model_params) if shield is not None else None
+        self.shield = (WallShield(shield, model_params=self.model_params)
+                       if shield is not None else None)
 
     def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
         if trajectories is None:

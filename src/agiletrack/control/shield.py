@@ -33,8 +33,9 @@ high side):
 
 These checks are gone through up to ``passes`` times, until none changes the command
 (one wall's correction can undo another's at a corner or under yaw); if a wall still
-fails after that, the command is full tilt away from every failing wall.  Both walls of an axis are checked: a vehicle that has just stopped short of a wall
-and drifts away from it is still guarded against a command that sends it back.
+fails after that, the command is full tilt away from every failing wall.  Both walls of an
+axis are checked: a vehicle that has just stopped short of a wall and drifts away from it is
+still guarded against a command that sends it back.
 
 The shield is a certificate, not a tracker: far from the walls (or moving slowly)
 every command passes unchanged, bit for bit.  It acts only on vehicles whose
@@ -43,7 +44,7 @@ by the convex hull of a B-spline); any other trajectory flies unshielded.  Its
 limits: the model holds yaw (the trackers command zero yaw rate, yet yaw drifts in
 hard manoeuvres) and altitude (near the motors' tilt limit it cannot be held), so in
 those cases the prediction, and the shield, can be wrong by centimetres: a tracker
-that commands its full tilt limit at a corner can still leave (README).  The corner
+that commands its full tilt limit at a corner can still leave (docs/ppo.md).  The corner
 check follows the velocity's direction, so a vehicle moving along a wall (or drifting
 at mm/s beside one) can get a full-tilt correction along that wall.
 
@@ -57,7 +58,7 @@ passes              1      rounds over the checks before the all-walls backup
 ==================  =====  ===========================================================
 
 Defaults chosen on validation runs only (200 wall-stop trajectories from seed 20000,
-64 from 30000, 300 thesis trajectories from 10000; README).
+64 from 30000, 300 thesis trajectories from 10000; docs/ppo.md).
 """
 
 from __future__ import annotations
@@ -108,7 +109,8 @@ class WallShieldConfig:
         for name, low in (("bisections", 0), ("passes", 1)):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < low:
-                raise ConfigError(f"WallShieldConfig.{name}: must be an integer >= {low}, got {v!r}")
+                raise ConfigError(f"WallShieldConfig.{name}: must be an integer >= {low}, "
+                                  f"got {v!r}")
         box = self.box_xy_m
         if (not isinstance(box, tuple) or len(box) != 4
                 or not all(isinstance(v, numbers.Real) and not isinstance(v, bool)
@@ -378,7 +380,8 @@ class WallShield:
         p = self.model_params
         trajectories = list(trajectories)
         if len(trajectories) != n:
-            raise ConfigError(f"WallShield.reset: {len(trajectories)} trajectories for {n} vehicles")
+            raise ConfigError(f"WallShield.reset: {len(trajectories)} trajectories "
+                              f"for {n} vehicles")
         if not 0.0 < tilt_limit_rad < MAX_TILT_RAD:
             raise ConfigError(f"WallShield.reset: tilt limit must be in (0, "
                              f"{math.degrees(MAX_TILT_RAD):g}) deg, got "

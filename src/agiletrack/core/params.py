@@ -155,14 +155,15 @@ class FirmwareGains:
 
 @dataclass(frozen=True, kw_only=True)
 class AltitudeGains:
-    """Altitude PID (not given in the thesis; tuned here, see README).
+    """Altitude PID (not given in the thesis; tuned here, see docs/model.md).
 
     Output is a vertical acceleration command [m/s^2] added to gravity and
     divided by ``cos(phi) cos(theta)`` to give the collective thrust.
     """
 
     kp_1_s2: float = _p(40.0, "1/s^2", "tuned: sweep {12..40} with cem under a 10 % mass error")
-    ki_1_s3: float = _p(60.0, "1/s^3", "tuned: a 10 % mass error costs 0.8 cm of z RMS, 4.2 at ki 6")
+    ki_1_s3: float = _p(60.0, "1/s^3",
+                        "tuned: a 10 % mass error costs 0.8 cm of z RMS, 4.2 at ki 6")
     kd_1_s: float = _p(12.0, "1/s", "tuned")
     i_limit_m_s: float = _p(0.5, "m s", "decision: bounds integral wind-up")
     max_tilt_comp_deg: float = _p(60.0, "deg", "decision: tilt compensation capped here")

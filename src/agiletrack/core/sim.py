@@ -217,7 +217,7 @@ class SimConfig:
         for name in ("physics_hz", "control_hz", "latency_steps"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
-                raise ConfigError(f"SimConfig.{name}: must be an integer, got {v!r}")  # noqa: TRY004
+                raise ConfigError(f"SimConfig.{name}: must be an integer, got {v!r}")
         if self.physics_hz < g.rate_hz or self.physics_hz % g.rate_hz:
             raise ConfigError(f"SimConfig.physics_hz: must be a multiple of the rate loop's "
                              f"{g.rate_hz} Hz, got {self.physics_hz}")
@@ -333,7 +333,8 @@ class Simulator:
         if position_m is None:
             pos[:, Z] = 1.0
         if pos.shape != (self.n, 3) or not np.all(np.isfinite(pos)):
-            raise ConfigError(f"Simulator.reset: position_m must be finite with shape ({self.n}, 3)")
+            raise ConfigError(f"Simulator.reset: position_m must be finite with shape "
+                              f"({self.n}, 3)")
         self.tick = 0
         self._reset(np.arange(self.n), pos, yaw_rad)
         self._pending = [self._sp.copy() for _ in range(self.config.latency_steps)]
@@ -366,7 +367,8 @@ class Simulator:
         """Overwrite the rigid-body state ``(N, 12)`` (tests, scenarios)."""
         state = np.asarray(state, float)
         if state.shape != (self.n, N_STATE):
-            raise ConfigError(f"Simulator.set_state: expected shape ({self.n}, 12), got {state.shape}")
+            raise ConfigError(f"Simulator.set_state: expected shape ({self.n}, 12), "
+                              f"got {state.shape}")
         self._X[:, :N_STATE] = state
 
     def snapshot(self) -> dict:
@@ -413,7 +415,8 @@ class Simulator:
         """
         sp = np.asarray(setpoint, dtype=float)
         if sp.shape != (self.n, fwm.N_SETPOINT):
-            raise ConfigError(f"Simulator.step: setpoint must have shape ({self.n}, 4), got {sp.shape}")
+            raise ConfigError(f"Simulator.step: setpoint must have shape ({self.n}, 4), "
+                              f"got {sp.shape}")
         if self._pending:
             self._pending.append(sp.copy())
             sp = self._pending.pop(0)

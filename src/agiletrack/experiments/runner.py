@@ -34,6 +34,7 @@ from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
 from agiletrack.core.state import MOTOR_PWM, N_STATE, POS, VEL, Z
+from agiletrack.core.units import motor_rpm
 
 BOUNDS_MARGIN_M = 0.5  # decision: margin around a non-thesis trajectory's bounding box
 REF_CHUNK_STEPS = 100  # control steps of reference sampled per batch evaluation
@@ -360,7 +361,7 @@ def write_log_csv(log: dict, path, params=None, vehicle: int = 0) -> None:
     p = params if params is not None else CRAZYFLIE
     x = log["x"][:, vehicle]
     pwm = x[:, MOTOR_PWM]
-    rpm = np.where(pwm < p.motor_off_pwm, 0.0, p.rpm_per_pwm * pwm + p.rpm_offset)
+    rpm = motor_rpm(pwm, p.rpm_per_pwm, p.rpm_offset, p.motor_off_pwm)
     table = np.column_stack([log["t_s"], x[:, :N_STATE], rpm, log["setpoint"][:, vehicle]])
     with atomic_path(path, ".csv") as tmp:
         np.savetxt(tmp, table, delimiter=",", header=",".join(LOG_COLUMNS), comments="",

@@ -1055,7 +1055,7 @@ def _stats_ms(a) -> dict:
             "max": float(np.max(a))}
 
 
-def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = None,
+def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = None,  # noqa: PLR0913
         options: FlightOptions | None = None, *, first_pose: PoseSample,
         stop_requests=None, on_event=None, clock=time.perf_counter,
         sleep=time.sleep) -> FlightResult:

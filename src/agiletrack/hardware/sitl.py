@@ -320,7 +320,8 @@ class VirtualCrazyflies:
     thrust, watchdog, crash, pose fault).
     """
 
-    def __init__(self, n: int = 1, *, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
+    def __init__(self, n: int = 1, *, host: str = DEFAULT_HOST,  # noqa: PLR0913
+                 port: int = DEFAULT_PORT,
                  start_m=(0.0, 0.0), spacing_m: float = 0.5, config=None,
                  pose_loss_after_s: float | None = None, pose_offset_after_s: float | None = None,
                  pose_offset_m=(0.0, 0.0, 0.0), log: bool = False, on_event=None):

@@ -50,7 +50,7 @@ the action change in deg/s; ``alpha = (0.027, 0.027, 0.0085, 0.0085, 4)``):
   ``alpha_5 = 4`` makes its term ~0 for any action change at all (Table 4.1's
   thresholds would agree with ``Omega_5`` as the per-step change in rad: 600
   deg/s is 6 deg per step, ``exp(-4 x 0.105) = 0.66``, the level of its 50 cm/s,
-  ``exp(-0.0085 x 50) = 0.65``); that reading trained worse here (README).
+  ``exp(-0.0085 x 50) = 0.65``); that reading trained worse here (docs/ppo.md).
 
 ``wall_penalty`` (default 0) subtracts ``wall_penalty * (1 - d / 1 cm)^2`` per
 step for each x or y wall (of the box that ends the episode, so shrunk by
@@ -421,8 +421,8 @@ class _Core:
         self.a1[:] = d["a1"]
         self.a2[:] = d["a2"]
         self.state[:] = d["state"]
-        for i, seed in enumerate(d["traj_seed"]):
-            seed = int(seed)
+        for i, saved_seed in enumerate(d["traj_seed"]):
+            seed = int(saved_seed)
             if self.pool is not None:
                 self._install(i, seed, *self.pool[seed - TRAIN_SEED_MIN])
             else:
@@ -485,7 +485,8 @@ class TrackingVectorEnv(VectorEnv):
                  box_margin_m: float = 0.0, wall_fraction: float = 0.0,
                  wall_penalty: float = 0.0):
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ConfigError(f"TrackingVectorEnv.num_envs: must be an integer >= 1, got {num_envs!r}")
+            raise ConfigError(f"TrackingVectorEnv.num_envs: must be an integer >= 1, "
+                              f"got {num_envs!r}")
         self.num_envs = int(num_envs)
         self.config = config if config is not None else SimConfig()
         self._core = _Core(self.num_envs, self.config, observation, reward, pool_size, parallel,

@@ -122,7 +122,7 @@ class PPOTrainConfig:
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     target_kl: float | None = None
-    normalize_advantage: bool = True  # SB3 default; off is more robust late (README)
+    normalize_advantage: bool = True  # SB3 default; off is more robust late (docs/ppo.md)
     log_std_init: float = -1.0  # decision: 15 deg of initial exploration, not 40
     net_arch: tuple[int, ...] = (64, 64)
     reward_scale: float = 0.1  # decision: per-step reward ~1, the -100 ~ -10
@@ -240,8 +240,8 @@ def export_policy(model, config: PPOTrainConfig, extra: dict | None = None) -> M
                 "n_layers": len(weights),
                 "observation_layout": observation_layout(config.observation),
                 "action_layout": ["phi_cmd", "theta_cmd"],
-                "normalisation": "fixed divisors agiletrack.control.observation.FF_SCALE (feedforward) or none "
-                                 "(thesis); no running statistics",
+                "normalisation": "fixed divisors agiletrack.control.observation.FF_SCALE "
+                                 "(feedforward) or none (thesis); no running statistics",
                 "training": config.to_dict()}
     manifest.update(extra or {})
     return MLPPolicy(weights, manifest)
@@ -271,7 +271,7 @@ def _score(row: dict) -> float:
     """Validation score (lower is better): position RMS, failures heavily penalised.
 
     Wall-stop failures are recorded, not scored: they moved between 8 and 29 of 64
-    from one checkpoint to the next of one run, at any RMS (README), so weighting
+    from one checkpoint to the next of one run, at any RMS (docs/ppo.md), so weighting
     them picked a 4 cm checkpoint over a 1 cm one."""
     return row["x_cm"] + row["y_cm"] + 100.0 * (row["crashed"] + row["out_of_bounds"])
 
@@ -310,7 +310,7 @@ def _save_checkpoint(out: Path, model, venv: TrackingVectorEnv, record: dict) ->
     state["last_episode_starts"] = np.asarray(model._last_episode_starts)
     state["torch_rng"] = torch.get_rng_state().numpy()
     # stable-baselines3 shuffles minibatches with numpy's global generator
-    _, keys, pos, has_gauss, cached = np.random.get_state()
+    _, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002  (SB3's global)
     state["np_global_keys"] = keys
     state["np_global_rest"] = np.array([pos, has_gauss, cached], dtype=float)
     np.savez(tmp / "env.npz", **state)
@@ -330,7 +330,8 @@ def _load_checkpoint(path: Path, venv_factory):
         record = json.loads((path / "record.json").read_text())
         config = PPOTrainConfig.from_dict(record["config"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CheckpointError(f"{path / 'record.json'}: unreadable training record ({exc})") from None
+        raise CheckpointError(f"{path / 'record.json'}: unreadable training record "
+                              f"({exc})") from None
     venv = venv_factory(config)
     sb3_env = make_sb3_vec_env(venv, config.reward_scale)
     try:
@@ -345,10 +346,12 @@ def _load_checkpoint(path: Path, venv_factory):
         model._last_episode_starts = state["last_episode_starts"]
         torch.set_rng_state(torch.from_numpy(state["torch_rng"]))
         pos, has_gauss, cached = state["np_global_rest"]
-        np.random.set_state(("MT19937", state["np_global_keys"], int(pos), int(has_gauss),
+        # restores the global generator stable-baselines3 shuffles with
+        np.random.set_state(("MT19937", state["np_global_keys"], int(pos), int(has_gauss),  # noqa: NPY002
                              float(cached)))
     except Exception as exc:  # noqa: BLE001
-        raise CheckpointError(f"{path / 'env.npz'}: cannot restore the environment ({exc})") from None
+        raise CheckpointError(f"{path / 'env.npz'}: cannot restore the environment "
+                              f"({exc})") from None
     if model.num_timesteps != record["steps"]:
         raise CheckpointError(f"{path}: model step count {model.num_timesteps} differs from the "
                               f"record's {record['steps']}")
