@@ -517,6 +517,24 @@ def _leg(name, controller_name, traj, extra_s, dt, config) -> Leg:
     return Leg(name, controller_name, traj, n, ref, ctrl)
 
 
+def warm_up(controller_name: str, traj, config, params: CrazyflieParams = CRAZYFLIE) -> None:
+    """Load every compiled kernel the flight will call, before the motors are unlocked.
+
+    The first call of a numba kernel in a process loads it from the cache (about 1 s
+    here, more on a cold cache) and the thrust conversions and most trackers run
+    kernels.  Inside the loop that stall would fall between the unlock and the
+    take-off: after 0.5 s without a setpoint the commander's watchdog levels off and
+    locks the thrust again until a zero-thrust packet, so the vehicle never takes off.
+    A throwaway controller of the same kind flies one step at the trajectory's start
+    (the flight's own controllers never see it), then the PWM <-> thrust conversions
+    run once."""
+    leg = _leg("warm-up", controller_name, traj, 0.0, config.control_dt_s, config)
+    state = np.zeros((1, N_STATE))
+    state[0, POS] = leg.ref[0, 0]
+    leg.controller(state, Reference.from_samples(0.0, leg.ref[None, 0], [traj.yaw_rad]))
+    pwm_to_thrust(thrust_to_pwm(np.array([params.mass_kg * params.gravity_m_s2]), params), params)
+
+
 def plan_mission(ground_m, traj, controller: str, options: FlightOptions, config) -> list[Leg]:
     """Take-off, move, trajectory, landing legs (module docstring)."""
     dt = config.control_dt_s
@@ -671,6 +689,7 @@ class FlightLoop:
         self.ground_m = first_pose.pos_m.copy()
         self.legs = plan_mission(self.ground_m, traj, controller, opt, self.config)
         self._check_legs_in_fence()
+        warm_up(controller, traj, self.config, self.params)
         self.n_unlock = round(UNLOCK_S / dt)
         self.n_stop = max(1, round(STOP_S / dt))
         #: cycles the log holds: the planned mission and MARGIN_S for descents and stops
