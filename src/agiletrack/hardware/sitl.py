@@ -79,6 +79,7 @@ import numpy as np
 
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
+from agiletrack.core.state import PHI, POS, PSI, THETA, X, Y
 from agiletrack.experiments.runner import write_log_csv
 from agiletrack.hardware.protocol import (  # noqa: F401  (re-exported: the sitl's wire names)
     DEFAULT_HOST,
@@ -341,8 +342,8 @@ class VirtualCrazyflies:
             raise ConfigError("sitl: the pose offset must be 3 finite numbers [m]")
         self.on_event = on_event
         start = np.zeros((n, 3))
-        start[:, 0] = float(start_m[0])
-        start[:, 1] = float(start_m[1]) + spacing_m * np.arange(n)
+        start[:, X] = float(start_m[0])
+        start[:, Y] = float(start_m[1]) + spacing_m * np.arange(n)
         self.sim = Simulator(n, self.config)
         self.sim.reset(start)
         zero = np.zeros((n, 4))
@@ -431,7 +432,7 @@ class VirtualCrazyflies:
             self.sim.step(sp)
         self.seq += 1
         x = self.sim.state
-        q = euler_to_quat(x[:, 6], x[:, 7], x[:, 8])
+        q = euler_to_quat(x[:, PHI], x[:, THETA], x[:, PSI])
         t = self.t_s
         for v in self.vehicles:
             i = v.index
@@ -451,7 +452,7 @@ class VirtualCrazyflies:
                 self._event(v, "pose stream stopped (fault injection)")
             if v.pose_fault:
                 continue
-            pos = x[i, 0:3]
+            pos = x[i, POS]
             if (self.pose_offset_after_s is not None and v.t_first_thrust_s is not None
                     and t - v.t_first_thrust_s >= self.pose_offset_after_s):
                 if not v.pose_offset:
@@ -527,7 +528,7 @@ class VirtualCrazyflies:
                 "max_thrust_applied": c.max_thrust_applied,
                 "motors_on": PoseFlag.MOTORS_ON in v.last_flags,
                 "crashed": PoseFlag.CRASHED in v.last_flags,
-                "position_m": [float(a) for a in x[v.index, 0:3]],
+                "position_m": [float(a) for a in x[v.index, POS]],
                 "events": v.events,
                 "setpoint_after_pose_ms": ({"median": float(np.median(rtt)),
                                             "p99": float(np.percentile(rtt, 99)),

@@ -22,20 +22,11 @@ from y = 0), which plain training meets too rarely to learn to stop short.
 ``ACTION_SCALE_DEG`` (40 deg; ``a_max(0)`` = 7.1 m/s^2 needs 36 deg of tilt), sent
 as the roll/pitch of the radio setpoint; clipped to the box.
 
-**Observation** (``ObservationMode``):
-
-- ``thesis`` (Eq. 4.3, 9 values, SI): ``[P_x - x, P_y - y, dP_x - vx, dP_y - vy,
-  A(t-1) - A(t-2) (2, rad), x, y, z]``.
-- ``feedforward`` (18 values, scaled by ``FF_SCALE``): position error (2),
-  velocity error (2), reference acceleration now, 0.1 s and 0.2 s ahead (6) — these
-  in the vehicle's yaw frame — roll and pitch (2), roll and pitch rates (2),
-  previous action (2), horizontal position from the box centre (2, world frame:
-  where the walls are).  The look-ahead is what the attitude loop's 0.24 s lag
-  asks for.
-- ``feedforward-wall`` (20 values): ``feedforward`` plus the distance to the
-  nearer x wall and to the nearer y wall of the box, over ``WALL_SCALE_M`` (5 cm)
-  and capped at 1: the position from the centre (over 2 m) cannot show the few
-  millimetres that decide whether a stop at a wall overshoots it.
+**Observation** (``ObservationMode``): the layouts of
+:mod:`agiletrack.control.observation` (``thesis``, ``feedforward``, ``feedforward-wall``), the
+same code the ``ppo`` tracker flies with.  ``feedforward-wall`` adds the distances to the
+nearer x and y walls because the position from the centre (over 2 m) cannot show the few
+millimetres that decide whether a stop at a wall overshoots it.
 
 **Reward** (``RewardMode``, Eq. 4.4 with Table 4.1; ``Omega_1,2`` the position
 errors in cm, ``Omega_3,4`` the velocity errors in cm/s, ``Omega_5`` the norm of
