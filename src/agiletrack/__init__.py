@@ -20,7 +20,7 @@ import importlib
 __version__ = "0.1.0"
 
 _LAZY = {
-    "CrazyflieParams": "core.params", "FirmwareGains": "core.params",
+    "CrazyflieParams": "core.params", "FirmwarePreset": "core.presets",
     "AltitudeGains": "core.params",
     "CRAZYFLIE": "core.params",
     "Simulator": "core.sim", "SimConfig": "core.sim", "ExitStatus": "core.sim",

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from agiletrack.core.params import ALTITUDE, CRAZYFLIE, FIRMWARE, CrazyflieParams, describe
+from agiletrack.core.params import ALTITUDE, CRAZYFLIE, CrazyflieParams, describe
 
 
 def test_hover_rpm_and_pwm():
@@ -38,7 +38,7 @@ def test_derived_figures_follow_the_parameters():
 
 
 def test_every_field_has_unit_and_source():
-    for obj in (CRAZYFLIE, FIRMWARE, ALTITUDE):
+    for obj in (CRAZYFLIE, ALTITUDE):
         for name, _, unit, source in describe(obj):
             assert unit and source, name
 

@@ -74,8 +74,7 @@ def test_radio_setpoint_batched_equals_the_kernel_looped():
     got = spt.from_thrust_attitude(thrust, phi, theta, r)
     want = np.empty((n, 4))
     for i in range(n):
-        spt.radio_setpoint(thrust[i], phi[i], theta[i], r[i], CT4, P.rpm_per_pwm, P.rpm_offset,
-                           P.pwm_max, want[i])
+        spt.radio_setpoint(thrust[i], phi[i], theta[i], r[i], spt.pack_thrust_map(P), want[i])
     assert np.array_equal(bits(got), bits(want))
 
 

@@ -17,7 +17,8 @@ import numpy as np
 from numba import njit
 
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
-from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
+from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.core.presets import THESIS, FirmwarePreset
 from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
 from agiletrack.core.sim import SimConfig, Simulator
 from agiletrack.core.state import TILT
@@ -36,9 +37,10 @@ def push_newest(hist: np.ndarray, newest: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------ identification
 @functools.lru_cache(maxsize=8)
 def identify_attitude_response(params: CrazyflieParams = CRAZYFLIE,
-                               gains: FirmwareGains = FIRMWARE, control_hz: int = 100,
+                               firmware: FirmwarePreset = THESIS, control_hz: int = 100,
                                seconds: float = 60.0, seed: int = 12345):
-    """ARX model of the firmware stack's closed-loop attitude response per axis.
+    """ARX model of the firmware stack's closed-loop attitude response per axis, for a
+    vehicle ``params`` running ``firmware``.
 
     ``angle[k+1] = sum_i a[i] angle[k-i] + sum_i b[i] cmd[k-i]`` (i = 0..ARX_ORDER-1,
     radians, control-rate samples), fitted by least squares to the simulator
@@ -46,10 +48,10 @@ def identify_attitude_response(params: CrazyflieParams = CRAZYFLIE,
     0.05-0.4 s) under altitude hold.  Returns ``(a (2, n), b (2, n))`` for roll
     and pitch.
     """
-    cfg = SimConfig(params=params, gains=gains, control_hz=control_hz)
+    cfg = SimConfig(params=params, firmware=firmware, control_hz=control_hz)
     sim = Simulator(1, cfg)
     sim.reset(np.array([[0.0, 0.0, 1.0]]))
-    hold = AltitudeHold(1, dt_s=cfg.control_dt_s, params=params)
+    hold = AltitudeHold(1, dt_s=cfg.control_dt_s, params=params, firmware=firmware)
     rng = np.random.Generator(np.random.PCG64(seed))
     n_steps = int(seconds * control_hz)
     cmd = np.zeros((n_steps, 2))

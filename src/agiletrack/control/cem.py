@@ -58,9 +58,9 @@ from agiletrack.core import dynamics as dyn
 from agiletrack.core import firmware as fwm
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.frames import yaw_frame
-from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
+from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
 from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
-from agiletrack.core.sim import SimConfig, Simulator, tick_once
+from agiletrack.core.sim import SimConfig, Simulator, loop_dividers, tick_once
 from agiletrack.core.state import POS_XY, PSI, TILT, VX, VY, X, Y
 
 
@@ -377,11 +377,9 @@ class CEMController(Controller):
     PARALLEL_MIN_BATCH = 4
 
     def __init__(self, config: CEMConfig | None = None, *,
-                 model_params: CrazyflieParams = CRAZYFLIE,
-                 model_gains: FirmwareGains = FIRMWARE):
+                 model_params: CrazyflieParams = CRAZYFLIE):
         self.config = config if config is not None else CEMConfig()
         self.model_params = model_params
-        self.model_gains = model_gains
 
     def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
         if trajectories is None:
@@ -391,7 +389,9 @@ class CEMController(Controller):
         self.n = n
         self.sim_config = config
         self.dt_s = config.control_dt_s
-        self.a_arx, self.b_arx = identify_attitude_response(p, self.model_gains, config.control_hz)
+        # the attitude model of the firmware it flies (identified per preset)
+        self.firmware = config.firmware
+        self.a_arx, self.b_arx = identify_attitude_response(p, self.firmware, config.control_hz)
         H = c.horizon_steps
         # reference (pos x, y, vel x, y) at every control step, padded by the horizon
         self.trajs = list(trajectories)
@@ -421,18 +421,18 @@ class CEMController(Controller):
         self.hist_u = np.zeros((n, 2, nA))
         self.u_prev = np.zeros((n, 2))
         self.integral_m_s = np.zeros((n, 2))
-        self.hold = AltitudeHold(n, dt_s=self.dt_s, params=p)
+        self.hold = AltitudeHold(n, dt_s=self.dt_s, params=p, firmware=self.firmware)
         self.step_index = 0
         self.last_costs = np.zeros(n)
         self.trace = np.zeros((n, c.iterations))
         P = dyn.pack_params(p)
         self._P = P
-        self._G = fwm.pack_gains(self.model_gains)
+        self._G = fwm.pack_firmware(self.firmware)
+        att_div, loop_div = loop_dividers(config)
         self._ints = np.array([c.samples, c.elites, c.iterations,
                                1 if c.model is CEMModel.FULL else 0,
                                config.ticks_per_control,
-                               config.physics_hz // self.model_gains.attitude_hz,
-                               config.physics_hz // self.model_gains.rate_hz], dtype=np.int64)
+                               att_div, loop_div], dtype=np.int64)
         self._reals = np.array([self.spacing, self.dt_s, p.gravity_m_s2, drag_c, c.vel_weight,
                                 c.smooth_weight, math.radians(c.std_init_deg),
                                 math.radians(c.std_floor_deg), math.radians(c.tilt_limit_deg),
@@ -442,7 +442,7 @@ class CEMController(Controller):
         # shadow state of the vehicle for the FULL model (motors, firmware integrators)
         self._full = c.model is CEMModel.FULL
         self._no_full = (np.zeros((n, dyn.N_INTEGRATED)), np.zeros((n, fwm.N_FW)), np.zeros((n, 4)))
-        self._shadow = Simulator(n, SimConfig(params=p, gains=self.model_gains,
+        self._shadow = Simulator(n, SimConfig(params=p, firmware=self.firmware,
                                               physics_hz=config.physics_hz,
                                               control_hz=config.control_hz))
         self._shadow.reset(np.stack([tr.evaluate(tr.t_start_s)[0] for tr in self.trajs]),

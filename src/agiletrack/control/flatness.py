@@ -7,12 +7,15 @@
   (compiled: :func:`tilt_clip_scale` per vehicle).
 - :func:`lqr_gain`: the continuous algebraic Riccati equation (scipy) and its gain.
 - :func:`bryson`: Bryson's rule, ``diag(1 / max_i^2)``.
+- :func:`preset_lead`: the feed-forward lead for the firmware preset flown, from the
+  preset's attitude step response (:func:`inner_loop_t63_s`).
 
 All functions are batch-first: ``(N, 3)`` accelerations, ``(N,)`` angles.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -21,6 +24,9 @@ from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before a
 from agiletrack.core._jit import leaf
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.frames import yaw_frame
+from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.core.presets import THESIS, FirmwarePreset
+from agiletrack.core.response import step_response
 
 
 def f_p(thrust_n, phi_rad, theta_rad, psi_rad, mass_kg: float) -> np.ndarray:
@@ -109,3 +115,29 @@ def riccati_residual(A, B, Q, R, P) -> float:
     """Max-abs residual of the continuous algebraic Riccati equation, relative to ``|Q|``."""
     res = A.T @ P + P @ A - P @ B @ np.linalg.solve(R, B.T @ P) + Q
     return float(np.max(np.abs(res)) / max(np.max(np.abs(Q)), 1e-300))
+
+
+# ------------------------------------------------------------ the inner loop's lead
+@functools.lru_cache(maxsize=16)
+def inner_loop_t63_s(firmware: FirmwarePreset, params: CrazyflieParams = CRAZYFLIE) -> float:
+    """The preset's closed-loop attitude time constant: the time a 5 deg roll and a
+    5 deg pitch step from hover take to reach 63 % (mean of the two,
+    :func:`~agiletrack.core.response.step_response`, on the model ``params``)."""
+    t = [step_response(firmware, axis, 5.0, duration_s=1.5, params=params).crossing_s(0.63)
+         for axis in ("roll", "pitch")]
+    return 0.5 * (t[0] + t[1])
+
+
+def preset_lead(lead_s: float, lead2_s2: float, firmware: FirmwarePreset,
+                params: CrazyflieParams = CRAZYFLIE) -> tuple[float, float]:
+    """The feed-forward lead on jerk (``tau_1`` [s]) and snap (``tau_2`` [s^2]) for a
+    tracker flying ``firmware``, from leads tuned on the ``thesis`` preset.
+
+    The lead inverts the attitude loop's lag, so it scales with that loop's time
+    constant (:func:`inner_loop_t63_s`): ``tau_1`` by the ratio ``r`` of the preset's
+    to the thesis's, ``tau_2`` by ``r^2``.  On ``thesis`` ``r`` is exactly 1, so the
+    tuned figures stay bit for bit."""
+    if firmware == THESIS:
+        return lead_s, lead2_s2
+    r = inner_loop_t63_s(firmware, params) / inner_loop_t63_s(THESIS, params)
+    return lead_s * r, lead2_s2 * r * r

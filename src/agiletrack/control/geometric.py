@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agiletrack.control.base import Controller, Reference
-from agiletrack.control.flatness import clip_tilt, f_p, f_p_inverse
+from agiletrack.control.flatness import clip_tilt, f_p, f_p_inverse, preset_lead
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.setpoints import from_thrust_attitude
 from agiletrack.core.sim import SimConfig
@@ -106,6 +106,10 @@ class GeometricController(Controller):
 
     def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
         self.params = self.model_params
+        self.firmware = config.firmware
+        # the lead tuned on the thesis preset, carried to the firmware flown
+        self.lead_s, self.lead2_s2 = preset_lead(self.config.lead_s, self.config.lead2_s2,
+                                                 self.firmware, self.params)
         self.dt_s = config.control_dt_s
         self.integral_m_s = np.zeros((n, 3))
         self.saturated = np.zeros(n, dtype=bool)
@@ -120,7 +124,7 @@ class GeometricController(Controller):
             self.integral_m_s[grow] = np.clip(self.integral_m_s[grow] + e_p[grow] * self.dt_s,
                                               -c.integral_limit_m_s, c.integral_limit_m_s)
         drag = c.drag_feedforward * (p.drag_k_kg_m / p.mass_kg) * ref.vel_m_s * np.abs(ref.vel_m_s)
-        f = (ref.acc_m_s2 + c.lead_s * ref.jerk_m_s3 + c.lead2_s2 * ref.snap_m_s4 + drag
+        f = (ref.acc_m_s2 + self.lead_s * ref.jerk_m_s3 + self.lead2_s2 * ref.snap_m_s4 + drag
              + c.kp_1_s2 * e_p + c.kd_1_s * e_v + c.ki_1_s3 * self.integral_m_s)
         f[:, 2] = np.maximum(f[:, 2] + p.gravity_m_s2, 0.1 * p.gravity_m_s2)
         self.saturated = clip_tilt(f, c.tilt_limit_deg)
@@ -135,4 +139,4 @@ class GeometricController(Controller):
             thrust = p.mass_kg * f[:, 2] / np.maximum(b3[:, 2], 0.5)
         self.saturated |= thrust > p.motor_max_thrust_n
         yaw_err = wrap_angle(ref.yaw_rad - state[:, PSI])
-        return from_thrust_attitude(thrust, phi, theta, c.yaw_kp_1_s * yaw_err, p)
+        return from_thrust_attitude(thrust, phi, theta, c.yaw_kp_1_s * yaw_err, p, self.firmware)

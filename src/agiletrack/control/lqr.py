@@ -38,6 +38,7 @@ from agiletrack.control.flatness import (
     clip_tilt,
     f_p_inverse,
     lqr_gain,
+    preset_lead,
     yaw_rate_command,
 )
 from agiletrack.core.errors import ConfigError
@@ -150,6 +151,10 @@ class LQRController(Controller):
 
     def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
         self.params = self.model_params
+        self.firmware = config.firmware
+        # the lead tuned on the thesis preset, carried to the firmware flown
+        self.lead_s, self.lead2_s2 = preset_lead(self.config.lead_s, self.config.lead2_s2,
+                                                 self.firmware, self.params)
         self.dt_s = config.control_dt_s
         self.n = n
         self.theta_prev = None
@@ -164,9 +169,8 @@ class LQRController(Controller):
 
     def feed_forward(self, ref: Reference) -> np.ndarray:
         """``u^r`` (Eq. 3.14) with the lead on jerk and snap, ``(N, 4)``."""
-        c = self.config
         u = np.zeros((ref.pos_m.shape[0], 4))
-        u[:, 0:3] = ref.acc_m_s2 + c.lead_s * ref.jerk_m_s3 + c.lead2_s2 * ref.snap_m_s4
+        u[:, 0:3] = ref.acc_m_s2 + self.lead_s * ref.jerk_m_s3 + self.lead2_s2 * ref.snap_m_s4
         u[:, 2] += self.params.gravity_m_s2
         return u
 
@@ -182,7 +186,7 @@ class LQRController(Controller):
         theta_dot = 0.0 if self.theta_prev is None else (theta - self.theta_prev) / self.dt_s
         self.theta_prev = theta
         r = yaw_rate_command(u[:, 3], phi, theta, theta_dot)
-        return from_thrust_attitude(thrust, phi, theta, r, p)
+        return from_thrust_attitude(thrust, phi, theta, r, p, self.firmware)
 
     def __call__(self, state, ref: Reference) -> np.ndarray:
         u = self.feed_forward(ref) - self.error_state(state, ref) @ self.K.T

@@ -60,7 +60,7 @@ class PIDController(Controller):
         self.dt_s = config.control_dt_s
         self.integral_m = np.zeros((n, 2))
         self.hold = AltitudeHold(n, dt_s=self.dt_s, gains=self.gains.altitude,
-                                 params=self.model_params)
+                                 params=self.model_params, firmware=config.firmware)
 
     def __call__(self, state: np.ndarray, ref: Reference) -> np.ndarray:
         g = self.gains

@@ -200,11 +200,13 @@ class PPOController(Controller):
         for i, t in enumerate(tabs):
             self._table[i, :t.shape[0]] = t
             self._table[i, t.shape[0]:] = t[-1]
-        self._hold = AltitudeHold(n, dt_s=self._dt, params=self.model_params)
+        self._hold = AltitudeHold(n, dt_s=self._dt, params=self.model_params,
+                                  firmware=config.firmware)
         self._a1 = np.zeros((n, 2))
         self._a2 = np.zeros((n, 2))
         if self.shield is not None:
-            self.shield.reset(n, config.control_hz, self._scale_rad, trajectories)
+            self.shield.reset(n, config.control_hz, self._scale_rad, trajectories,
+                              config.firmware)
 
     def __call__(self, state: np.ndarray, ref: Reference) -> np.ndarray:
         # past a span's end the rows repeat the held end state, so a later k reads

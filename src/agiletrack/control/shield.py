@@ -79,7 +79,8 @@ from agiletrack.control.attitude_model import (
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.frames import to_yaw_frame
-from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
+from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.core.presets import THESIS, FirmwarePreset
 from agiletrack.core.state import PSI, TILT, VX, VY, X, Y
 
 BRAKE_DEMAND = 2.0  # braking demand in units of g tan(tilt limit): saturates the tilt clip
@@ -366,16 +367,16 @@ class WallShield:
     go on)."""
 
     def __init__(self, config: WallShieldConfig | None = None, *,
-                 model_params: CrazyflieParams = CRAZYFLIE,
-                 model_gains: FirmwareGains = FIRMWARE):
+                 model_params: CrazyflieParams = CRAZYFLIE):
         self.config = config if config is not None else WallShieldConfig()
         self.model_params = model_params
-        self.model_gains = model_gains
 
-    def reset(self, n: int, control_hz: int, tilt_limit_rad: float, trajectories) -> None:
+    def reset(self, n: int, control_hz: int, tilt_limit_rad: float, trajectories,
+              firmware: FirmwarePreset = THESIS) -> None:
         """``trajectories``: the ``n`` references (a vehicle is guarded where its control
         points lie strictly inside the box); ``tilt_limit_rad``: the tracker's tilt clip,
-        the backup's tilt."""
+        the backup's tilt; ``firmware``: the preset the vehicles fly (its identified
+        attitude response is the prediction's)."""
         c = self.config
         p = self.model_params
         trajectories = list(trajectories)
@@ -386,7 +387,7 @@ class WallShield:
             raise ConfigError(f"WallShield.reset: tilt limit must be in (0, "
                              f"{math.degrees(MAX_TILT_RAD):g}) deg, got "
                              f"{math.degrees(tilt_limit_rad):g}")
-        self.a_arx, self.b_arx = identify_attitude_response(p, self.model_gains, control_hz)
+        self.a_arx, self.b_arx = identify_attitude_response(p, firmware, control_hz)
         self._dt = 1.0 / control_hz
         # at least one step past the history, or the backup never enters the prediction
         self._n_steps = max(ARX_ORDER + 2, round(c.horizon_s * control_hz))

@@ -15,7 +15,10 @@ axes and is implemented as ``u|u|`` so it always opposes motion (docs/spec.md §
 Motors (Eq. 2.11-2.12): the actual PWM of each motor follows the commanded PWM
 through a first-order lag (pole 15.4666 rad/s); ``RPM = 0.2685 PWM + 4070.3``; a
 motor whose actual PWM is below ``motor_off_pwm`` is stopped.  Thrust per motor is
-``C_T RPM^2``; the yaw torque ``C_D RPM^2``.
+``C_T RPM^2``; the yaw torque ``C_D RPM^2``.  Eq. 2.11 holds at the supply voltage
+``motor_fit_voltage_v``: a command is worth ``battery_voltage_v / motor_fit_voltage_v``
+of its PWM there (the motor sees PWM/65535 of the battery), so the motor state is the
+PWM at the fit voltage; at the defaults the factor is exactly 1.
 
 Motor layout (X frame, seen from above, x forward)::
 
@@ -65,8 +68,8 @@ M1 = sx.MOTOR_PWM.start  # the first motor's actual PWM in the extended row
 
 (P_MASS, P_G, P_IXX, P_IYY, P_IZZ, P_ARM, P_CT, P_CD, P_DRAG_K, P_RPM_A, P_RPM_B,
  P_POLE, P_PWM_MAX, P_MOTOR_OFF, P_CRASH_SPEED, P_FX, P_FY, P_FZ,
- P_INV_MASS, P_INV_IXX, P_INV_IYY, P_INV_IZZ, P_LEVER) = range(23)
-N_PARAMS = 23
+ P_INV_MASS, P_INV_IXX, P_INV_IYY, P_INV_IZZ, P_LEVER, P_VOLT_RATIO, P_VBAT) = range(25)
+N_PARAMS = 25
 
 
 def pack_params(params: CrazyflieParams = CRAZYFLIE, disturbance_force_n=(0.0, 0.0, 0.0)
@@ -99,6 +102,8 @@ def pack_params(params: CrazyflieParams = CRAZYFLIE, disturbance_force_n=(0.0, 0
     p[P_INV_IYY] = 1.0 / params.iyy_kg_m2
     p[P_INV_IZZ] = 1.0 / params.izz_kg_m2
     p[P_LEVER] = params.arm_length_m * params.thrust_coef_n_rpm2 / math.sqrt(2.0)  # Eq. 2.9
+    p[P_VOLT_RATIO] = params.voltage_ratio  # exactly 1.0 at the defaults
+    p[P_VBAT] = params.battery_voltage_v  # what the firmware's battery monitor reads
     return p
 
 
@@ -192,10 +197,12 @@ def derivatives(s, pwm_cmd, P, out):
     out[sx.Q] = (my + (izz - ixx) * r * p) * P[P_INV_IYY]
     out[sx.R] = (mz + (ixx - iyy) * p * q) * P[P_INV_IZZ]
 
-    # Eq. 2.12 first-order motor lag on the PWM
+    # Eq. 2.12 first-order motor lag on the PWM; a command is worth battery / fit voltage
+    # of Eq. 2.11's PWM (the motor sees PWM/65535 of the battery)
     pole = P[P_POLE]
+    vr = P[P_VOLT_RATIO]
     for i in range(N_MOTOR):
-        out[M1 + i] = pole * (pwm_cmd[i] - s[M1 + i])
+        out[M1 + i] = pole * (pwm_cmd[i] * vr - s[M1 + i])
 
 
 @leaf

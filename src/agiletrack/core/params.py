@@ -6,8 +6,8 @@ its source in the field metadata (``unit``, ``source``); vary them with
 computed properties, never typed in.
 
 Sources: thesis Table 2.1 (rigid body, propellers), Table 2.2 (performance),
-Eq. 2.11-2.12 (motors), the legacy Crazyflie firmware ``pid.h`` (gains and
-integral limits, quoted by the thesis in §2.2).
+Eq. 2.11-2.12 (motors).  The firmware's constants are the presets of
+:mod:`agiletrack.core.presets`.
 """
 
 from __future__ import annotations
@@ -55,6 +55,16 @@ class CrazyflieParams:
         "of the spinning range; a stopped motor gives no thrust)")
     crash_speed_m_s: float = _p(
         1.0, "m/s", "decision: touching the ground faster than this is a crash")
+    battery_voltage_v: float = _p(
+        3.7, "V", "decision: a LiPo at mid-charge (the firmware's own figure, crazyflie-firmware "
+        "2026.08 src/drivers/src/motors.c:186-187); a plant parameter the motors see and the "
+        "firmware presets' battery compensation reads")
+    motor_fit_voltage_v: float = _p(
+        3.7, "V", "decision: the supply voltage at which Eq. 2.11 holds (the thesis does not "
+        "say); a motor's speed scales with its voltage, PWM/65535 x battery. At 3.7 V "
+        "Eq. 2.11's hover motor voltage, 2.56 V, is within 2 % of what the current firmware's "
+        "thrust curves give for the hover thrust (2.54 V legacy, 2.61 V 2.1+ propellers; "
+        "docs/model.md)")
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -70,6 +80,12 @@ class CrazyflieParams:
     @property
     def weight_n(self) -> float:
         return self.mass_kg * self.gravity_m_s2
+
+    @property
+    def voltage_ratio(self) -> float:
+        """Battery over Eq. 2.11's fit voltage: what a PWM command is worth in
+        Eq. 2.11's PWM (exactly 1.0 at the defaults)."""
+        return self.battery_voltage_v / self.motor_fit_voltage_v
 
     @property
     def drag_k_kg_m(self) -> float:
@@ -127,33 +143,6 @@ class CrazyflieParams:
 
 
 @dataclass(frozen=True, kw_only=True)
-class FirmwareGains:
-    """Legacy Crazyflie attitude stack (thesis §2.2, firmware ``pid.h``).
-
-    Angles in degrees, rates in deg/s, outputs in PWM units, as in the firmware.
-    """
-
-    attitude_kp: float = _p(3.5, "1/s", "Eq. 2.13-2.14, pid.h PID_ROLL_KP")
-    attitude_ki: float = _p(2.0, "1/s^2", "Eq. 2.13-2.14, pid.h PID_ROLL_KI")
-    attitude_i_limit_deg_s: float = _p(20.0, "deg s", "pid.h PID_ROLL_INTEGRATION_LIMIT")
-    rate_kp_pwm_per_deg_s: float = _p(70.0, "pwm/(deg/s)", "Eq. 2.15-2.17, pid.h")
-    yaw_rate_ki_pwm_per_deg: float = _p(16.7, "pwm/deg", "Eq. 2.17")
-    yaw_rate_i_limit_deg: float = _p(
-        166.7, "deg", "firmware PID_YAW_RATE_INTEGRATION_LIMIT paired with KI 16.7")
-    rate_output_limit_pwm: float = _p(32767.0, "pwm", "firmware saturateSignedInt16")
-    attitude_hz: int = _p(250, "Hz", "§2.2")
-    rate_hz: int = _p(500, "Hz", "§2.2")
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not math.isfinite(v) or v < 0:
-                raise ConfigError(f"FirmwareGains.{f.name}: must be finite and >= 0, got {v}")
-        if self.attitude_hz <= 0 or self.rate_hz <= 0:
-            raise ConfigError("FirmwareGains: loop rates must be > 0 Hz")
-
-
-@dataclass(frozen=True, kw_only=True)
 class AltitudeGains:
     """Altitude PID (not given in the thesis; tuned here, see docs/model.md).
 
@@ -176,5 +165,4 @@ def describe(obj) -> list[tuple[str, float, str, str]]:
 
 
 CRAZYFLIE = CrazyflieParams()
-FIRMWARE = FirmwareGains()
 ALTITUDE = AltitudeGains()

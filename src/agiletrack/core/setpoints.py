@@ -10,10 +10,17 @@ output can be sent to a real Crazyflie unchanged.
 - :class:`AltitudeHold` + :func:`from_attitude_altitude`: ``[phi_d, theta_d]`` with
   the altitude PID providing thrust (thesis §4, §5).
 
+The thrust field depends on the firmware preset the vehicle runs
+(:mod:`agiletrack.core.presets`): ``thesis`` takes the motors' PWM; ``legacy-2015``
+and ``current`` put a battery compensation between the field and the motors, so the
+field for a collective thrust is that compensation inverted on the tracker's model
+of the vehicle (:func:`setpoint_of_thrust`, the packed :func:`pack_thrust_map`).
+
 Each formula is one compiled kernel (:func:`base_pwm_of_thrust`,
-:func:`thrust_of_base_pwm`, :func:`altitude_thrust`, :func:`radio_setpoint`): the
-numpy functions run it over the batch, and the learning environment's compiled
-step calls it per vehicle, so both get the same bits.
+:func:`thrust_of_base_pwm`, :func:`setpoint_of_thrust`, :func:`thrust_of_setpoint`,
+:func:`altitude_thrust`, :func:`radio_setpoint`): the numpy functions run it over the
+batch, and the learning environment's compiled step calls it per vehicle, so both
+get the same bits.
 """
 
 from __future__ import annotations
@@ -23,11 +30,19 @@ import math
 import numpy as np
 
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from agiletrack.core import firmware as fwm
 from agiletrack.core._jit import leaf
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import ALTITUDE, CRAZYFLIE, AltitudeGains, CrazyflieParams
+from agiletrack.core.presets import THESIS, BatteryCompensation, FirmwarePreset
 from agiletrack.core.state import PHI, THETA, VZ, Z
 from agiletrack.core.units import pwm_of_rpm, rpm_of_pwm, rpm_of_thrust, thrust_of_rpm
+
+# the packed thrust map (pack_thrust_map): the tracker's vehicle model and the preset's
+# compensation
+(TM_COMP, TM_CT4, TM_RPM_A, TM_RPM_B, TM_PWM_MAX, TM_MOTOR_OFF, TM_VFIT, TM_VR, TM_QUAD_FS,
+ TM_QUAD_A1, TM_QUAD_A2, TM_C0, TM_C1, TM_C2, TM_C3, TM_TMAX) = range(16)
+N_TM = 16
 
 # ------------------------------------------------------------ compiled kernels
 # One copy of each formula; the numpy functions below call these over the batch, and
@@ -62,32 +77,71 @@ def altitude_thrust(ez, evz, az_ref, phi, theta, integral, dt, kp, kd, ki, i_lim
 
 
 @leaf
-def radio_setpoint(thrust_n, phi_rad, theta_rad, r_rad_s, ct4, rpm_per_pwm, rpm_offset, pwm_max,
-                   out):
+def setpoint_of_thrust(thrust_n, TM):
+    """Collective thrust [N] -> the setpoint's thrust field for the packed thrust map
+    ``TM``: the motors' steady state (``4 C_T RPM^2``, Eq. 2.11 at the fit voltage)
+    through the preset's battery compensation inverted, clipped to 0..65535.
+    Without compensation it is :func:`base_pwm_of_thrust` over the voltage ratio."""
+    comp = TM[TM_COMP]
+    if comp == fwm.COMP_NONE:
+        pwm = base_pwm_of_thrust(thrust_n, TM[TM_CT4], TM[TM_RPM_A], TM[TM_RPM_B],
+                                 TM[TM_PWM_MAX])
+        return min(pwm / TM[TM_VR], TM[TM_PWM_MAX])
+    per_motor = pwm_of_rpm(rpm_of_thrust(max(thrust_n, 0.0), TM[TM_CT4]), TM[TM_RPM_A],
+                           TM[TM_RPM_B])
+    volts = max(per_motor, 0.0) / fwm.UINT16_MAX * TM[TM_VFIT]  # each motor's voltage
+    if comp == fwm.COMP_QUAD:
+        g = fwm.quad_grams(volts, TM[TM_QUAD_A1], TM[TM_QUAD_A2])
+        cmd = g / TM[TM_QUAD_FS] * 65536.0
+    else:
+        cmd = fwm.cubic_thrust(volts, TM[TM_C0], TM[TM_C1], TM[TM_C2], TM[TM_C3]) \
+            / TM[TM_TMAX] * fwm.UINT16_MAX
+    return min(max(cmd, 0.0), fwm.UINT16_MAX)
+
+
+@leaf
+def thrust_of_setpoint(cmd, TM):
+    """The setpoint's thrust field -> steady-state collective thrust [N]: the inverse
+    of :func:`setpoint_of_thrust` on the spinning range (no integer rounding)."""
+    comp = TM[TM_COMP]
+    if comp == fwm.COMP_NONE:
+        pwm = cmd * TM[TM_VR]
+    else:
+        if comp == fwm.COMP_QUAD:
+            g = cmd / 65536.0 * TM[TM_QUAD_FS]
+            volts = TM[TM_QUAD_A2] * g * g + TM[TM_QUAD_A1] * g
+        else:
+            volts = fwm.cubic_volts(cmd / fwm.UINT16_MAX * TM[TM_TMAX], TM[TM_C0], TM[TM_C1],
+                                    TM[TM_C2], TM[TM_C3])
+        pwm = volts / TM[TM_VFIT] * fwm.UINT16_MAX
+    return thrust_of_base_pwm(pwm, TM[TM_CT4], TM[TM_RPM_A], TM[TM_RPM_B], TM[TM_MOTOR_OFF])
+
+
+@leaf
+def radio_setpoint(thrust_n, phi_rad, theta_rad, r_rad_s, TM, out):
     """Eq. 3.1 command -> radio setpoint row ``out (4,)`` (:func:`from_thrust_attitude`)."""
     out[0] = math.degrees(phi_rad)
     out[1] = math.degrees(theta_rad)
     out[2] = -math.degrees(r_rad_s)
-    out[3] = base_pwm_of_thrust(thrust_n, ct4, rpm_per_pwm, rpm_offset, pwm_max)
+    out[3] = setpoint_of_thrust(thrust_n, TM)
 
 
 @leaf
-def _base_pwm_all(thrust, ct4, rpm_per_pwm, rpm_offset, pwm_max, out):
+def _setpoint_thrust_all(thrust, TM, out):
     for i in range(thrust.shape[0]):
-        out[i] = base_pwm_of_thrust(thrust[i], ct4, rpm_per_pwm, rpm_offset, pwm_max)
+        out[i] = setpoint_of_thrust(thrust[i], TM)
 
 
 @leaf
-def _thrust_all(pwm, ct4, rpm_per_pwm, rpm_offset, motor_off_pwm, out):
-    for i in range(pwm.shape[0]):
-        out[i] = thrust_of_base_pwm(pwm[i], ct4, rpm_per_pwm, rpm_offset, motor_off_pwm)
+def _thrust_all(cmd, TM, out):
+    for i in range(cmd.shape[0]):
+        out[i] = thrust_of_setpoint(cmd[i], TM)
 
 
 @leaf
-def _setpoint_all(thrust, phi, theta, r, ct4, rpm_per_pwm, rpm_offset, pwm_max, out):
+def _setpoint_all(thrust, phi, theta, r, TM, out):
     for i in range(thrust.shape[0]):
-        radio_setpoint(thrust[i], phi[i], theta[i], r[i], ct4, rpm_per_pwm, rpm_offset, pwm_max,
-                       out[i])
+        radio_setpoint(thrust[i], phi[i], theta[i], r[i], TM, out[i])
 
 
 @leaf
@@ -108,30 +162,60 @@ def _flat(x, shape=None) -> np.ndarray:
     return np.ascontiguousarray(x).reshape(-1)
 
 
-def thrust_to_pwm(thrust_n, params: CrazyflieParams = CRAZYFLIE) -> np.ndarray:
-    """Collective thrust [N] ``(N,)`` -> base PWM, inverting ``4 C_T RPM^2`` and
-    Eq. 2.11 (steady state of the motor lag); clipped to 0..65535
-    (:func:`base_pwm_of_thrust` over the array)."""
+def pack_thrust_map(params: CrazyflieParams = CRAZYFLIE,
+                    firmware: FirmwarePreset = THESIS) -> np.ndarray:
+    """The thrust map ``(N_TM,)`` of a vehicle model ``params`` under ``firmware``."""
+    tm = np.zeros(N_TM)
+    tm[TM_COMP] = fwm.pack_firmware(firmware)[fwm.G_COMP]
+    tm[TM_CT4] = 4.0 * params.thrust_coef_n_rpm2
+    tm[TM_RPM_A] = params.rpm_per_pwm
+    tm[TM_RPM_B] = params.rpm_offset
+    tm[TM_PWM_MAX] = params.pwm_max
+    tm[TM_MOTOR_OFF] = params.motor_off_pwm
+    tm[TM_VFIT] = params.motor_fit_voltage_v
+    tm[TM_VR] = params.voltage_ratio
+    if firmware.battery_compensation is BatteryCompensation.QUADRATIC:
+        tm[TM_QUAD_FS] = firmware.quad_full_scale_g
+        tm[TM_QUAD_A1] = firmware.quad_v_per_g
+        tm[TM_QUAD_A2] = firmware.quad_v_per_g2
+    elif firmware.battery_compensation is BatteryCompensation.CUBIC:
+        tm[TM_C0:TM_C3 + 1] = firmware.cubic_coef_n
+        tm[TM_TMAX] = firmware.cubic_thrust_max_n
+    return tm
+
+
+def thrust_to_setpoint(thrust_n, params: CrazyflieParams = CRAZYFLIE,
+                       firmware: FirmwarePreset = THESIS) -> np.ndarray:
+    """Collective thrust [N] ``(N,)`` -> the setpoint's thrust field under ``firmware``
+    (:func:`setpoint_of_thrust` over the array): for ``thesis`` the base PWM,
+    inverting ``4 C_T RPM^2`` and Eq. 2.11 (steady state of the motor lag), clipped
+    to 0..65535."""
     t = np.asarray(thrust_n, dtype=float)
     out = np.empty(t.shape)
-    _base_pwm_all(_flat(t), 4.0 * params.thrust_coef_n_rpm2, params.rpm_per_pwm,
-                  params.rpm_offset, params.pwm_max, out.reshape(-1))
+    _setpoint_thrust_all(_flat(t), pack_thrust_map(params, firmware), out.reshape(-1))
     return out[()]
 
 
-def pwm_to_thrust(pwm, params: CrazyflieParams = CRAZYFLIE) -> np.ndarray:
-    """Base PWM -> steady-state collective thrust [N] (inverse of :func:`thrust_to_pwm`
-    on the spinning range; :func:`thrust_of_base_pwm` over the array)."""
-    x = np.asarray(pwm, dtype=float)
+def setpoint_to_thrust(cmd, params: CrazyflieParams = CRAZYFLIE,
+                       firmware: FirmwarePreset = THESIS) -> np.ndarray:
+    """The setpoint's thrust field -> steady-state collective thrust [N] (inverse of
+    :func:`thrust_to_setpoint` on the spinning range; :func:`thrust_of_setpoint`)."""
+    x = np.asarray(cmd, dtype=float)
     out = np.empty(x.shape)
-    _thrust_all(_flat(x), 4.0 * params.thrust_coef_n_rpm2, params.rpm_per_pwm,
-                params.rpm_offset, params.motor_off_pwm, out.reshape(-1))
+    _thrust_all(_flat(x), pack_thrust_map(params, firmware), out.reshape(-1))
     return out[()]
+
+
+# the thesis preset's names: its thrust field is the base PWM
+thrust_to_pwm = thrust_to_setpoint
+pwm_to_thrust = setpoint_to_thrust
 
 
 def from_thrust_attitude(thrust_n, phi_rad, theta_rad, r_rad_s,
-                         params: CrazyflieParams = CRAZYFLIE) -> np.ndarray:
-    """Eq. 3.1 command ``[T_d, phi_d, theta_d, r_d]`` (each ``(N,)``) -> radio setpoint ``(N, 4)``.
+                         params: CrazyflieParams = CRAZYFLIE,
+                         firmware: FirmwarePreset = THESIS) -> np.ndarray:
+    """Eq. 3.1 command ``[T_d, phi_d, theta_d, r_d]`` (each ``(N,)``) -> radio setpoint ``(N, 4)``
+    for a vehicle running ``firmware``.
 
     The yaw rate changes sign: cflib's yaw rate is clockwise-positive
     (:func:`radio_setpoint` per vehicle).
@@ -140,8 +224,7 @@ def from_thrust_attitude(thrust_n, phi_rad, theta_rad, r_rad_s,
     n = thrust_n.shape[0]
     out = np.empty((n, 4))
     _setpoint_all(_flat(thrust_n), _flat(phi_rad, (n,)), _flat(theta_rad, (n,)),
-                  _flat(r_rad_s, (n,)), 4.0 * params.thrust_coef_n_rpm2, params.rpm_per_pwm,
-                  params.rpm_offset, params.pwm_max, out)
+                  _flat(r_rad_s, (n,)), pack_thrust_map(params, firmware), out)
     return out
 
 
@@ -155,11 +238,13 @@ class AltitudeHold:
     """
 
     def __init__(self, n: int, *, dt_s: float, gains: AltitudeGains = ALTITUDE,
-                 params: CrazyflieParams = CRAZYFLIE):
+                 params: CrazyflieParams = CRAZYFLIE, firmware: FirmwarePreset = THESIS):
         if dt_s <= 0:
             raise ConfigError(f"AltitudeHold.dt_s: must be > 0, got {dt_s}")
         self.gains = gains
         self.params = params
+        #: the firmware the thrust goes to (its thrust field, :func:`thrust_to_setpoint`)
+        self.firmware = firmware
         self.dt_s = dt_s
         self.integral_m_s = np.zeros(n)
         #: the tilt compensation's floor: cos of ``gains.max_tilt_comp_deg``
@@ -188,4 +273,4 @@ def from_attitude_altitude(phi_rad, theta_rad, state, hold: AltitudeHold, z_ref_
                            vz_ref_m_s=0.0, az_ref_m_s2=0.0, r_rad_s=0.0) -> np.ndarray:
     """``[phi_d, theta_d]`` + altitude hold -> radio setpoint ``(N, 4)`` (thesis §4, §5)."""
     thrust = hold.thrust_n(state, z_ref_m, vz_ref_m_s, az_ref_m_s2)
-    return from_thrust_attitude(thrust, phi_rad, theta_rad, r_rad_s, hold.params)
+    return from_thrust_attitude(thrust, phi_rad, theta_rad, r_rad_s, hold.params, hold.firmware)

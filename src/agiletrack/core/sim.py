@@ -30,7 +30,8 @@ from agiletrack.core import dynamics as dyn
 from agiletrack.core import firmware as fwm
 from agiletrack.core._jit import leaf
 from agiletrack.core.errors import ConfigError
-from agiletrack.core.params import CRAZYFLIE, FIRMWARE, CrazyflieParams, FirmwareGains
+from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.core.presets import THESIS, FirmwarePreset, firmware_preset
 from agiletrack.core.state import ATT, MOTOR_PWM, N_STATE, POS, PSI, RATES, VEL, Z
 from agiletrack.core.units import motor_rpm
 
@@ -45,17 +46,14 @@ class ExitStatus(enum.IntEnum):
 
 @leaf
 def tick_once(s, f, pwm, sp, tick, dt, att_div, rate_div, P, G, work):
-    """One physics tick of one vehicle: the firmware loops due at ``tick``, then one
-    RK4 step under the held motor command.  Returns (attitude ran, rate ran).
+    """One physics tick of one vehicle: the firmware loops due at ``tick``
+    (:func:`~agiletrack.core.firmware.firmware_tick`; ``rate_div`` is the physics
+    ticks per rate-loop cycle, or per main-loop tick for ``current``), then one RK4
+    step under the held motor command.  Returns (attitude ran, rate ran).
 
     ``pwm`` is the view ``f[FW_PWM1:FW_PWM4 + 1]``, made once by the caller (a
     view made here, every tick, costs two atomic reference-count updates)."""
-    att = tick % att_div == 0
-    rate = tick % rate_div == 0
-    if att:
-        fwm.attitude_update(s, f, sp, G)
-    if rate:
-        fwm.rate_update(s, f, sp, G, P[dyn.P_PWM_MAX])
+    att, rate = fwm.firmware_tick(s, f, sp, tick, att_div, rate_div, G, P)
     dyn.rk4_step(s, pwm, dt, P, work)
     return att, rate
 
@@ -127,9 +125,12 @@ def _advance_serial(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, stat
 
 
 @leaf
-def _reset_rows(idx, pos, yaw, set_yaw, hover, tick, X, fw, sp, status, counts, work, phase):
+def _reset_rows(idx, pos, yaw, set_yaw, hover, hover_cmd, hover_sp, tick, X, fw, sp, status,
+                counts, work, phase, G, P):
     """Vehicles ``idx`` to hover at rest at ``pos`` (``yaw`` if ``set_yaw``), as
-    :meth:`Simulator.reset` leaves every vehicle; their tick count restarts at 0."""
+    :meth:`Simulator.reset` leaves every vehicle; their tick count restarts at 0.
+    ``hover``: the motors' PWM (Eq. 2.11 at the fit voltage), ``hover_cmd``: the
+    motor command that holds it, ``hover_sp``: the setpoint's thrust field at hover."""
     for j in range(idx.shape[0]):
         i = idx[j]
         for c in range(X.shape[1]):
@@ -138,11 +139,10 @@ def _reset_rows(idx, pos, yaw, set_yaw, hover, tick, X, fw, sp, status, counts, 
             X[i, c] = pos[j, c]
         if set_yaw:
             X[i, PSI] = yaw[j]
-        for c in range(fw.shape[1]):
-            fw[i, c] = hover if fwm.FW_PWM1 <= c <= fwm.FW_PWM4 else 0.0
+        fwm.reset_row(X[i], fw[i], hover_cmd, hover_sp, G, P)
         for c in range(sp.shape[1]):
             sp[i, c] = 0.0
-        sp[i, 3] = hover
+        sp[i, 3] = hover_sp
         status[i] = 0
         counts[i, 0] = 0
         counts[i, 1] = 0
@@ -184,8 +184,13 @@ class SimConfig:
     """Loop rates and robustness hooks, validated at construction.
 
     ========================  =====  ==============================================
-    physics_hz                Hz     fixed RK4 step rate, a multiple of the firmware
-                                     rate and attitude loop rates (default 500)
+    firmware                  -      the attitude stack the vehicles run: a
+                                     :class:`~agiletrack.core.presets.FirmwarePreset`
+                                     or its name (default ``thesis``)
+    physics_hz                Hz     fixed RK4 step rate, a multiple of the
+                                     firmware's main loop (``None``, the default:
+                                     that rate, 500 Hz, 1000 Hz for ``current``);
+                                     pass ``None`` again when replacing ``firmware``
     control_hz                Hz     outer (tracking) loop, VICON rate §3.2.1 (100)
     position_noise_m          m      std of Gaussian noise on observed position (0)
     velocity_noise_m_s        m/s    std of noise on observed velocity (0)
@@ -197,10 +202,10 @@ class SimConfig:
     ========================  =====  ==============================================
     """
 
-    physics_hz: int = 500
+    physics_hz: int | None = None
     control_hz: int = 100
     params: CrazyflieParams = field(default=CRAZYFLIE)
-    gains: FirmwareGains = field(default=FIRMWARE)
+    firmware: FirmwarePreset = field(default=THESIS)
     position_noise_m: float = 0.0
     velocity_noise_m_s: float = 0.0
     attitude_noise_rad: float = 0.0
@@ -213,17 +218,20 @@ class SimConfig:
         if f.shape != (3,) or not np.all(np.isfinite(f)):
             raise ConfigError(f"SimConfig.disturbance_force_n: must be 3 finite numbers, "
                              f"got {self.disturbance_force_n!r}")
-        g = self.gains
+        if not isinstance(self.firmware, FirmwarePreset):
+            object.__setattr__(self, "firmware", firmware_preset(self.firmware))
+        g = self.firmware
+        if self.physics_hz is None:
+            object.__setattr__(self, "physics_hz", g.main_loop_hz)
         for name in ("physics_hz", "control_hz", "latency_steps"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
                 raise ConfigError(f"SimConfig.{name}: must be an integer, got {v!r}")
-        if self.physics_hz < g.rate_hz or self.physics_hz % g.rate_hz:
-            raise ConfigError(f"SimConfig.physics_hz: must be a multiple of the rate loop's "
-                             f"{g.rate_hz} Hz, got {self.physics_hz}")
-        if self.physics_hz % g.attitude_hz:
-            raise ConfigError(f"SimConfig.physics_hz: must be a multiple of the attitude loop's "
-                             f"{g.attitude_hz} Hz, got {self.physics_hz}")
+        if self.physics_hz < g.main_loop_hz or self.physics_hz % g.main_loop_hz:
+            loop = "rate loop" if g.main_loop_hz == g.rate_hz else "main loop"
+            raise ConfigError(f"SimConfig.physics_hz: must be a multiple of the {loop}'s "
+                             f"{g.main_loop_hz} Hz ({g.name.value} firmware), "
+                             f"got {self.physics_hz}")
         if self.control_hz <= 0 or self.physics_hz % self.control_hz:
             raise ConfigError(f"SimConfig.control_hz: must divide physics_hz={self.physics_hz}, "
                              f"got {self.control_hz}")
@@ -253,6 +261,13 @@ class SimConfig:
                 or self.attitude_noise_rad > 0 or self.rate_noise_rad_s > 0)
 
 
+def loop_dividers(config: SimConfig) -> tuple[int, int]:
+    """Physics ticks per attitude update and per rate-loop cycle (``thesis``,
+    ``legacy-2015``) or per main-loop tick (``current``)."""
+    f = config.firmware
+    return config.physics_hz // f.attitude_hz, config.physics_hz // f.main_loop_hz
+
+
 class Simulator:
     """N Crazyflies with their firmware stacks; one code path for any N >= 1.
 
@@ -273,9 +288,8 @@ class Simulator:
         self.config = config if config is not None else SimConfig()
         c = self.config
         self._P = dyn.pack_params(c.params, c.disturbance_force_n)
-        self._G = fwm.pack_gains(c.gains)
-        self._att_div = c.physics_hz // c.gains.attitude_hz
-        self._rate_div = c.physics_hz // c.gains.rate_hz
+        self._G = fwm.pack_firmware(c.firmware)
+        self._att_div, self._rate_div = loop_dividers(c)
         self._X = np.zeros((self.n, dyn.N_INTEGRATED))
         self._fw = np.zeros((self.n, fwm.N_FW))
         self._sp = np.zeros((self.n, fwm.N_SETPOINT))
@@ -355,13 +369,26 @@ class Simulator:
         for p in self._pending:
             p[idx] = self._sp[idx]
 
+    @property
+    def hover_setpoint(self) -> float:
+        """The setpoint's thrust field that holds hover under this firmware (the base
+        PWM for ``thesis``)."""
+        c = self.config
+        if c.firmware is THESIS and c.params.voltage_ratio == 1.0:
+            return c.params.hover_pwm
+        from agiletrack.core.setpoints import thrust_to_setpoint
+        return float(thrust_to_setpoint(c.params.weight_n, c.params, c.firmware))
+
     def _reset(self, idx, pos, yaw_rad) -> None:
         """Vehicles ``idx`` to hover at rest at ``pos``, phase at the present tick."""
         yaw = np.zeros(idx.shape[0]) if yaw_rad is None else np.ascontiguousarray(
             np.broadcast_to(np.asarray(yaw_rad, dtype=float), idx.shape))
+        p = self.config.params
+        hover = p.hover_pwm
         _reset_rows(idx, np.ascontiguousarray(pos, dtype=float), yaw, yaw_rad is not None,
-                    self.config.params.hover_pwm, self.tick, self._X, self._fw, self._sp,
-                    self.status, self.counts, self._work, self._phase)
+                    hover, hover / p.voltage_ratio, self.hover_setpoint, self.tick, self._X,
+                    self._fw, self._sp, self.status, self.counts, self._work, self._phase,
+                    self._G, self._P)
 
     def set_state(self, state: np.ndarray) -> None:
         """Overwrite the rigid-body state ``(N, 12)`` (tests, scenarios)."""

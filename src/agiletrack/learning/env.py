@@ -92,7 +92,7 @@ from agiletrack.core._jit import leaf
 from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.checks import is_real, parse_enum
 from agiletrack.core.errors import ConfigError
-from agiletrack.core.setpoints import AltitudeHold, altitude_thrust, radio_setpoint
+from agiletrack.core.setpoints import AltitudeHold, altitude_thrust, pack_thrust_map, radio_setpoint
 from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
 from agiletrack.core.state import PHI, THETA, VX, VY, VZ, X, Y, Z
 from agiletrack.reference.trajectory import thesis_trajectory, wall_stop_variant
@@ -205,7 +205,7 @@ def _reward_all(pos_err, vel_err, rate, corrected, alpha, out):
 
 @leaf
 def _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
-                  min_cos, mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out):
+                  min_cos, mass, g, TM, a_out, sp_out):
     """AltitudeHold + from_attitude_altitude for vehicle ``i`` (their kernels)."""
     for j in range(2):
         a = min(max(action[i, j], -1.0), 1.0)
@@ -214,8 +214,7 @@ def _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, k
     thrust, integral[i] = altitude_thrust(
         table[i, kk, 0, 2] - state[i, Z], table[i, kk, 1, 2] - state[i, VZ], table[i, kk, 2, 2],
         state[i, PHI], state[i, THETA], integral[i], dt, kp, kd, ki, i_lim, min_cos, mass, g)
-    radio_setpoint(thrust, a_out[i, 0], a_out[i, 1], 0.0, ct4, rpm_per_pwm, rpm_off, pwm_max,
-                   sp_out[i])
+    radio_setpoint(thrust, a_out[i, 0], a_out[i, 1], 0.0, TM, sp_out[i])
 
 
 @leaf
@@ -242,18 +241,18 @@ def _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, wall_w, wall_d
 
 @leaf
 def _pre_serial(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim, min_cos,
-                mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out):
+                mass, g, TM, a_out, sp_out):
     for i in range(state.shape[0]):
         _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
-                      min_cos, mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out)
+                      min_cos, mass, g, TM, a_out, sp_out)
 
 
 @njit(cache=True, parallel=True)
 def _pre_parallel(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim, min_cos,
-                  mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out):
+                  mass, g, TM, a_out, sp_out):
     for i in prange(state.shape[0]):
         _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
-                      min_cos, mass, g, ct4, rpm_off, rpm_per_pwm, pwm_max, a_out, sp_out)
+                      min_cos, mass, g, TM, a_out, sp_out)
 
 
 @leaf
@@ -301,11 +300,10 @@ class _Core:
         self.obs_mode = parse_enum(ObservationMode, observation, "observation")
         self.reward_mode = parse_enum(RewardMode, reward, "reward")
         self.sim = Simulator(n, config, parallel=parallel)
-        self.hold = AltitudeHold(n, dt_s=config.control_dt_s)
+        self.hold = AltitudeHold(n, dt_s=config.control_dt_s, firmware=config.firmware)
         h, g, p = self.hold, self.hold.gains, self.hold.params
         self._pid = (h.dt_s, g.kp_1_s2, g.kd_1_s, g.ki_1_s3, g.i_limit_m_s, h.min_cos, p.mass_kg,
-                     p.gravity_m_s2, 4.0 * p.thrust_coef_n_rpm2, p.rpm_offset, p.rpm_per_pwm,
-                     p.pwm_max)
+                     p.gravity_m_s2, pack_thrust_map(p, config.firmware))
         self._ahead = np.array(lookahead_steps(config.control_dt_s), dtype=np.int64)
         self.scale_rad = math.radians(ACTION_SCALE_DEG)
         self.rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
