@@ -132,6 +132,7 @@ def _raises(call):
 
 def _cases():
     """(field, a library call that fails on it) for every entry of FIELD_FLAGS."""
+    from agiletrack.core.response import step_response
     from agiletrack.core.sim import SimConfig
     from agiletrack.experiments.avoid import AvoidConfig, run_trials
     from agiletrack.experiments.report import run_comparison
@@ -157,6 +158,8 @@ def _cases():
         "PPOTrainConfig.n_validation": lambda: PPOTrainConfig(n_validation=0),
         "PPOTrainConfig.wall_fraction": lambda: PPOTrainConfig(wall_fraction=2.0),
         "PPOTrainConfig.wall_penalty": lambda: PPOTrainConfig(wall_penalty=float("inf")),
+        "amplitude": lambda: step_response("thesis", "roll", 0.0),
+        "duration_s": lambda: step_response("thesis", "roll", 5.0, duration_s=0.0),
     }
 
 
@@ -210,7 +213,9 @@ def test_defaults_are_the_library_s():
 
     def default(command, name):
         return next(p for p in command.params if p.name == name).get_default(ctx)
-    assert default(track, "physics_hz") == SimConfig().physics_hz
+    # --physics-hz unset: the simulator takes the preset's main-loop rate itself
+    assert default(track, "physics_hz") is None
+    assert SimConfig(physics_hz=default(track, "physics_hz")).physics_hz == SimConfig().physics_hz
     assert default(track, "control_hz") == SimConfig().control_hz
     assert default(fly, "max_tilt_deg") == SafetyEnvelope().max_tilt_deg
     assert default(fly, "hold_s") == FlightOptions().hold_s

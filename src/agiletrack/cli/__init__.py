@@ -1,6 +1,7 @@
 """The ``agiletrack`` command line: parses, calls library functions, prints.
 
 One module per verb group: :mod:`~agiletrack.cli.info` (``limits``),
+:mod:`~agiletrack.cli.firmware` (``firmware show``, ``firmware step``),
 :mod:`~agiletrack.cli.trajectory` (``trajectory``), :mod:`~agiletrack.cli.run`
 (``track``, ``compare``), :mod:`~agiletrack.cli.scenarios` (``swarm``, ``avoid``),
 :mod:`~agiletrack.cli.learn` (``train``), :mod:`~agiletrack.cli.perf` (``bench``),
@@ -31,7 +32,7 @@ import traceback
 
 import click
 
-from agiletrack.cli import hardware, info, learn, perf, run, scenarios, trajectory
+from agiletrack.cli import firmware, hardware, info, learn, perf, run, scenarios, trajectory
 from agiletrack.cli.errors import (
     BUG_REPORT,
     EXIT_ABORTED,
@@ -50,8 +51,9 @@ def cli():
     attitude stack, B-spline trajectories, trackers and their comparison."""
 
 
-for _command in (info.limits, trajectory.trajectory, run.track, run.compare, scenarios.swarm,
-                 scenarios.avoid, learn.train, perf.bench, hardware.sitl, hardware.fly):
+for _command in (info.limits, firmware.firmware, trajectory.trajectory, run.track, run.compare,
+                 scenarios.swarm, scenarios.avoid, learn.train, perf.bench, hardware.sitl,
+                 hardware.fly):
     cli.add_command(_command)
 
 

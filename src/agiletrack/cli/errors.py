@@ -40,6 +40,9 @@ FIELD_FLAGS = {
     # avoid
     "AvoidConfig.density_per_m2": "--density",
     "run_trials.trials": "--trials",
+    # firmware step (core.response.step_response names its arguments)
+    "amplitude": "--amplitude",
+    "duration_s": "--duration",
     # train ppo
     "PPOTrainConfig.total_steps": "--steps",
     "PPOTrainConfig.n_envs": "--n-envs",

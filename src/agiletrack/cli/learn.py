@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import click
 
-from agiletrack.cli.options import LibraryChoice, LibraryDefault, grouped, option
+from agiletrack.cli.options import (
+    LibraryChoice,
+    LibraryDefault,
+    firmware_option,
+    grouped,
+    option,
+)
 from agiletrack.cli.output import LazyProgress, emit_json, print_table
 
 TRAIN_CONFIG = "agiletrack.learning.train:PPOTrainConfig"
@@ -52,9 +58,13 @@ def train():
               help="Reward lost per step at an x/y wall, fading out 1 cm from it (docs/ppo.md).")
 @option("--seed", type=int, default=None, help="Seed (default {}).",
         help_default=_documented("seed"))
+@firmware_option(default_ref=f"{TRAIN_CONFIG}.firmware", documented=True,
+                 help_text="Firmware preset the vehicles run in training and validation; "
+                           "the policy's manifest records it")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document at the end.")
 def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_size,
-              n_validation, no_advantage_norm, wall_fraction, wall_penalty, seed, as_json):
+              n_validation, no_advantage_norm, wall_fraction, wall_penalty, seed, firmware,
+              as_json):
     """PPO on the thesis trajectory distribution (thesis §4), with validation curve and
     checkpoints; writes best_policy.npz, policy.npz, curve.csv and curve.png."""
     from pathlib import Path
@@ -66,7 +76,7 @@ def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_
                                ("pool_size", pool_size), ("n_validation", n_validation),
                                ("normalize_advantage", False if no_advantage_norm else None),
                                ("wall_fraction", wall_fraction), ("wall_penalty", wall_penalty),
-                               ("seed", seed))
+                               ("seed", seed), ("firmware", firmware))
              if v is not None}
     if resume and given:
         raise click.BadParameter("a resumed run keeps its configuration; only --steps may "
@@ -107,7 +117,9 @@ def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_
         emit_json(record)
         return
     best = record["best"]
-    print_table(f"ppo: {record['steps']:,} steps in {record['wall_s']:.0f} s", [
+    firmware = record["config"].get("firmware", "thesis")  # records before the field: thesis
+    print_table(f"ppo: {record['steps']:,} steps in {record['wall_s']:.0f} s ({firmware} "
+                "firmware)", [
         ["validation (mean RMS)", "x [cm]", "y [cm]", "vx [cm/s]", "vy [cm/s]", "crash/OOB",
          "wall-stop failures"],
         ["final"] + [f"{record['curve'][-1][k]:.2f}" for k in ("x_cm", "y_cm", "vx_cm_s",

@@ -118,6 +118,33 @@ class LibraryChoice(click.Choice):
         return self._choices
 
 
+# ------------------------------------------------------------------- firmware
+PRESETS = "agiletrack.core.presets"
+SIM_CONFIG = "agiletrack.core.sim:SimConfig"
+FIRMWARE_HELP = ("Firmware preset the simulated vehicles run (their attitude stack; "
+                 "'agiletrack firmware show' lists its constants).")
+
+
+def preset_name(preset) -> str:
+    """A :class:`~agiletrack.core.presets.FirmwarePreset` as its name (``"thesis"``)."""
+    return preset.name.value
+
+
+def firmware_option(*, default_ref: str = f"{SIM_CONFIG}.firmware", documented: bool = False,
+                    help_text: str = FIRMWARE_HELP):
+    """``--firmware NAME``, NAME one of ``agiletrack.core.presets.PRESET_NAMES``; its
+    default is the preset at ``default_ref`` (the simulator's, ``thesis``).  With
+    ``documented`` the option stays unset (``None``) and the help names the default
+    that the library then applies itself."""
+    choice = LibraryChoice(f"{PRESETS}:PRESET_NAMES")
+    default = LibraryDefault(default_ref, lambda v: v if isinstance(v, str) else preset_name(v))
+    if documented:
+        return option("--firmware", type=choice, default=None,
+                      help=help_text + " (default {})", help_default=default)
+    return option("--firmware", type=choice, default=default, show_default=True,
+                  help=help_text)
+
+
 # ------------------------------------------------------------------- trackers
 def _unknown_tracker(name: str) -> str | None:
     from agiletrack.control import CONTROLLERS
@@ -195,14 +222,15 @@ def parse_floats(text: str, n: int) -> list[float] | None:
     return v if len(v) == n else None
 
 
-def plant_config(mass_scale: float, drag_scale: float):
+def plant_config(mass_scale: float, drag_scale: float, firmware="thesis"):
     """SimConfig whose plant differs from the nominal vehicle by the given factors
-    (the vehicle's parameters check the scaled mass and area)."""
+    (the vehicle's parameters check the scaled mass and area), its vehicles running
+    the ``firmware`` preset at that preset's main-loop rate."""
     from agiletrack.core.params import CRAZYFLIE
     from agiletrack.core.sim import SimConfig
     plant = dataclasses.replace(CRAZYFLIE, mass_kg=CRAZYFLIE.mass_kg * mass_scale,
                                 effective_area_m2=CRAZYFLIE.effective_area_m2 * drag_scale)
-    return SimConfig(params=plant)
+    return SimConfig(params=plant, firmware=firmware)
 
 
 def load_checked(path: str, allow_infeasible: bool):

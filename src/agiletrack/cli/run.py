@@ -13,6 +13,7 @@ from agiletrack.cli.options import (
     LibraryChoice,
     LibraryDefault,
     check_seed,
+    firmware_option,
     load_checked,
     option,
     plant_config,
@@ -21,7 +22,12 @@ from agiletrack.cli.options import (
 from agiletrack.cli.output import LazyProgress, emit_json, print_table
 
 SIM_CONFIG = "agiletrack.core.sim:SimConfig"
+PRESETS = "agiletrack.core.presets:PRESETS"
 COMPARISON = "agiletrack.experiments.report:run_comparison"
+
+
+def _main_loop_rates(presets: dict) -> str:
+    return ", ".join(f"{p.main_loop_hz} Hz for {name}" for name, p in presets.items())
 
 
 @click.command()
@@ -33,15 +39,18 @@ COMPARISON = "agiletrack.experiments.report:run_comparison"
               show_default=True, help="Folder for metrics.json and tracking.png.")
 @click.option("--no-figure", is_flag=True, help="Skip the PNG.")
 @click.option("--allow-infeasible", is_flag=True, help="Fly an infeasible trajectory anyway.")
-@option("--physics-hz", type=int, default=LibraryDefault(f"{SIM_CONFIG}.physics_hz"),
-        show_default=True)
+@firmware_option()
+@option("--physics-hz", type=int, default=None,
+        help="Physics (RK4) rate [Hz], a multiple of the firmware's main loop (default: "
+             "that loop's rate: {}).",
+        help_default=LibraryDefault(PRESETS, _main_loop_rates))
 @option("--control-hz", type=int, default=LibraryDefault(f"{SIM_CONFIG}.control_hz"),
         show_default=True)
 @click.option("--policy", type=str, default=None,
               help="ppo or ppo-raw only: a policy .npz of your own (default: the shipped one).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, physics_hz,
-          control_hz, policy, as_json):
+def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, firmware,
+          physics_hz, control_hz, policy, as_json):
     """Fly one trajectory with one controller: metrics, a tracking figure, a log."""
     from pathlib import Path
 
@@ -50,11 +59,12 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
     from agiletrack.core.sim import SimConfig
     from agiletrack.experiments.runner import run_batch, write_log_csv
     ctrl = make_controller(controller, **policy_option(controller, policy))
-    cfg = SimConfig(physics_hz=physics_hz, control_hz=control_hz)
+    cfg = SimConfig(firmware=firmware, physics_hz=physics_hz, control_hz=control_hz)
     traj, _ = load_checked(traj_file, allow_infeasible)
     res = run_batch(ctrl, [traj], cfg, record=[0], log=log_file is not None)
     doc = res.run_metrics(0)
     doc["trajectory"] = traj_file
+    doc["firmware"] = cfg.firmware.name.value
     outp = Path(out)
     write_text(outp / "metrics.json", json.dumps(doc, indent=1))
     if not no_figure:
@@ -73,7 +83,7 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
         ["ref_peak_speed_m_s", f"{doc['ref_peak_speed_m_s']:.3f}"],
         ["control_ms mean / p99",
          f"{doc['control_ms']['mean']:.4f} / {doc['control_ms']['p99']:.4f}"]]
-    print_table(f"{controller} on {traj_file}", rows)
+    print_table(f"{controller} on {traj_file} ({doc['firmware']} firmware)", rows)
     click.echo(f"wrote {outp / 'metrics.json'}"
                + ("" if no_figure else f", {outp / 'tracking.png'}")
                + (f", {log_file}" if log_file else ""))
@@ -99,8 +109,9 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, phy
         default=LibraryDefault(f"{COMPARISON}.suite"), show_default=True,
         help="thesis: the Monte Carlo suite; wall-stop: its runs that can be moved to "
              "stop 0.5 mm from a wall (stress).")
+@firmware_option()
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, as_json):
+def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, firmware, as_json):
     """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1), or on
     the wall-stop stress suite."""
     from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
@@ -115,7 +126,7 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, as
         raise click.BadParameter(f"only the {' and '.join(POLICY_TRACKERS)} trackers take a "
                                  "policy; add one to --controllers", param_hint="--policy")
     n = DEFAULT_N if n is None else n
-    config = plant_config(mass_scale, drag_scale)
+    config = plant_config(mass_scale, drag_scale, firmware)
     with LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
                       console=console(), transient=True) as bars:
         tasks = {}
@@ -131,6 +142,6 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, as
     if as_json:
         emit_json(doc)
         return
-    print_table(f"RMS over {doc['suite']['title']}", doc["table"])
+    print_table(f"RMS over {doc['suite']['title']} ({doc['firmware']} firmware)", doc["table"])
     click.echo(f"report written to {out}/ (summary.md, summary.csv, metrics.json, "
                "tracking.png, rms_distribution.png)")

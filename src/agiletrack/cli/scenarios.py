@@ -13,6 +13,7 @@ from agiletrack.cli.options import (
     LibraryDefault,
     check_seed,
     comma_separated,
+    firmware_option,
     option,
     parse_floats,
     plant_config,
@@ -50,9 +51,11 @@ def _point(value: str, hint: str):
               help="Flown plant body drag = nominal x this (prediction: nominal).")
 @click.option("--out", type=click.Path(file_okay=False), default="agiletrack-swarm",
               show_default=True, help="Folder for report.json and the figures.")
+@firmware_option(help_text="Firmware preset every vehicle runs, in the flight and in the "
+                           "timing prediction.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_scale, out,
-          as_json):
+          firmware, as_json):
     """Time-synchronised pass of N vehicles through a 20 cm circle (thesis §3.1.3)."""
     from pathlib import Path
 
@@ -63,7 +66,7 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
     check_seed(seed)
     ctrl = make_controller(controller)
     scenario = make_scenario(n, _point(meeting_point, "--meeting-point"), seed=seed)
-    plant = plant_config(mass_scale, drag_scale)
+    plant = plant_config(mass_scale, drag_scale, firmware)
     report = fly(ctrl, scenario, min_gap_s=min_gap, timing=timing, config=plant)
     outp = Path(out)
     plots.swarm_figures(report, outp / "top_view.png", outp / "xyz.png")
@@ -80,7 +83,7 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
               f"{100 * v['pass_distance_m']:.1f}", "yes" if v["inside_circle"] else "NO",
               f"{v['knot_scale']:.2f}"] for v in doc["vehicles"]]
     print_table(f"{controller}: {n} vehicles through {doc['meeting_point_m']} "
-                f"({timing} timing)", rows)
+                f"({timing} timing, {doc['firmware']} firmware)", rows)
     sep = doc["min_separation_m"]
     click.echo(f"mean timing error {doc['mean_timing_error_s']:.3f} s (max "
                f"{doc['max_timing_error_s']:.3f} s); every pass in the circle: "
@@ -99,8 +102,9 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
         show_default=True, help="First seed.")
 @click.option("--out", type=click.Path(file_okay=False), default="agiletrack-avoid",
               show_default=True, help="Folder for report.json and the figure.")
+@firmware_option()
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def avoid(trials, controller, density, seed, out, as_json):
+def avoid(trials, controller, density, seed, out, firmware, as_json):
     """Collision avoidance through a random obstacle field with a 1 m, 20 deg sensor (§3.2.1)."""
     from pathlib import Path
 
@@ -109,10 +113,12 @@ def avoid(trials, controller, density, seed, out, as_json):
     from agiletrack.cli.output import console
     from agiletrack.control import make_controller
     from agiletrack.core._io import write_text
+    from agiletrack.core.sim import SimConfig
     from agiletrack.experiments import figures as plots
     from agiletrack.experiments.avoid import AvoidConfig, run_trial, run_trials
     check_seed(seed)
     cfg = AvoidConfig(density_per_m2=density)
+    sim_config = SimConfig(firmware=firmware)
     with LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
                       console=console(), transient=True) as bars:
         tasks = []
@@ -122,18 +128,20 @@ def avoid(trials, controller, density, seed, out, as_json):
                 tasks.append(bars.bar.add_task(f"avoid x {trials} trials", total=trials))
             bars.bar.update(tasks[0], completed=done)
         doc = run_trials(lambda: make_controller(controller), trials, cfg, first_seed=seed,
-                         progress=progress)
+                         progress=progress, sim_config=sim_config)
     doc["controller"] = controller
     outp = Path(out)
     write_text(outp / "report.json", json.dumps(doc, indent=1))
-    shown = run_trial(make_controller(controller), cfg, seed, record=True)
+    shown = run_trial(make_controller(controller), cfg, seed, sim_config=sim_config,
+                      record=True)
     plots.avoid_figure(shown, outp / "avoid.png")
     if as_json:
         emit_json(doc)
         return
     ok_v, ok_a = doc["success_peak_speed_m_s"], doc["success_peak_accel_m_s2"]
     ok = "-" if ok_v is None else f"{ok_v:.2f} m/s, {ok_a:.1f} m/s^2"
-    click.echo(f"{controller}: success {100 * doc['success_rate']:.0f} % of {trials} "
+    click.echo(f"{controller} ({doc['firmware']} firmware): success "
+               f"{100 * doc['success_rate']:.0f} % of {trials} "
                f"({doc['collisions']} collisions, {doc['crashes']} crashes); peak speed "
                f"{doc['peak_speed_m_s']:.2f} m/s, peak acceleration {doc['peak_accel_m_s2']:.1f} "
                f"m/s^2 ({ok} over the successful trials; thesis flight: 3.74 m/s, 7.8 m/s^2); "

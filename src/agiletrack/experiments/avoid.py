@@ -491,13 +491,15 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
 
 
 def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfig(),
-               first_seed: int = 0, progress=None) -> dict:
-    """``trials`` seeded fields; per-trial reports and the success rate."""
+               first_seed: int = 0, progress=None, sim_config: SimConfig | None = None) -> dict:
+    """``trials`` seeded fields; per-trial reports and the success rate.  Every trial
+    flies ``sim_config`` (default :class:`SimConfig`); ``firmware`` names its preset."""
     if not isinstance(trials, (int, np.integer)) or trials < 1:
         raise ConfigError(f"run_trials.trials: must be a positive integer, got {trials!r}")
     runs = []
     for i in range(trials):
-        runs.append(run_trial(controller_factory(), config, first_seed + i))
+        runs.append(run_trial(controller_factory(), config, first_seed + i,
+                              sim_config=sim_config))
         if progress:
             progress(i + 1, trials)
     succ = [r["success"] for r in runs]
@@ -505,7 +507,9 @@ def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfi
     # every call of every trial, pooled (and dropped from the per-trial reports)
     wall = np.concatenate([r.pop("planner_calls_ms") for r in runs])
     cpu = np.concatenate([r.pop("planner_calls_cpu_ms") for r in runs])
-    return {"trials": trials, "first_seed": first_seed, "success_rate": float(np.mean(succ)),
+    firmware = (sim_config if sim_config is not None else SimConfig()).firmware
+    return {"trials": trials, "first_seed": first_seed, "firmware": firmware.name.value,
+            "success_rate": float(np.mean(succ)),
             "collisions": int(sum(r["collided"] for r in runs)),
             "crashes": int(sum(r["crashed"] for r in runs)),
             "peak_speed_m_s": float(max(r["peak_speed_m_s"] for r in runs)),

@@ -205,3 +205,54 @@ def training_curve_figure(curve: list[dict], path) -> None:
         a.legend(fontsize=8)
     fig.tight_layout()
     _save(fig, path)
+
+
+STEP_LEVELS = (0.63, 0.90)  # the fractions of the step whose crossing times are reported
+_STEP_QUANTITY = {"roll": "roll angle", "pitch": "pitch angle",
+                  "yawrate": "yaw rate (clockwise positive, as sent)"}
+
+
+def step_response_figure(responses: dict, path, highlight: str | None = None) -> None:
+    """The step responses of several firmware presets to the same step, on one axes
+    (``agiletrack firmware step``).  ``responses``: preset name ->
+    :class:`~agiletrack.core.response.StepResponse` (one axis and amplitude); the
+    held setpoint dashed, the 63 % and 90 % levels dotted, each response's crossings
+    of them marked; ``highlight`` (a name of ``responses``) drawn bold, its crossing
+    times dropped to the time axis."""
+    plt = _plt()
+    first = next(iter(responses.values()))
+    amp, unit, axis = first.amplitude, first.unit, first.axis.value
+    t_end = max(float(r.t_s[-1]) for r in responses.values())
+    fig, ax = plt.subplots(figsize=(9, 5.2))
+    ax.plot([0.0, 0.0, t_end], [0.0, amp, amp], "k--", lw=1.0,
+            label=f"setpoint: {amp:g} {unit} from t = 0")
+    for frac in STEP_LEVELS:
+        ax.axhline(frac * amp, color="0.45", ls=":", lw=0.9)
+        ax.annotate(f"{100 * frac:.0f} % of the step", (t_end, frac * amp),
+                    xytext=(-4, -3 if amp > 0 else 3), textcoords="offset points",
+                    ha="right", va="top" if amp > 0 else "bottom", fontsize=8, color="0.3")
+    for i, (name, r) in enumerate(responses.items()):
+        m = r.metrics()
+        bold = name == highlight
+        times = ", ".join("-" if m[k] is None else f"{1000 * m[k]:.0f} ms"
+                          for k in ("t63_s", "t90_s"))
+        label = (f"{name}{' (requested)' if bold else ''}: t63, t90 {times}; "
+                 f"overshoot {m['overshoot_pct']:.1f} %")
+        line, = ax.plot(r.t_s, r.value, color=f"C{i}", lw=2.4 if bold else 1.2,
+                        alpha=1.0 if bold else 0.8, zorder=3 if bold else 2, label=label)
+        for frac, key in zip(STEP_LEVELS, ("t63_s", "t90_s"), strict=True):
+            if m[key] is None:
+                continue
+            ax.plot(m[key], frac * amp, "o", color=line.get_color(), ms=6 if bold else 4,
+                    zorder=4)
+            if bold:
+                ax.plot([m[key], m[key]], [0.0, frac * amp], color=line.get_color(), lw=0.8,
+                        ls="-.", zorder=1)
+    ax.set(xlim=(-0.02 * t_end, t_end), xlabel="t since the step [s]",
+           ylabel=f"{_STEP_QUANTITY.get(axis, axis)} [{unit}]",
+           title=f"{axis} step of {amp:g} {unit} from hover: the firmware presets' responses")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right" if amp > 0 else "upper right")
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)

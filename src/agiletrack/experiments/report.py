@@ -58,9 +58,11 @@ def suite_title(suite: str, n: int, seeds) -> str:
     return f"{n} runs of {what}, seeds {seeds[0]}..{seeds[-1]}"
 
 
-def _markdown(rows, title, thesis: bool) -> str:
+def _markdown(rows, title, thesis: bool, firmware=None) -> str:
     out = io.StringIO()
     out.write(f"# agiletrack comparison: {title}\n\n")
+    if firmware is not None:
+        out.write(f"Firmware preset: `{firmware.name.value}` ({firmware.tag}).\n\n")
     out.write("| " + " | ".join(rows[0]) + " |\n")
     out.write("|" + "---|" * len(rows[0]) + "\n")
     for r in rows[1:]:
@@ -98,7 +100,8 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
 
     Writes the report folder ``out`` (if given): ``summary.md``, ``summary.csv``,
     ``metrics.json``, ``tracking.png`` (Fig. 4.3/4.4 layout, run
-    ``REPRESENTATIVE_RUN``), ``rms_distribution.png``.  ``progress(name, done,
+    ``REPRESENTATIVE_RUN``), ``rms_distribution.png``.  The document's ``firmware``
+    names the preset the vehicles ran (``config.firmware``).  ``progress(name, done,
     total)`` is called as runs advance.  ``controller_options`` maps a name to
     keyword arguments of its factory (``{"ppo": {"policy": path}}``).  Returns
     the metrics document.
@@ -127,6 +130,7 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
     nominal = CRAZYFLIE
     doc = {
         "suite": {"name": suite, "n": n, "first_seed": seed, "title": suite_title(suite, n, seeds)},
+        "firmware": cfg.firmware.name.value,
         "plant": {"mass_scale": cfg.params.mass_kg / nominal.mass_kg,
                   "drag_scale": cfg.params.drag_k_kg_m / nominal.drag_k_kg_m},
         "thesis_rms": THESIS_RMS,
@@ -150,7 +154,8 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
                               out / "tracking.png", vehicle=0)
         plots.rms_distribution_figure(results, out / "rms_distribution.png")
         write_text(out / "summary.md", _markdown(table, doc["suite"]["title"],
-                                                 thesis=suite == "thesis"))
+                                                 thesis=suite == "thesis",
+                                                 firmware=cfg.firmware))
         write_text(out / "summary.csv", _csv(summaries))
         write_text(out / "metrics.json", json.dumps(doc, indent=1))
     for r in results.values():

@@ -298,10 +298,12 @@ def fly(controller, scenario: SwarmScenario, *, min_gap_s: float = 1.0,
     """Schedule and fly the scenario as one batch; per-vehicle report (JSON-able)
     plus the recording for figures under ``"recording"``.  ``timing``: see the
     module doc; the prediction uses ``predict_config`` (default: the nominal
-    :class:`SimConfig`), the flight ``config``."""
+    :class:`SimConfig` running the flight's firmware preset), the flight ``config``."""
     if timing not in TIMINGS:
         raise ConfigError(f"timing: must be one of {', '.join(TIMINGS)}, got {timing!r}")
     sched = schedule(scenario.trajectories, scenario.meeting_point_m, min_gap_s)
+    if predict_config is None and config is not None:
+        predict_config = SimConfig(firmware=config.firmware)
     if timing == "tracker":
         sched = compensate_lag(controller, sched, scenario.meeting_point_m,
                                config=predict_config)
@@ -312,7 +314,8 @@ def fly(controller, scenario: SwarmScenario, *, min_gap_s: float = 1.0,
 
 def fly_schedule(controller, scenario: SwarmScenario, sched: Schedule, *,
                  min_gap_s: float = 1.0, config: SimConfig | None = None) -> dict:
-    """Fly an already computed :class:`Schedule` (see :func:`fly`)."""
+    """Fly an already computed :class:`Schedule` (see :func:`fly`); ``firmware``
+    names the preset flown."""
     n = len(sched.trajectories)
     res = run_batch(controller, sched.trajectories, config, record=list(range(n)))
     rec = res.recording
@@ -347,7 +350,9 @@ def fly_schedule(controller, scenario: SwarmScenario, sched: Schedule, *,
                 min_sep, pair = float(dd[k]), (i, j, float(t[k]))
     errs = [v["timing_error_s"] for v in vehicles]
     return {
-        "controller": controller.name, "n_vehicles": n, "meeting_point_m": m.tolist(),
+        "controller": controller.name, "n_vehicles": n,
+        "firmware": (config if config is not None else SimConfig()).firmware.name.value,
+        "meeting_point_m": m.tolist(),
         "circle_radius_m": CIRCLE_RADIUS_M, "min_gap_s": min_gap_s,
         "conflicts_before": [{"pair": [a, b], "time_s": tt, "distance_m": dd}
                              for a, b, tt, dd, _ in predict_conflicts(scenario.trajectories)],

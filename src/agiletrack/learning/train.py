@@ -42,6 +42,7 @@ from agiletrack.control.ppo import POLICY_FORMAT, MLPPolicy, PPOController
 from agiletrack.core._io import atomic_path
 from agiletrack.core.checks import parse_enum
 from agiletrack.core.errors import ConfigError, MissingExtraError
+from agiletrack.core.presets import FirmwareName
 from agiletrack.core.sim import SimConfig
 from agiletrack.experiments.runner import run_batch
 from agiletrack.learning.env import (
@@ -106,6 +107,8 @@ class PPOTrainConfig:
     n_validation          1       validation trajectories
     seed                  1       seeds environment, policy init and sampling
     torch_threads         1       torch intra-op threads
+    firmware                      preset the vehicles run, in training and validation
+                                  (a name of ``agiletrack.core.presets.PRESET_NAMES``)
     ====================  ======  ==================================================
     """
 
@@ -136,6 +139,7 @@ class PPOTrainConfig:
     n_validation: int = 64
     seed: int = 0
     torch_threads: int = 1  # decision: 2 threads thrash when the other core is busy
+    firmware: str = "thesis"
 
     def __post_init__(self) -> None:
         for name in ("total_steps", "n_envs", "n_steps", "n_minibatches", "n_epochs", "pool_size",
@@ -158,6 +162,8 @@ class PPOTrainConfig:
         parse_enum(ObservationMode, self.observation, "PPOTrainConfig.observation")
         parse_enum(RewardMode, self.reward, "PPOTrainConfig.reward")
         check_wall_options(self.wall_fraction, self.wall_penalty, "PPOTrainConfig.")
+        object.__setattr__(self, "firmware", parse_enum(FirmwareName, self.firmware,
+                                                        "PPOTrainConfig.firmware").value)
 
     @property
     def batch_size(self) -> int:
@@ -168,9 +174,15 @@ class PPOTrainConfig:
         d["net_arch"] = list(self.net_arch)
         return d
 
+    @property
+    def sim_config(self) -> SimConfig:
+        """The simulator configuration of training and validation: its firmware preset."""
+        return SimConfig(firmware=self.firmware)
+
     @classmethod
     def from_dict(cls, d: dict) -> PPOTrainConfig:
-        d = {"wall_fraction": 0.0, "wall_penalty": 0.0, **d}  # records before these fields
+        # records before these fields
+        d = {"wall_fraction": 0.0, "wall_penalty": 0.0, "firmware": "thesis", **d}
         d["net_arch"] = tuple(d["net_arch"])
         return cls(**d)
 
@@ -242,6 +254,7 @@ def export_policy(model, config: PPOTrainConfig, extra: dict | None = None) -> M
                 "action_layout": ["phi_cmd", "theta_cmd"],
                 "normalisation": "fixed divisors agiletrack.control.observation.FF_SCALE "
                                  "(feedforward) or none (thesis); no running statistics",
+                "firmware": config.firmware,
                 "training": config.to_dict()}
     manifest.update(extra or {})
     return MLPPolicy(weights, manifest)
@@ -253,16 +266,19 @@ def validation_set(n: int) -> tuple[list, list]:
             wall_stop_suite(n, VALIDATION_WALL_SEED0)[0])
 
 
-def validate(policy: MLPPolicy, trajectories, wall_trajectories=()) -> dict:
+def validate(policy: MLPPolicy, trajectories, wall_trajectories=(), *,
+             sim_config: SimConfig | None = None) -> dict:
     """Validation metrics of ``policy``: mean per-run RMS, crash and OOB counts on
-    ``trajectories``; crashes and OOB runs on ``wall_trajectories`` (``wall_failures``)."""
-    res = run_batch(PPOController(policy, shield=None), trajectories, SimConfig())
+    ``trajectories``; crashes and OOB runs on ``wall_trajectories`` (``wall_failures``);
+    flown with ``sim_config`` (default :class:`SimConfig`)."""
+    sim_config = sim_config if sim_config is not None else SimConfig()
+    res = run_batch(PPOController(policy, shield=None), trajectories, sim_config)
     s = res.summary()
     row = {"x_cm": s["rms"]["x_cm"], "y_cm": s["rms"]["y_cm"], "vx_cm_s": s["rms"]["vx_cm_s"],
            "vy_cm_s": s["rms"]["vy_cm_s"], "crashed": s["crashed"],
            "out_of_bounds": s["out_of_bounds"]}
     if len(wall_trajectories):
-        w = run_batch(PPOController(policy, shield=None), wall_trajectories, SimConfig())
+        w = run_batch(PPOController(policy, shield=None), wall_trajectories, sim_config)
         row["wall_failures"] = int(np.sum(w.out_of_bounds | w.crashed))
     return row
 
@@ -396,7 +412,7 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
     from stable_baselines3.common.callbacks import BaseCallback
 
     def venv_factory(cfg):
-        return TrackingVectorEnv(cfg.n_envs, SimConfig(), observation=cfg.observation,
+        return TrackingVectorEnv(cfg.n_envs, cfg.sim_config, observation=cfg.observation,
                                  reward=cfg.reward, pool_size=cfg.pool_size, parallel=False,
                                  box_margin_m=cfg.box_margin_m,
                                  wall_fraction=cfg.wall_fraction,
@@ -438,7 +454,7 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
     def evaluate_now():
         pol = export_policy(model, config)
         row = {"steps": int(model.num_timesteps), "wall_s": time.perf_counter() - wall0,
-               **validate(pol, val, val_wall)}
+               **validate(pol, val, val_wall, sim_config=config.sim_config)}
         record["curve"].append(row)
         if record["best"] is None or _score(row) < _score(record["best"]):
             record["best"] = row
