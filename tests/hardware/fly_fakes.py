@@ -11,7 +11,7 @@ import numpy as np
 
 from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
 from agiletrack.core.state import ATT, POS
-from agiletrack.hardware.fly import PoseSample
+from agiletrack.hardware.fly import FlightOptions, PoseSample
 from agiletrack.hardware.protocol import PoseFlag, euler_to_quat
 from agiletrack.hardware.sitl import PREROLL_S, Commander
 
@@ -115,17 +115,19 @@ class SimVehicle:
     negated on the wire as cflib sends it), :attr:`source` streams its pose, one
     physics period per pose.  ``fault(t_s, pos_m, euler_rad)`` (time since the
     first thrust, or ``None`` before it) may return ``None`` (the frame is lost) or
-    a changed ``(pos_m, euler_rad)``."""
+    a changed ``(pos_m, euler_rad)``.  The vehicle runs ``firmware`` (default: what
+    ``fly`` assumes, ``FlightOptions().firmware``): its simulator and its commander."""
 
     def __init__(self, clock: FakeClock, start_m, *, fault=None, phase_s: float = 0.003,
-                 link: FakeLink | None = None):
+                 link: FakeLink | None = None, firmware=None):
         self.clock = clock
-        self.config = SimConfig()
+        self.config = SimConfig(firmware=FlightOptions().firmware if firmware is None
+                                else firmware)
         self.sim = Simulator(1, self.config)
         self.sim.reset(np.asarray(start_m, dtype=float)[None, :])
         for _ in range(round(PREROLL_S * self.config.control_hz)):
             self.sim.step(np.zeros((1, 4)))
-        self.commander = Commander()
+        self.commander = Commander(self.config.firmware)
         self.fault = fault
         self.t_first_thrust_s: float | None = None
         self.link = link if link is not None else FakeLink()

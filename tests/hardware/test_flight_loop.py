@@ -5,6 +5,7 @@ firmware's commander as the vehicle)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import sys
@@ -16,7 +17,9 @@ from fly_fakes import DT_S, FakeClock, FakeLink, PoseStream, SimVehicle, pose
 from agiletrack.control import make_controller
 from agiletrack.core.errors import MissingExtraError
 from agiletrack.core.params import CRAZYFLIE
-from agiletrack.core.setpoints import thrust_to_pwm
+from agiletrack.core.presets import CURRENT, THESIS
+from agiletrack.core.setpoints import thrust_to_setpoint
+from agiletrack.core.sim import SimConfig
 from agiletrack.experiments.runner import run_batch
 from agiletrack.hardware.fly import (
     BLIND_SETTLE_S,
@@ -109,6 +112,17 @@ def test_pose_flags_keep_their_wire_values():
     assert p.flags == 17 and isinstance(p.flags, PoseFlag) and PoseFlag.CRASHED in p.flags
 
 
+def test_fly_assumes_the_current_firmware_by_default():
+    assert FlightOptions().firmware is CURRENT and QUICK.firmware is CURRENT
+    assert FlightOptions(firmware="thesis").firmware is THESIS
+    f = Flight()
+    assert f.loop.firmware is CURRENT and f.loop.config.firmware is CURRENT
+    assert f.loop.config.physics_hz == CURRENT.main_loop_hz
+    assert all(leg.controller.firmware is CURRENT for leg in f.loop.legs)  # lqi designs for it
+    with pytest.raises(ValueError, match="firmware"):
+        FlightOptions(firmware="nosuch")
+
+
 def test_modes_are_the_log_values():
     assert [int(m) for m in Mode] == [0, 1, 2, 3, 4]
     assert [m.label for m in Mode] == ["unlock", "mission", "descent", "blind-descent", "stop"]
@@ -177,8 +191,9 @@ def test_a_pose_gap_starts_the_blind_descent_with_the_documented_timing():
     while f.loop.mode == Mode.BLIND:
         blind.append(f.step(fresh=False))
     assert len(blind) == round(total_s / DT_S) + 1  # the last one switches to STOP
-    down = round(float(thrust_to_pwm(force * (G - 1.0) / G)))
-    hover = round(float(thrust_to_pwm(force)))
+    fw = QUICK.firmware  # fly's default, current: its thrust field
+    down = round(float(thrust_to_setpoint(force * (G - 1.0) / G, CRAZYFLIE, fw)))
+    hover = round(float(thrust_to_setpoint(force, CRAZYFLIE, fw)))
     n_acc = math.ceil(0.3 / DT_S - 1e-9)
     assert [_sp(c) for c in blind[:n_acc]] == [(0.0, 0.0, 0.0, down)] * n_acc
     assert [_sp(c) for c in blind[n_acc + 1:-1]] == [(0.0, 0.0, 0.0, hover)] * (
@@ -368,12 +383,17 @@ def _fly(link, source, clock, options=QUICK, envelope=None, **kw):
                clock=clock, sleep=clock.sleep, **kw)
 
 
-def test_fly_with_the_simulator_as_the_vehicle_tracks_as_track_does():
+@pytest.mark.parametrize("firmware", [None, "thesis"])
+def test_fly_with_the_simulator_as_the_vehicle_tracks_as_track_does(firmware):
+    # None: fly's default (current) against a vehicle running it; else both run ``firmware``
     clock = FakeClock()
-    v = SimVehicle(clock, GROUND)
+    v = SimVehicle(clock, GROUND, firmware=firmware)
+    opts = QUICK if firmware is None else dataclasses.replace(QUICK, firmware=firmware)
     events = []
-    res = _fly(v.link, v.source, clock, on_event=lambda t, text: events.append(text))
+    res = _fly(v.link, v.source, clock, options=opts,
+               on_event=lambda t, text: events.append(text))
     assert res.completed and res.safety_event is None
+    assert res.metrics["firmware"] == v.config.firmware.name.value
     assert events == [e["event"] for e in res.events]
     assert events == ["unlocked; take-off", "hold (lqi)", "track (lqi)", "land (lqi)",
                       "touch-down", "motors stopped; mission complete"]
@@ -386,8 +406,8 @@ def test_fly_with_the_simulator_as_the_vehicle_tracks_as_track_does():
     assert lp["pose_to_setpoint_ms"]["max"] == pytest.approx(0.0)  # the fake clock stands still
     assert bool(np.all(res.log["fresh"]))
     assert v.position_m[2] < 0.01 and not v.crashed and v.commander.sp[3] == 0.0
-    track = run_batch(make_controller("lqi"), [TRAJ]).run_metrics(0)
-    assert doc["rms"]["pos_cm"] <= 1.5 * track["rms"]["pos_cm"]
+    track = run_batch(make_controller("lqi"), [TRAJ], SimConfig(firmware=v.config.firmware))
+    assert doc["rms"]["pos_cm"] <= 1.5 * track.run_metrics(0)["rms"]["pos_cm"]
 
 
 def test_fly_lands_blind_after_the_pose_stream_stops():

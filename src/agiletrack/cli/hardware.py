@@ -13,6 +13,7 @@ from agiletrack.cli.options import (
     TRACKER,
     LibraryDefault,
     comma_separated,
+    firmware_option,
     general,
     load_checked,
     option,
@@ -24,6 +25,11 @@ from agiletrack.cli.output import emit_json, print_table
 SITL = "agiletrack.hardware.sitl:VirtualCrazyflies"
 ENVELOPE = "agiletrack.hardware.fly:SafetyEnvelope"
 OPTIONS = "agiletrack.hardware.fly:FlightOptions"
+
+
+def firmware_line(preset) -> str:
+    """A preset in one line: ``current (2026.08, commit 54f31e24)``."""
+    return f"{preset.name.value} ({preset.tag.replace(' (', ', ').removesuffix(')')})"
 
 
 def _geofence_text(fence) -> str:
@@ -53,6 +59,9 @@ def _coordinates(value: str, n: int, what: str, hint: str):
         help="x,y [m] of vehicle 0 on the ground; vehicle i is SPACING further along +y.")
 @option("--spacing-m", type=float, default=LibraryDefault(f"{SITL}.spacing_m"),
         show_default=True)
+@firmware_option(help_text="Firmware preset the virtual vehicles run: their attitude stack and "
+                           "their commander's thrust lock, thrust limits and watchdog "
+                           "(current: locked until restart after the 2 s shutdown).")
 @click.option("--duration-s", type=float, default=None,
               help="Stop after this many seconds (default: run until Ctrl-C or SIGTERM).")
 @click.option("--pose-loss-after-s", type=float, default=None,
@@ -68,12 +77,13 @@ def _coordinates(value: str, n: int, what: str, hint: str):
               help="Write vehicle 0's per-physics-step log (track's CSV format; the last "
                    "10 min at most) on exit.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON document.")
-def sitl(port, host, n, start_xy, spacing_m, duration_s, pose_loss_after_s, pose_offset_after_s,
-         pose_offset_m, summary_file, log_file, as_json):
+def sitl(port, host, n, start_xy, spacing_m, firmware, duration_s, pose_loss_after_s,
+         pose_offset_after_s, pose_offset_m, summary_file, log_file, as_json):
     """Virtual Crazyflies that cflib connects to over UDP (udp://HOST:PORT), in real time."""
     import signal
 
     from agiletrack.core._io import write_text
+    from agiletrack.core.sim import SimConfig
     from agiletrack.hardware.sitl import POSE_PORT_OFFSET, VirtualCrazyflies
     # the start and the fault times go unchecked into the virtual vehicles
     start = _coordinates(start_xy, 2, "x,y", "--start")
@@ -92,6 +102,7 @@ def sitl(port, host, n, start_xy, spacing_m, duration_s, pose_loss_after_s, pose
         out.flush()
 
     srv = VirtualCrazyflies(n, host=host, port=port, start_m=start, spacing_m=spacing_m,
+                            config=SimConfig(firmware=firmware),
                             pose_loss_after_s=pose_loss_after_s,
                             pose_offset_after_s=pose_offset_after_s, pose_offset_m=offset,
                             log=log_file is not None,
@@ -103,6 +114,7 @@ def sitl(port, host, n, start_xy, spacing_m, duration_s, pose_loss_after_s, pose
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
 
     def ready(uris):
+        say(f"firmware: {firmware_line(srv.config.firmware)}")
         for i, u in enumerate(uris):
             say(f"vehicle {i}: {u} (pose stream: udp port {port + i + POSE_PORT_OFFSET})")
         say("ready")
@@ -157,6 +169,10 @@ def sitl(port, host, n, start_xy, spacing_m, duration_s, pose_loss_after_s, pose
         help="Peak speed of the take-off, move and landing legs.")
 @option("--velocity-tau-s", type=float, default=LibraryDefault(f"{OPTIONS}.velocity_tau_s"),
         show_default=True, help="Time constant of the velocity low-pass filter.")
+@firmware_option(default_ref=f"{OPTIONS}.firmware",
+                 help_text="Firmware preset the vehicle runs (what a Crazyflie flashed with a "
+                           "release today runs: current); the trackers design for it and the "
+                           "thrust field is its unit. Against the sitl, give the sitl the same.")
 @click.option("--connect-timeout-s", type=float, default=5.0, show_default=True)
 @click.option("--dry-run", is_flag=True, help="Run everything but send zero thrust.")
 @click.option("--allow-infeasible", is_flag=True, help="Fly an infeasible trajectory anyway.")
@@ -167,7 +183,8 @@ def sitl(port, host, n, start_xy, spacing_m, duration_s, pose_loss_after_s, pose
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thrust_pwm,
         pose_timeout_s, descent_speed_m_s, hold_s, transit_controller, transit_speed_m_s,
-        velocity_tau_s, connect_timeout_s, dry_run, allow_infeasible, log_file, out, as_json):
+        velocity_tau_s, firmware, connect_timeout_s, dry_run, allow_infeasible, log_file, out,
+        as_json):
     """Fly a trajectory on a Crazyflie (or the sitl) through cflib: take off, track, land."""
     import signal
     from pathlib import Path
@@ -190,7 +207,7 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
                                  param_hint="--transit-speed-m-s")
     opts = fl.FlightOptions(hold_s=hold_s, transit_controller=transit_controller,
                             transit_speed_m_s=transit_speed_m_s,
-                            velocity_tau_s=velocity_tau_s, dry_run=dry_run)
+                            velocity_tau_s=velocity_tau_s, dry_run=dry_run, firmware=firmware)
     fl.PoseEstimator(velocity_tau_s)  # validates the time constant
     fl.check_trajectory_in_fence(traj, env.geofence, SimConfig().control_dt_s)
     err = sys.stderr
@@ -212,6 +229,8 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
             source = fl.SitlPoseSource(*fl.sitl_pose_address(uri))
         link = fl.CflibLink(uri)
         link.open(connect_timeout_s)
+        # after the set-up's checks (bad input stays one line), before anything is sent
+        say(f"firmware: {firmware_line(opts.firmware)}; pass --firmware to change")
         say(f"connected to {uri}; pose from {source.name}")
         if first is None:
             first = source.open(connect_timeout_s)
@@ -258,8 +277,8 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
             ["pose to setpoint ms median / p99",
              f"{lp['pose_to_setpoint_ms']['median']:.2f} / {lp['pose_to_setpoint_ms']['p99']:.2f}"],
             ["missed frames", str(lp["missed_frames"])]]
-        print_table(f"{controller} on {traj_file} via {uri}" + (" (dry run)" if dry_run else ""),
-                     rows)
+        print_table(f"{controller} on {traj_file} via {uri} ({doc['firmware']} firmware)"
+                    + (" (dry run)" if dry_run else ""), rows)
         click.echo(f"wrote {outp / 'metrics.json'}" + (f", {log_file}" if log_file else ""))
     if not res.completed:
         say(f"agiletrack: flight ended early: {res.safety_event}")

@@ -6,6 +6,16 @@ tracker computes the radio setpoint off board, cflib's
 it (values exactly as the trackers output them, see
 :mod:`agiletrack.core.firmware`), and the firmware's attitude stack flies it.
 
+Firmware: ``FlightOptions.firmware`` (default ``current``, tag 2026.08, what a
+Crazyflie flashed with a release today runs; :mod:`agiletrack.core.presets`).
+The trackers are reset with ``SimConfig(firmware=...)`` and design for it, and
+every thrust conversion here (the blind descent's thrust, the hover force read
+back from the commands, the kernels' warm-up) is that preset's
+(:func:`~agiletrack.core.setpoints.thrust_to_setpoint`,
+:func:`~agiletrack.core.setpoints.setpoint_to_thrust`): the setpoint's thrust
+field is the base PWM under ``thesis`` and the firmware's 16-bit thrust command
+under ``legacy-2015`` and ``current``.
+
 Mission: unlock (zero-thrust setpoints), take off vertically to the height of
 the trajectory's first point, move to that point, hold there (the chosen
 controller, freshly reset, so that the vehicle settles to that controller's own
@@ -91,7 +101,8 @@ from agiletrack.control.base import Reference
 from agiletrack.core.errors import ConfigError, MissingExtraError
 from agiletrack.core.firmware import N_SETPOINT, SETPOINT_NAMES
 from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
-from agiletrack.core.setpoints import pwm_to_thrust, thrust_to_pwm
+from agiletrack.core.presets import CURRENT, FirmwarePreset, firmware_preset
+from agiletrack.core.setpoints import setpoint_to_thrust, thrust_to_setpoint
 from agiletrack.core.sim import SimConfig
 from agiletrack.core.state import ATT, N_STATE, PHI, POS, PSI, THETA, VEL, VZ, P, Q, R, X, Y, Z
 from agiletrack.experiments.runner import M_TO_CM, RMS_KEYS, write_log_csv
@@ -195,11 +206,20 @@ class SafetyEnvelope:
 
 @dataclass(frozen=True)
 class FlightOptions:
+    """The mission's schedule and the firmware the vehicle runs: ``firmware`` (a
+    :class:`~agiletrack.core.presets.FirmwarePreset` or its name; default
+    ``current``, what a Crazyflie flashed with a release today runs) sets the
+    setpoint's thrust unit and what the trackers design for."""
+
     hold_s: float = 2.0
     transit_speed_m_s: float = 0.75  # peak speed of take-off, move and landing legs
     transit_controller: str = "lqi"
     velocity_tau_s: float = VELOCITY_TAU_S
     dry_run: bool = False
+    firmware: FirmwarePreset = CURRENT
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "firmware", firmware_preset(self.firmware))
 
 
 # ---------------------------------------------------------------- pose
@@ -526,13 +546,15 @@ def warm_up(controller_name: str, traj, config, params: CrazyflieParams = CRAZYF
     take-off: after 0.5 s without a setpoint the commander's watchdog levels off and
     locks the thrust again until a zero-thrust packet, so the vehicle never takes off.
     A throwaway controller of the same kind flies one step at the trajectory's start
-    (the flight's own controllers never see it), then the PWM <-> thrust conversions
-    run once."""
+    (the flight's own controllers never see it), then the thrust <-> setpoint
+    conversions of ``config.firmware`` run once."""
     leg = _leg("warm-up", controller_name, traj, 0.0, config.control_dt_s, config)
     state = np.zeros((1, N_STATE))
     state[0, POS] = leg.ref[0, 0]
     leg.controller(state, Reference.from_samples(0.0, leg.ref[None, 0], [traj.yaw_rad]))
-    pwm_to_thrust(thrust_to_pwm(np.array([params.mass_kg * params.gravity_m_s2]), params), params)
+    fw = config.firmware
+    setpoint_to_thrust(thrust_to_setpoint(np.array([params.mass_kg * params.gravity_m_s2]), params,
+                                          fw), params, fw)
 
 
 def plan_mission(ground_m, traj, controller: str, options: FlightOptions, config) -> list[Leg]:
@@ -630,11 +652,12 @@ class BlindDescent:
         total = t_acc + h_acc / v + BLIND_SETTLE_S
         return cls(k0, t_acc, az, total, round(total / dt_s), force_n)
 
-    def thrust_pwm(self, j: int, dt_s: float, params: CrazyflieParams = CRAZYFLIE) -> float:
-        """The thrust of its cycle ``j`` (from 0)."""
+    def thrust_pwm(self, j: int, dt_s: float, params: CrazyflieParams = CRAZYFLIE,
+                   firmware: FirmwarePreset = CURRENT) -> float:
+        """The setpoint's thrust field of its cycle ``j`` (from 0) under ``firmware``."""
         az = self.az_m_s2 if j * dt_s < self.t_acc_s else 0.0
         f_n = self.force_n * (params.gravity_m_s2 + az) / params.gravity_m_s2
-        return float(thrust_to_pwm(f_n, params))
+        return float(thrust_to_setpoint(f_n, params, firmware))
 
 
 @dataclass(frozen=True)
@@ -674,7 +697,8 @@ class FlightLoop:
                  on_event=None, clock=time.perf_counter):
         self.envelope = env = envelope if envelope is not None else SafetyEnvelope()
         self.options = opt = options if options is not None else FlightOptions()
-        self.config = SimConfig()
+        self.firmware = opt.firmware
+        self.config = SimConfig(firmware=self.firmware)  # what the trackers design for
         self.dt_s = dt = self.config.control_dt_s
         self.params = CRAZYFLIE
         self.controller_name = controller
@@ -926,7 +950,7 @@ class FlightLoop:
         if j >= b.n_cycles:
             self._start_stop("blind descent finished", t_s)
             return np.zeros(4)
-        return np.array([0.0, 0.0, 0.0, b.thrust_pwm(j, self.dt_s, self.params)])
+        return np.array([0.0, 0.0, 0.0, b.thrust_pwm(j, self.dt_s, self.params, self.firmware)])
 
     # ---- envelope
     def _limit(self, sp: np.ndarray, t_s: float) -> np.ndarray:
@@ -948,7 +972,8 @@ class FlightLoop:
                 and abs(ref[_REF_ACC, 2]) < SETTLED_ACC_M_S2 and abs(x[VZ]) < SETTLED_SPEED_M_S
                 and x[Z] - self.ground_m[2] > AIRBORNE_M):
             p, dt = self.params, self.dt_s
-            f_v = float(pwm_to_thrust(sp[_SP_THRUST], p)) * math.cos(x[PHI]) * math.cos(x[THETA])
+            f_v = (float(setpoint_to_thrust(sp[_SP_THRUST], p, self.firmware))
+                   * math.cos(x[PHI]) * math.cos(x[THETA]))
             f = self.hover_force_n + (dt / (HOVER_EMA_S + dt)) * (f_v - self.hover_force_n)
             self.hover_force_n = min(max(f, HOVER_RANGE[0] * p.weight_n),
                                      HOVER_RANGE[1] * p.weight_n)
@@ -975,6 +1000,7 @@ class FlightLoop:
             "crashed": bool(self.crashed), "out_of_bounds": bool(self.fence_breach),
             "completed": bool(self.succeeded), "safety_event": self.safety_event,
             "dry_run": bool(self.options.dry_run), "setpoints_sent": int(setpoints_sent),
+            "firmware": self.firmware.name.value,
             "loop": {"rate_hz": self.config.control_hz, "cycles": int(log["t_s"].shape[0]),
                      "period_ms": _stats_ms(np.diff(log["cycle_s"])),
                      "pose_age_ms": _stats_ms(log["pose_age_s"][log["fresh"]]),

@@ -24,22 +24,67 @@ connect and for ``commander.send_setpoint`` to fly:
 The table-of-contents CRC is the CRC-32 of the entries' bytes, so cflib's TOC
 cache (keyed by that CRC) can never serve a stale table.
 
-Firmware behaviour emulated (bitcraze/crazyflie-firmware, legacy commander,
-``src/modules/src/commander.c``, ``src/modules/interface/commander.h``,
-``src/modules/src/crtp_commander_rpyt.c``):
+Firmware behaviour emulated: the commander of the firmware preset the vehicles
+run (``SimConfig.firmware``, :mod:`agiletrack.core.presets`; :class:`Commander`).
+Its times and thrust limits are the preset's fields (``level_off_after_s``,
+``shutdown_after_s``, ``thrust_off_max_raw``, ``thrust_max_raw``,
+``lock_until_reboot``).
 
-* thrust lock: thrust is forced to 0 until a setpoint with thrust 0 arrives
-  (unlock), and the lock closes again when the commander's priority dropped to
-  "disabled" (after the level-off timeout below);
-* thrust below 1000 is 0, thrust above 60000 is 60000 (``MIN_THRUST``,
-  ``MAX_THRUST``);
-* setpoint watchdog: more than 500 ms without a setpoint
-  (``COMMANDER_WDT_TIMEOUT_STABILIZE``) levels off: roll, pitch and yaw rate
-  0, thrust kept; more than 2000 ms (``COMMANDER_WDT_TIMEOUT_SHUTDOWN``) gives
-  the null setpoint: motors off;
-* ``STOP`` (commander-generic type 0) stops the motors at once;
-  notify-setpoint-stop moves the last setpoint's time stamp back so that the
-  shutdown timeout falls ``remain_valid_ms`` later.
+* ``thesis`` (the default; the thesis model has no commander of its own, so the
+  sitl puts the current firmware's legacy commander in front of it, without the
+  supervisor; bitcraze/crazyflie-firmware ``src/modules/src/commander.c``,
+  ``src/modules/interface/commander.h``, ``src/modules/src/crtp_commander_rpyt.c``):
+
+  - thrust lock: thrust is forced to 0 until a setpoint with thrust 0 arrives
+    (unlock), and the lock closes again when the commander's priority dropped to
+    "disabled" (after the level-off timeout below);
+  - thrust below 1000 is 0, thrust above 60000 is 60000 (``MIN_THRUST``,
+    ``MAX_THRUST``: the ``current`` preset's ``thrust_off_max_raw`` + 1 and
+    ``thrust_max_raw``);
+  - setpoint watchdog: more than 500 ms without a setpoint
+    (``COMMANDER_WDT_TIMEOUT_STABILIZE``) levels off: roll, pitch and yaw rate
+    0, thrust kept; more than 2000 ms (``COMMANDER_WDT_TIMEOUT_SHUTDOWN``) gives
+    the null setpoint: motors off;
+  - ``STOP`` (commander-generic type 0) stops the motors at once;
+    notify-setpoint-stop moves the last setpoint's time stamp back so that the
+    shutdown timeout falls ``remain_valid_ms`` later.
+
+* ``legacy-2015`` (tag 2015.08.1, ``modules/src/commander.c``):
+
+  - thrust locked at start (commander.c:76) until a setpoint with thrust 0
+    (commander.c:91-93);
+  - thrust <= 1000 is 0, above 60000 is 60000 (commander.c:34-35, 192-204);
+  - more than 500 ms without a setpoint: roll, pitch and yaw 0, thrust kept
+    (commander.h:38, commander.c:105-110); more than 2000 ms: thrust 0 and the
+    thrust lock closed again, a zero-thrust setpoint opens it (commander.c:111-117);
+  - no commander-generic port (``modules/interface/crtp.h:40-46``): ``STOP`` and
+    notify-setpoint-stop packets are dropped.
+
+* ``current`` (tag 2026.08, ``src/modules/src/crtp_commander_rpyt.c``,
+  ``commander.c``, ``crtp_commander.c``, ``supervisor.c``,
+  ``supervisor_state_machine.c``):
+
+  - thrust locked at start until a packet with thrust 0
+    (crtp_commander_rpyt.c:77, 125-130; the priority is "disabled" only from
+    boot to the first setpoint, commander.c:65, so it never re-locks);
+  - thrust below 1000 is 0, above 60000 is 60000 (crtp_commander_rpyt.c:135-139);
+  - more than 500 ms without a setpoint: level off, roll and pitch 0, yaw rate 0,
+    thrust kept (supervisor.c:58, 482-484, 625-635);
+  - more than 2000 ms: motors stopped (supervisor.c:59, 485-487, 637-639) and, if
+    the vehicle was flying when the level-off began (motors on within
+    :data:`IS_FLYING_HYSTERESIS_S`, supervisor.c:55-56, 278-301; the state
+    machine goes Flying -> WarningLevelOut -> ExceptFreeFall -> Locked,
+    supervisor_state_machine.c:195-234, 286-324), LOCKED UNTIL RESTART
+    (supervisor.c:434-435, "Locked, reboot required"): no packet unlocks it, the
+    pose stream reports ``WDT_SHUTDOWN | THRUST_LOCKED`` and the event log says so;
+    only a new sitl process clears it;
+  - ``STOP`` gives the zero setpoint and refreshes the watchdog
+    (crtp_commander_generic.c:85-91, crtp_commander.c:118-123);
+    notify-setpoint-stop only relaxes the priority (crtp_commander.c:97-103):
+    ``remain_valid_ms`` is ignored.
+
+  "Motors on" is the setpoint in force having thrust (the ``MOTORS_ON`` flag);
+  the firmware's own test is a motor PWM above idle.
 
 Every control period (``SimConfig.control_hz``, 100 Hz) is one
 :meth:`Simulator.step` under the setpoint in force, on a wall-clock schedule.
@@ -78,6 +123,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agiletrack.core.errors import ConfigError
+from agiletrack.core.presets import CURRENT, THESIS, FirmwareName, FirmwarePreset, firmware_preset
 from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
 from agiletrack.core.state import PHI, POS, PSI, THETA, X, Y
 from agiletrack.experiments.runner import write_log_csv
@@ -111,11 +157,15 @@ RPYT_STRUCT = struct.Struct("<fffH")
 GENERIC_TYPE_STOP = 0
 META_NOTIFY_SETPOINT_STOP = 0
 
-# firmware commander constants (sources in the module docstring)
-WDT_TIMEOUT_STABILIZE_S = 0.5
-WDT_TIMEOUT_SHUTDOWN_S = 2.0
-MIN_THRUST_PWM = 1000
-MAX_THRUST_PWM = 60000
+# the thesis preset's commander (module docstring): its watchdog times, and the current
+# firmware's thrust rules that the sitl puts in front of the thesis model
+WDT_TIMEOUT_STABILIZE_S = THESIS.level_off_after_s
+WDT_TIMEOUT_SHUTDOWN_S = THESIS.shutdown_after_s
+MIN_THRUST_PWM = CURRENT.thrust_off_max_raw + 1
+MAX_THRUST_PWM = CURRENT.thrust_max_raw
+# current: "flying" while a motor ran within this long (2026.08 src/modules/src/supervisor.c:56,
+# IS_FLYING_HYSTERESIS_THRESHOLD, and 278-301); not a preset field
+IS_FLYING_HYSTERESIS_S = 2.0
 
 PREROLL_S = 1.0  # motors spin down on the ground before the link opens
 
@@ -130,33 +180,61 @@ def _header(port: int, channel: int) -> int:
 
 
 # ------------------------------------------------------------------ commander
+def commander_thrust_rules(firmware: FirmwarePreset) -> tuple[int, int]:
+    """``(thrust_off_max_raw, thrust_max_raw)`` of the commander the sitl runs under
+    ``firmware``: the preset's own; for ``thesis`` (a model without a commander: 0 and
+    65535) the current firmware's, which the sitl has always put in front of it."""
+    rules = CURRENT if firmware.name is FirmwareName.THESIS else firmware
+    return rules.thrust_off_max_raw, rules.thrust_max_raw
+
+
 class Commander:
-    """The firmware's legacy commander for one vehicle: thrust lock, thrust
-    limits, setpoint watchdog (see the module docstring for the sources).
+    """The commander of one vehicle under the firmware preset ``firmware`` (a
+    :class:`~agiletrack.core.presets.FirmwarePreset` or its name; ``thesis`` by
+    default): thrust lock, thrust limits, setpoint watchdog, and for ``current`` the
+    supervisor's lock until restart (the module docstring gives the sources).
 
     Setpoints are stored in the simulator's convention (pitch positive = nose
     down, i.e. the wire value negated back); times are the server's clock [s].
+    ``max_thrust_received`` is the largest packet thrust, ``max_thrust_applied`` the
+    largest thrust the commander passed on (0 while locked).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, firmware: FirmwarePreset | str = THESIS) -> None:
+        self.firmware = f = firmware_preset(firmware)
+        self.level_off_after_s = f.level_off_after_s
+        self.shutdown_after_s = f.shutdown_after_s
+        self.thrust_off_max_raw, self.thrust_max_raw = commander_thrust_rules(f)
+        self.lock_until_reboot = f.lock_until_reboot
         self.sp = np.zeros(4)  # last accepted setpoint, sim convention
         self.t_last_s = -math.inf
         self.thrust_locked = True
-        self.priority_disabled = True
+        self.priority_disabled = True  # thesis: the lock closes again on the next packet
+        self.locked_until_restart = False  # current: the supervisor's Locked state
+        self.t_motors_s = -math.inf  # current: the last time thrust was in force
         self.n_setpoints = 0
         self.max_thrust_received = 0
         self.max_thrust_applied = 0.0
 
+    @property
+    def _kind(self) -> FirmwareName:
+        return self.firmware.name
+
+    def _thrust(self, thrust: int) -> float:
+        """The thrust rules with the lock open: ``<= thrust_off_max_raw`` is 0, above
+        ``thrust_max_raw`` is ``thrust_max_raw``."""
+        if thrust <= self.thrust_off_max_raw:
+            return 0.0
+        return float(min(thrust, self.thrust_max_raw))
+
     def on_rpyt(self, roll_deg: float, pitch_wire_deg: float, yawrate_deg_s: float,
                 thrust: int, now_s: float) -> None:
-        if self.priority_disabled:
+        kind = self._kind
+        if kind is FirmwareName.THESIS and self.priority_disabled:
             self.thrust_locked = True
-        if thrust == 0:
+        if thrust == 0 and not self.locked_until_restart:
             self.thrust_locked = False
-        if self.thrust_locked or thrust < MIN_THRUST_PWM:
-            applied = 0.0
-        else:
-            applied = float(min(thrust, MAX_THRUST_PWM))
+        applied = 0.0 if self.thrust_locked else self._thrust(thrust)  # locked until restart too
         self.sp[:] = (roll_deg, -pitch_wire_deg, yawrate_deg_s, applied)
         self.t_last_s = now_s
         self.priority_disabled = False
@@ -165,25 +243,53 @@ class Commander:
         self.max_thrust_applied = max(self.max_thrust_applied, applied)
 
     def on_stop(self, now_s: float) -> None:
+        """Commander-generic ``STOP``: the zero setpoint now (no such port in legacy-2015)."""
+        if self._kind is FirmwareName.LEGACY_2015:
+            return
         self.sp[:] = 0.0
         self.t_last_s = now_s
         self.priority_disabled = False
 
     def on_notify_stop(self, remain_valid_ms: int, now_s: float) -> None:
-        self.t_last_s = now_s - max(WDT_TIMEOUT_SHUTDOWN_S - remain_valid_ms / 1e3, 0.0)
+        """Notify-setpoint-stop: thesis moves the watchdog's time stamp so that the
+        shutdown falls ``remain_valid_ms`` later; current only relaxes the priority
+        (no effect here); legacy-2015 has no such packet."""
+        if self._kind is FirmwareName.THESIS:
+            self.t_last_s = now_s - max(self.shutdown_after_s - remain_valid_ms / 1e3, 0.0)
+
+    def _was_flying(self) -> bool:
+        """current: the supervisor was in Flying when the level-off began (a motor ran
+        within IS_FLYING_HYSTERESIS_S before it), so it went to WarningLevelOut."""
+        return self.t_motors_s > self.t_last_s + self.level_off_after_s - IS_FLYING_HYSTERESIS_S
 
     def in_force(self, now_s: float) -> tuple[np.ndarray, PoseFlag]:
         """The setpoint the stabiliser uses now, and the watchdog flags."""
-        age = now_s - self.t_last_s
-        if age > WDT_TIMEOUT_SHUTDOWN_S:
-            self.priority_disabled = True
+        kind = self._kind
+        if self.locked_until_restart:
             return np.zeros(4), PoseFlag.WDT_SHUTDOWN
-        if age > WDT_TIMEOUT_STABILIZE_S:
-            self.priority_disabled = True
+        age = now_s - self.t_last_s
+        if age > self.shutdown_after_s:
+            if kind is FirmwareName.THESIS:
+                self.priority_disabled = True
+            elif kind is FirmwareName.LEGACY_2015:
+                self.sp[:] = 0.0  # commander.c:107-113 clear the stored setpoint
+                self.thrust_locked = True
+            elif self.lock_until_reboot and self._was_flying():
+                self.locked_until_restart = True
+                self.thrust_locked = True
+            return np.zeros(4), PoseFlag.WDT_SHUTDOWN
+        if age > self.level_off_after_s:
+            if kind is FirmwareName.THESIS:
+                self.priority_disabled = True
             sp = self.sp.copy()
             sp[0:3] = 0.0
-            return sp, PoseFlag.WDT_LEVEL
-        return self.sp.copy(), PoseFlag.NONE
+            flags = PoseFlag.WDT_LEVEL
+        else:
+            sp = self.sp.copy()
+            flags = PoseFlag.NONE
+        if sp[3] > 0:
+            self.t_motors_s = now_s
+        return sp, flags
 
 
 # ------------------------------------------------------------------ CRTP service
@@ -218,6 +324,7 @@ class VehicleLink:
     events: list = field(default_factory=list)
     rtt_ms: list = field(default_factory=list)  # setpoint arrival after the last pose sent
     t_first_thrust_s: float | None = None
+    reported_lock: bool = False
 
 
 def handle_crtp(v: VehicleLink, data: bytes, now_s: float) -> list[bytes]:
@@ -313,12 +420,14 @@ class VirtualCrazyflies:
 
     Vehicle ``i`` answers CRTP on ``port + i`` and streams its pose from
     ``port + i + POSE_PORT_OFFSET``; it starts on the ground at
-    ``start_m + i * (0, spacing_m)``, motors stopped.  ``pose_loss_after_s``
+    ``start_m + i * (0, spacing_m)``, motors stopped.  The vehicles run
+    ``config.firmware`` (the simulator's attitude stack and :class:`Commander`'s
+    rules; ``config`` default: ``SimConfig()``, the thesis preset).  ``pose_loss_after_s``
     (fault injection) stops every vehicle's pose stream that many seconds after
     its motors first receive thrust; ``pose_offset_after_s`` likewise shifts the
     streamed position by ``pose_offset_m`` (a motion-capture glitch).
     ``on_event(vehicle, t_s, text)`` is called for each event (unlock, first
-    thrust, watchdog, crash, pose fault).
+    thrust, watchdog, lock until restart, crash, pose fault).
     """
 
     def __init__(self, n: int = 1, *, host: str = DEFAULT_HOST,  # noqa: PLR0913
@@ -354,8 +463,8 @@ class VirtualCrazyflies:
             for i in range(n):
                 a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                self.vehicles.append(VehicleLink(i, a, b, params=[i if ro else 0 for *_, ro in
-                                                                   PARAMS]))
+                self.vehicles.append(VehicleLink(i, a, b, Commander(self.config.firmware),
+                                                 params=[i if ro else 0 for *_, ro in PARAMS]))
                 a.bind((host, port + i))
                 b.bind((host, port + i + POSE_PORT_OFFSET))
                 a.setblocking(False)
@@ -474,11 +583,16 @@ class VirtualCrazyflies:
         if PoseFlag.MOTORS_ON in f and v.t_first_thrust_s is None:
             v.t_first_thrust_s = self.t_s
             self._event(v, f"first thrust ({sp[3]:.0f})")
+        c = v.commander
         if PoseFlag.WDT_LEVEL in f and PoseFlag.WDT_LEVEL not in old:
-            self._event(v, "watchdog: no setpoint for 0.5 s, levelling off")
+            self._event(v, f"watchdog: no setpoint for {c.level_off_after_s:g} s, levelling off")
         if (PoseFlag.WDT_SHUTDOWN in f and PoseFlag.WDT_SHUTDOWN not in old
-                and v.commander.n_setpoints):
-            self._event(v, "watchdog: no setpoint for 2 s, motors stopped")
+                and c.n_setpoints):
+            self._event(v, f"watchdog: no setpoint for {c.shutdown_after_s:g} s, motors stopped")
+        if c.locked_until_restart and not v.reported_lock:
+            v.reported_lock = True
+            self._event(v, "supervisor: locked until restart (the firmware's \"Locked, reboot "
+                           "required\"); no setpoint unlocks it, restart the sitl")
         if PoseFlag.MOTORS_ON in old and PoseFlag.MOTORS_ON not in f:
             self._event(v, "motors stopped")
         if PoseFlag.CRASHED in f and PoseFlag.CRASHED not in old:
@@ -527,6 +641,7 @@ class VirtualCrazyflies:
                 "setpoints": c.n_setpoints, "max_thrust_received": c.max_thrust_received,
                 "max_thrust_applied": c.max_thrust_applied,
                 "motors_on": PoseFlag.MOTORS_ON in v.last_flags,
+                "locked_until_restart": c.locked_until_restart,
                 "crashed": PoseFlag.CRASHED in v.last_flags,
                 "position_m": [float(a) for a in x[v.index, POS]],
                 "events": v.events,
@@ -534,7 +649,8 @@ class VirtualCrazyflies:
                                             "p99": float(np.percentile(rtt, 99)),
                                             "n": int(rtt.size)} if rtt.size else None),
             })
-        return {"t_s": round(self.t_s, 4), "overruns": self.overruns, "vehicles": out}
+        return {"t_s": round(self.t_s, 4), "firmware": self.config.firmware.name.value,
+                "overruns": self.overruns, "vehicles": out}
 
     def _log_max_steps(self) -> int:
         return round(LOG_MAX_S * self.config.control_hz)
