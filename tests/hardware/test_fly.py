@@ -16,6 +16,7 @@ from helpers import cli_error_line
 from sitl_helpers import CLI, PoseMonitor, Sitl, env, free_port, run_cli
 
 from agiletrack.control import CONTROLLERS, make_controller
+from agiletrack.core.sim import SimConfig
 from agiletrack.experiments.runner import run_batch
 from agiletrack.hardware.fly import FlyError, Geofence, PoseEstimator, min_jerk
 from agiletrack.hardware.protocol import PoseFlag
@@ -28,6 +29,8 @@ SEED = 57  # the shortest trajectory of the first 60 thesis seeds (2.45 s) ...
 STRETCH = 1.3  # ... slowed to 3.2 s (peak 3.8 m/s^2): lqi tracks it to 2.5 cm in track
 QUICK = ("--hold-s", "0.5", "--transit-speed-m-s", "1.0")
 RMS_FACTOR = 1.5
+FIRMWARE = ("--firmware", "current")  # the sitl runs what fly assumes by default
+FIRMWARE_LINE = "firmware: current (2026.08, commit 54f31e24); pass --firmware to change"
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +72,15 @@ def test_second_order_velocity_estimate_is_exact_for_constant_acceleration():
     assert est.state[6:9] == pytest.approx([0.1, -0.2, 3.1])
 
 
+def test_fly_help_names_current_as_the_default_firmware():
+    r = run_cli("fly", "--help")
+    assert r.returncode == 0, r.stderr
+    text = " ".join(r.stdout.split())
+    assert "--firmware [thesis|legacy-2015|current]" in text and "[default: current]" in text
+    r = run_cli("sitl", "--help")
+    assert "[default: thesis]" in " ".join(r.stdout.split())
+
+
 def test_geofence_parse_and_min_jerk_leg():
     g = Geofence.parse("0,0,0,4,4,2")
     assert g.inside_flight([1, 1, -0.01]) and not g.inside_flight([4.1, 1, 1])
@@ -91,7 +103,7 @@ def test_fly_through_cflib_matches_track(name, traj_file, tmp_path):
     if name not in CONTROLLERS:
         pytest.skip(f"controller {name!r} is not registered")
     tr, path = traj_file
-    sitl = Sitl(tmp_path, "--start", _start_xy(tr))
+    sitl = Sitl(tmp_path, *FIRMWARE, "--start", _start_xy(tr))
     try:
         r = run_cli("fly", "--uri", sitl.uri, "--trajectory", path, "--controller", name,
                     *QUICK, "--json", "--out", str(tmp_path / "out"),
@@ -99,14 +111,16 @@ def test_fly_through_cflib_matches_track(name, traj_file, tmp_path):
     finally:
         summary = sitl.stop()
     assert r.returncode == 0, r.stderr
+    assert r.stderr.splitlines()[0] == FIRMWARE_LINE  # fly's default, said before the flight
     doc = json.loads(r.stdout)
+    assert doc["firmware"] == "current" and summary["firmware"] == "current"
     assert doc["completed"] and not doc["crashed"] and not doc["out_of_bounds"]
     assert doc["samples"] == doc["samples_expected"]
     v = summary["vehicles"][0]
     assert not v["crashed"] and not v["motors_on"]
     assert v["position_m"][2] < 0.01  # landed
     assert _event_time(summary, "first thrust") is not None
-    ref = run_batch(make_controller(name), [tr]).run_metrics(0)
+    ref = run_batch(make_controller(name), [tr], SimConfig(firmware="current")).run_metrics(0)
     fly_cm, track_cm = doc["rms"]["pos_cm"], ref["rms"]["pos_cm"]
     lp = doc["loop"]
     rtt = v["setpoint_after_pose_ms"]
@@ -125,7 +139,7 @@ def test_fly_through_cflib_matches_track(name, traj_file, tmp_path):
 # ---------------------------------------------------------------- safety
 def test_pose_loss_descends_and_stops_within_the_documented_time(traj_file, tmp_path):
     tr, path = traj_file
-    sitl = Sitl(tmp_path, "--start", _start_xy(tr), "--pose-loss-after-s", "2.0")
+    sitl = Sitl(tmp_path, *FIRMWARE, "--start", _start_xy(tr), "--pose-loss-after-s", "2.0")
     try:
         r = run_cli("fly", "--uri", sitl.uri, "--trajectory", path, *QUICK,
                     "--out", str(tmp_path / "out"))
@@ -147,7 +161,7 @@ def test_pose_loss_descends_and_stops_within_the_documented_time(traj_file, tmp_
 
 def test_geofence_crossing_descends_and_stops(traj_file, tmp_path):
     tr, path = traj_file
-    sitl = Sitl(tmp_path, "--start", _start_xy(tr), "--pose-offset-after-s", "2.0",
+    sitl = Sitl(tmp_path, *FIRMWARE, "--start", _start_xy(tr), "--pose-offset-after-s", "2.0",
                 "--pose-offset-m", "4.5,0,0")
     try:
         r = run_cli("fly", "--uri", sitl.uri, "--trajectory", path, *QUICK,
@@ -169,7 +183,7 @@ def test_geofence_crossing_descends_and_stops(traj_file, tmp_path):
 
 def test_killed_fly_process_lets_the_vehicle_watchdog_stop_the_motors(traj_file, tmp_path):
     tr, path = traj_file
-    sitl = Sitl(tmp_path, "--start", _start_xy(tr))
+    sitl = Sitl(tmp_path, *FIRMWARE, "--start", _start_xy(tr))
     mon = PoseMonitor(sitl.port)
     proc = _start_fly(sitl, path, tmp_path, stderr=subprocess.DEVNULL)
     try:
@@ -189,12 +203,15 @@ def test_killed_fly_process_lets_the_vehicle_watchdog_stop_the_motors(traj_file,
     assert 1.8 < off[0] - t_kill < 2.3  # COMMANDER_WDT_TIMEOUT_SHUTDOWN 2000 ms
     assert not off[1].flags & PoseFlag.MOTORS_ON
     assert _event_time(summary, "watchdog: no setpoint for 2 s, motors stopped") is not None
+    # current: the timeout while flying locks the vehicle until the sitl restarts
+    assert _event_time(summary, "supervisor: locked until restart") is not None
+    assert summary["vehicles"][0]["locked_until_restart"]
 
 
 @pytest.mark.slow
 def test_ctrl_c_lands_then_stops_the_motors(traj_file, tmp_path):
     tr, path = traj_file
-    sitl = Sitl(tmp_path, "--start", _start_xy(tr))
+    sitl = Sitl(tmp_path, *FIRMWARE, "--start", _start_xy(tr))
     mon = PoseMonitor(sitl.port)
     proc = _start_fly(sitl, path, tmp_path, "--descent-speed-m-s", "0.6")
     try:
@@ -215,7 +232,7 @@ def test_ctrl_c_lands_then_stops_the_motors(traj_file, tmp_path):
 @pytest.mark.slow
 def test_link_loss_ends_the_loop(traj_file, tmp_path):
     tr, path = traj_file
-    sitl = Sitl(tmp_path, "--start", _start_xy(tr))
+    sitl = Sitl(tmp_path, *FIRMWARE, "--start", _start_xy(tr))
     mon = PoseMonitor(sitl.port)
     proc = _start_fly(sitl, path, tmp_path)
     try:
@@ -233,7 +250,7 @@ def test_link_loss_ends_the_loop(traj_file, tmp_path):
 
 def test_dry_run_never_sends_thrust(traj_file, tmp_path):
     tr, path = traj_file
-    sitl = Sitl(tmp_path, "--start", _start_xy(tr))
+    sitl = Sitl(tmp_path, *FIRMWARE, "--start", _start_xy(tr))
     try:
         r = run_cli("fly", "--uri", sitl.uri, "--trajectory", path, "--dry-run", "--hold-s", "0",
                     "--transit-speed-m-s", "2.0", "--json", "--out", str(tmp_path / "out"))
@@ -258,7 +275,7 @@ def test_unreachable_uri_is_one_line(traj_file):
 @pytest.fixture(scope="module")
 def idle_sitl(tmp_path_factory, traj_file):
     tr, _ = traj_file
-    s = Sitl(tmp_path_factory.mktemp("idle"), "--start", _start_xy(tr))
+    s = Sitl(tmp_path_factory.mktemp("idle"), *FIRMWARE, "--start", _start_xy(tr))
     yield s
     s.kill()
 
