@@ -114,7 +114,8 @@ def tracked(files, tmp_path_factory) -> dict:
 # ------------------------------------------------------------------- --help
 @pytest.mark.parametrize("verb", [
     [], ["limits"], ["trajectory"], ["trajectory", "random"], ["trajectory", "check"],
-    ["trajectory", "show"], ["track"], ["compare"], ["bench"]], ids=" ".join)
+    ["trajectory", "show"], ["track"], ["compare"], ["bench"], ["firmware"],
+    ["firmware", "show"], ["firmware", "step"]], ids=" ".join)
 def test_help(verb, tmp_path):
     rc, out, err = run(*verb, "--help", cwd=tmp_path)
     assert rc == 0, err
@@ -180,6 +181,7 @@ def test_track_json(tracked):
     assert all(math.isfinite(v) and v >= 0 for v in doc["rms"].values())
     assert {"mean", "p99"} <= doc["control_ms"].keys()
     assert doc["crashed"] in (False, 0) and doc["out_of_bounds"] in (False, 0)
+    assert doc["firmware"] == "thesis"  # the default preset, recorded
 
 
 def test_track_log_csv(tracked, files):
@@ -379,8 +381,10 @@ def test_compare_report(tmp_path):
     metrics = json.loads((rep / "metrics.json").read_text())
     assert metrics["controllers"]["pid"]["rms"] == pid["rms"]
     assert metrics == doc
+    assert doc["firmware"] == "thesis"  # the default preset, recorded
     assert (rep / "summary.csv").read_text().startswith("controller,n_runs")
     assert "|" in (rep / "summary.md").read_text()
+    assert "Firmware preset: `thesis`" in (rep / "summary.md").read_text()
     for png in ("tracking.png", "rms_distribution.png"):
         assert (rep / png).read_bytes()[:8] == PNG_MAGIC
     assert dot_files(tmp_path) == []
