@@ -31,7 +31,7 @@ import numpy as np
 from agiletrack.control.base import Controller, Reference
 from agiletrack.control.flatness import clip_tilt, f_p, f_p_inverse, preset_lead
 from agiletrack.core.errors import ConfigError
-from agiletrack.core.setpoints import from_thrust_attitude
+from agiletrack.core.setpoints import from_thrust_attitude, max_collective_thrust_n
 from agiletrack.core.sim import SimConfig
 from agiletrack.core.state import PHI, POS, PSI, THETA, VEL
 from agiletrack.core.units import wrap_angle
@@ -110,6 +110,7 @@ class GeometricController(Controller):
         # the lead tuned on the thesis preset, carried to the firmware flown
         self.lead_s, self.lead2_s2 = preset_lead(self.config.lead_s, self.config.lead2_s2,
                                                  self.firmware, self.params)
+        self.max_thrust_n = max_collective_thrust_n(self.params, self.firmware)
         self.dt_s = config.control_dt_s
         self.integral_m_s = np.zeros((n, 3))
         self.saturated = np.zeros(n, dtype=bool)
@@ -137,6 +138,6 @@ class GeometricController(Controller):
             thrust = p.mass_kg * np.linalg.norm(f, axis=1)
         else:
             thrust = p.mass_kg * f[:, 2] / np.maximum(b3[:, 2], 0.5)
-        self.saturated |= thrust > p.motor_max_thrust_n
+        self.saturated |= thrust > self.max_thrust_n
         yaw_err = wrap_angle(ref.yaw_rad - state[:, PSI])
         return from_thrust_attitude(thrust, phi, theta, c.yaw_kp_1_s * yaw_err, p, self.firmware)

@@ -43,7 +43,7 @@ from agiletrack.control.flatness import (
 )
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE
-from agiletrack.core.setpoints import from_thrust_attitude
+from agiletrack.core.setpoints import from_thrust_attitude, max_collective_thrust_n
 from agiletrack.core.sim import SimConfig
 from agiletrack.core.state import POS, PSI, VEL
 from agiletrack.core.units import wrap_angle
@@ -155,6 +155,7 @@ class LQRController(Controller):
         # the lead tuned on the thesis preset, carried to the firmware flown
         self.lead_s, self.lead2_s2 = preset_lead(self.config.lead_s, self.config.lead2_s2,
                                                  self.firmware, self.params)
+        self.max_thrust_n = max_collective_thrust_n(self.params, self.firmware)
         self.dt_s = config.control_dt_s
         self.n = n
         self.theta_prev = None
@@ -182,7 +183,7 @@ class LQRController(Controller):
         # clip the tilt at the limit, keeping the vertical component
         self.saturated = clip_tilt(u_p, self.config.tilt_limit_deg)
         thrust, phi, theta = f_p_inverse(u_p, state[:, PSI], p.mass_kg)
-        self.saturated |= thrust > p.motor_max_thrust_n
+        self.saturated |= thrust > self.max_thrust_n
         theta_dot = 0.0 if self.theta_prev is None else (theta - self.theta_prev) / self.dt_s
         self.theta_prev = theta
         r = yaw_rate_command(u[:, 3], phi, theta, theta_dot)

@@ -48,6 +48,10 @@ from agiletrack.core.sim import SimConfig
 
 POLICY_FORMAT = "agiletrack.ppo-policy/1"
 SHIPPED_POLICY = "ppo_tracking.npz"
+# the shipped policy of each firmware preset (each trained on its preset, ``train
+# --firmware``; docs/ppo.md)
+SHIPPED_POLICIES = {"thesis": SHIPPED_POLICY, "legacy-2015": "ppo_tracking_legacy-2015.npz",
+                    "current": "ppo_tracking_current.npz"}
 DEFAULT_SHIELD = WallShieldConfig()
 ACTIVATIONS = ("tanh",)
 
@@ -71,8 +75,9 @@ class PolicyError(ConfigError):
         super().__init__(f"{source}: {field}: {problem}")
 
 
-def shipped_policy_path() -> Path:
-    return Path(str(resources.files("agiletrack") / "policies" / SHIPPED_POLICY))
+def shipped_policy_path(firmware: str = "thesis") -> Path:
+    """The policy shipped for the firmware preset named ``firmware``."""
+    return Path(str(resources.files("agiletrack") / "policies" / SHIPPED_POLICIES[firmware]))
 
 
 class MLPPolicy:
@@ -166,7 +171,8 @@ class MLPPolicy:
 
 
 class PPOController(Controller):
-    """Runs an :class:`MLPPolicy` (default: the policy shipped with the package).
+    """Runs an :class:`MLPPolicy` (default: the policy shipped for the firmware preset
+    the controller is reset with, each trained on its own preset).
 
     The observation's reference rows come from the trajectories given at
     :meth:`reset` (the rows each call's ``Reference`` carries), at the step
@@ -177,10 +183,12 @@ class PPOController(Controller):
     name = "ppo"
 
     def __init__(self, policy=None, *, shield: WallShieldConfig | None = DEFAULT_SHIELD):
+        self._shipped = policy is None  # pick the preset's policy at reset
         if isinstance(policy, MLPPolicy):
             self.policy = policy
         else:
             self.policy = MLPPolicy.load(policy if policy is not None else shipped_policy_path())
+        self._policy_firmware = "thesis"
         self._scale_rad = math.radians(self.policy.action_scale_deg)
         if shield is not None and not isinstance(shield, WallShieldConfig):
             raise TypeError(f"ppo: shield must be a WallShieldConfig or None, got {shield!r}")
@@ -194,6 +202,11 @@ class PPOController(Controller):
         trajectories = list(trajectories)
         if len(trajectories) != n:
             raise ConfigError(f"ppo: {len(trajectories)} trajectories for {n} vehicles")
+        fw_name = config.firmware.name.value
+        if self._shipped and fw_name != self._policy_firmware:
+            self.policy = MLPPolicy.load(shipped_policy_path(fw_name))
+            self._policy_firmware = fw_name
+            self._scale_rad = math.radians(self.policy.action_scale_deg)
         tabs = [episode_table(tr, self._dt) for tr in trajectories]
         t_max = max(t.shape[0] for t in tabs)
         self._table = np.empty((n, t_max, 3, 3))

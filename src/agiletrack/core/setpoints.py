@@ -274,3 +274,13 @@ def from_attitude_altitude(phi_rad, theta_rad, state, hold: AltitudeHold, z_ref_
     """``[phi_d, theta_d]`` + altitude hold -> radio setpoint ``(N, 4)`` (thesis §4, §5)."""
     thrust = hold.thrust_n(state, z_ref_m, vz_ref_m_s, az_ref_m_s2)
     return from_thrust_attitude(thrust, phi_rad, theta_rad, r_rad_s, hold.params, hold.firmware)
+
+
+def max_collective_thrust_n(params: CrazyflieParams = CRAZYFLIE,
+                            firmware: FirmwarePreset = THESIS) -> float:
+    """The largest collective thrust [N] a setpoint can ask of ``firmware`` on the model
+    ``params``: four motors at full PWM for ``thesis``; for the real presets the
+    commander's clamp (``thrust_max_raw``) through the battery compensation."""
+    if firmware == THESIS:
+        return params.motor_max_thrust_n
+    return float(setpoint_to_thrust(float(firmware.thrust_max_raw), params, firmware))
