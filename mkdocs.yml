@@ -36,6 +36,7 @@ nav:
   - Command line and library: usage.md
   - Architecture: architecture.md
   - Model and decisions: model.md
+  - Firmware presets: firmware.md
   - Trackers: trackers.md
   - Results: results.md
   - "Cross-entropy tracker (cem)": cem.md

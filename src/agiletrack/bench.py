@@ -21,25 +21,26 @@ import numpy as np
 
 from agiletrack.core.errors import MissingExtraError
 from agiletrack.core.params import CRAZYFLIE
+from agiletrack.core.presets import PRESET_NAMES
 from agiletrack.core.sim import SimConfig, Simulator
 
 # control periods per timed block, per batch size (about 0.1-0.3 s each)
 BLOCK_STEPS = {1: 1000, 64: 400, 4096: 40}
 
 
-def _setpoints(n: int) -> np.ndarray:
+def _setpoints(n: int, hover: float = CRAZYFLIE.hover_pwm) -> np.ndarray:
     """A varied, flyable setpoint per vehicle: small tilts around hover."""
     rng = np.random.Generator(np.random.PCG64(0))
     sp = np.zeros((n, 4))
     sp[:, 0:2] = rng.uniform(-5.0, 5.0, (n, 2))
-    sp[:, 3] = CRAZYFLIE.hover_pwm
+    sp[:, 3] = hover
     return sp
 
 
 def sim_steps_per_s(batch: int, repeats: int = 5, config: SimConfig | None = None) -> dict:
     config = config if config is not None else SimConfig()
     sim = Simulator(batch, config)
-    sp = _setpoints(batch)
+    sp = _setpoints(batch, sim.hover_setpoint)
     steps = BLOCK_STEPS.get(batch, max(10, 400_000 // (batch * config.ticks_per_control)))
     sim.step(sp)  # warm-up: compile or load the cached kernel
     rates = []
@@ -243,6 +244,18 @@ def run_bench(*, quick: bool = False, progress=None) -> dict:
         out["sim_steps_per_s_spread"][str(batch)] = r
     cfg = SimConfig()
     out["flight_10s_batch1_ms"] = 1e3 * 10.0 * cfg.physics_hz / out["sim_steps_per_s"]["1"]
+    # each firmware preset's kernel at batch 64, and what a 10 s flight of 64 costs
+    # (current runs its 1 kHz main loop: twice the physics ticks of the others)
+    out["firmware_steps_per_s_64"] = {}
+    out["firmware_flight_10s_batch64_ms"] = {}
+    for name in PRESET_NAMES:
+        if progress:
+            progress(f"simulator, firmware {name}, batch 64")
+        fcfg = SimConfig(firmware=name)
+        r = sim_steps_per_s(64, config=fcfg)
+        out["firmware_steps_per_s_64"][name] = r["median"]
+        out["firmware_flight_10s_batch64_ms"][name] = (1e3 * 10.0 * fcfg.physics_hz * 64
+                                                       / r["median"])
     if progress:
         progress("cem solve time")
     out["cem_solve_ms"] = cem_solve_ms_one_core()

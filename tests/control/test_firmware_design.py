@@ -112,7 +112,7 @@ def test_ppo_flies_the_policy_trained_on_its_preset(preset):
     assert ctrl.policy.manifest["training"].get("firmware", "thesis") == "thesis"
 
 
-def test_legacy_lead_is_close_to_the_thesis_lead():
-    # the half-step integral slows the settling, not the rise: the leads stay within 10 %
+def test_legacy_lead_is_longer_than_the_thesis_lead():
+    # the half-step integral slows the rise by about a tenth: a longer lead
     lead, _ = preset_lead(0.3, 0.01, LEGACY_2015)
-    assert lead == pytest.approx(0.3, rel=0.1)
+    assert 0.3 < lead < 0.3 * 1.2

@@ -15,10 +15,10 @@ axes and is implemented as ``u|u|`` so it always opposes motion (docs/spec.md §
 Motors (Eq. 2.11-2.12): the actual PWM of each motor follows the commanded PWM
 through a first-order lag (pole 15.4666 rad/s); ``RPM = 0.2685 PWM + 4070.3``; a
 motor whose actual PWM is below ``motor_off_pwm`` is stopped.  Thrust per motor is
-``C_T RPM^2``; the yaw torque ``C_D RPM^2``.  Eq. 2.11 holds at the supply voltage
-``motor_fit_voltage_v``: a command is worth ``battery_voltage_v / motor_fit_voltage_v``
-of its PWM there (the motor sees PWM/65535 of the battery), so the motor state is the
-PWM at the fit voltage; at the defaults the factor is exactly 1.
+``C_T RPM^2``; the yaw torque ``C_D RPM^2``.  Eq. 2.11's PWM is the 2015 firmware's
+motor command, measured through its battery compensation (docs/firmware.md#decisions):
+a firmware that drives the motors with a duty ratio (``current``) reaches Eq. 2.11
+through :func:`eq211_command_of_volts`.
 
 Motor layout (X frame, seen from above, x forward)::
 
@@ -68,8 +68,9 @@ M1 = sx.MOTOR_PWM.start  # the first motor's actual PWM in the extended row
 
 (P_MASS, P_G, P_IXX, P_IYY, P_IZZ, P_ARM, P_CT, P_CD, P_DRAG_K, P_RPM_A, P_RPM_B,
  P_POLE, P_PWM_MAX, P_MOTOR_OFF, P_CRASH_SPEED, P_FX, P_FY, P_FZ,
- P_INV_MASS, P_INV_IXX, P_INV_IYY, P_INV_IZZ, P_LEVER, P_VOLT_RATIO, P_VBAT) = range(25)
-N_PARAMS = 25
+ P_INV_MASS, P_INV_IXX, P_INV_IYY, P_INV_IZZ, P_LEVER, P_VBAT, P_EQ_FS, P_EQ_A1,
+ P_EQ_A2) = range(27)
+N_PARAMS = 27
 
 
 def pack_params(params: CrazyflieParams = CRAZYFLIE, disturbance_force_n=(0.0, 0.0, 0.0)
@@ -102,9 +103,28 @@ def pack_params(params: CrazyflieParams = CRAZYFLIE, disturbance_force_n=(0.0, 0
     p[P_INV_IYY] = 1.0 / params.iyy_kg_m2
     p[P_INV_IZZ] = 1.0 / params.izz_kg_m2
     p[P_LEVER] = params.arm_length_m * params.thrust_coef_n_rpm2 / math.sqrt(2.0)  # Eq. 2.9
-    p[P_VOLT_RATIO] = params.voltage_ratio  # exactly 1.0 at the defaults
     p[P_VBAT] = params.battery_voltage_v  # what the firmware's battery monitor reads
+    p[P_EQ_FS] = params.eq211_full_scale_g  # Eq. 2.11's command <-> motor voltage
+    p[P_EQ_A1] = params.eq211_volts_per_g
+    p[P_EQ_A2] = params.eq211_volts_per_g2
     return p
+
+
+@leaf
+def eq211_command_of_volts(volts, full_scale_g, a1, a2):
+    """The Eq. 2.11 command a motor at ``volts`` behaves as: the 2015 compensation
+    ``V = a1 g + a2 g^2`` (``g = cmd / 65536 x full scale``) inverted on its rising
+    branch; past the curve's top, the top."""
+    disc = a1 * a1 + 4.0 * a2 * volts
+    g = -a1 / (2.0 * a2) if disc <= 0.0 else (-a1 + math.sqrt(disc)) / (2.0 * a2)
+    return max(g, 0.0) / full_scale_g * 65536.0
+
+
+@leaf
+def eq211_volts_of_command(cmd, full_scale_g, a1, a2):
+    """The motor voltage of an Eq. 2.11 command (the 2015 compensation's curve)."""
+    g = cmd / 65536.0 * full_scale_g
+    return a2 * g * g + a1 * g
 
 
 @leaf
@@ -197,12 +217,10 @@ def derivatives(s, pwm_cmd, P, out):
     out[sx.Q] = (my + (izz - ixx) * r * p) * P[P_INV_IYY]
     out[sx.R] = (mz + (ixx - iyy) * p * q) * P[P_INV_IZZ]
 
-    # Eq. 2.12 first-order motor lag on the PWM; a command is worth battery / fit voltage
-    # of Eq. 2.11's PWM (the motor sees PWM/65535 of the battery)
+    # Eq. 2.12 first-order motor lag on the PWM
     pole = P[P_POLE]
-    vr = P[P_VOLT_RATIO]
     for i in range(N_MOTOR):
-        out[M1 + i] = pole * (pwm_cmd[i] * vr - s[M1 + i])
+        out[M1 + i] = pole * (pwm_cmd[i] - s[M1 + i])
 
 
 @leaf

@@ -86,7 +86,14 @@ import numpy as np
 
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from agiletrack.core._jit import leaf
-from agiletrack.core.dynamics import P_PWM_MAX, P_VBAT
+from agiletrack.core.dynamics import (
+    P_EQ_A1,
+    P_EQ_A2,
+    P_EQ_FS,
+    P_PWM_MAX,
+    P_VBAT,
+    eq211_command_of_volts,
+)
 from agiletrack.core.presets import (
     THESIS,
     BatteryCompensation,
@@ -317,15 +324,6 @@ def quad_volts(grams, a1, a2):
 
 
 @leaf
-def quad_grams(volts, a1, a2):
-    """The legacy curve inverted on its rising branch (``a2 < 0``); past its top, the top."""
-    disc = a1 * a1 + 4.0 * a2 * volts
-    if disc <= 0.0:
-        return -a1 / (2.0 * a2)
-    return (-a1 + math.sqrt(disc)) / (2.0 * a2)
-
-
-@leaf
 def compensate(cmd, vbat, G):
     """One motor's 16-bit command -> its PWM ratio through the preset's battery
     compensation (none, the legacy quadratic, or the current cubic inverted)."""
@@ -373,9 +371,19 @@ def _cap_angle(a):
 
 
 @leaf
-def _motors(fw, thrust, d_phi, d_theta_fw, d_psi, vbat, G):
+def _motor_out(ratio, G, prm):
+    """A 16-bit PWM ratio through the 8-bit timer to the motor: the motor voltage is
+    that duty of the battery, which Eq. 2.11 reaches as the command the 2015
+    compensation gives that voltage (the motor state's unit; docs/firmware.md)."""
+    volts = _timer(ratio, G) / UINT16_MAX * prm[P_VBAT]
+    return eq211_command_of_volts(volts, prm[P_EQ_FS], prm[P_EQ_A1], prm[P_EQ_A2])
+
+
+@leaf
+def _motors(fw, thrust, d_phi, d_theta_fw, d_psi, vbat, G, prm):
     """The mixer (X frame, the firmware's own pitch sign ``d_theta_fw``), the battery
-    compensation, the motor saturation and the timer -> ``fw[FW_PWM1..4]``."""
+    compensation, the motor saturation and the timer -> ``fw[FW_PWM1..4]`` in Eq. 2.11's
+    command (:func:`_motor_out`)."""
     mode = G[G_MIXER]
     r = _half(d_phi, mode)
     p = _half(d_theta_fw, mode)
@@ -400,10 +408,10 @@ def _motors(fw, thrust, d_phi, d_theta_fw, d_psi, vbat, G):
         c2 = max(c2 - red, 0.0)
         c3 = max(c3 - red, 0.0)
         c4 = max(c4 - red, 0.0)
-    fw[FW_PWM1] = _timer(c1, G)
-    fw[FW_PWM2] = _timer(c2, G)
-    fw[FW_PWM3] = _timer(c3, G)
-    fw[FW_PWM4] = _timer(c4, G)
+    fw[FW_PWM1] = _motor_out(c1, G, prm)
+    fw[FW_PWM2] = _motor_out(c2, G, prm)
+    fw[FW_PWM3] = _motor_out(c3, G, prm)
+    fw[FW_PWM4] = _motor_out(c4, G, prm)
 
 
 @leaf
@@ -440,9 +448,9 @@ def legacy_cycle(s, fw, sp, G, prm, att_due):
     d_psi = _output(G[G_YAWRATE_KP] * e_r + G[G_YAW_KI] * fw[FW_I_YAWRATE], olim, integer)
     if thrust > 0.0:
         # the firmware's pitch output is nose-up positive: -d_theta
-        _motors(fw, thrust, d_phi, -d_theta, d_psi, prm[P_VBAT], G)
+        _motors(fw, thrust, d_phi, -d_theta, d_psi, prm[P_VBAT], G, prm)
         return
-    _motors(fw, 0.0, 0.0, 0.0, 0.0, prm[P_VBAT], G)  # distributePower(0, 0, 0, 0)
+    _motors(fw, 0.0, 0.0, 0.0, 0.0, prm[P_VBAT], G, prm)  # distributePower(0, 0, 0, 0)
     keep = G[G_KEEP_SP] == 1.0
     for i in (FW_I_ROLL, FW_I_PITCH, FW_I_YAWRATE, FW_I_ROLLRATE, FW_I_PITCHRATE):
         fw[i] = 0.0  # controllerResetAllPID
@@ -556,7 +564,7 @@ def current_tick(s, fw, sp, G, prm, att_due):
     b = G[G_SUPPLY_B]
     fw[FW_VBAT] = fw[FW_VBAT] + b * (prm[P_VBAT] - fw[FW_VBAT])
     # the firmware's pitch output is nose-up positive: -FW_OUT_PITCH
-    _motors(fw, thrust, fw[FW_OUT_ROLL], -fw[FW_OUT_PITCH], fw[FW_OUT_YAW], fw[FW_VBAT], G)
+    _motors(fw, thrust, fw[FW_OUT_ROLL], -fw[FW_OUT_PITCH], fw[FW_OUT_YAW], fw[FW_VBAT], G, prm)
 
 
 @leaf

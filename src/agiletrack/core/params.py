@@ -57,22 +57,28 @@ class CrazyflieParams:
         1.0, "m/s", "decision: touching the ground faster than this is a crash")
     battery_voltage_v: float = _p(
         3.7, "V", "decision: a LiPo at mid-charge (the firmware's own figure, crazyflie-firmware "
-        "2026.08 src/drivers/src/motors.c:186-187); a plant parameter the motors see and the "
-        "firmware presets' battery compensation reads")
-    motor_fit_voltage_v: float = _p(
-        3.7, "V", "decision: the supply voltage at which Eq. 2.11 holds (the thesis does not "
-        "say); a motor's speed scales with its voltage, PWM/65535 x battery. At 3.7 V "
-        "Eq. 2.11's hover motor voltage, 2.56 V, is within 2 % of what the current firmware's "
-        "thrust curves give for the hover thrust (2.54 V legacy, 2.61 V 2.1+ propellers; "
-        "docs/model.md)")
+        "2026.08 src/drivers/src/motors.c:186-187); what the motors get at full duty and what "
+        "the real presets' battery compensation reads")
+    # Eq. 2.11 maps the 2015 firmware's motor command, which that firmware's battery
+    # compensation turns into a motor voltage (decision, docs/firmware.md#decisions): a
+    # motor at voltage V turns at Eq. 2.11 of the command this curve gives V for
+    eq211_full_scale_g: float = _p(
+        60.0, "g (per 65536)", "crazyflie-firmware 2015.08.1 drivers/src/motors.c:217: the "
+        "command Eq. 2.11 was measured through, read as grams")
+    eq211_volts_per_g: float = _p(
+        0.088, "V/g", "crazyflie-firmware 2015.08.1 drivers/src/motors.c:218")
+    eq211_volts_per_g2: float = _p(
+        -0.0006239, "V/g^2", "crazyflie-firmware 2015.08.1 drivers/src/motors.c:218")
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if not math.isfinite(v):
                 raise ConfigError(f"CrazyflieParams.{f.name}: must be finite, got {v}")
-            if v <= 0 and f.name != "motor_off_pwm":
+            if v <= 0 and f.name not in ("motor_off_pwm", "eq211_volts_per_g2"):
                 raise ConfigError(f"CrazyflieParams.{f.name}: must be > 0, got {v}")
+        if self.eq211_volts_per_g2 >= 0:
+            raise ConfigError("CrazyflieParams.eq211_volts_per_g2: must be < 0 (a concave curve)")
         if self.max_thrust_n <= self.weight_n:
             raise ConfigError("CrazyflieParams.max_thrust_n: must exceed the weight m*g")
 
@@ -80,12 +86,6 @@ class CrazyflieParams:
     @property
     def weight_n(self) -> float:
         return self.mass_kg * self.gravity_m_s2
-
-    @property
-    def voltage_ratio(self) -> float:
-        """Battery over Eq. 2.11's fit voltage: what a PWM command is worth in
-        Eq. 2.11's PWM (exactly 1.0 at the defaults)."""
-        return self.battery_voltage_v / self.motor_fit_voltage_v
 
     @property
     def drag_k_kg_m(self) -> float:

@@ -300,7 +300,7 @@ LEGACY_2015 = FirmwarePreset(
     yaw_rate_setpoint_hz=500, yaw_control=YawControl.RATE,
     yaw_kp_1_s=0.0, yaw_ki_1_s2=0.0, yaw_kd=0.0, yaw_i_limit_deg_s=360.0,
     rate_output_limit_pwm=32767.0, integer_outputs=True, mixer_half=MixerHalf.SHIFT,
-    motor_saturation=MotorSaturation.CLIP, motor_pwm_bits=8,
+    motor_saturation=MotorSaturation.CLIP, motor_pwm_bits=16,
     thrust_off_max_raw=1000, thrust_max_raw=60000, reset_keeps_rate_setpoints=True,
     gyro_lpf_cutoff_hz=0.0, gyro_lpf_sample_hz=500.0,
     battery_compensation=BatteryCompensation.QUADRATIC,
@@ -342,7 +342,9 @@ LEGACY_2015 = FirmwarePreset(
         ("integer_outputs", _L + "modules/src/controller.c:44 ((int16_t) cast)"),
         ("mixer_half", _L + "modules/src/stabilizer.c:569-570 (roll >> 1, pitch >> 1)"),
         ("motor_saturation", _L + "modules/src/stabilizer.c:588-600 (limitThrust)"),
-        ("motor_pwm_bits", _L + "drivers/interface/motors.h:63, drivers/src/motors.c:80-83"),
+        ("motor_pwm_bits", "decision: the CF2's 8-bit motor timer (" + _L + "drivers/interface/"
+                           "motors.h:63, drivers/src/motors.c:80-83) is inside Eq. 2.11, whose "
+                           "smooth fit was measured through it; 8 models its steps"),
         ("thrust_off_max_raw", _L + "modules/src/commander.c:34,192-199 (> MIN_THRUST)"),
         ("thrust_max_raw", _L + "modules/src/commander.c:35,201-204"),
         ("reset_keeps_rate_setpoints", _L + "modules/src/stabilizer.c:338-342 and "
@@ -352,7 +354,9 @@ LEGACY_2015 = FirmwarePreset(
                                "(2015.08.1 hal/src/imu_cf2.c:187) is not modelled"),
         ("gyro_lpf_sample_hz", _NA + " (no gyro filter)"),
         ("battery_compensation", _L + "drivers/interface/motors.h:78 "
-                                      "(ENABLE_THRUST_BAT_COMPENSATED), motors.c:214-223"),
+                                      "(ENABLE_THRUST_BAT_COMPENSATED), motors.c:214-223; "
+                                      "Eq. 2.11 was measured through it, so it cancels "
+                                      "against the plant except its cap at full duty"),
         ("quad_full_scale_g", _L + "drivers/src/motors.c:217"),
         ("quad_v_per_g", _L + "drivers/src/motors.c:218"),
         ("quad_v_per_g2", _L + "drivers/src/motors.c:218"),
@@ -377,7 +381,7 @@ CURRENT = FirmwarePreset(
     yaw_rate_setpoint_hz=500, yaw_control=YawControl.ANGLE,
     yaw_kp_1_s=6.0, yaw_ki_1_s2=1.0, yaw_kd=0.35, yaw_i_limit_deg_s=360.0,
     rate_output_limit_pwm=32767.0, integer_outputs=True, mixer_half=MixerHalf.TRUNCATE,
-    motor_saturation=MotorSaturation.LOWER_ALL, motor_pwm_bits=8,
+    motor_saturation=MotorSaturation.LOWER_ALL, motor_pwm_bits=16,
     thrust_off_max_raw=999, thrust_max_raw=60000, reset_keeps_rate_setpoints=False,
     gyro_lpf_cutoff_hz=80.0, gyro_lpf_sample_hz=1000.0,
     battery_compensation=BatteryCompensation.CUBIC,
@@ -422,8 +426,10 @@ CURRENT = FirmwarePreset(
         ("integer_outputs", _C + "src/modules/src/controller/attitude_pid_controller.c:54"),
         ("mixer_half", _C + "src/modules/src/power_distribution_quadrotor.c:86-87"),
         ("motor_saturation", _C + "src/modules/src/power_distribution_quadrotor.c:160-189"),
-        ("motor_pwm_bits", _C + "src/drivers/interface/motors.h:48, src/drivers/src/motors.c:"
-                                "146-148"),
+        ("motor_pwm_bits", "decision: the CF2's 8-bit motor timer (" + _C + "src/drivers/"
+                           "interface/motors.h:48, src/drivers/src/motors.c:146-148) is inside "
+                           "Eq. 2.11, whose smooth fit was measured through it; 8 models its "
+                           "steps"),
         ("thrust_off_max_raw", _C + "src/modules/src/crtp_commander_rpyt.c:38,135 "
                                     "(< MIN_THRUST)"),
         ("thrust_max_raw", _C + "src/modules/src/crtp_commander_rpyt.c:39,138"),

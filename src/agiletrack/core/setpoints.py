@@ -11,10 +11,11 @@ output can be sent to a real Crazyflie unchanged.
   the altitude PID providing thrust (thesis §4, §5).
 
 The thrust field depends on the firmware preset the vehicle runs
-(:mod:`agiletrack.core.presets`): ``thesis`` takes the motors' PWM; ``legacy-2015``
-and ``current`` put a battery compensation between the field and the motors, so the
-field for a collective thrust is that compensation inverted on the tracker's model
-of the vehicle (:func:`setpoint_of_thrust`, the packed :func:`pack_thrust_map`).
+(:mod:`agiletrack.core.presets`): ``thesis`` and ``legacy-2015`` take Eq. 2.11's
+command (the 2015 firmware's, measured through its own battery compensation);
+``current`` takes thrust units that its cubic battery compensation turns into a
+duty, so the field for a collective thrust is that compensation inverted on the
+tracker's model of the vehicle (:func:`setpoint_of_thrust`, :func:`pack_thrust_map`).
 
 Each formula is one compiled kernel (:func:`base_pwm_of_thrust`,
 :func:`thrust_of_base_pwm`, :func:`setpoint_of_thrust`, :func:`thrust_of_setpoint`,
@@ -32,6 +33,7 @@ import numpy as np
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from agiletrack.core import firmware as fwm
 from agiletrack.core._jit import leaf
+from agiletrack.core.dynamics import eq211_command_of_volts, eq211_volts_of_command
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import ALTITUDE, CRAZYFLIE, AltitudeGains, CrazyflieParams
 from agiletrack.core.presets import THESIS, BatteryCompensation, FirmwarePreset
@@ -40,9 +42,9 @@ from agiletrack.core.units import pwm_of_rpm, rpm_of_pwm, rpm_of_thrust, thrust_
 
 # the packed thrust map (pack_thrust_map): the tracker's vehicle model and the preset's
 # compensation
-(TM_COMP, TM_CT4, TM_RPM_A, TM_RPM_B, TM_PWM_MAX, TM_MOTOR_OFF, TM_VFIT, TM_VR, TM_QUAD_FS,
- TM_QUAD_A1, TM_QUAD_A2, TM_C0, TM_C1, TM_C2, TM_C3, TM_TMAX) = range(16)
-N_TM = 16
+(TM_COMP, TM_CT4, TM_RPM_A, TM_RPM_B, TM_PWM_MAX, TM_MOTOR_OFF, TM_EQ_FS, TM_EQ_A1, TM_EQ_A2,
+ TM_C0, TM_C1, TM_C2, TM_C3, TM_TMAX) = range(14)
+N_TM = 14
 
 # ------------------------------------------------------------ compiled kernels
 # One copy of each formula; the numpy functions below call these over the batch, and
@@ -79,42 +81,29 @@ def altitude_thrust(ez, evz, az_ref, phi, theta, integral, dt, kp, kd, ki, i_lim
 @leaf
 def setpoint_of_thrust(thrust_n, TM):
     """Collective thrust [N] -> the setpoint's thrust field for the packed thrust map
-    ``TM``: the motors' steady state (``4 C_T RPM^2``, Eq. 2.11 at the fit voltage)
-    through the preset's battery compensation inverted, clipped to 0..65535.
-    Without compensation it is :func:`base_pwm_of_thrust` over the voltage ratio."""
-    comp = TM[TM_COMP]
-    if comp == fwm.COMP_NONE:
-        pwm = base_pwm_of_thrust(thrust_n, TM[TM_CT4], TM[TM_RPM_A], TM[TM_RPM_B],
-                                 TM[TM_PWM_MAX])
-        return min(pwm / TM[TM_VR], TM[TM_PWM_MAX])
-    per_motor = pwm_of_rpm(rpm_of_thrust(max(thrust_n, 0.0), TM[TM_CT4]), TM[TM_RPM_A],
-                           TM[TM_RPM_B])
-    volts = max(per_motor, 0.0) / fwm.UINT16_MAX * TM[TM_VFIT]  # each motor's voltage
-    if comp == fwm.COMP_QUAD:
-        g = fwm.quad_grams(volts, TM[TM_QUAD_A1], TM[TM_QUAD_A2])
-        cmd = g / TM[TM_QUAD_FS] * 65536.0
-    else:
-        cmd = fwm.cubic_thrust(volts, TM[TM_C0], TM[TM_C1], TM[TM_C2], TM[TM_C3]) \
-            / TM[TM_TMAX] * fwm.UINT16_MAX
-    return min(max(cmd, 0.0), fwm.UINT16_MAX)
+    ``TM``: the motors' steady state (``4 C_T RPM^2``, Eq. 2.11), clipped to
+    0..65535 (:func:`base_pwm_of_thrust`); for the ``current`` preset that command's
+    motor voltage (the 2015 curve Eq. 2.11 was measured through) through the current
+    firmware's thrust-of-voltage cubic, in its thrust units (65535 = ``TMAX`` per motor)."""
+    pwm = base_pwm_of_thrust(thrust_n, TM[TM_CT4], TM[TM_RPM_A], TM[TM_RPM_B], TM[TM_PWM_MAX])
+    if TM[TM_COMP] != fwm.COMP_CUBIC:
+        return pwm
+    cmd = pwm_of_rpm(rpm_of_thrust(max(thrust_n, 0.0), TM[TM_CT4]), TM[TM_RPM_A], TM[TM_RPM_B])
+    volts = eq211_volts_of_command(max(cmd, 0.0), TM[TM_EQ_FS], TM[TM_EQ_A1], TM[TM_EQ_A2])
+    units = fwm.cubic_thrust(volts, TM[TM_C0], TM[TM_C1], TM[TM_C2], TM[TM_C3]) \
+        / TM[TM_TMAX] * fwm.UINT16_MAX
+    return min(max(units, 0.0), fwm.UINT16_MAX)
 
 
 @leaf
 def thrust_of_setpoint(cmd, TM):
     """The setpoint's thrust field -> steady-state collective thrust [N]: the inverse
     of :func:`setpoint_of_thrust` on the spinning range (no integer rounding)."""
-    comp = TM[TM_COMP]
-    if comp == fwm.COMP_NONE:
-        pwm = cmd * TM[TM_VR]
-    else:
-        if comp == fwm.COMP_QUAD:
-            g = cmd / 65536.0 * TM[TM_QUAD_FS]
-            volts = TM[TM_QUAD_A2] * g * g + TM[TM_QUAD_A1] * g
-        else:
-            volts = fwm.cubic_volts(cmd / fwm.UINT16_MAX * TM[TM_TMAX], TM[TM_C0], TM[TM_C1],
-                                    TM[TM_C2], TM[TM_C3])
-        pwm = volts / TM[TM_VFIT] * fwm.UINT16_MAX
-    return thrust_of_base_pwm(pwm, TM[TM_CT4], TM[TM_RPM_A], TM[TM_RPM_B], TM[TM_MOTOR_OFF])
+    if TM[TM_COMP] == fwm.COMP_CUBIC:
+        volts = fwm.cubic_volts(cmd / fwm.UINT16_MAX * TM[TM_TMAX], TM[TM_C0], TM[TM_C1],
+                                TM[TM_C2], TM[TM_C3])
+        cmd = eq211_command_of_volts(volts, TM[TM_EQ_FS], TM[TM_EQ_A1], TM[TM_EQ_A2])
+    return thrust_of_base_pwm(cmd, TM[TM_CT4], TM[TM_RPM_A], TM[TM_RPM_B], TM[TM_MOTOR_OFF])
 
 
 @leaf
@@ -166,19 +155,19 @@ def pack_thrust_map(params: CrazyflieParams = CRAZYFLIE,
                     firmware: FirmwarePreset = THESIS) -> np.ndarray:
     """The thrust map ``(N_TM,)`` of a vehicle model ``params`` under ``firmware``."""
     tm = np.zeros(N_TM)
-    tm[TM_COMP] = fwm.pack_firmware(firmware)[fwm.G_COMP]
+    # the legacy compensation is the one Eq. 2.11 was measured through: its command is
+    # Eq. 2.11's PWM, as the thesis's is
+    tm[TM_COMP] = (fwm.COMP_CUBIC if firmware.battery_compensation is BatteryCompensation.CUBIC
+                   else fwm.COMP_NONE)
     tm[TM_CT4] = 4.0 * params.thrust_coef_n_rpm2
     tm[TM_RPM_A] = params.rpm_per_pwm
     tm[TM_RPM_B] = params.rpm_offset
     tm[TM_PWM_MAX] = params.pwm_max
     tm[TM_MOTOR_OFF] = params.motor_off_pwm
-    tm[TM_VFIT] = params.motor_fit_voltage_v
-    tm[TM_VR] = params.voltage_ratio
-    if firmware.battery_compensation is BatteryCompensation.QUADRATIC:
-        tm[TM_QUAD_FS] = firmware.quad_full_scale_g
-        tm[TM_QUAD_A1] = firmware.quad_v_per_g
-        tm[TM_QUAD_A2] = firmware.quad_v_per_g2
-    elif firmware.battery_compensation is BatteryCompensation.CUBIC:
+    tm[TM_EQ_FS] = params.eq211_full_scale_g
+    tm[TM_EQ_A1] = params.eq211_volts_per_g
+    tm[TM_EQ_A2] = params.eq211_volts_per_g2
+    if firmware.battery_compensation is BatteryCompensation.CUBIC:
         tm[TM_C0:TM_C3 + 1] = firmware.cubic_coef_n
         tm[TM_TMAX] = firmware.cubic_thrust_max_n
     return tm

@@ -125,12 +125,12 @@ def _advance_serial(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, stat
 
 
 @leaf
-def _reset_rows(idx, pos, yaw, set_yaw, hover, hover_cmd, hover_sp, tick, X, fw, sp, status,
+def _reset_rows(idx, pos, yaw, set_yaw, hover, hover_sp, tick, X, fw, sp, status,
                 counts, work, phase, G, P):
     """Vehicles ``idx`` to hover at rest at ``pos`` (``yaw`` if ``set_yaw``), as
     :meth:`Simulator.reset` leaves every vehicle; their tick count restarts at 0.
-    ``hover``: the motors' PWM (Eq. 2.11 at the fit voltage), ``hover_cmd``: the
-    motor command that holds it, ``hover_sp``: the setpoint's thrust field at hover."""
+    ``hover``: the motors' PWM (Eq. 2.11), ``hover_sp``: the setpoint's thrust field at
+    hover."""
     for j in range(idx.shape[0]):
         i = idx[j]
         for c in range(X.shape[1]):
@@ -139,7 +139,7 @@ def _reset_rows(idx, pos, yaw, set_yaw, hover, hover_cmd, hover_sp, tick, X, fw,
             X[i, c] = pos[j, c]
         if set_yaw:
             X[i, PSI] = yaw[j]
-        fwm.reset_row(X[i], fw[i], hover_cmd, hover_sp, G, P)
+        fwm.reset_row(X[i], fw[i], hover, hover_sp, G, P)
         for c in range(sp.shape[1]):
             sp[i, c] = 0.0
         sp[i, 3] = hover_sp
@@ -374,7 +374,7 @@ class Simulator:
         """The setpoint's thrust field that holds hover under this firmware (the base
         PWM for ``thesis``)."""
         c = self.config
-        if c.firmware is THESIS and c.params.voltage_ratio == 1.0:
+        if c.firmware is THESIS:
             return c.params.hover_pwm
         from agiletrack.core.setpoints import thrust_to_setpoint
         return float(thrust_to_setpoint(c.params.weight_n, c.params, c.firmware))
@@ -386,7 +386,7 @@ class Simulator:
         p = self.config.params
         hover = p.hover_pwm
         _reset_rows(idx, np.ascontiguousarray(pos, dtype=float), yaw, yaw_rad is not None,
-                    hover, hover / p.voltage_ratio, self.hover_setpoint, self.tick, self._X,
+                    hover, self.hover_setpoint, self.tick, self._X,
                     self._fw, self._sp, self.status, self.counts, self._work, self._phase,
                     self._G, self._P)
 
