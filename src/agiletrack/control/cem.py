@@ -368,16 +368,6 @@ def _step_keys(seed: int, step: int, n: int) -> np.ndarray:
     return np.full(n, key, dtype=np.uint64)
 
 
-# The tuned configuration per firmware preset (validation seeds 10000..; docs/cem.md).
-# current: its inner loop follows the sampled plans' step-to-step changes (up to the
-# tilt limit) where the thesis's slow one filters them, and rate saturation at +-32767
-# turns them into a roll limit cycle on 3 of 40 validation runs; a small weight on
-# command changes removes it (smooth_weight on 8 of them: 0 -> 9.0 cm mean over 40,
-# 0.03 -> 1.22, 0.1 -> 0.98, 0.2 -> 1.10, 1 -> 2.06 on the 8).  legacy-2015 keeps the
-# thesis tuning (its inner loop is the thesis's, within 3 % at 63 %).
-CEM_TUNED = {"current": dataclasses.replace(CEMConfig(), smooth_weight=0.1)}
-
-
 # ------------------------------------------------------------ controller
 class CEMController(Controller):
     """See the module docstring.  ``model_params`` is the vehicle the optimiser
@@ -388,15 +378,12 @@ class CEMController(Controller):
 
     def __init__(self, config: CEMConfig | None = None, *,
                  model_params: CrazyflieParams = CRAZYFLIE):
-        self._tuned = config is None  # the tuned configuration of the preset flown, at reset
         self.config = config if config is not None else CEMConfig()
         self.model_params = model_params
 
     def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
         if trajectories is None:
             raise ConfigError("cem needs the trajectories to look ahead (pass them to reset)")
-        if self._tuned:
-            self.config = CEM_TUNED.get(config.firmware.name.value, CEMConfig())
         c = self.config
         p = self.model_params
         self.n = n
