@@ -7,6 +7,13 @@ back to the thesis's reading.  The kernels are called one cycle at a time on num
 (``s (16,)`` rigid body + motors, ``fw (N_FW,)`` firmware state, ``sp (4,)`` the radio
 setpoint); the expected values are worked out here from the firmware's formulas, not
 from the kernels.
+
+The motor state (``fw[FW_PWM1..4]``, the plant's motors) is in Eq. 2.11's command: the
+2015 firmware's motor command, measured through its battery compensation
+(``V = 0.088 g - 0.0006239 g^2``, 2015.08.1 drivers/src/motors.c:214-223).  A real
+preset's firmware produces a 16-bit duty; the motor gets that duty of the battery and
+turns as Eq. 2.11 of the command that curve gives its voltage.  Where a fact is about the
+duty, the duty is read back from the command through that curve (:func:`duties`).
 """
 
 from __future__ import annotations
@@ -37,7 +44,12 @@ from agiletrack.core.presets import (
     firmware_preset,
 )
 from agiletrack.core.response import step_response
-from agiletrack.core.setpoints import pack_thrust_map, setpoint_of_thrust, thrust_of_setpoint
+from agiletrack.core.setpoints import (
+    pack_thrust_map,
+    setpoint_of_thrust,
+    thrust_of_setpoint,
+    thrust_to_setpoint,
+)
 from agiletrack.core.sim import SimConfig, Simulator, loop_dividers
 from agiletrack.core.state import N_EXTENDED, N_STATE, PHI, PSI, THETA, P, Q, R, Z
 
@@ -58,6 +70,18 @@ CUBIC_C = (-0.02476537915958403, 0.06523793527519485, -0.026792504967750107,
 CUBIC_THRUST_MIN_N = 0.012817578393224994
 CUBIC_THRUST_MAX_N = 0.12
 CUBIC_MIN_SUPPLY_V = 2.0    # 2026.08 src/drivers/src/motors.c:193
+# the 2015 compensation's curve (2015.08.1 drivers/src/motors.c:217-218), through which
+# Eq. 2.11 was measured: a command worth 60 g at 65536, V = 0.088 g - 0.0006239 g^2
+LEGACY_FULL_SCALE_G = 60.0
+LEGACY_V_PER_G = 0.088
+LEGACY_V_PER_G2 = -0.0006239
+LEGACY_TOP_V = LEGACY_V_PER_G ** 2 / (-4.0 * LEGACY_V_PER_G2)  # 3.10 V at 70.5 g
+# the 8-bit motor timer: 2015.08.1 drivers/interface/motors.h:63, drivers/src/motors.c:80-83;
+# 2026.08 src/drivers/interface/motors.h:48, src/drivers/src/motors.c:146-148
+TIMER_SOURCE = {FirmwareName.LEGACY_2015: "2015.08.1 drivers/interface/motors.h:63, "
+                                          "drivers/src/motors.c:80-83",
+                FirmwareName.CURRENT: "2026.08 src/drivers/interface/motors.h:48, "
+                                      "src/drivers/src/motors.c:146-148"}
 
 
 # ------------------------------------------------------------------ helpers
@@ -91,14 +115,52 @@ def attitude_ticks(preset: FirmwarePreset, n: int) -> range:
     return range(n * att_div - att_div + 1)
 
 
-def legacy_counts(cmd: int, vbat_v: float) -> int:
-    """2015.08.1 drivers/src/motors.c:206-232: a 16-bit command worth 60 g at 65536,
-    the quadratic grams -> volts, over the battery, capped at 1, as uint16, then the
-    8-bit timer (``>> 8``)."""
-    grams = cmd / 65536.0 * 60
-    volts = -0.0006239 * grams * grams + 0.088 * grams
-    percentage = min(volts / vbat_v, 1.0)
-    return (int(percentage * UINT16_MAX) >> 8) & 0xFF
+def legacy_volts(cmd: float) -> float:
+    """2015.08.1 drivers/src/motors.c:217-218: a 16-bit command read as grams (65536 = 60 g),
+    the quadratic grams -> volts."""
+    grams = cmd / 65536.0 * LEGACY_FULL_SCALE_G
+    return LEGACY_V_PER_G2 * grams * grams + LEGACY_V_PER_G * grams
+
+
+def legacy_duty(cmd: float, vbat_v: float) -> int:
+    """2015.08.1 drivers/src/motors.c:214-223: the voltage over the battery, capped at 1,
+    as a uint16 duty."""
+    return int(min(legacy_volts(cmd) / vbat_v, 1.0) * UINT16_MAX)
+
+
+def legacy_counts(cmd: float, vbat_v: float) -> int:
+    """The legacy duty through the 8-bit timer (``>> 8``, motors.c:80-83)."""
+    return (legacy_duty(cmd, vbat_v) >> 8) & 0xFF
+
+
+def eq211_of_volts(volts: float) -> float:
+    """Eq. 2.11's command of a motor at ``volts``: the 2015 curve solved by numpy.roots,
+    the root on its rising branch (0..70.5 g)."""
+    assert 0.0 <= volts < LEGACY_TOP_V
+    if volts == 0.0:
+        return 0.0
+    roots = np.roots([LEGACY_V_PER_G2, LEGACY_V_PER_G, -volts])
+    top_g = LEGACY_V_PER_G / (-2.0 * LEGACY_V_PER_G2)
+    rising = roots.real[(np.abs(roots.imag) < 1e-12) & (roots.real > 0) & (roots.real < top_g)]
+    assert rising.size == 1
+    return float(rising[0]) / LEGACY_FULL_SCALE_G * 65536.0
+
+
+def eq211_of_duty(duty_ratio: float, vbat_v: float) -> float:
+    """Eq. 2.11's command of a motor driven with the 16-bit ``duty_ratio`` of ``vbat_v``."""
+    return eq211_of_volts(duty_ratio / UINT16_MAX * vbat_v)
+
+
+def prm_at(vbat_v: float) -> np.ndarray:
+    """The packed plant with a battery of ``vbat_v``."""
+    return dyn.pack_params(dataclasses.replace(CRAZYFLIE, battery_voltage_v=vbat_v))
+
+
+def with_8_bit_timer(preset: FirmwarePreset) -> FirmwarePreset:
+    """``preset`` with the CF2's 8-bit motor timer modelled (the presets leave its steps
+    inside Eq. 2.11's smooth fit), citing the timer's lines."""
+    src = dict(preset.sources) | {"motor_pwm_bits": TIMER_SOURCE[preset.name]}
+    return dataclasses.replace(preset, motor_pwm_bits=8, sources=tuple(src.items()))
 
 
 def cubic_volts_by_roots(thrust_n: float) -> float:
@@ -129,16 +191,28 @@ def current_ratio(cmd: float, vbat_v: float) -> int:
 
 
 def duty(counts: int) -> float:
-    """A timer compare value as the kernels store it: a 16-bit duty."""
+    """An 8-bit timer compare value as a 16-bit duty."""
     return float(counts * TIMER_DUTY_PER_COUNT)
 
 
-def motors(preset: FirmwarePreset, thrust, d_phi, d_theta_fw, d_psi, vbat_v=VBAT_V):
-    """The preset's mixer + battery compensation + saturation + timer -> (4,) duties."""
+def motor_commands(preset: FirmwarePreset, thrust, d_phi, d_theta_fw, d_psi, vbat_v=VBAT_V):
+    """The preset's mixer + battery compensation + saturation + timer, read by the motors
+    of a plant on a ``vbat_v`` battery -> (4,) Eq. 2.11 commands."""
     fw = np.zeros(fwm.N_FW)
     fwm._motors(fw, float(thrust), float(d_phi), float(d_theta_fw), float(d_psi), vbat_v,
-                G[preset.name.value])
+                fwm.pack_firmware(preset), prm_at(vbat_v))
     return fw[fwm.FW_PWM1:fwm.FW_PWM4 + 1].copy()
+
+
+def duties(preset: FirmwarePreset, thrust, d_phi, d_theta_fw, d_psi, vbat_v=VBAT_V):
+    """The (4,) 16-bit duties the firmware drove the motors with: each motor's Eq. 2.11
+    command through the 2015 curve, as a fraction of the battery (an integer)."""
+    cmd = motor_commands(preset, thrust, d_phi, d_theta_fw, d_psi, vbat_v)
+    volts = np.array([legacy_volts(c) for c in cmd])
+    assert np.all(volts < LEGACY_TOP_V - 1e-3)  # the curve is invertible there
+    ratio = volts / vbat_v * UINT16_MAX
+    assert np.all(np.abs(ratio - np.rint(ratio)) < 1e-6), ratio
+    return np.rint(ratio)
 
 
 # ------------------------------------------------------------------ attitude PIDs
@@ -277,10 +351,10 @@ def test_rate_outputs_truncate_toward_zero_and_saturate_at_int16():
 
 
 # ------------------------------------------------------------------ the mixer
-def _rounding_visible(counts, lo, hi):
-    """A thrust T at which the motor command T+lo and T+hi land in different timer counts."""
+def _rounding_visible(duty_of, lo, hi):
+    """A thrust T at which the motor command T+lo and T+hi give different duties."""
     for t in range(30000, 40000):
-        if counts(t + lo) != counts(t + hi):
+        if duty_of(t + lo) != duty_of(t + hi):
             return t
     raise AssertionError("no thrust found")
 
@@ -293,29 +367,38 @@ def test_legacy_mixer_halves_with_a_shift_current_with_a_truncation():
     assert fwm._half(-3.0, fwm.MIX_TRUNC) == -1.0 and fwm._half(3.0, fwm.MIX_TRUNC) == 1.0
     assert fwm._half(-3.0, fwm.MIX_EXACT) == -1.5
     assert (-3 >> 1, int(-3 / 2.0)) == (-2, -1)  # what the C expressions give
-    # legacy: a roll output of -3 moves m1, m2 by +2 and m3, m4 by -2 (before compensation)
-    t = _rounding_visible(lambda c: legacy_counts(c, VBAT_V), 1, 2)
-    want = [duty(legacy_counts(t + 2, VBAT_V))] * 2 + [duty(legacy_counts(t - 2, VBAT_V))] * 2
-    got = motors(LEGACY_2015, t, -3.0, 0.0, 0.0)
-    assert list(got) == want
-    assert got[0] != duty(legacy_counts(t + 1, VBAT_V))  # not the truncating half
+
+    # legacy: a roll output of -3 moves m1, m2 by +2 and m3, m4 by -2 (before compensation);
+    # compared on the duties the motors get
+    def leg(c):
+        return legacy_duty(c, VBAT_V)
+
+    t = _rounding_visible(leg, 1, 2)
+    got = duties(LEGACY_2015, t, -3.0, 0.0, 0.0)
+    assert list(got) == [leg(t + 2)] * 2 + [leg(t - 2)] * 2
+    assert got[0] != leg(t + 1)  # not the truncating half
     # +3 halves to +1 either way
-    assert list(motors(LEGACY_2015, t, 3.0, 0.0, 0.0)) == \
-        [duty(legacy_counts(t - 1, VBAT_V))] * 2 + [duty(legacy_counts(t + 1, VBAT_V))] * 2
+    assert list(duties(LEGACY_2015, t, 3.0, 0.0, 0.0)) == [leg(t - 1)] * 2 + [leg(t + 1)] * 2
     # the firmware's pitch too: m1 = thrust - r + p, so p = -3 >> 1 = -2 lowers m1
-    got = motors(LEGACY_2015, t, 0.0, -3.0, 0.0)
-    assert got[0] == duty(legacy_counts(t - 2, VBAT_V))
-    assert got[1] == duty(legacy_counts(t + 2, VBAT_V))
+    got = duties(LEGACY_2015, t, 0.0, -3.0, 0.0)
+    assert got[0] == leg(t - 2)
+    assert got[1] == leg(t + 2)
+    # in Eq. 2.11's command, which the legacy compensation leaves the mixer's: m1 - m3 is
+    # 4 (not 2), up to each duty's int cast
+    cmd = motor_commands(LEGACY_2015, t, -3.0, 0.0, 0.0)
+    assert cmd[0] == pytest.approx(eq211_of_duty(leg(t + 2), VBAT_V), rel=1e-12)
+    one_duty = eq211_of_duty(leg(t + 2) + 1, VBAT_V) - eq211_of_duty(leg(t + 2), VBAT_V)
+    assert abs(cmd[0] - cmd[2] - 4.0) < one_duty
+    assert cmd[0] - cmd[2] > 2.0
 
     # current: the same roll output of -3 moves them by +-1
-    def counts(c):
-        return current_ratio(c, VBAT_V) >> 8
+    def cur(c):
+        return current_ratio(c, VBAT_V)
 
-    t = _rounding_visible(counts, 1, 2)
-    want = [duty(counts(t + 1))] * 2 + [duty(counts(t - 1))] * 2
-    got = motors(CURRENT, t, -3.0, 0.0, 0.0)
-    assert list(got) == want
-    assert got[0] != duty(counts(t + 2))  # not the shifting half
+    t = _rounding_visible(cur, 1, 2)
+    got = duties(CURRENT, t, -3.0, 0.0, 0.0)
+    assert list(got) == [cur(t + 1)] * 2 + [cur(t - 1)] * 2
+    assert got[0] != cur(t + 2)  # not the shifting half
 
 
 def test_current_lowers_all_motors_by_the_excess_legacy_clips_each():
@@ -327,31 +410,46 @@ def test_current_lowers_all_motors_by_the_excess_legacy_clips_each():
     lo, hi = current_ratio(thrust - yaw, vbat), current_ratio(thrust + yaw, vbat)
     assert hi > UINT16_MAX  # the compensated command of m2, m4 exceeds 16 bits
     excess = hi - UINT16_MAX
-    got = motors(CURRENT, thrust, 0.0, 0.0, yaw, vbat)
-    assert list(got) == [duty((lo - excess) >> 8), duty(TIMER_COUNTS)] * 2
-    assert got[0] < duty(lo >> 8)  # the low motors are lowered too
+    got = duties(CURRENT, thrust, 0.0, 0.0, yaw, vbat)
+    assert list(got) == [lo - excess, UINT16_MAX] * 2
+    assert got[0] < lo  # the low motors are lowered too
     # legacy: the high ones clipped at 65535 before the compensation, the low ones untouched
-    got = motors(LEGACY_2015, thrust, 0.0, 0.0, yaw, vbat)
-    assert list(got) == [duty(legacy_counts(54000, vbat)), duty(legacy_counts(65535, vbat))] * 2
+    got = duties(LEGACY_2015, thrust, 0.0, 0.0, yaw, vbat)
+    assert list(got) == [legacy_duty(54000, vbat), legacy_duty(65535, vbat)] * 2
     # nothing is lowered while every motor fits
-    got = motors(CURRENT, 40000, 0.0, 0.0, 2000.0, VBAT_V)
-    assert list(got) == [duty(current_ratio(38000, VBAT_V) >> 8),
-                         duty(current_ratio(42000, VBAT_V) >> 8)] * 2
+    got = duties(CURRENT, 40000, 0.0, 0.0, 2000.0, VBAT_V)
+    assert list(got) == [current_ratio(38000, VBAT_V), current_ratio(42000, VBAT_V)] * 2
+    # the same through the CF2's 8-bit timer (after the saturation, before the motors)
+    got = duties(with_8_bit_timer(CURRENT), thrust, 0.0, 0.0, yaw, vbat)
+    assert list(got) == [duty((lo - excess) >> 8), duty(TIMER_COUNTS)] * 2
+    got = duties(with_8_bit_timer(LEGACY_2015), thrust, 0.0, 0.0, yaw, vbat)
+    assert list(got) == [duty(legacy_counts(54000, vbat)), duty(legacy_counts(65535, vbat))] * 2
 
 
 @pytest.mark.parametrize("preset", REAL, ids=lambda p: p.name.value)
 def test_motor_timer_has_8_bits(preset):
     # motorsConv16ToBits: ratio >> (16 - 8) & 0xff (2015.08.1 drivers/src/motors.c:80-83,
-    # 2026.08 src/drivers/src/motors.c:146-149) on a 255-count period
+    # 2026.08 src/drivers/src/motors.c:146-149) on a 255-count period, where the preset
+    # models the timer (motor_pwm_bits=8); the presets' default (16) drives the motors with
+    # the 16-bit duty itself, the timer's steps being inside Eq. 2.11's fit
+    timed = with_8_bit_timer(preset)
+    assert (preset.motor_pwm_bits, timed.motor_pwm_bits) == (16, 8)
+    assert timed.source("motor_pwm_bits") == TIMER_SOURCE[preset.name]
+    g8 = fwm.pack_firmware(timed)
     rng = np.random.Generator(np.random.PCG64(7))
+    off_step = 0
     for _ in range(200):
         thrust = float(rng.integers(2000, 60001))
-        got = motors(preset, thrust, *rng.integers(-3000, 3001, 3).astype(float))
+        got = duties(timed, thrust, *rng.integers(-3000, 3001, 3).astype(float))
         assert np.all(got % TIMER_DUTY_PER_COUNT == 0)
         assert np.all((got >= 0) & (got <= UINT16_MAX))
         # level: the count is the compensated command's top 8 bits
-        ratio = fwm.compensate(thrust, VBAT_V, G[preset.name.value])
-        assert list(motors(preset, thrust, 0.0, 0.0, 0.0)) == [duty(int(ratio) >> 8)] * 4
+        ratio = fwm.compensate(thrust, VBAT_V, g8)
+        assert list(duties(timed, thrust, 0.0, 0.0, 0.0)) == [duty(int(ratio) >> 8)] * 4
+        # without the timer: the compensated command itself
+        assert list(duties(preset, thrust, 0.0, 0.0, 0.0)) == [float(int(ratio))] * 4
+        off_step += int(ratio) % TIMER_DUTY_PER_COUNT != 0
+    assert off_step > 150  # the two differ whenever the motors spin (current: >= 7000)
     # the thesis model drives the motors with a continuous PWM
     s = level_row()
     fw = fresh_fw(THESIS, s)
@@ -465,6 +563,20 @@ def test_current_battery_curve_is_the_firmware_cubic_inverted():
     assert fwm.compensate(30000.0, 2.0, g) == current_ratio(30000.0, 2.0)
     # not capped here: the cap is the mixer's (see the excess test)
     assert fwm.compensate(60000.0, 2.5, g) > UINT16_MAX
+    # end to end: the duty of the battery is the motor's voltage, and Eq. 2.11 reads it as
+    # the 2015 command of that voltage: the cubic, then the 2015 curve inverted
+    for cmd in (7001.0, 20000.0, 30000.0, 45000.0, 60000.0, 65535.0):
+        volts = cubic_volts_by_roots(cmd / UINT16_MAX * CUBIC_THRUST_MAX_N)
+        for vbat in (3.0, 3.7, 4.2):
+            ratio = current_ratio(cmd, vbat)
+            if ratio > UINT16_MAX:
+                continue
+            got = fwm._motor_out(fwm.compensate(cmd, vbat, g), g, prm_at(vbat))
+            assert got == pytest.approx(eq211_of_duty(ratio, vbat), rel=1e-9), (cmd, vbat)
+            # the battery drops out up to the duty's int cast
+            assert eq211_of_duty(ratio, vbat) <= eq211_of_volts(volts) \
+                < eq211_of_duty(ratio + 1, vbat)
+    assert fwm._motor_out(fwm.compensate(6999.0, VBAT_V, g), g, PRM) == 0.0  # stopped
 
 
 def test_legacy_battery_curve_is_the_quadratic_capped_at_one():
@@ -479,6 +591,21 @@ def test_legacy_battery_curve_is_the_quadratic_capped_at_one():
     assert fwm.compensate(65535.0, 3.0, g) == UINT16_MAX
     assert fwm.compensate(60000.0, 2.9, g) == UINT16_MAX
     assert fwm.compensate(65535.0, 3.7, g) < UINT16_MAX
+    # end to end: Eq. 2.11 was measured through this compensation, so the motor's command is
+    # the mixer's up to the duty's int cast, on any battery above the command's voltage
+    for cmd in (1001, 10000, 30000, 45000, 60000, 65535):
+        for vbat in (3.0, 3.7, 4.2):
+            if legacy_volts(cmd) >= vbat:
+                continue
+            d = legacy_duty(cmd, vbat)
+            got = fwm._motor_out(fwm.compensate(float(cmd), vbat, g), g, prm_at(vbat))
+            assert got == pytest.approx(eq211_of_duty(d, vbat), rel=1e-12), (cmd, vbat)
+            assert eq211_of_duty(d, vbat) <= cmd < eq211_of_duty(d + 1, vbat), (cmd, vbat)
+    # below the command's voltage the duty's cap at 1 limits it to the battery's voltage
+    for cmd, vbat in ((65535.0, 3.0), (60000.0, 2.9)):
+        got = fwm._motor_out(fwm.compensate(cmd, vbat, g), g, prm_at(vbat))
+        assert got == pytest.approx(eq211_of_volts(vbat), rel=1e-12)
+        assert got < cmd - 2000.0
     # the thesis model: the command is the PWM
     assert fwm.compensate(30000.5, 3.0, G["thesis"]) == 30000.5
 
@@ -628,12 +755,22 @@ def test_cited_lines_exist_in_the_firmware_and_defines_match():
     cite = re.compile(r"((?:[\w.-]+/)*[\w.-]+\.[ch]|Kconfig):([\d,-]+)")
     # where the first cited line defines a number the field is derived from, not equal to
     derived = {("legacy-2015", "attitude_hz"): lambda d: LEGACY_2015.main_loop_hz / d,
-               ("current", "thrust_off_max_raw"): lambda d: d - 1}  # "< MIN_THRUST"
+               ("current", "thrust_off_max_raw"): lambda d: d - 1,  # "< MIN_THRUST"
+               # decision: the CF2's 8-bit timer (the define cited) is inside Eq. 2.11's fit;
+               # the presets drive the motors with the 16-bit duty
+               ("legacy-2015", "motor_pwm_bits"): lambda d: 16.0 if d == 8 else math.nan,
+               ("current", "motor_pwm_bits"): lambda d: 16.0 if d == 8 else math.nan}
+    cases = [(LEGACY_2015, "2015.08.1", None), (CURRENT, "2026.08", None),
+             # the timer as the firmware has it, where a test models it
+             (with_8_bit_timer(LEGACY_2015), "2015.08.1", {"motor_pwm_bits"}),
+             (with_8_bit_timer(CURRENT), "2026.08", {"motor_pwm_bits"})]
     wrong, checked = [], []
-    for preset, tag in ((LEGACY_2015, "2015.08.1"), (CURRENT, "2026.08")):
+    for preset, tag, only in cases:
         listing = subprocess.run(["git", "--git-dir", git_dir, "ls-tree", "-r", "--name-only",
                                   tag], capture_output=True, text=True, check=True).stdout.split()
         for field, source in preset.sources:
+            if only is not None and field not in only:
+                continue
             first_line = None
             for path, lines in cite.findall(source):
                 found = [f for f in listing if f == path] or \
@@ -649,7 +786,8 @@ def test_cited_lines_exist_in_the_firmware_and_defines_match():
             value = getattr(preset, field)
             m = define.search(first_line or "")
             if m and isinstance(value, (int, float)) and not isinstance(value, bool):
-                want = derived.get((preset.name.value, field), float)(float(m.group(1)))
+                rule = float if only else derived.get((preset.name.value, field), float)
+                want = rule(float(m.group(1)))
                 checked.append(field)
                 if value != want:
                     wrong.append((preset.name.value, field, value, first_line.strip()))
@@ -728,21 +866,91 @@ def test_thrust_field_conversions_invert_each_other(preset):
     lo = max(preset.thrust_off_max_raw + 1, 8000)
     for cmd in np.linspace(lo, preset.thrust_max_raw, 40):
         assert setpoint_of_thrust(thrust_of_setpoint(cmd, tm), tm) == pytest.approx(cmd, rel=1e-10)
-    # the hover field, through the preset's compensation, gives the hover PWM (at the fit
-    # voltage: the plant's battery)
+    # the hover field, through the preset's compensation and the motors, gives the hover
+    # PWM of Eq. 2.11: up to the duty's int cast for the real presets
     hover = setpoint_of_thrust(CRAZYFLIE.weight_n, tm)
-    ratio = fwm.compensate(hover, VBAT_V, G[preset.name.value])
-    assert ratio == pytest.approx(HOVER_PWM, abs=1.0)
+    g = G[preset.name.value]
+    ratio = fwm.compensate(hover, VBAT_V, g)
+    if preset is THESIS:
+        assert ratio == pytest.approx(HOVER_PWM, rel=1e-12)
+        return
+    assert ratio == float(int(ratio))
+    assert fwm._motor_out(ratio, g, PRM) == pytest.approx(eq211_of_duty(ratio, VBAT_V),
+                                                          rel=1e-12)
+    assert eq211_of_duty(ratio, VBAT_V) <= HOVER_PWM < eq211_of_duty(ratio + 1, VBAT_V)
 
 
-def _one_count_drift_m(t_s: float) -> float:
-    """How far a thrust one timer count above hover climbs in ``t_s`` from rest."""
+def test_legacy_thrust_field_is_the_thesis_pwm_current_its_thrust_units():
+    # Eq. 2.11's PWM is the 2015 firmware's command (measured through its compensation): the
+    # legacy vehicle takes the thesis's field for the same thrust, hover at the hover PWM
+    tm_th, tm_leg, tm_cur = (pack_thrust_map(CRAZYFLIE, p) for p in (THESIS, LEGACY_2015,
+                                                                      CURRENT))
+    thrusts = np.linspace(0.3 * CRAZYFLIE.weight_n, CRAZYFLIE.max_thrust_n, 40)
+    for t in thrusts:
+        assert setpoint_of_thrust(t, tm_leg) == setpoint_of_thrust(t, tm_th)
+    assert np.array_equal(thrust_to_setpoint(thrusts, CRAZYFLIE, LEGACY_2015),
+                          thrust_to_setpoint(thrusts, CRAZYFLIE, THESIS))
+    assert Simulator(1, SimConfig(firmware=LEGACY_2015)).hover_setpoint == \
+        pytest.approx(CRAZYFLIE.hover_pwm, rel=1e-12)
+    assert Simulator(1, SimConfig(firmware=THESIS)).hover_setpoint == CRAZYFLIE.hover_pwm
+    # current: the hover PWM's voltage on the 2015 curve, its thrust on the 2026.08 cubic,
+    # in thrust units (65535 = 0.12 N per motor)
+    def current_field(pwm):
+        units = float(np.polyval(CUBIC_C[::-1], legacy_volts(pwm))) / CUBIC_THRUST_MAX_N
+        return min(units * UINT16_MAX, UINT16_MAX)
+
+    for t in thrusts:
+        assert setpoint_of_thrust(t, tm_cur) == pytest.approx(
+            current_field(setpoint_of_thrust(t, tm_th)), rel=1e-10)
+    want = current_field(HOVER_PWM)
+    assert Simulator(1, SimConfig(firmware=CURRENT)).hover_setpoint == \
+        pytest.approx(want, rel=1e-10)
+    assert want < HOVER_PWM - 500.0  # not the PWM
+
+
+def _hover_after(name: str, vbat_v: float, steps: int = 200) -> Simulator:
+    """A vehicle on a ``vbat_v`` battery after ``steps`` control periods at its hover
+    setpoint (the same on every battery)."""
+    sim = Simulator(1, SimConfig(firmware=name, params=dataclasses.replace(
+        CRAZYFLIE, battery_voltage_v=vbat_v)))
+    assert sim.hover_setpoint == Simulator(1, SimConfig(firmware=name)).hover_setpoint
+    sp = np.array([[0.0, 0.0, 0.0, sim.hover_setpoint]])
+    for _ in range(steps):
+        sim.step(sp)
+    return sim
+
+
+def test_battery_compensation_holds_hover_on_any_battery_the_thesis_ignores_it():
+    # the real presets compensate the battery (2015.08.1 drivers/src/motors.c:214-223,
+    # 2026.08 src/drivers/src/motors.c:180-222): the same setpoint hovers on 3.7 V and 4.2 V,
+    # with a shorter duty on the fuller battery
+    for preset in REAL:
+        hover = Simulator(1, SimConfig(firmware=preset)).hover_setpoint
+        g = G[preset.name.value]
+        wire = float(np.rint(hover))
+        assert fwm.compensate(wire, 4.2, g) < fwm.compensate(wire, 3.7, g)
+        for vbat in (3.7, 4.2):
+            sim = _hover_after(preset.name.value, vbat)
+            one_duty = eq211_of_duty(fwm.compensate(wire, vbat, g) + 1, vbat) \
+                - eq211_of_duty(fwm.compensate(wire, vbat, g), vbat)
+            assert np.all(np.abs(sim.motor_pwm[0] - HOVER_PWM) < one_duty), (preset.name, vbat)
+            assert abs(sim.state[0, Z] - 1.0) < _drift_m(one_duty, 2.0), (preset.name, vbat)
+    # the thesis model's setpoint is the motors' PWM whatever the battery
+    ref = _hover_after("thesis", 3.7)
+    for vbat in (3.0, 4.2):
+        sim = _hover_after("thesis", vbat)
+        assert sim.state.tobytes() == ref.state.tobytes()
+        assert sim.motor_pwm.tobytes() == ref.motor_pwm.tobytes()
+
+
+def _drift_m(delta_pwm: float, t_s: float) -> float:
+    """How far a thrust ``delta_pwm`` of Eq. 2.11 above hover climbs in ``t_s`` from rest."""
     p = CRAZYFLIE
 
     def thrust(pwm):  # Eq. 2.11 and 4 C_T RPM^2
         return 4.0 * p.thrust_coef_n_rpm2 * (p.rpm_per_pwm * pwm + p.rpm_offset) ** 2
 
-    a = p.gravity_m_s2 * (thrust(HOVER_PWM + TIMER_DUTY_PER_COUNT) / p.weight_n - 1.0)
+    a = p.gravity_m_s2 * (thrust(HOVER_PWM + delta_pwm) / p.weight_n - 1.0)
     return 0.5 * a * t_s * t_s
 
 
@@ -756,22 +964,31 @@ def test_simulator_hovers_at_its_hover_setpoint(name):
     assert np.all(np.abs(s[[0, 1, 3, 4]]) < 1e-9) and np.all(np.abs(s[PHI:R + 1]) < 1e-9)
     if name == "thesis":
         assert abs(s[Z] - 1.0) < 1e-9
-    else:  # the 8-bit timer holds the motors within one count of the hover PWM
-        assert np.all(np.abs(sim.motor_pwm[0] - HOVER_PWM) <= TIMER_DUTY_PER_COUNT)
-        assert abs(s[Z] - 1.0) <= _one_count_drift_m(2.0)
+    else:  # the duty's int cast holds the motors within one duty of the hover PWM
+        one_duty = eq211_of_duty(legacy_duty(HOVER_PWM, VBAT_V) + 1, VBAT_V) \
+            - eq211_of_duty(legacy_duty(HOVER_PWM, VBAT_V), VBAT_V)
+        assert one_duty < 2.0  # and a duty count is worth under 2 of Eq. 2.11's PWM there
+        assert np.all(np.abs(sim.motor_pwm[0] - HOVER_PWM) <= one_duty)
+        assert abs(s[Z] - 1.0) <= _drift_m(one_duty, 2.0)
+        assert abs(s[Z] - 1.0) <= _drift_m(TIMER_DUTY_PER_COUNT, 2.0)
 
 
 # ------------------------------------------------------------------ step responses
 def test_current_inner_loop_is_faster_and_legacy_slower_than_the_thesis_model():
     m = {name: step_response(name, "roll", 10.0).metrics() for name in PRESET_NAMES}
-    # 2026.08's gains (rate PID 250/500/2.5 at 500 Hz, attitude PI 6/3) against Eq. 2.13-2.16
-    assert m["current"]["t63_s"] <= 0.6 * m["thesis"]["t63_s"]
-    # the legacy firmware's half-step attitude integral settles later: later than the
-    # thesis model, and most of that is the integral (the same firmware integrating over
-    # its full 1/250 s period settles within 0.01 s of the thesis model)
+    # 2026.08's gains (rate PID 250/500/2.5 at 500 Hz, attitude PI 6/3) against Eq. 2.13-2.16:
+    # about 0.65 of the thesis model's rise time
+    assert m["current"]["t63_s"] < 0.7 * m["thesis"]["t63_s"]
+    assert m["current"]["t90_s"] < 0.7 * m["thesis"]["t90_s"]
+    # the legacy firmware's half-step attitude integral rises and settles later than the
+    # thesis model, and all of that is the integral (the same firmware integrating over its
+    # full 1/250 s period follows the thesis model within 0.01 s; the compensation cancels
+    # against Eq. 2.11)
     assert m["legacy-2015"]["t90_s"] > m["thesis"]["t90_s"]
-    assert m["legacy-2015"]["t63_s"] == pytest.approx(m["thesis"]["t63_s"], rel=0.1)
+    assert m["legacy-2015"]["t63_s"] > m["thesis"]["t63_s"] + 0.01
     full_step = dataclasses.replace(LEGACY_2015, attitude_integral_hz=250)
-    t90_full = step_response(full_step, "roll", 10.0).metrics()["t90_s"]
-    assert m["legacy-2015"]["t90_s"] - t90_full > 0.03
-    assert t90_full == pytest.approx(m["thesis"]["t90_s"], abs=0.01)
+    m_full = step_response(full_step, "roll", 10.0).metrics()
+    assert m["legacy-2015"]["t90_s"] - m_full["t90_s"] > 0.03
+    assert m["legacy-2015"]["t63_s"] - m_full["t63_s"] > 0.01
+    assert m_full["t90_s"] == pytest.approx(m["thesis"]["t90_s"], abs=0.01)
+    assert m_full["t63_s"] == pytest.approx(m["thesis"]["t63_s"], abs=0.01)

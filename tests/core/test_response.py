@@ -73,6 +73,21 @@ def test_step_response_of_each_preset_at_its_own_rate():
     assert step_response(LEGACY_2015, "roll", 5.0, duration_s=0.2).t_s.shape == (101,)
 
 
+def test_roll_step_figures_of_each_preset():
+    # a 10 deg roll step from hover, sampled every physics tick: the figures the firmware
+    # page reports; the thesis model's are those of the first model
+    want = {"thesis": (0.234, 0.452), "legacy-2015": (0.257, 0.526),
+            "current": (0.151, 0.304)}
+    m = {name: step_response(name, "roll", 10.0).metrics() for name in want}
+    for name, (t63, t90) in want.items():
+        assert m[name]["t63_s"] == pytest.approx(t63, abs=0.001), name
+        assert m[name]["t90_s"] == pytest.approx(t90, abs=0.001), name
+    # legacy-2015 against a compiled copy of the 2015.08.1 controller flying this plant,
+    # 0.260 / 0.530 s at a coarser sampling
+    assert m["legacy-2015"]["t63_s"] == pytest.approx(0.260, abs=0.005)
+    assert m["legacy-2015"]["t90_s"] == pytest.approx(0.530, abs=0.005)
+
+
 def test_thesis_roll_step_is_odd_in_the_amplitude():
     up = step_response("thesis", "roll", 10.0, duration_s=1.0)
     down = step_response("thesis", "roll", -10.0, duration_s=1.0)
