@@ -60,7 +60,11 @@ read every 500 Hz cycle; rate outputs are truncated to int16; the mixer halves
 with ``>> 1`` on integers and a uint16 thrust; zero thrust resets the PIDs but
 keeps the rate setpoints; each motor's command passes the battery compensation
 (``volts = 0.088 g - 0.0006239 g^2`` of ``g = cmd/65536 x 60``, over the battery
-voltage) and the 8-bit timer.
+voltage, capped at full duty), which Eq. 2.11 was measured through.
+
+Both real presets end in a duty ratio (through the motor timer, ``motor_pwm_bits``,
+16 by default); :func:`_motor_out` gives the motor its voltage, duty x battery, as
+the Eq. 2.11 command the 2015 curve gives that voltage for (docs/firmware.md).
 
 ``current`` runs at the 1 kHz main loop: every tick the gyro passes the 80 Hz
 second-order low-pass (``lpf2p``), the battery voltage its low-pass (gain 0.01),
@@ -372,7 +376,7 @@ def _cap_angle(a):
 
 @leaf
 def _motor_out(ratio, G, prm):
-    """A 16-bit PWM ratio through the 8-bit timer to the motor: the motor voltage is
+    """A 16-bit PWM ratio through the motor timer to the motor: the motor voltage is
     that duty of the battery, which Eq. 2.11 reaches as the command the 2015
     compensation gives that voltage (the motor state's unit; docs/firmware.md)."""
     volts = _timer(ratio, G) / UINT16_MAX * prm[P_VBAT]
