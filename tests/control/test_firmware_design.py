@@ -65,8 +65,8 @@ def test_current_thrust_field_is_not_the_pwm():
     assert abs(hover - CRAZYFLIE.hover_pwm) > 500
     full = dataclasses.replace(CRAZYFLIE, battery_voltage_v=4.2)
     assert float(thrust_to_setpoint(CRAZYFLIE.weight_n, full, CURRENT)) == pytest.approx(hover)
-    # without compensation a fuller battery needs a smaller PWM
-    assert float(thrust_to_setpoint(CRAZYFLIE.weight_n, full, THESIS)) < CRAZYFLIE.hover_pwm
+    # the thesis's command is Eq. 2.11's, measured through the 2015 compensation: no battery
+    assert float(thrust_to_setpoint(CRAZYFLIE.weight_n, full, THESIS)) == CRAZYFLIE.hover_pwm
 
 
 @pytest.mark.parametrize("name", ["pid", "lqr", "geometric"])

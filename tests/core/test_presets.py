@@ -147,8 +147,12 @@ def eq211_of_volts(volts: float) -> float:
 
 
 def eq211_of_duty(duty_ratio: float, vbat_v: float) -> float:
-    """Eq. 2.11's command of a motor driven with the 16-bit ``duty_ratio`` of ``vbat_v``."""
-    return eq211_of_volts(duty_ratio / UINT16_MAX * vbat_v)
+    """Eq. 2.11's command of a motor driven with the 16-bit ``duty_ratio`` of ``vbat_v``,
+    held at 65535 past the curve's measured range (above 3.03 V)."""
+    volts = duty_ratio / UINT16_MAX * vbat_v
+    if volts >= legacy_volts(65535.0):
+        return 65535.0
+    return eq211_of_volts(volts)
 
 
 def prm_at(vbat_v: float) -> np.ndarray:
@@ -439,7 +443,8 @@ def test_motor_timer_has_8_bits(preset):
     rng = np.random.Generator(np.random.PCG64(7))
     off_step = 0
     for _ in range(200):
-        thrust = float(rng.integers(2000, 60001))
+        # below the top of Eq. 2.11's range, where a command still gives its duty back
+        thrust = float(rng.integers(2000, 50001))
         got = duties(timed, thrust, *rng.integers(-3000, 3001, 3).astype(float))
         assert np.all(got % TIMER_DUTY_PER_COUNT == 0)
         assert np.all((got >= 0) & (got <= UINT16_MAX))
@@ -573,9 +578,10 @@ def test_current_battery_curve_is_the_firmware_cubic_inverted():
                 continue
             got = fwm._motor_out(fwm.compensate(cmd, vbat, g), g, prm_at(vbat))
             assert got == pytest.approx(eq211_of_duty(ratio, vbat), rel=1e-9), (cmd, vbat)
-            # the battery drops out up to the duty's int cast
-            assert eq211_of_duty(ratio, vbat) <= eq211_of_volts(volts) \
-                < eq211_of_duty(ratio + 1, vbat)
+            # the battery drops out up to the duty's int cast (within Eq. 2.11's range)
+            if eq211_of_volts(volts) < UINT16_MAX:
+                assert eq211_of_duty(ratio, vbat) <= eq211_of_volts(volts) \
+                    < eq211_of_duty(ratio + 1, vbat)
     assert fwm._motor_out(fwm.compensate(6999.0, VBAT_V, g), g, PRM) == 0.0  # stopped
 
 
@@ -600,7 +606,9 @@ def test_legacy_battery_curve_is_the_quadratic_capped_at_one():
             d = legacy_duty(cmd, vbat)
             got = fwm._motor_out(fwm.compensate(float(cmd), vbat, g), g, prm_at(vbat))
             assert got == pytest.approx(eq211_of_duty(d, vbat), rel=1e-12), (cmd, vbat)
-            assert eq211_of_duty(d, vbat) <= cmd < eq211_of_duty(d + 1, vbat), (cmd, vbat)
+            above = eq211_of_duty(d + 1, vbat)  # held at 65535 at the range's top
+            assert eq211_of_duty(d, vbat) <= cmd and (cmd < above or above == UINT16_MAX), \
+                (cmd, vbat)
     # below the command's voltage the duty's cap at 1 limits it to the battery's voltage
     for cmd, vbat in ((65535.0, 3.0), (60000.0, 2.9)):
         got = fwm._motor_out(fwm.compensate(cmd, vbat, g), g, prm_at(vbat))

@@ -61,7 +61,8 @@ def _coordinates(value: str, n: int, what: str, hint: str):
         show_default=True)
 @firmware_option(help_text="Firmware preset the virtual vehicles run: their attitude stack and "
                            "their commander's thrust lock, thrust limits and watchdog "
-                           "(current: locked until restart after the 2 s shutdown).")
+                           "(current: locked until restart after the 2 s shutdown). Pass the "
+                           "same preset as fly's --firmware (fly's default: current).")
 @click.option("--duration-s", type=float, default=None,
               help="Stop after this many seconds (default: run until Ctrl-C or SIGTERM).")
 @click.option("--pose-loss-after-s", type=float, default=None,

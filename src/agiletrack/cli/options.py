@@ -121,8 +121,10 @@ class LibraryChoice(click.Choice):
 # ------------------------------------------------------------------- firmware
 PRESETS = "agiletrack.core.presets"
 SIM_CONFIG = "agiletrack.core.sim:SimConfig"
-FIRMWARE_HELP = ("Firmware preset the simulated vehicles run (their attitude stack; "
-                 "'agiletrack firmware show' lists its constants).")
+FIRMWARE_HELP = ("Firmware preset the simulated vehicles run: thesis (the thesis's model, "
+                 "the reproduction's), legacy-2015 (tag 2015.08.1 as it runs) or current "
+                 "(tag 2026.08, what a Crazyflie flashed with a release since 2025.09 runs); "
+                 "'agiletrack firmware show --firmware NAME' lists its constants.")
 
 
 def preset_name(preset) -> str:

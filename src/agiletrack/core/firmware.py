@@ -380,7 +380,9 @@ def _motor_out(ratio, G, prm):
     that duty of the battery, which Eq. 2.11 reaches as the command the 2015
     compensation gives that voltage (the motor state's unit; docs/firmware.md)."""
     volts = _timer(ratio, G) / UINT16_MAX * prm[P_VBAT]
-    return eq211_command_of_volts(volts, prm[P_EQ_FS], prm[P_EQ_A1], prm[P_EQ_A2])
+    # above 3.03 V the motor runs past the command range Eq. 2.11 was measured on: held there
+    return min(eq211_command_of_volts(volts, prm[P_EQ_FS], prm[P_EQ_A1], prm[P_EQ_A2]),
+               prm[P_PWM_MAX])
 
 
 @leaf

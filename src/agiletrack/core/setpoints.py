@@ -102,7 +102,8 @@ def thrust_of_setpoint(cmd, TM):
     if TM[TM_COMP] == fwm.COMP_CUBIC:
         volts = fwm.cubic_volts(cmd / fwm.UINT16_MAX * TM[TM_TMAX], TM[TM_C0], TM[TM_C1],
                                 TM[TM_C2], TM[TM_C3])
-        cmd = eq211_command_of_volts(volts, TM[TM_EQ_FS], TM[TM_EQ_A1], TM[TM_EQ_A2])
+        cmd = min(eq211_command_of_volts(volts, TM[TM_EQ_FS], TM[TM_EQ_A1], TM[TM_EQ_A2]),
+                  TM[TM_PWM_MAX])
     return thrust_of_base_pwm(cmd, TM[TM_CT4], TM[TM_RPM_A], TM[TM_RPM_B], TM[TM_MOTOR_OFF])
 
 
