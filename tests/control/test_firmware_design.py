@@ -116,3 +116,17 @@ def test_legacy_lead_is_longer_than_the_thesis_lead():
     # the half-step integral slows the rise by about a tenth: a longer lead
     lead, _ = preset_lead(0.3, 0.01, LEGACY_2015)
     assert 0.3 < lead < 0.3 * 1.2
+
+
+def test_cem_takes_the_tuned_configuration_of_its_preset_unless_given_one():
+    from agiletrack.control.cem import CEM_TUNED, CEMConfig, CEMController
+    traj = [thesis_trajectory(3)]
+    ctrl = CEMController()
+    ctrl.reset(1, SimConfig(firmware="current"), traj)
+    assert ctrl.config == CEM_TUNED["current"] and ctrl.config.smooth_weight > 0
+    ctrl.reset(1, SimConfig(), traj)
+    assert ctrl.config == CEMConfig()
+    mine = CEMConfig(samples=16)
+    ctrl = CEMController(mine)
+    ctrl.reset(1, SimConfig(firmware="current"), traj)
+    assert ctrl.config is mine

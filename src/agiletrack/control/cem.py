@@ -368,6 +368,14 @@ def _step_keys(seed: int, step: int, n: int) -> np.ndarray:
     return np.full(n, key, dtype=np.uint64)
 
 
+# The tuned configuration per firmware preset, where it differs from CEMConfig()
+# (validation seeds 10000..10239; docs/cem.md).  current: its inner loop follows the
+# sampled plans' step-to-step changes (up to the tilt limit) where the thesis's slow
+# one filters them; on some references the rate PIDs saturate and the roll enters a
+# limit cycle that ends on the ground.  A weight on command changes removes it.
+CEM_TUNED = {"current": dataclasses.replace(CEMConfig(), smooth_weight=0.1)}
+
+
 # ------------------------------------------------------------ controller
 class CEMController(Controller):
     """See the module docstring.  ``model_params`` is the vehicle the optimiser
@@ -378,12 +386,15 @@ class CEMController(Controller):
 
     def __init__(self, config: CEMConfig | None = None, *,
                  model_params: CrazyflieParams = CRAZYFLIE):
+        self._tuned = config is None  # the tuned configuration of the preset flown, at reset
         self.config = config if config is not None else CEMConfig()
         self.model_params = model_params
 
     def reset(self, n: int, config: SimConfig, trajectories=None) -> None:
         if trajectories is None:
             raise ConfigError("cem needs the trajectories to look ahead (pass them to reset)")
+        if self._tuned:
+            self.config = CEM_TUNED.get(config.firmware.name.value, CEMConfig())
         c = self.config
         p = self.model_params
         self.n = n
