@@ -130,3 +130,17 @@ def test_cem_takes_the_tuned_configuration_of_its_preset_unless_given_one():
     ctrl = CEMController(mine)
     ctrl.reset(1, SimConfig(firmware="current"), traj)
     assert ctrl.config is mine
+
+
+@pytest.mark.parametrize("preset", list(PRESETS.values()), ids=list(PRESETS))
+def test_thrust_field_never_falls_as_the_thrust_asked_grows(preset):
+    # past the motors' top the field stays at its largest (a request far above the limit
+    # once gave 0 under current: the 2015 curve read beyond its vertex)
+    t = np.linspace(0.0, 3.0, 3001)
+    cmd = thrust_to_setpoint(t, CRAZYFLIE, preset)
+    assert np.all(np.diff(cmd) >= 0.0)
+    # the largest field: the motors at the top of Eq. 2.11 (65535, 3.03 V under current)
+    top = thrust_to_setpoint(4.0 * CRAZYFLIE.thrust_coef_n_rpm2
+                             * (CRAZYFLIE.rpm_per_pwm * 65535.0 + CRAZYFLIE.rpm_offset) ** 2,
+                             CRAZYFLIE, preset)
+    assert cmd[-1] == pytest.approx(top, rel=1e-9) and cmd[-1] > 60000

@@ -88,8 +88,8 @@ def setpoint_of_thrust(thrust_n, TM):
     pwm = base_pwm_of_thrust(thrust_n, TM[TM_CT4], TM[TM_RPM_A], TM[TM_RPM_B], TM[TM_PWM_MAX])
     if TM[TM_COMP] != fwm.COMP_CUBIC:
         return pwm
-    cmd = pwm_of_rpm(rpm_of_thrust(max(thrust_n, 0.0), TM[TM_CT4]), TM[TM_RPM_A], TM[TM_RPM_B])
-    volts = eq211_volts_of_command(max(cmd, 0.0), TM[TM_EQ_FS], TM[TM_EQ_A1], TM[TM_EQ_A2])
+    # the command within Eq. 2.11's range (the plant holds a motor at its top, 65535)
+    volts = eq211_volts_of_command(pwm, TM[TM_EQ_FS], TM[TM_EQ_A1], TM[TM_EQ_A2])
     units = fwm.cubic_thrust(volts, TM[TM_C0], TM[TM_C1], TM[TM_C2], TM[TM_C3]) \
         / TM[TM_TMAX] * fwm.UINT16_MAX
     return min(max(units, 0.0), fwm.UINT16_MAX)
