@@ -97,6 +97,7 @@ from agiletrack.core.dynamics import (
     P_PWM_MAX,
     P_VBAT,
     eq211_command_of_volts,
+    eq211_volts_of_command,
 )
 from agiletrack.core.presets import (
     THESIS,
@@ -321,19 +322,13 @@ def cubic_thrust(volts, c0, c1, c2, c3):
 
 
 @leaf
-def quad_volts(grams, a1, a2):
-    """The legacy curve: motor voltage of a command worth ``grams``
-    (2015.08.1 drivers/src/motors.c:218)."""
-    return a2 * grams * grams + a1 * grams
-
-
-@leaf
 def compensate(cmd, vbat, G):
     """One motor's 16-bit command -> its PWM ratio through the preset's battery
     compensation (none, the legacy quadratic, or the current cubic inverted)."""
     comp = G[G_COMP]
     if comp == COMP_QUAD:
-        volts = quad_volts(cmd / 65536.0 * G[G_QUAD_FS], G[G_QUAD_A1], G[G_QUAD_A2])
+        # the 2015 curve (2015.08.1 drivers/src/motors.c:217-218), Eq. 2.11's own
+        volts = eq211_volts_of_command(cmd, G[G_QUAD_FS], G[G_QUAD_A1], G[G_QUAD_A2])
         pct = min(volts / vbat, 1.0)
         return float(int(pct * UINT16_MAX))
     if comp == COMP_CUBIC:
