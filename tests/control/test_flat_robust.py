@@ -13,6 +13,7 @@ from agiletrack.control.geometric import GeometricConfig, GeometricController
 from agiletrack.control.lqi import LQIController
 from agiletrack.control.lqr import LQI_TUNED, LQR_THESIS, LQR_TUNED, LQRController
 from agiletrack.core.params import CRAZYFLIE
+from agiletrack.core.plant import REALISTIC
 from agiletrack.core.sim import SimConfig
 from agiletrack.experiments.runner import run_batch
 from agiletrack.reference.suites import thesis_suite
@@ -135,3 +136,31 @@ def test_bad_compensation_flags_are_refused():
         dataclasses.replace(LQI_TUNED, max_int_error_z_m_s=0.0)
     with pytest.raises(ValueError, match="ki_z_1_s3"):
         GeometricConfig(ki_z_1_s3=-1.0)
+
+
+@pytest.mark.parametrize(("name", "run"), [("lqi", 330), ("lqr", 70), ("geometric", 70)])
+def test_realistic_runs_stay_in_the_box_with_the_filter_and_the_shield(name, run):
+    # under the realistic domain (500-run suite, plants from seed 0) these left the box:
+    # run 330 ends 0.3 mm from a wall; run 70's plant (a rotor 7 % weak, a 0.8 mm centre
+    # of mass offset) flew lqr 6 cm off in x without the state filter
+    traj = thesis_suite(1, first_seed=run)
+    draw = REALISTIC.draw(500, 0).take(np.array([run]))
+    cfg = SimConfig(plant=REALISTIC)
+    tuned = run_batch(make_controller(name), traj, cfg, seed=0, plant_draw=draw)
+    assert not np.any(tuned.crashed | tuned.out_of_bounds)
+    if name == "geometric":
+        plain = GeometricController(GeometricConfig(wall_shield=None))
+    else:
+        cls, base = (LQRController, LQR_TUNED) if name == "lqr" else (LQIController, LQI_TUNED)
+        plain = cls(dataclasses.replace(base, state_filter=None, wall_shield=None))
+    bare = run_batch(plain, traj, cfg, seed=0, plant_draw=draw)
+    assert np.all(bare.out_of_bounds)
+
+
+def test_the_thesis_presets_have_no_filter_and_no_shield():
+    assert LQR_THESIS.state_filter is None and LQR_THESIS.wall_shield is None
+    assert LQR_TUNED.state_filter is not None and LQI_TUNED.wall_shield is not None
+    with pytest.raises(ValueError, match="state_filter"):
+        dataclasses.replace(LQR_TUNED, state_filter="on")
+    with pytest.raises(ValueError, match="wall_shield"):
+        GeometricConfig(wall_shield=True)

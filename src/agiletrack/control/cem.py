@@ -61,6 +61,7 @@ from agiletrack.core import firmware as fwm
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.frames import yaw_frame
 from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.core.rng import box_muller_at
 from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
 from agiletrack.core.sim import SimConfig, Simulator, loop_dividers, tick_once
 from agiletrack.core.state import PHI, POS_XY, PSI, THETA, TILT, VX, VY, X, Y
@@ -192,25 +193,6 @@ class CEMConfig:
 
 
 # ------------------------------------------------------------ compiled core
-@njit(cache=True, inline="always")
-def _splitmix(x):
-    x = (x + np.uint64(0x9E3779B97F4A7C15))
-    z = x
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
-
-
-@njit(cache=True)
-def _normal(key, idx):
-    """Standard normal from the counter ``(key, idx)`` (Box-Muller)."""
-    h1 = _splitmix(key ^ _splitmix(np.uint64(2 * idx)))
-    h2 = _splitmix(key ^ _splitmix(np.uint64(2 * idx + 1)))
-    u1 = ((h1 >> np.uint64(11)) + np.uint64(1)) * (1.0 / 9007199254740993.0)
-    u2 = (h2 >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
-
-
 @njit(cache=True, inline="always")
 def _plan_at(plan, j, spacing):
     """Linear interpolation of the knot plan (K, 2) at horizon step j."""
@@ -428,11 +410,11 @@ def _step_keys(seed: int, step: int, n: int) -> np.ndarray:
 
 @njit(cache=True)
 def _noise_table(key, n):
-    """The ``n`` standard normals ``_normal(key, 0 .. n-1)`` of a step's key: drawn once
+    """The ``n`` standard normals ``box_muller_at(key, 0 .. n-1)`` of a step's key: drawn once
     per step and shared by every vehicle (they all use the same key)."""
     out = np.empty(n)
     for i in range(n):
-        out[i] = _normal(key, i)
+        out[i] = box_muller_at(key, i)
     return out
 
 

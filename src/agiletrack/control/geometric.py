@@ -38,6 +38,7 @@ from agiletrack.control.flatness import (
     preset_lead,
     reference_ahead,
 )
+from agiletrack.control.shield import WallShield, WallShieldConfig
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.setpoints import from_thrust_attitude, max_collective_thrust_n
 from agiletrack.core.sim import SimConfig
@@ -49,6 +50,9 @@ class ThrustMode(enum.Enum):
     PROJECT = "project"
     NORM = "norm"
     VERTICAL = "vertical"
+
+
+DEFAULT_WALL_SHIELD = WallShieldConfig()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -86,7 +90,18 @@ class GeometricConfig:
                                     at the measured attitude)
     compensate_latency     -        carry the observed state and the reference
                                     forward by ``SimConfig.expected_latency_s``
+    wall_shield            -        a :class:`~agiletrack.control.shield.
+                                    WallShieldConfig`: roll and pitch pass the wall
+                                    shield, braking at the tilt limit (``None``: no
+                                    shield)
     =====================  =======  ===============================================
+
+    The wall shield: a trajectory of the suite may stop a fraction of a millimetre
+    from a wall; under the realistic domain (500-run suite) one run left the box
+    without it (docs/robustness.md).  The state filter
+    (:mod:`~agiletrack.control.estimation`) that ``lqr`` and ``lqi`` use is left out:
+    it won 2 % under the realistic domain (3.29 -> 3.23 cm) for 0.01 cm of nominal
+    y RMS, where ``lqr`` and ``lqi`` gain 20 % and lose nothing.
     """
 
     kp_1_s2: float = 10.0
@@ -101,15 +116,19 @@ class GeometricConfig:
     tilt_limit_deg: float = 45.0
     thrust: ThrustMode = ThrustMode.VERTICAL
     compensate_latency: bool = True
+    wall_shield: WallShieldConfig | None = DEFAULT_WALL_SHIELD
 
     def __post_init__(self) -> None:
+        if not isinstance(self.wall_shield, (WallShieldConfig, type(None))):
+            raise ConfigError(f"GeometricConfig.wall_shield: must be a WallShieldConfig or "
+                             f"None, got {self.wall_shield!r}")
         if not isinstance(self.thrust, ThrustMode):
             raise ConfigError(f"GeometricConfig.thrust: must be a ThrustMode, got {self.thrust!r}")
         if not isinstance(self.compensate_latency, bool):
             raise ConfigError(f"GeometricConfig.compensate_latency: must be a bool, "
                              f"got {self.compensate_latency!r}")
         for f in dataclasses.fields(self):
-            if f.name in ("thrust", "compensate_latency"):
+            if f.name in ("thrust", "compensate_latency", "wall_shield"):
                 continue
             v = getattr(self, f.name)
             if not math.isfinite(v) or v < 0:
@@ -139,10 +158,16 @@ class GeometricController(Controller):
         self.thrust_prev_n = np.full(n, self.params.weight_n)
         c = self.config
         self.ki_1_s3 = np.array([c.ki_1_s3, c.ki_1_s3, c.ki_1_s3 + c.ki_z_1_s3])
+        self.shield = None
+        if c.wall_shield is not None and trajectories is not None:
+            self.shield = WallShield(c.wall_shield, model_params=self.params)
+            self.shield.reset(n, config.control_hz, math.radians(c.tilt_limit_deg),
+                              trajectories, config.firmware)
 
     def __call__(self, state, ref: Reference) -> np.ndarray:
         c = self.config
         p = self.params
+        observed = state
         if self.latency_s > 0.0:
             a = acceleration_estimate(state, self.thrust_prev_n / p.mass_kg, p.gravity_m_s2)
             state = predict_state(state, a, self.latency_s)
@@ -167,6 +192,8 @@ class GeometricController(Controller):
             thrust = p.mass_kg * np.linalg.norm(f, axis=1)
         else:
             thrust = p.mass_kg * f[:, 2] / np.maximum(b3[:, 2], 0.5)
+        if self.shield is not None:
+            thrust, phi, theta = self.shield.filter_thrust_attitude(observed, thrust, phi, theta)
         self.saturated |= thrust > self.max_thrust_n
         self.thrust_prev_n = np.minimum(thrust, self.max_thrust_n)
         yaw_err = wrap_angle(ref.yaw_rad - state[:, PSI])

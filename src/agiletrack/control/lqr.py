@@ -33,6 +33,7 @@ from typing import ClassVar
 import numpy as np
 
 from agiletrack.control.base import Controller, Reference
+from agiletrack.control.estimation import StateFilter, StateFilterConfig
 from agiletrack.control.flatness import (
     acceleration_estimate,
     bryson,
@@ -44,6 +45,7 @@ from agiletrack.control.flatness import (
     reference_ahead,
     yaw_rate_command,
 )
+from agiletrack.control.shield import WallShield, WallShieldConfig
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE
 from agiletrack.core.setpoints import from_thrust_attitude, max_collective_thrust_n
@@ -78,6 +80,14 @@ class LQRConfig:
     compensate_latency          -        carry the observed state and the reference
                                          forward by ``SimConfig.expected_latency_s``
                                          (the setpoint acts that much later)
+    state_filter                -        a :class:`~agiletrack.control.estimation.
+                                         StateFilterConfig`: position and velocity
+                                         estimated, not taken as measured (``None``:
+                                         as measured)
+    wall_shield                 -        a :class:`~agiletrack.control.shield.
+                                         WallShieldConfig`: the roll and pitch
+                                         commands pass the wall shield, braking at
+                                         the tilt limit (``None``: no shield)
     ==========================  =======  ==========================================
     """
 
@@ -95,14 +105,22 @@ class LQRConfig:
     lead2_s2: float = 0.0
     tilt_limit_deg: float = 45.0
     compensate_latency: bool = False
+    state_filter: StateFilterConfig | None = None
+    wall_shield: WallShieldConfig | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.compensate_latency, bool):
             raise ConfigError(f"LQRConfig.compensate_latency: must be a bool, "
                              f"got {self.compensate_latency!r}")
+        if not isinstance(self.state_filter, (StateFilterConfig, type(None))):
+            raise ConfigError(f"LQRConfig.state_filter: must be a StateFilterConfig or None, "
+                             f"got {self.state_filter!r}")
+        if not isinstance(self.wall_shield, (WallShieldConfig, type(None))):
+            raise ConfigError(f"LQRConfig.wall_shield: must be a WallShieldConfig or None, "
+                             f"got {self.wall_shield!r}")
         for f in dataclasses.fields(self):
-            if f.name == "compensate_latency" or (f.name == "max_int_error_z_m_s"
-                                                  and self.max_int_error_z_m_s is None):
+            if f.name in ("compensate_latency", "state_filter", "wall_shield") or (
+                    f.name == "max_int_error_z_m_s" and self.max_int_error_z_m_s is None):
                 continue
             v = getattr(self, f.name)
             positive = f.name.startswith("max_") or f.name in (
@@ -130,9 +148,16 @@ LQR_THESIS = LQRConfig()
 # the reference carried forward by the declared latency; and, for LQR, an integral on
 # z alone (ki_z 20 1/s^3, a sweep {5, 10, 20}) that takes up a thrust or mass error
 # (5 % heavier with 5 % less thrust: 6 cm z RMS without, 2.7 cm with).
+# Position and velocity through the state filter (differenced mocap velocity carried
+# 10 cm/s of noise into the velocity gain) and the commands through the wall shield
+# (a trajectory of the suite may stop 0.3 mm from a wall): under the realistic domain
+# (500-run suite, 3-D RMS) lqr went from 5.12 cm [2 out of the box] to 4.02 [0], lqi
+# from 5.38 [2] to 3.99 [0]; nominal x RMS 1.91 -> 1.90 and 2.01 -> 2.00
+# (docs/robustness.md).
 LQR_TUNED = LQRConfig(max_accel_m_s2=12.0, lead_s=0.3, lead2_s2=0.01,
                       max_yaw_error_rad=math.radians(45.0), compensate_latency=True,
-                      ki_z_1_s3=20.0)
+                      ki_z_1_s3=20.0, state_filter=StateFilterConfig(),
+                      wall_shield=WallShieldConfig())
 # LQI: the same, plus the integral maximum (sweep {0.2..5} m s; a stiffer integral
 # loses stability through the slow attitude response, this one leaves a slow
 # integral mode: a 0.3 m start offset is at 1.5 mm after 20 s).
@@ -197,6 +222,26 @@ class LQRController(Controller):
         self.thrust_prev_n = np.full(n, self.params.weight_n)
         self.integral_z_m_s = np.zeros(n)
         self.saturated = np.zeros(n, dtype=bool)
+        c = self.config
+        self.filter = (StateFilter(c.state_filter, self.dt_s, n)
+                       if c.state_filter is not None else None)
+        self.shield = None
+        if c.wall_shield is not None and trajectories is not None:
+            self.shield = WallShield(c.wall_shield, model_params=self.params)
+            self.shield.reset(n, config.control_hz, math.radians(c.tilt_limit_deg),
+                              trajectories, config.firmware)
+        self.observed = None  # this step's observation, as the shield reads it
+
+    def estimate(self, state) -> np.ndarray:
+        """The observation with position and velocity from the state filter (the
+        acceleration over the period just ended: the last thrust along the observed
+        thrust axis); as observed without one.  Notes the observation for the shield."""
+        self.observed = state
+        if self.filter is None:
+            return state
+        p = self.params
+        a = acceleration_estimate(state, self.thrust_prev_n / p.mass_kg, p.gravity_m_s2)
+        return self.filter.update(state, a)
 
     def ahead(self, state, ref: Reference):
         """The observed state and the reference carried forward by the expected latency
@@ -233,6 +278,9 @@ class LQRController(Controller):
         # clip the tilt at the limit, keeping the vertical component
         self.saturated = clip_tilt(u_p, self.config.tilt_limit_deg)
         thrust, phi, theta = f_p_inverse(u_p, state[:, PSI], p.mass_kg)
+        if self.shield is not None:
+            thrust, phi, theta = self.shield.filter_thrust_attitude(self.observed, thrust, phi,
+                                                                    theta)
         self.saturated |= thrust > self.max_thrust_n
         self.thrust_prev_n = np.minimum(thrust, self.max_thrust_n)
         theta_dot = 0.0 if self.theta_prev is None else (theta - self.theta_prev) / self.dt_s
@@ -241,7 +289,7 @@ class LQRController(Controller):
         return from_thrust_attitude(thrust, phi, theta, r, p, self.firmware)
 
     def __call__(self, state, ref: Reference) -> np.ndarray:
-        state, ref = self.ahead(state, ref)
+        state, ref = self.ahead(self.estimate(state), ref)
         e = self.error_state(state, ref)
         u = self.feed_forward(ref) - e @ self.K.T
         c = self.config

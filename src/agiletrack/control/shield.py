@@ -428,3 +428,13 @@ class WallShield:
                       c.travel_fraction, c.bisections, c.passes, self.interventions)
         self.hist_u = push_newest(self.hist_u, out)
         return out
+
+    def filter_thrust_attitude(self, state: np.ndarray, thrust_n, phi_rad, theta_rad):
+        """A flatness tracker's command ``(thrust, roll, pitch)`` (each ``(N,)``) through
+        :meth:`filter`: the shielded roll and pitch, the thrust scaled where they
+        changed so that its vertical part is kept (the shield's model holds altitude)."""
+        cmd = np.stack([phi_rad, theta_rad], axis=1)
+        out = self.filter(state, cmd)
+        changed = np.any(out != cmd, axis=1)
+        scale = (np.cos(phi_rad) * np.cos(theta_rad)) / (np.cos(out[:, 0]) * np.cos(out[:, 1]))
+        return np.where(changed, thrust_n * scale, thrust_n), out[:, 0], out[:, 1]

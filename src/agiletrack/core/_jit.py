@@ -13,6 +13,7 @@ Import this module before any ``@njit(cache=True)`` decorator runs.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 from pathlib import Path
@@ -70,3 +71,32 @@ def leaf(fn):
     allocates fails to compile under this decorator, loudly.
     """
     return njit(**_LEAF_OPTIONS)(fn)
+
+
+TASKS_PER_THREAD = 8  # a threaded kernel's tasks per thread: balance against its per-task cost
+
+
+def chunk_size(n: int) -> int:
+    """Rows per task of a threaded row kernel over ``n`` rows.
+
+    A threaded kernel (``parallel=True``) counts references to every array it hands
+    a called function, with atomic instructions, once per call: called once per row,
+    that cost more than the work of a row of the plant's kernels (sensing, radio,
+    wind).  So each task runs a whole block of rows through the uncounted serial
+    kernel, the row results the same bits whatever the block."""
+    return max(1, -(-n // (TASKS_PER_THREAD * numba.get_num_threads())))
+
+
+def row_kernel(threaded, rows, parallel: bool, n: int):
+    """The call of a row-kernel pair over ``n`` rows: ``threaded(chunk, *args)``
+    (blocks of :func:`chunk_size` rows a task) or ``rows(0, n, *args)``."""
+    if parallel:
+        return functools.partial(threaded, chunk_size(n))
+    return functools.partial(rows, 0, n)
+
+
+def row(fn):
+    """:func:`leaf` for one row of a row kernel, inlined into its caller: a call
+    that hands twenty arrays over costs more than the row's work (each array is
+    passed as its whole descriptor)."""
+    return njit(**_LEAF_OPTIONS, inline="always")(fn)

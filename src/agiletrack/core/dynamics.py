@@ -253,8 +253,8 @@ def ground_effect(z_m, radius_m):
     """Cheeseman-Bennett thrust factor ``1 / (1 - (R / 4z)^2)`` at height ``z_m``
     (no lower than ``R / 2``: the formula's pole at the ground is not a rotor's)."""
     z = max(z_m, 0.5 * radius_m)
-    ratio = radius_m / (4.0 * z)
-    return 1.0 / (1.0 - ratio * ratio)
+    z4 = 16.0 * z * z
+    return z4 / (z4 - radius_m * radius_m)  # one division: the same factor
 
 
 @leaf

@@ -31,9 +31,9 @@ from agiletrack.core import (
     rng,
 )
 from agiletrack.core import dynamics as dyn
-from agiletrack.core._jit import leaf
+from agiletrack.core._jit import leaf, row, row_kernel
 from agiletrack.core.plant import Dist, PlantDraw
-from agiletrack.core.rng import normal_pair_at, stream_key, uniform_at
+from agiletrack.core.rng import block_key, normal_in_block, stream_key, uniform_at
 from agiletrack.core.state import ATT, POS, RATES, VEL
 from agiletrack.core.wind import (
     DrydenFilter,
@@ -126,11 +126,16 @@ class PlantRuntime:
         else:
             self.lon = np.zeros(0)
             self.lat = np.zeros((0, 2, 2))
-        self._air_values()
+        self._kernel_values()
 
-    def _air_values(self) -> None:
-        """The draw's wind figures as the air kernel reads them."""
+    def _kernel_values(self) -> None:
+        """The draw's figures as the kernels read them (once a draw, not every period)."""
         d = self.draw
+        self._lat_ticks = np.rint(d["latency_s"] * self.hz).astype(np.int64)
+        self._jitter_ticks = np.rint(d["latency_jitter_s"] * self.hz).astype(np.int64)
+        self._att_noise_rad = np.deg2rad(d["attitude_noise_deg"])
+        self._att_bias_rad = np.deg2rad(d["attitude_bias_deg"])
+        self._gyro_noise_rad_s = np.deg2rad(d["gyro_noise_deg_s"])
         self._wind = np.ascontiguousarray(np.column_stack(
             [d["wind_x_m_s"], d["wind_y_m_s"], d["wind_z_m_s"], d["turbulence_std_m_s"]]))
         self._gust_peak = np.ascontiguousarray(d["gust_m_s"])
@@ -167,7 +172,7 @@ class PlantRuntime:
         d.motor_thrust[idx] = new.motor_thrust
         d.motor_lag[idx] = new.motor_lag
         self._apply(idx)
-        self._air_values()
+        self._kernel_values()
 
     # ---------------------------------------------------------------- snapshots
     _STATE = ("P2", "rx_t", "rx_sp", "last_arr", "last_rx", "bias", "pos_obs", "p1", "p2",
@@ -199,7 +204,7 @@ class PlantRuntime:
         if self.air_on:
             self.gusts.t0[:] = snap["gust_t0"]
             self.gusts.dir[:] = snap["gust_dir"]
-        self._air_values()
+        self._kernel_values()
 
     # ---------------------------------------------------------------- reset
     def reset(self, idx, state) -> None:
@@ -236,19 +241,17 @@ class PlantRuntime:
                 air = (f.c, f.a1, f.b1, f.ad, f.lq, g.t0, g.dir, g.p_start, g.duration_s)
             else:
                 air = _NO_AIR
-            _air_and_battery(self.P2, local_tick, local_step, self.hz, self.dt_c, self.sag_on,
-                             self.air_on, d["battery_sag_per_s"],
-                             b[dyn.P_RPM_A] * b[dyn.P_PWM_MAX] + b[dyn.P_RPM_B],
-                             b[dyn.P_RPM_A], b[dyn.P_RPM_B], self._wind, self._gust_peak,
-                             d.keys, self.lon, self.lat, *air)
+            kern = row_kernel(_air_and_battery_parallel, _air_and_battery_rows, parallel, self.n)
+            kern(self.P2, local_tick, local_step, self.hz, self.dt_c, self.sag_on, self.air_on,
+                 d["battery_sag_per_s"], b[dyn.P_RPM_A] * b[dyn.P_PWM_MAX] + b[dyn.P_RPM_B],
+                 b[dyn.P_RPM_A], b[dyn.P_RPM_B], self._wind, self._gust_peak, d.keys, self.lon,
+                 self.lat, *air)
         if not self.radio_on:
             return None
-        lat = np.rint(d["latency_s"] * self.hz).astype(np.int64)
-        reach = np.rint(d["latency_jitter_s"] * self.hz).astype(np.int64)
-        kern = _radio_parallel if parallel else _radio_serial
-        kern(np.ascontiguousarray(sp, dtype=float), d.keys, local_tick, local_step, lat,
-               reach, d["setpoint_loss"], self.last_arr, self.rx_t, self.rx_sp, self.ev_n,
-               self.ev_tick, self.ev_sp, self.tpc)
+        kern = row_kernel(_radio_parallel, _radio_rows, parallel, self.n)
+        kern(np.ascontiguousarray(sp, dtype=float), d.keys, local_tick, local_step,
+             self._lat_ticks, self._jitter_ticks, d["setpoint_loss"], self.last_arr, self.rx_t,
+             self.rx_sp, self.ev_n, self.ev_tick, self.ev_sp, self.tpc)
         return self.ev_n, self.ev_tick, self.ev_sp, self.last_rx, self.wdt
 
     def sense(self, obs: np.ndarray, local_step: np.ndarray, parallel: bool = False) -> None:
@@ -258,44 +261,63 @@ class PlantRuntime:
             return
         d = self.draw
         m = d.model
-        kern = _sense_parallel if parallel else _sense_serial
-        kern(obs, d.keys, np.asarray(local_step, dtype=np.int64),
-               np.deg2rad(d["attitude_noise_deg"]), np.deg2rad(d["attitude_bias_deg"]),
-               np.deg2rad(d["gyro_noise_deg_s"]), d["position_noise_m"], d["mocap_dropout"],
-               self.bias, self.pos_obs, self.p1, self.p2, self.t1, self.t2, self.frames,
-               self.vel, self.bias_a, self.dt_c, m.velocity_from_position, m.velocity_tau_s)
+        kern = row_kernel(_sense_parallel, _sense_rows, parallel, self.n)
+        kern(obs, d.keys, np.asarray(local_step, dtype=np.int64), self._att_noise_rad,
+             self._att_bias_rad, self._gyro_noise_rad_s, d["position_noise_m"],
+             d["mocap_dropout"], self.bias, self.pos_obs, self.p1, self.p2, self.t1, self.t2,
+             self.frames, self.vel, self.bias_a, self.dt_c, m.velocity_from_position,
+             m.velocity_tau_s)
 
 
 _NO_AIR = (np.zeros(3), 0.0, 0.0, np.zeros((2, 2)), np.zeros((2, 2)), np.zeros(0),
            np.zeros((0, 2)), 0.0, 1.0)
 
 
-@njit(cache=True)  # allocates its two scratch vectors once per call
-def _air_and_battery(P2, local_tick, local_step, hz, dt_c, sag_on, air_on, sag, rpm_full,
-                     rpm_a, rpm_b, wind, gust_peak, keys, lon, lat, c, a1, b1, ad, lq, gust_t0,
-                     gust_dir, p_start, duration):
-    """This period's command cap (battery sag) and wind velocity of every vehicle,
-    written into its parameter row; the turbulence one period on."""
-    turb = np.empty(3)
-    gust = np.empty(2)
-    for i in range(P2.shape[0]):
-        if sag_on:
-            frac = math.sqrt(max(1.0 - sag[i] * (local_tick[i] / hz), 0.0))
-            P2[i, dyn.P_PWM_CAP] = (rpm_full * frac - rpm_b) / rpm_a
-        if air_on:
-            dryden_output_one(i, lon, lat, c, turb)
-            gust_one(i, gust_peak[i], keys[i], local_step[i], local_step[i] * dt_c, gust_t0,
-                     gust_dir, p_start, duration, gust)
-            sd = wind[i, 3]
-            P2[i, dyn.P_WX] = wind[i, 0] + sd * turb[0] + gust[0]
-            P2[i, dyn.P_WY] = wind[i, 1] + sd * turb[1] + gust[1]
-            P2[i, dyn.P_WZ] = wind[i, 2] + sd * turb[2]
-            dryden_advance_one(i, lon, lat, keys[i], local_step[i], a1, b1, ad, lq)
+@row
+def _air_and_battery_one(i, P2, local_tick, local_step, hz, dt_c, sag_on, air_on, sag, rpm_full,
+                         rpm_a, rpm_b, wind, gust_peak, keys, lon, lat, c, a1, b1, ad, lq, gust_t0,
+                         gust_dir, p_start, duration):
+    """Vehicle ``i``'s command cap (battery sag) and wind velocity this period,
+    written into its parameter row; its turbulence one period on."""
+    if sag_on:
+        frac = math.sqrt(max(1.0 - sag[i] * (local_tick[i] / hz), 0.0))
+        P2[i, dyn.P_PWM_CAP] = (rpm_full * frac - rpm_b) / rpm_a
+    if air_on:
+        t0, t1, t2 = dryden_output_one(i, lon, lat, c)
+        g0, g1 = gust_one(i, gust_peak[i], keys[i], local_step[i], local_step[i] * dt_c,
+                          gust_t0, gust_dir, p_start, duration)
+        sd = wind[i, 3]
+        P2[i, dyn.P_WX] = wind[i, 0] + sd * t0 + g0
+        P2[i, dyn.P_WY] = wind[i, 1] + sd * t1 + g1
+        P2[i, dyn.P_WZ] = wind[i, 2] + sd * t2
+        dryden_advance_one(i, lon, lat, keys[i], local_step[i], a1, b1, ad, lq)
+
+
+@njit(cache=True, parallel=True)
+def _air_and_battery_parallel(chunk, P2, local_tick, local_step, hz, dt_c, sag_on, air_on, sag,
+                              rpm_full, rpm_a, rpm_b, wind, gust_peak, keys, lon, lat, c, a1, b1,
+                              ad, lq, gust_t0, gust_dir, p_start, duration):
+    n = P2.shape[0]
+    for b in prange((n + chunk - 1) // chunk):  # whole rows a task: one reference count each
+        _air_and_battery_rows(b * chunk, min(n, (b + 1) * chunk), P2, local_tick, local_step, hz,
+                              dt_c, sag_on, air_on, sag, rpm_full, rpm_a, rpm_b, wind, gust_peak,
+                              keys, lon, lat, c, a1, b1, ad, lq, gust_t0, gust_dir, p_start,
+                              duration)
 
 
 @leaf
-def _radio_one(i, sp, keys, local_tick, local_step, lat, reach, loss, last_arr, rx_t, rx_sp,
-               ev_n, ev_tick, ev_sp, tpc):
+def _air_and_battery_rows(lo, hi, P2, local_tick, local_step, hz, dt_c, sag_on, air_on, sag,
+                          rpm_full, rpm_a, rpm_b, wind, gust_peak, keys, lon, lat, c, a1, b1, ad,
+                          lq, gust_t0, gust_dir, p_start, duration):
+    for i in range(lo, hi):
+        _air_and_battery_one(i, P2, local_tick, local_step, hz, dt_c, sag_on, air_on, sag,
+                             rpm_full, rpm_a, rpm_b, wind, gust_peak, keys, lon, lat, c, a1, b1,
+                             ad, lq, gust_t0, gust_dir, p_start, duration)
+
+
+@row
+def _radio_one(i, sp, keys, local_tick, local_step, lat, reach, loss, last_arr, rx_t, rx_sp, ev_n,
+               ev_tick, ev_sp, tpc):
     """Send vehicle ``i``'s setpoint: its arrival (latency, jitter, in order) or its loss;
     the arrivals due in this period as the kernel's events (module doc)."""
     q = rx_t.shape[1]
@@ -316,7 +338,9 @@ def _radio_one(i, sp, keys, local_tick, local_step, lat, reach, loss, last_arr, 
     for back in range(q - 1, -1, -1):  # oldest send first: in order
         if c - back < 0:
             continue
-        s = (c - back) % q
+        s = slot - back  # (c - back) % q, as back < q
+        if s < 0:
+            s += q
         t = rx_t[i, s]
         if lt <= t < lt + tpc:
             ev_tick[i, e] = t - lt
@@ -328,51 +352,40 @@ def _radio_one(i, sp, keys, local_tick, local_step, lat, reach, loss, last_arr, 
 
 
 @njit(cache=True, parallel=True)
-def _radio_parallel(sp, keys, local_tick, local_step, lat, reach, loss, last_arr, rx_t, rx_sp,
-                    ev_n, ev_tick, ev_sp, tpc):
-    for i in prange(sp.shape[0]):
+def _radio_parallel(chunk, sp, keys, local_tick, local_step, lat, reach, loss, last_arr, rx_t,
+                    rx_sp, ev_n, ev_tick, ev_sp, tpc):
+    n = sp.shape[0]
+    for b in prange((n + chunk - 1) // chunk):  # whole rows a task: one reference count each
+        _radio_rows(b * chunk, min(n, (b + 1) * chunk), sp, keys, local_tick, local_step, lat,
+                    reach, loss, last_arr, rx_t, rx_sp, ev_n, ev_tick, ev_sp, tpc)
+
+
+@leaf
+def _radio_rows(lo, hi, sp, keys, local_tick, local_step, lat, reach, loss, last_arr, rx_t, rx_sp,
+                ev_n, ev_tick, ev_sp, tpc):
+    for i in range(lo, hi):
         _radio_one(i, sp, keys, local_tick, local_step, lat, reach, loss, last_arr, rx_t,
                    rx_sp, ev_n, ev_tick, ev_sp, tpc)
 
 
-@leaf
-def _radio_serial(sp, keys, local_tick, local_step, lat, reach, loss, last_arr, rx_t, rx_sp,
-                  ev_n, ev_tick, ev_sp, tpc):
-    for i in range(sp.shape[0]):
-        _radio_one(i, sp, keys, local_tick, local_step, lat, reach, loss, last_arr, rx_t,
-                   rx_sp, ev_n, ev_tick, ev_sp, tpc)
-
-
-@leaf
+@row
 def _sense_one(i, obs, keys, step, sa, sb, sg, sp, pdrop, bias, pos_obs, p1, p2, t1, t2, frames,
                vel, bias_a, dt_c, differenced, tau):
     """The observation of vehicle ``i`` at its control step (module doc), in place."""
     root = math.sqrt(1.0 - bias_a * bias_a)
     c = step[i]
     key = keys[i]
-    # twelve normals of this step, in Box-Muller pairs: bias drift, attitude, gyro,
-    # position (three each)
-    ks = stream_key(key, _S_SENSE)
-    b0, b1 = normal_pair_at(ks, 6 * c)
-    b2, a0 = normal_pair_at(ks, 6 * c + 1)
-    a1, a2 = normal_pair_at(ks, 6 * c + 2)
-    g0, g1 = normal_pair_at(ks, 6 * c + 3)
-    g2, q0 = normal_pair_at(ks, 6 * c + 4)
-    q1, q2 = normal_pair_at(ks, 6 * c + 5)
-    zb = (b0, b1, b2)
-    za = (a0, a1, a2)
-    zg = (g0, g1, g2)
-    zq = (q0, q1, q2)
-    if c > 0:  # the bias drifts one period (not at the first pose)
-        for j in range(3):
-            bias[i, j] = bias_a * bias[i, j] + root * sb[i] * zb[j]
+    # twelve normals of this step: bias drift, attitude, gyro, position (three each)
+    bk = block_key(stream_key(key, _S_SENSE), c)
     for j in range(3):
-        obs[i, _ATT0 + j] += sa[i] * za[j] + bias[i, j]
-        obs[i, _RATE0 + j] += sg[i] * zg[j]
+        if c > 0:  # the bias drifts one period (not at the first pose)
+            bias[i, j] = bias_a * bias[i, j] + root * sb[i] * normal_in_block(bk, j)
+        obs[i, _ATT0 + j] += sa[i] * normal_in_block(bk, 3 + j) + bias[i, j]
+        obs[i, _RATE0 + j] += sg[i] * normal_in_block(bk, 6 + j)
     lost = uniform_at(stream_key(key, _S_DROP), c) < pdrop[i]
     fresh = c == 0 or not lost
     for j in range(3):
-        m = obs[i, _POS0 + j] + sp[i] * zq[j]
+        m = obs[i, _POS0 + j] + sp[i] * normal_in_block(bk, 9 + j)
         if fresh:
             pos_obs[i, j] = m
         obs[i, _POS0 + j] = pos_obs[i, j]
@@ -404,16 +417,17 @@ def _sense_one(i, obs, keys, step, sa, sb, sg, sp, pdrop, bias, pos_obs, p1, p2,
 
 
 @njit(cache=True, parallel=True)
-def _sense_parallel(obs, keys, step, sa, sb, sg, sp, pdrop, bias, pos_obs, p1, p2, t1, t2,
+def _sense_parallel(chunk, obs, keys, step, sa, sb, sg, sp, pdrop, bias, pos_obs, p1, p2, t1, t2,
                     frames, vel, bias_a, dt_c, differenced, tau):
-    for i in prange(obs.shape[0]):
-        _sense_one(i, obs, keys, step, sa, sb, sg, sp, pdrop, bias, pos_obs, p1, p2, t1, t2,
-                   frames, vel, bias_a, dt_c, differenced, tau)
+    n = obs.shape[0]
+    for b in prange((n + chunk - 1) // chunk):  # whole rows a task: one reference count each
+        _sense_rows(b * chunk, min(n, (b + 1) * chunk), obs, keys, step, sa, sb, sg, sp, pdrop,
+                    bias, pos_obs, p1, p2, t1, t2, frames, vel, bias_a, dt_c, differenced, tau)
 
 
 @leaf
-def _sense_serial(obs, keys, step, sa, sb, sg, sp, pdrop, bias, pos_obs, p1, p2, t1, t2,
-                  frames, vel, bias_a, dt_c, differenced, tau):
-    for i in range(obs.shape[0]):
+def _sense_rows(lo, hi, obs, keys, step, sa, sb, sg, sp, pdrop, bias, pos_obs, p1, p2, t1, t2,
+                frames, vel, bias_a, dt_c, differenced, tau):
+    for i in range(lo, hi):
         _sense_one(i, obs, keys, step, sa, sb, sg, sp, pdrop, bias, pos_obs, p1, p2, t1, t2,
                    frames, vel, bias_a, dt_c, differenced, tau)

@@ -5,7 +5,16 @@ reset, a channel) give every vehicle of a batch the numbers it would get alone, 
 any batch, in any order: what "vehicle k of a randomised batch equals the same
 vehicle alone, bit for bit" needs, without one ``numpy.random.Generator`` per
 vehicle and per step.  The mixer is splitmix64 (Steele, Lea, Flood, *Fast
-splittable pseudorandom number generators*, OOPSLA 2014); normals by Box-Muller.
+splittable pseudorandom number generators*, OOPSLA 2014); normals by the
+ziggurat (:func:`normal_at`).
+
+Decision: the ziggurat rather than Box-Muller.  Box-Muller needs a logarithm, a
+square root, a sine and a cosine per pair (about 40 ns a number here); the
+ziggurat, one hash, a table look-up and a multiplication for 98.8 % of the draws,
+and it is exact (no approximation of the distribution).  That is what lets a batch
+of 4096 vehicles carry its sensing noise and turbulence at most 20 % slower than
+nominal (docs/performance.md).  The cross-entropy tracker keeps Box-Muller
+(:func:`box_muller_at`): its tuned figures are on those numbers.
 
 Keys come from a seed through :func:`vehicle_keys` (numpy's ``SeedSequence`` for the
 seed, then the mixer per vehicle id), so a seed means the same numbers everywhere.
@@ -39,32 +48,121 @@ def splitmix64(x):
 @leaf
 def uniform_at(key, idx):
     """Uniform on [0, 1) from the counter ``(key, idx)``."""
+    key = np.uint64(key)  # a key is unsigned: signed arithmetic would change the numbers
     h = splitmix64(key ^ splitmix64(np.uint64(idx)))
-    return (h >> np.uint64(11)) * _UNIT_53
+    return np.int64(h >> np.uint64(11)) * _UNIT_53
 
 
-@leaf
-def normal_pair_at(key, idx):
-    """Two independent standard normals from the counter ``(key, idx)``: Box-Muller's
-    cosine and sine on the same two uniforms."""
-    h1 = splitmix64(key ^ splitmix64(np.uint64(2 * idx)))
-    h2 = splitmix64(key ^ splitmix64(np.uint64(2 * idx + 1)))
-    u1 = ((h1 >> np.uint64(11)) + np.uint64(1)) * _UNIT_53_OPEN
-    u2 = (h2 >> np.uint64(11)) * _UNIT_53
-    r = math.sqrt(-2.0 * math.log(u1))
-    return r * math.cos(2.0 * math.pi * u2), r * math.sin(2.0 * math.pi * u2)
+# The ziggurat of Marsaglia and Tsang ("The ziggurat method for generating random
+# variables", J. Stat. Softw. 5(8), 2000) in Doornik's form for doubles ("An improved
+# ziggurat method to generate normal random samples", 2005): 128 layers of equal area
+# _ZIG_V under the density's right half, the base layer ending at _ZIG_R and holding
+# the tail.  _ZIG_X[i] is layer i's outer edge (layer 0's: its area over f(R)),
+# _ZIG_RATIO[i] the share of layer i inside the layer above, where a draw is accepted
+# at once (98.8 % of draws).
+_ZIG_LAYERS = 128
+_ZIG_R = 3.442619855899
+_ZIG_V = 9.91256303526217e-3
+
+
+def _ziggurat_tables() -> tuple[np.ndarray, np.ndarray]:
+    x = np.zeros(_ZIG_LAYERS + 1)
+    f = math.exp(-0.5 * _ZIG_R * _ZIG_R)
+    x[0] = _ZIG_V / f
+    x[1] = _ZIG_R
+    for i in range(2, _ZIG_LAYERS):
+        x[i] = math.sqrt(-2.0 * math.log(_ZIG_V / x[i - 1] + f))
+        f = math.exp(-0.5 * x[i] * x[i])
+    return x, x[1:] / x[:-1]
+
+
+_ZIG_X, _ZIG_RATIO = _ziggurat_tables()
+_ZIG_MASK = _ZIG_LAYERS - 1
+
+
+@njit(cache=True, inline="always")
+def _unit(h):
+    """A uniform on [0, 1) from the top 53 bits of ``h`` (through a signed integer:
+    the same value, a cheaper conversion than an unsigned one's)."""
+    return np.int64(h >> np.uint64(11)) * _UNIT_53
 
 
 @leaf
 def normal_at(key, idx):
-    """Standard normal from the counter ``(key, idx)``: the first of
-    :func:`normal_pair_at`."""
-    return normal_pair_at(key, idx)[0]
+    """Standard normal from the counter ``(key, idx)``: :func:`ziggurat` of its hash."""
+    key = np.uint64(key)  # a key is unsigned: signed arithmetic would change the numbers
+    return ziggurat(splitmix64(key ^ splitmix64(np.uint64(idx))))
+
+
+@njit(cache=True, inline="always")
+def block_key(key, counter):
+    """The key of a block of numbers drawn together at ``counter`` (a vehicle's
+    step): :func:`normal_in_block` gives its members for one hash each."""
+    key = np.uint64(key)  # a key is unsigned: signed arithmetic would change the numbers
+    return splitmix64(key ^ splitmix64(np.uint64(counter)))
+
+
+@njit(cache=True, inline="always")
+def normal_in_block(bkey, j):
+    """Standard normal number ``j`` of the block :func:`block_key` ``bkey``:
+    splitmix64's own sequence from the block's key, then :func:`ziggurat`."""
+    return ziggurat(splitmix64(bkey + np.uint64(j) * np.uint64(_GOLDEN)))
+
+
+@njit(cache=True, inline="always")
+def ziggurat(h):
+    """The standard normal of the 64-bit hash ``h`` by the ziggurat (module doc); a
+    rejected try (1.2 %) goes on along ``h``'s splitmix64 chain
+    (:func:`_ziggurat_rejected`), so the number is a pure function of ``h``."""
+    layer = int(h & np.uint64(_ZIG_MASK))  # the low bits: independent of _unit's
+    u = 2.0 * _unit(h) - 1.0
+    if abs(u) < _ZIG_RATIO[layer]:
+        return u * _ZIG_X[layer]
+    return _ziggurat_rejected(h, layer, u)
+
+
+@leaf
+def _ziggurat_rejected(h, layer, u):
+    """:func:`ziggurat` past a rejected first try: the tail or the wedge, then new
+    tries along the chain."""
+    while True:
+        h = splitmix64(h)
+        if layer == 0:  # the tail beyond R (Marsaglia 1964)
+            while True:
+                e = -math.log(1.0 - _unit(h)) / _ZIG_R
+                h = splitmix64(h)
+                y = -math.log(1.0 - _unit(h))
+                h = splitmix64(h)
+                if 2.0 * y >= e * e:
+                    return -(_ZIG_R + e) if u < 0.0 else _ZIG_R + e
+        x = u * _ZIG_X[layer]  # the wedge: accept under the density itself
+        f_out = math.exp(-0.5 * (_ZIG_X[layer] ** 2 - x * x))
+        f_in = math.exp(-0.5 * (_ZIG_X[layer + 1] ** 2 - x * x))
+        if f_in + _unit(h) * (f_out - f_in) < 1.0:
+            return x
+        h = splitmix64(h)
+        layer = int(h & np.uint64(_ZIG_MASK))
+        u = 2.0 * _unit(h) - 1.0
+        if abs(u) < _ZIG_RATIO[layer]:
+            return u * _ZIG_X[layer]
+
+
+@leaf
+def box_muller_at(key, idx):
+    """Standard normal from the counter ``(key, idx)`` by Box-Muller (the cosine of
+    the pair): the cross-entropy tracker's sampling, kept as it was tuned."""
+    key = np.uint64(key)  # a key is unsigned: signed arithmetic would change the numbers
+    h1 = splitmix64(key ^ splitmix64(np.uint64(2 * idx)))
+    h2 = splitmix64(key ^ splitmix64(np.uint64(2 * idx + 1)))
+    u1 = ((h1 >> np.uint64(11)) + np.uint64(1)) * _UNIT_53_OPEN
+    u2 = (h2 >> np.uint64(11)) * _UNIT_53
+    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
 @leaf
 def stream_key(key, stream):
     """The key of one of a vehicle's streams."""
+    key = np.uint64(key)  # a key is unsigned: signed arithmetic would change the numbers
     return key ^ splitmix64(np.uint64(stream))
 
 

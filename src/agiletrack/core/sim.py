@@ -28,7 +28,7 @@ from numba import njit, prange
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from agiletrack.core import dynamics as dyn
 from agiletrack.core import firmware as fwm
-from agiletrack.core._jit import leaf
+from agiletrack.core._jit import leaf, row_kernel
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
 from agiletrack.core.plant import NOMINAL, PlantDraw, PlantModel, plant_model
@@ -60,9 +60,8 @@ def tick_once(s, f, pwm, sp, tick, dt, att_div, rate_div, P, G, work):
 
 
 @leaf
-def _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P2, G, status,
-                 counts, work, log_x, log_cmd, do_log, radio, ev_n, ev_tick, ev_sp, last_rx,
-                 wdt):
+def _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P2, G, status, counts, work,
+                 log_x, log_cmd, do_log, radio, ev_n, ev_tick, ev_sp, last_rx, wdt):
     if status[i] != 0:
         if do_log:
             for k in range(n_ticks):
@@ -126,28 +125,28 @@ def _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P2, G, sta
 
 
 @njit(cache=True, parallel=True)
-def _advance_parallel(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P2, G, status,
-                      counts, work, log_x, log_cmd, do_log, radio, ev_n, ev_tick, ev_sp,
-                      last_rx, wdt):
-    for i in prange(X.shape[0]):
+def _advance_parallel(chunk, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P2, G, status,
+                      counts, work, log_x, log_cmd, do_log, radio, ev_n, ev_tick, ev_sp, last_rx,
+                      wdt):
+    n = X.shape[0]
+    for b in prange((n + chunk - 1) // chunk):  # whole rows a task: one reference count each
+        _advance_rows(b * chunk, min(n, (b + 1) * chunk), X, fw, sp, tick0, n_ticks, dt, att_div,
+                      rate_div, P2, G, status, counts, work, log_x, log_cmd, do_log, radio, ev_n,
+                      ev_tick, ev_sp, last_rx, wdt)
+
+
+@leaf
+def _advance_rows(lo, hi, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P2, G, status, counts,
+                  work, log_x, log_cmd, do_log, radio, ev_n, ev_tick, ev_sp, last_rx, wdt):
+    for i in range(lo, hi):
         _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P2, G, status,
                      counts, work, log_x, log_cmd, do_log, radio, ev_n, ev_tick, ev_sp,
                      last_rx, wdt)
 
 
 @leaf
-def _advance_serial(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P2, G, status,
-                    counts, work, log_x, log_cmd, do_log, radio, ev_n, ev_tick, ev_sp,
-                    last_rx, wdt):
-    for i in range(X.shape[0]):
-        _advance_one(i, X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P2, G, status,
-                     counts, work, log_x, log_cmd, do_log, radio, ev_n, ev_tick, ev_sp,
-                     last_rx, wdt)
-
-
-@leaf
-def _reset_rows(idx, pos, yaw, set_yaw, hover, hover_sp, tick, X, fw, sp, status,
-                counts, work, phase, G, P2):
+def _reset_rows(idx, pos, yaw, set_yaw, hover, hover_sp, tick, X, fw, sp, status, counts, work,
+                phase, G, P2):
     """Vehicles ``idx`` to hover at rest at ``pos`` (``yaw`` if ``set_yaw``), as
     :meth:`Simulator.reset` leaves every vehicle; their tick count restarts at 0.
     ``hover``: the motors' PWM (Eq. 2.11), ``hover_sp``: the setpoint's thrust field at
@@ -207,7 +206,7 @@ def advance(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status, coun
         parallel = X.shape[0] >= PARALLEL_MIN_BATCH
     if P.ndim == 1:
         P = np.ascontiguousarray(np.broadcast_to(P, (X.shape[0], P.shape[0])))
-    kern = _advance_parallel if parallel else _advance_serial
+    kern = row_kernel(_advance_parallel, _advance_rows, parallel, X.shape[0])
     if radio is None:
         kern(X, fw, sp, tick0, n_ticks, dt, att_div, rate_div, P, G, status, counts, work,
              log_x, log_cmd, do_log, False, _NO_EV_N, _NO_EV_TICK, _NO_EV_SP, _NO_EV_N,

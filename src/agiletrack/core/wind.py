@@ -33,8 +33,8 @@ from agiletrack.core import (
     _jit,  # noqa: F401  (kernel cache location; before any @njit)
     rng,
 )
-from agiletrack.core._jit import leaf
-from agiletrack.core.rng import normal_pair_at, stream_key, uniform_at
+from agiletrack.core._jit import leaf, row
+from agiletrack.core.rng import block_key, normal_in_block, stream_key, uniform_at
 
 _S_TURB = 21  # counter streams
 _S_TURB0 = 22
@@ -102,25 +102,21 @@ class DrydenFilter:
                  self.ad, self.lq)
 
 
-@leaf
-def dryden_output_one(i, lon, lat, c, out):
-    """Vehicle ``i``'s unit-std turbulence ``out (3,)`` of its states."""
-    out[0] = lon[i]
-    for ax in range(2):
-        out[1 + ax] = lat[i, ax, 0] * c[0] + lat[i, ax, 1] * c[1]
+@row
+def dryden_output_one(i, lon, lat, c):
+    """Vehicle ``i``'s unit-std turbulence (x, y, z) of its states."""
+    return (lon[i], lat[i, 0, 0] * c[0] + lat[i, 0, 1] * c[1],
+            lat[i, 1, 0] * c[0] + lat[i, 1, 1] * c[1])
 
 
-@leaf
+@row
 def dryden_advance_one(i, lon, lat, key, counter, a1, b1, ad, lq):
-    """Vehicle ``i``'s turbulence states one period on (three Box-Muller pairs)."""
-    k = stream_key(key, _S_TURB)
-    z0, z1 = normal_pair_at(k, 3 * counter)
-    z2, z3 = normal_pair_at(k, 3 * counter + 1)
-    z4, _ = normal_pair_at(k, 3 * counter + 2)
-    lon[i] = a1 * lon[i] + b1 * z0
+    """Vehicle ``i``'s turbulence states one period on (five normals)."""
+    bk = block_key(stream_key(key, _S_TURB), counter)
+    lon[i] = a1 * lon[i] + b1 * normal_in_block(bk, 0)
     for ax in range(2):
-        u0 = z1 if ax == 0 else z3
-        u1 = z2 if ax == 0 else z4
+        u0 = normal_in_block(bk, 1 + 2 * ax)
+        u1 = normal_in_block(bk, 2 + 2 * ax)
         x0 = lat[i, ax, 0]
         x1 = lat[i, ax, 1]
         lat[i, ax, 0] = ad[0, 0] * x0 + ad[0, 1] * x1 + lq[0, 0] * u0 + lq[0, 1] * u1
@@ -130,7 +126,7 @@ def dryden_advance_one(i, lon, lat, key, counter, a1, b1, ad, lq):
 @leaf
 def _output(lon, lat, c, out):
     for i in range(lon.shape[0]):
-        dryden_output_one(i, lon, lat, c, out[i])
+        out[i, 0], out[i, 1], out[i, 2] = dryden_output_one(i, lon, lat, c)
 
 
 @leaf
@@ -165,10 +161,10 @@ class Gusts:
         self.t0[idx] = -np.inf
 
 
-@leaf
-def gust_one(i, peak, key, counter, t, t0, direction, p_start, duration, out):
-    """Vehicle ``i``'s gust velocity ``out (2,)`` at its time ``t``, starting one
-    where none blows."""
+@row
+def gust_one(i, peak, key, counter, t, t0, direction, p_start, duration):
+    """Vehicle ``i``'s gust velocity (x, y) at its time ``t``, starting one where
+    none blows."""
     k = stream_key(key, _S_GUST)
     if t - t0[i] > duration and uniform_at(k, 2 * counter) < p_start:
         ang = 2.0 * math.pi * uniform_at(k, 2 * counter + 1)
@@ -176,5 +172,4 @@ def gust_one(i, peak, key, counter, t, t0, direction, p_start, duration, out):
         direction[i, 0] = math.cos(ang)
         direction[i, 1] = math.sin(ang)
     shape = gust_fraction(t - t0[i], duration)
-    out[0] = peak * shape * direction[i, 0]
-    out[1] = peak * shape * direction[i, 1]
+    return peak * shape * direction[i, 0], peak * shape * direction[i, 1]

@@ -96,7 +96,7 @@ from agiletrack.control.observation import (  # noqa: F401  (re-exported: the en
     wall_distance,
 )
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
-from agiletrack.core._jit import leaf
+from agiletrack.core._jit import leaf, row_kernel
 from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.checks import is_real, parse_enum
 from agiletrack.core.errors import ConfigError
@@ -214,8 +214,8 @@ def _reward_all(pos_err, vel_err, rate, corrected, alpha, out):
 
 
 @leaf
-def _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
-                  min_cos, mass, g, TM, a_out, sp_out):
+def _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim, min_cos,
+                  mass, g, TM, a_out, sp_out):
     """AltitudeHold + from_attitude_altitude for vehicle ``i`` (their kernels)."""
     for j in range(2):
         a = min(max(action[i, j], -1.0), 1.0)
@@ -250,26 +250,27 @@ def _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, wall_w, wall_d
 
 
 @leaf
-def _pre_serial(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim, min_cos,
-                mass, g, TM, a_out, sp_out):
-    for i in range(state.shape[0]):
+def _pre_rows(lo, hi, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim, min_cos,
+              mass, g, TM, a_out, sp_out):
+    for i in range(lo, hi):
         _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
                       min_cos, mass, g, TM, a_out, sp_out)
 
 
 @njit(cache=True, parallel=True)
-def _pre_parallel(action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim, min_cos,
-                  mass, g, TM, a_out, sp_out):
-    for i in prange(state.shape[0]):
-        _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
-                      min_cos, mass, g, TM, a_out, sp_out)
+def _pre_parallel(chunk, action, scale_rad, state, table, k, integral, dt, kp, kd, ki, i_lim,
+                  min_cos, mass, g, TM, a_out, sp_out):
+    n = state.shape[0]
+    for b in prange((n + chunk - 1) // chunk):  # whole rows a task: one reference count each
+        _pre_rows(b * chunk, min(n, (b + 1) * chunk), action, scale_rad, state, table, k, integral,
+                  dt, kp, kd, ki, i_lim, min_cos, mass, g, TM, a_out, sp_out)
 
 
 @leaf
-def _post_serial(corrected, feedforward, wall, true_state, state, table, k, ahead, a1, a2, dt,
-                 alpha, wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward,
-                 outside, obs):
-    for i in range(state.shape[0]):
+def _post_rows(lo, hi, corrected, feedforward, wall, true_state, state, table, k, ahead, a1, a2, dt,
+               alpha, wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward, outside,
+               obs):
+    for i in range(lo, hi):
         _reward_row(i, corrected, true_state, table, k, a1, a2, dt, alpha, wall_w, wall_d,
                     box, reward, outside)
         observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
@@ -277,14 +278,14 @@ def _post_serial(corrected, feedforward, wall, true_state, state, table, k, ahea
 
 
 @njit(cache=True, parallel=True)
-def _post_parallel(corrected, feedforward, wall, true_state, state, table, k, ahead, a1, a2, dt,
-                   alpha, wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward,
+def _post_parallel(chunk, corrected, feedforward, wall, true_state, state, table, k, ahead, a1, a2,
+                   dt, alpha, wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward,
                    outside, obs):
-    for i in prange(state.shape[0]):
-        _reward_row(i, corrected, true_state, table, k, a1, a2, dt, alpha, wall_w, wall_d,
-                    box, reward, outside)
-        observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
-                     centre, obs_box, obs)
+    n = state.shape[0]
+    for b in prange((n + chunk - 1) // chunk):  # whole rows a task: one reference count each
+        _post_rows(b * chunk, min(n, (b + 1) * chunk), corrected, feedforward, wall, true_state,
+                   state, table, k, ahead, a1, a2, dt, alpha, wall_w, wall_d, box, scale_rad,
+                   ff_scale, centre, obs_box, reward, outside, obs)
 
 
 class _Core:
@@ -386,8 +387,9 @@ class _Core:
         act = np.asarray(action, dtype=float).reshape(self.n, 2)
         a = np.empty((self.n, 2))
         sp = np.empty((self.n, 4))
-        pre, post = ((_pre_parallel, _post_parallel) if self.sim.threaded
-                     else (_pre_serial, _post_serial))
+        par = self.sim.threaded
+        pre = row_kernel(_pre_parallel, _pre_rows, par, self.n)
+        post = row_kernel(_post_parallel, _post_rows, par, self.n)
         pre(act, self.scale_rad, self.state, self.table, self.k, self.hold.integral_m_s,
             *self._pid, a, sp)
         self.state = self.sim.step(sp)
@@ -563,8 +565,7 @@ class TrackingVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int, config: SimConfig | None = None, observation="thesis",
                  reward="thesis", pool_size: int | None = None, parallel: bool | None = None,
-                 box_margin_m: float = 0.0, wall_fraction: float = 0.0,
-                 wall_penalty: float = 0.0):
+                 box_margin_m: float = 0.0, wall_fraction: float = 0.0, wall_penalty: float = 0.0):
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ConfigError(f"TrackingVectorEnv.num_envs: must be an integer >= 1, "
                               f"got {num_envs!r}")
