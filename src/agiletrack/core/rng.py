@@ -13,8 +13,9 @@ square root, a sine and a cosine per pair (about 40 ns a number here); the
 ziggurat, one hash, a table look-up and a multiplication for 98.8 % of the draws,
 and it is exact (no approximation of the distribution): about 8 ns a number in a
 block (:func:`normal_in_block`), part of what brought the plant model at batch 4096
-from 1.5x to about 1.2x the nominal time (docs/performance.md).  The cross-entropy tracker keeps Box-Muller
-(:func:`box_muller_at`): its tuned figures are on those numbers.
+from 1.5x to about 1.2x the nominal time (docs/performance.md).  The cross-entropy
+tracker keeps Box-Muller (:func:`box_muller_at`): its tuned figures are on those
+numbers.
 
 Keys come from a seed through :func:`vehicle_keys` (numpy's ``SeedSequence`` for the
 seed, then the mixer per vehicle id), so a seed means the same numbers everywhere.
