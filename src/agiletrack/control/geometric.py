@@ -38,7 +38,7 @@ from agiletrack.control.flatness import (
     preset_lead,
     reference_ahead,
 )
-from agiletrack.control.shield import WallShield, WallShieldConfig
+from agiletrack.control.shield import WallShieldConfig, tracker_shield
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.setpoints import from_thrust_attitude, max_collective_thrust_n
 from agiletrack.core.sim import SimConfig
@@ -158,11 +158,8 @@ class GeometricController(Controller):
         self.thrust_prev_n = np.full(n, self.params.weight_n)
         c = self.config
         self.ki_1_s3 = np.array([c.ki_1_s3, c.ki_1_s3, c.ki_1_s3 + c.ki_z_1_s3])
-        self.shield = None
-        if c.wall_shield is not None and trajectories is not None:
-            self.shield = WallShield(c.wall_shield, model_params=self.params)
-            self.shield.reset(n, config.control_hz, math.radians(c.tilt_limit_deg),
-                              trajectories, config.firmware)
+        self.shield = tracker_shield(c.wall_shield, self.params, n, config, c.tilt_limit_deg,
+                                     trajectories)
 
     def __call__(self, state, ref: Reference) -> np.ndarray:
         c = self.config

@@ -34,7 +34,7 @@ class LQIController(LQRController):
         self.saturated = np.zeros(n, dtype=bool)
 
     def __call__(self, state, ref: Reference) -> np.ndarray:
-        state, ref = self.ahead(self.estimate(state), ref)
+        state, ref = self.ahead(state, ref)
         e = self.error_state(state, ref)
         lim = self.config.integral_limit_m_s
         grow = ~self.saturated[:, None] & (np.abs(e[:, 0:3]) < self.config.integral_zone_m)

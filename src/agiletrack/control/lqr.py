@@ -45,7 +45,7 @@ from agiletrack.control.flatness import (
     reference_ahead,
     yaw_rate_command,
 )
-from agiletrack.control.shield import WallShield, WallShieldConfig
+from agiletrack.control.shield import WallShieldConfig, tracker_shield
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE
 from agiletrack.core.setpoints import from_thrust_attitude, max_collective_thrust_n
@@ -225,35 +225,29 @@ class LQRController(Controller):
         c = self.config
         self.filter = (StateFilter(c.state_filter, self.dt_s, n)
                        if c.state_filter is not None else None)
-        self.shield = None
-        if c.wall_shield is not None and trajectories is not None:
-            self.shield = WallShield(c.wall_shield, model_params=self.params)
-            self.shield.reset(n, config.control_hz, math.radians(c.tilt_limit_deg),
-                              trajectories, config.firmware)
+        self.shield = tracker_shield(c.wall_shield, self.params, n, config, c.tilt_limit_deg,
+                                     trajectories)
         self.observed = None  # this step's observation, as the shield reads it
 
-    def estimate(self, state) -> np.ndarray:
-        """The observation with position and velocity from the state filter (the
-        acceleration over the period just ended: the last thrust along the observed
-        thrust axis); as observed without one.  Notes the observation for the shield."""
-        self.observed = state
-        if self.filter is None:
-            return state
-        p = self.params
-        a = acceleration_estimate(state, self.thrust_prev_n / p.mass_kg, p.gravity_m_s2)
-        return self.filter.update(state, a)
-
     def ahead(self, state, ref: Reference):
-        """The observed state and the reference carried forward by the expected latency
-        (:func:`~agiletrack.control.flatness.predict_state` at the acceleration of the
-        last commanded thrust along the observed thrust axis,
-        :func:`~agiletrack.control.flatness.reference_ahead`); as given without one."""
-        if self.latency_s == 0.0:
+        """The state the feedback acts on and its reference, from the observation
+        ``state``: position and velocity from the state filter, then both carried
+        forward over the expected latency
+        (:func:`~agiletrack.control.flatness.predict_state`,
+        :func:`~agiletrack.control.flatness.reference_ahead`); each step as given where
+        the tracker has none.  Both use the acceleration of the last commanded thrust
+        along the observed thrust axis (the filter leaves the attitude as observed).
+        Notes the observation for the shield."""
+        self.observed = state
+        if self.filter is None and self.latency_s == 0.0:
             return state, ref
         p = self.params
         a = acceleration_estimate(state, self.thrust_prev_n / p.mass_kg, p.gravity_m_s2)
-        return (predict_state(state, a, self.latency_s),
-                reference_ahead(ref, self.latency_s))
+        if self.filter is not None:
+            state = self.filter.update(state, a)
+        if self.latency_s == 0.0:
+            return state, ref
+        return predict_state(state, a, self.latency_s), reference_ahead(ref, self.latency_s)
 
     def error_state(self, state, ref: Reference) -> np.ndarray:
         """``X~ = X - X^r`` (Eq. 3.15), ``(N, 7)``; yaw error wrapped to (-pi, pi]."""
@@ -289,7 +283,7 @@ class LQRController(Controller):
         return from_thrust_attitude(thrust, phi, theta, r, p, self.firmware)
 
     def __call__(self, state, ref: Reference) -> np.ndarray:
-        state, ref = self.ahead(self.estimate(state), ref)
+        state, ref = self.ahead(state, ref)
         e = self.error_state(state, ref)
         u = self.feed_forward(ref) - e @ self.K.T
         c = self.config

@@ -438,3 +438,17 @@ class WallShield:
         changed = np.any(out != cmd, axis=1)
         scale = (np.cos(phi_rad) * np.cos(theta_rad)) / (np.cos(out[:, 0]) * np.cos(out[:, 1]))
         return np.where(changed, thrust_n * scale, thrust_n), out[:, 0], out[:, 1]
+
+
+def tracker_shield(config: WallShieldConfig | None, model_params, n: int, sim_config,
+                   tilt_limit_deg: float, trajectories) -> WallShield | None:
+    """The wall shield of a flatness tracker (``lqr``, ``lqi``, ``geometric``) reset for
+    ``n`` vehicles flying ``sim_config``, braking at the tracker's ``tilt_limit_deg``;
+    ``None`` where the tracker has none (``config`` None) or is reset without the
+    trajectories the shield needs to know which vehicles to guard."""
+    if config is None or trajectories is None:
+        return None
+    shield = WallShield(config, model_params=model_params)
+    shield.reset(n, sim_config.control_hz, math.radians(tilt_limit_deg), trajectories,
+                 sim_config.firmware)
+    return shield
