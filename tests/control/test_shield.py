@@ -22,6 +22,7 @@ from agiletrack.control.shield import (
     _tilt_of,
 )
 from agiletrack.core.params import CRAZYFLIE
+from agiletrack.core.sim import PARALLEL_MIN_BATCH
 from agiletrack.experiments.runner import run_batch
 from agiletrack.learning.env import ACTION_SCALE_DEG, OBS_SIZE, ObservationMode
 from agiletrack.reference.trajectory import hover_trajectory, wall_stop_suite
@@ -165,6 +166,23 @@ def test_batch_equals_each_vehicle_alone():
     for i, tr in enumerate(trajs):
         one = run_batch(make_controller("ppo"), [tr], record=[0]).recording["state"][:, 0]
         np.testing.assert_array_equal(batch.recording["state"][:len(one), i], one)
+
+
+def test_threaded_shield_equals_the_serial_one():
+    """A batch of 12 wall stops (the threaded shield kernel) flies each vehicle's bits as
+    batches of 4 (the serial kernel) do.  (Interventions are not compared: they count the
+    steps a vehicle hovers at its end while the batch's longer runs go on.)"""
+    trajs = wall_stop_suite(12, 30000)[0]
+    assert len(trajs) >= PARALLEL_MIN_BATCH > 4
+    ctrl = make_controller("ppo")
+    batch = run_batch(ctrl, trajs, record=list(range(len(trajs))))
+    assert ctrl.shield.interventions.sum() > 0  # the shield did act
+    for lo in range(0, len(trajs), 4):
+        part = make_controller("ppo")
+        idx = list(range(lo, min(lo + 4, len(trajs))))
+        one = run_batch(part, [trajs[i] for i in idx], record=list(range(len(idx))))
+        n = one.recording["state"].shape[0]
+        np.testing.assert_array_equal(batch.recording["state"][:n, idx], one.recording["state"])
 
 
 def test_shield_keeps_wall_stops_in_bounds_where_the_raw_policy_does_not():

@@ -27,8 +27,9 @@ high side):
    the backup fails, the backup;
 3. the *corner* the velocity points to is checked the same way with the backup full
    tilt against the velocity (both axes braking together, a world acceleration of
-   ``g tan(tilt limit)``; it fails if the vehicle still moves toward the corner at the
-   horizon's end), and corrected the same way toward that backup: two walls that each
+   ``g tan(tilt limit)``; the prediction ends as a wall's does, once the vehicle moves
+   and accelerates away from both walls; it fails if the vehicle still moves toward the
+   corner at the horizon's end), and corrected the same way toward that backup: two walls that each
    pass alone may not both be escaped at once within one tilt limit.
 
 These checks are gone through up to ``passes`` times, until none changes the command
@@ -68,7 +69,7 @@ import numbers
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from agiletrack.control.attitude_model import (
     ARX_ORDER,
@@ -79,10 +80,12 @@ from agiletrack.control.attitude_model import (
     push_newest,
 )
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
+from agiletrack.core._jit import row_kernel
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.frames import to_yaw_frame
 from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
 from agiletrack.core.presets import THESIS, FirmwarePreset
+from agiletrack.core.sim import PARALLEL_MIN_BATCH
 from agiletrack.core.state import PSI, TILT, VX, VY, X, Y
 
 BRAKE_DEMAND = 2.0  # braking demand in units of g tan(tilt limit): saturates the tilt clip
@@ -208,8 +211,9 @@ def _corner_clearance(x0, hy, hu, cps, sps, phi, theta, lo, hi, need, n_steps, d
     """The corner the velocity points to: smallest ``distance - kappa * path - need`` to
     its two walls over the horizon, one step of ``(phi, theta)`` then full tilt against
     the velocity of the start (a world acceleration of ``g tan(lim)``: both axes brake
-    together); ``-inf`` if the vehicle still moves toward the corner at the horizon's
-    end or the prediction is not finite."""
+    together), until the vehicle both moves and accelerates away from both walls (as
+    :func:`_clearance` does for one); ``-inf`` if the vehicle still moves toward the
+    corner at the horizon's end or the prediction is not finite."""
     speed = math.sqrt(x0[2] * x0[2] + x0[3] * x0[3])
     if speed == 0.0:
         return math.inf
@@ -219,6 +223,8 @@ def _corner_clearance(x0, hy, hu, cps, sps, phi, theta, lo, hi, need, n_steps, d
     b0, b1 = _tilt_of(a_full * ux, a_full * uy, cps, sps, g, lim)
     wx = 0 if x0[2] < 0.0 else 1  # need[] index of the x wall ahead (0: low, 1: high)
     wy = 2 if x0[3] < 0.0 else 3
+    away_x = 1.0 if wx == 0 else -1.0  # the direction away from each wall ahead
+    away_y = 1.0 if wy == 2 else -1.0
     st[:] = x0
     y[:, :] = hy
     u[:, :] = hu
@@ -237,6 +243,18 @@ def _corner_clearance(x0, hy, hu, cps, sps, phi, theta, lo, hi, need, n_steps, d
         dx = st[0] - lo[0] if wx == 0 else hi[0] - st[0]
         dy = st[1] - lo[1] if wy == 2 else hi[1] - st[1]
         worst = min(worst, dx - kappa * path0 - need[wx], dy - kappa * path1 - need[wy])
+        if not math.isfinite(worst):
+            return -math.inf
+        # moving and accelerating away from both walls once the commands before the
+        # backup have left the history: from then on neither distance shrinks (the wall
+        # checks' test, per axis), so the rest of the horizon changes nothing
+        vx = away_x * st[2]
+        vy = away_y * st[3]
+        if k >= u.shape[1] and vx >= 0.0 and vy >= 0.0:
+            ax, ay = _accel_of(y[0, 0], y[1, 0], cps, sps, g)
+            if (away_x * ax - drag_c * vx * vx >= 0.0
+                    and away_y * ay - drag_c * vy * vy >= 0.0):
+                return worst
     if not math.isfinite(worst) or st[2] * ux + st[3] * uy < 0.0:
         return -math.inf  # not finite, or still moving on toward the corner at the end
     return worst
@@ -343,15 +361,15 @@ def _shield_one(x0, hy, hu, cps, sps, phi, theta, lo, hi, n_steps, dt, g, drag_c
 
 
 @njit(cache=True)
-def _shield_batch(cmd, state, hist_y, hist_u, active, lo, hi, n_steps, dt, g, drag_c, a_arx,
-                  b_arx, lim, margin, kappa, bisections, passes, hits):
-    """Filter ``cmd (N, 2)`` [rad] in place (module doc); ``hits[i]`` += 1 where vehicle
-    ``i``'s command changed."""
+def _shield_rows(lo_row, hi_row, cmd, state, hist_y, hist_u, active, lo, hi, n_steps, dt, g,
+                 drag_c, a_arx, b_arx, lim, margin, kappa, bisections, passes, hits):
+    """Filter rows ``lo_row .. hi_row - 1`` of ``cmd (N, 2)`` [rad] in place (module doc);
+    ``hits[i]`` += 1 where vehicle ``i``'s command changed."""
     st = np.empty(4)
     y = np.empty_like(hist_y[0])
     u = np.empty_like(hist_u[0])
     x0 = np.empty(4)
-    for i in range(cmd.shape[0]):
+    for i in range(lo_row, hi_row):
         if not active[i]:
             continue
         x0[0] = state[i, X]
@@ -366,6 +384,18 @@ def _shield_batch(cmd, state, hist_y, hist_u, active, lo, hi, n_steps, dt, g, dr
             cmd[i, 0] = phi
             cmd[i, 1] = theta
             hits[i] += 1
+
+
+@njit(cache=True, parallel=True)
+def _shield_parallel(chunk, cmd, state, hist_y, hist_u, active, lo, hi, n_steps, dt, g, drag_c,
+                     a_arx, b_arx, lim, margin, kappa, bisections, passes, hits):
+    """:func:`_shield_rows` over the batch in blocks of ``chunk`` rows a task (each
+    vehicle's rows only: the same bits as the serial kernel)."""
+    n = cmd.shape[0]
+    for b in prange((n + chunk - 1) // chunk):
+        _shield_rows(b * chunk, min(n, (b + 1) * chunk), cmd, state, hist_y, hist_u, active,
+                     lo, hi, n_steps, dt, g, drag_c, a_arx, b_arx, lim, margin, kappa,
+                     bisections, passes, hits)
 
 
 # ------------------------------------------------------------ object layer
@@ -414,6 +444,7 @@ class WallShield:
         self.hist_y = np.zeros((n, 2, ARX_ORDER))  # estimated roll, pitch, newest first
         self.hist_u = np.zeros((n, 2, ARX_ORDER))  # commands sent, newest first
         self.interventions = np.zeros(n, dtype=np.int64)
+        self.n = n
 
     def filter(self, state: np.ndarray, cmd_rad: np.ndarray) -> np.ndarray:
         """Shielded copy of ``cmd_rad (N, 2)`` [roll, pitch] for ``state (N, 12)``."""
@@ -422,10 +453,11 @@ class WallShield:
         self.hist_y = observer_update(self.hist_y, self.hist_u, state[:, TILT], self.a_arx,
                                       self.b_arx, self.gain)
         out = np.array(cmd_rad, dtype=float)
-        _shield_batch(out, np.ascontiguousarray(state, dtype=float), self.hist_y, self.hist_u,
-                      self.active, self._lo, self._hi, self._n_steps, self._dt, p.gravity_m_s2,
-                      p.drag_k_kg_m / p.mass_kg, self.a_arx, self.b_arx, self._lim, c.margin_m,
-                      c.travel_fraction, c.bisections, c.passes, self.interventions)
+        kern = row_kernel(_shield_parallel, _shield_rows, self.n >= PARALLEL_MIN_BATCH, self.n)
+        kern(out, np.ascontiguousarray(state, dtype=float), self.hist_y, self.hist_u,
+             self.active, self._lo, self._hi, self._n_steps, self._dt, p.gravity_m_s2,
+             p.drag_k_kg_m / p.mass_kg, self.a_arx, self.b_arx, self._lim, c.margin_m,
+             c.travel_fraction, c.bisections, c.passes, self.interventions)
         self.hist_u = push_newest(self.hist_u, out)
         return out
 
