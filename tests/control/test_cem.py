@@ -220,3 +220,35 @@ def test_twice_the_motor_lag_neither_crashes_nor_leaves_the_box():
     fast = run_batch(CEMController(CEMConfig(model_motor_pole_scale=1.0)), trajs,
                      SimConfig(params=plant))
     assert (fast.crashed | fast.out_of_bounds).any()
+
+
+def test_pruned_rollouts_stop_only_above_the_bound():
+    """Branch and bound: with a finite bound a rollout returns its full cost whenever that
+    is <= the bound, and a partial sum > the bound otherwise (never a smaller value), so
+    the round's elites are those of full rollouts."""
+    from agiletrack.control.cem import _cost_reduced
+
+    rng = np.random.default_rng(4)
+    a_arx, b_arx = identify_attitude_response()
+    H, K = 40, 8
+    plans = rng.normal(0.0, 0.05, (32, K, 2))
+    x0 = np.array([2.0, 2.0, 0.5, -0.3])
+    hy = rng.normal(0.0, 0.02, (2, ARX_ORDER))
+    hu = rng.normal(0.0, 0.02, (2, ARX_ORDER))
+    ref = np.column_stack([2.0 + 0.01 * np.arange(H), np.full(H, 2.0),
+                           np.full(H, 1.0), np.zeros(H)])
+    box = np.array([1000.0, 0.01, 0.01, 3.99, 3.99])
+    st, y, u = np.empty(4), np.empty((2, ARX_ORDER)), np.empty((2, ARX_ORDER))
+
+    def cost(s, bound):
+        return _cost_reduced(plans, s, x0, hy, hu, 0.3, ref, (H - 1) / (K - 1), 0.01, 9.81, 0.1,
+                             a_arx, b_arx, 0.1, 0.01, 0.0, np.zeros(2), box, bound, st, y, u)
+
+    full = np.array([cost(s, np.inf) for s in range(len(plans))])
+    assert np.all(np.isfinite(full))
+    bound = float(np.median(full))
+    pruned = np.array([cost(s, bound) for s in range(len(plans))])
+    keep = full <= bound
+    np.testing.assert_array_equal(pruned[keep], full[keep])
+    assert np.all(pruned[~keep] > bound) and np.all(pruned[~keep] <= full[~keep])
+    assert np.any(pruned[~keep] < full[~keep])  # some did stop early

@@ -221,11 +221,13 @@ def _stage_cost(ref, j, px, py, vx, vy, w_v, box):
 
 @njit(cache=True)
 def _cost_reduced(plans, smp, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, a_arx,
-                  b_arx, w_v, w_du, w_gap, u_prev, box, st, y, u):
+                  b_arx, w_v, w_du, w_gap, u_prev, box, bound, st, y, u):
     """Eq. 5.1 summed over the horizon for plan ``plans[smp]`` on the reduced model,
     plus ``w_gap`` times the squared gap between each command and the attitude
-    it is sent at.  ``st``, ``y``, ``u``: scratch arrays shaped as ``x0``, ``hist_y``,
-    ``hist_u`` (no allocation, no array view in the loop)."""
+    it is sent at; the partial sum as soon as it exceeds ``bound`` (every term is
+    >= 0, so the whole sum would too: :func:`_solve_one`'s pruning).  ``st``, ``y``,
+    ``u``: scratch arrays shaped as ``x0``, ``hist_y``, ``hist_u`` (no allocation, no
+    array view in the loop)."""
     plan = plans[smp]
     for i in range(x0.shape[0]):
         st[i] = x0[i]
@@ -249,13 +251,16 @@ def _cost_reduced(plans, smp, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag
         lu0, lu1 = c0, c1
         model_step(st, y, u, c0, c1, cps, sps, g, drag_c, a_arx, b_arx, dt)
         cost += _stage_cost(ref, j, st[0], st[1], st[2], st[3], w_v, box)
+        if cost > bound:
+            return cost
     return cost
 
 
 @njit(cache=True)
 def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_div, tick0, P, G,
-               w_v, w_du, w_gap, u_prev, s, f, sp, work, box):
-    """Eq. 5.1 summed over the horizon on the simulator itself (one plan)."""
+               w_v, w_du, w_gap, u_prev, bound, s, f, sp, work, box):
+    """Eq. 5.1 summed over the horizon on the simulator itself (one plan); the partial
+    sum as soon as it exceeds ``bound`` (as :func:`_cost_reduced`)."""
     H = ref.shape[0]
     for i in range(X0.shape[0]):
         s[i] = X0[i]
@@ -283,6 +288,8 @@ def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_d
             tick_once(s, f, pwm, sp, tick, dt, att_div, rate_div, P, G, work)
             tick += 1
         cost += _stage_cost(ref, j, s[X], s[Y], s[VX], s[VY], w_v, box)
+        if cost > bound:
+            return cost
     return cost
 
 
@@ -325,7 +332,14 @@ def _solve_one(v, mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, t
     st = np.empty_like(x0)
     y = np.empty_like(hist_y)
     u = np.empty_like(hist_u)
+    # Pruning (branch and bound): a rollout whose partial cost already exceeds the
+    # E-th smallest complete cost of this round cannot be an elite (every term of the
+    # cost is >= 0, and a float sum of non-negative terms never falls), so it stops
+    # there.  The elites, their costs and their order are those of full rollouts.
+    top = np.empty(E)  # the E smallest complete costs of the round, ascending
     for it in range(iters):
+        for e in range(E):
+            top[e] = np.inf
         for smp in range(S):
             for k in range(K):
                 for ax in range(2):
@@ -340,11 +354,18 @@ def _solve_one(v, mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, t
             if full:
                 cost[smp] = _cost_full(plans[smp], X0, fw0, sp_alt, ref, spacing, n_ticks,
                                        dt_phys, att_div, rate_div, tick0, P, G, w_v, w_du,
-                                       w_gap, u_prev, s, f, sp, work, box)
+                                       w_gap, u_prev, top[E - 1], s, f, sp, work, box)
             else:
                 cost[smp] = _cost_reduced(plans, smp, x0, hist_y, hist_u, psi, ref, spacing,
                                           dt, g, drag_c, a_arx, b_arx, w_v, w_du, w_gap, u_prev,
-                                          box, st, y, u)
+                                          box, top[E - 1], st, y, u)
+            c_new = cost[smp]
+            if c_new < top[E - 1]:  # complete (a pruned one exceeds top[E - 1]): insert
+                e = E - 1
+                while e > 0 and top[e - 1] > c_new:
+                    top[e] = top[e - 1]
+                    e -= 1
+                top[e] = c_new
         order = np.argsort(cost)
         if cost[order[0]] < best_cost:
             best_cost = cost[order[0]]
