@@ -130,10 +130,14 @@ class CEMConfig:
     gap_weight: float = 0.0
     tilt_limit_deg: float = 45.0
     comp_kp_rad_per_m: float = 0.0
-    comp_ki_rad_per_m_s: float = 1.0
+    # 2.0 with att_noise_deg 0.7 (before: 1.0 and 0.3), on validation runs 10000..10039
+    # (docs/cem.md#robustness), 3-D position RMS [cm]: nominal 1.055 -> 1.060, realistic
+    # 1.98 -> 1.77, 0.5 deg attitude noise 1.68 -> 1.21, 20 ms latency 1.50 -> 1.53, motors
+    # 1.5x slower 1.58 -> 2.30 (the observer leans on its model, which is then wrong)
+    comp_ki_rad_per_m_s: float = 2.0
     comp_limit_deg: float = 5.0
     comp_zone_m: float = 0.1
-    att_noise_deg: float = 0.3
+    att_noise_deg: float = 0.7  # see comp_ki_rad_per_m_s
     att_model_error_deg: float = 0.03
     # 0.8 (a motor lag 1.25x nominal, the middle of the realistic domain's 0.8-1.5x): on 40
     # runs 0.8 / 0.55 gave nominal 0.96 / 1.10 cm, 20 ms latency 1.40 / 3.17, realistic
