@@ -262,3 +262,33 @@ def test_the_shield_estimates_the_attitude_it_predicts_from():
     shaky = run_batch(make_controller("ppo", shield=raw), trajs,
                       SimConfig(plant=PlantModel(attitude_noise_deg=0.5)), seed=0)
     assert np.mean(shaky.pos_rms_cm) > 3 * np.mean(noisy.pos_rms_cm)
+
+
+def test_threaded_kernel_blocks_equal_the_serial_rows():
+    """The threaded kernel in blocks of 5 rows (a partial last block) gives the serial
+    kernel's commands and interventions, row for row, on states near and at the walls."""
+    from agiletrack.control.shield import _shield_parallel, _shield_rows
+    from agiletrack.core.state import VX, VY, X, Y
+
+    rng = np.random.default_rng(7)
+    n = 23
+    a_arx, b_arx = identify_attitude_response()
+    state = np.zeros((n, 12))
+    state[:, X] = rng.uniform(0.05, 3.95, n)
+    state[:, Y] = rng.uniform(0.05, 3.95, n)
+    state[:, VX] = rng.normal(0.0, 2.0, n)
+    state[:, VY] = rng.normal(0.0, 2.0, n)
+    hy = rng.normal(0.0, 0.05, (n, 2, ARX_ORDER))
+    hu = rng.normal(0.0, 0.05, (n, 2, ARX_ORDER))
+    cmd = rng.uniform(-LIM, LIM, (n, 2))
+    cfg = WallShieldConfig()
+    args = (state, hy, hu, np.ones(n, dtype=bool), np.array([0.0, 0.0]), np.array([4.0, 4.0]),
+            150, 0.01, G, 0.1, a_arx, b_arx, LIM, cfg.margin_m, cfg.travel_fraction,
+            cfg.bisections, cfg.passes)
+    serial, threaded = cmd.copy(), cmd.copy()
+    hits_s, hits_t = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+    _shield_rows(0, n, serial, *args, hits_s)
+    _shield_parallel(5, threaded, *args, hits_t)
+    assert hits_s.sum() > 0  # some commands were changed
+    np.testing.assert_array_equal(threaded, serial)
+    np.testing.assert_array_equal(hits_t, hits_s)
