@@ -38,7 +38,7 @@ from agiletrack.control.flatness import (
     preset_lead,
     reference_ahead,
 )
-from agiletrack.control.shield import WallShieldConfig, tracker_shield
+from agiletrack.control.shield import WallShieldConfig, check_shield_field, tracker_shield
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.setpoints import from_thrust_attitude, max_collective_thrust_n
 from agiletrack.core.sim import SimConfig
@@ -119,9 +119,7 @@ class GeometricConfig:
     wall_shield: WallShieldConfig | None = DEFAULT_WALL_SHIELD
 
     def __post_init__(self) -> None:
-        if not isinstance(self.wall_shield, (WallShieldConfig, type(None))):
-            raise ConfigError(f"GeometricConfig.wall_shield: must be a WallShieldConfig or "
-                             f"None, got {self.wall_shield!r}")
+        check_shield_field("GeometricConfig", self.wall_shield)
         if not isinstance(self.thrust, ThrustMode):
             raise ConfigError(f"GeometricConfig.thrust: must be a ThrustMode, got {self.thrust!r}")
         if not isinstance(self.compensate_latency, bool):

@@ -45,7 +45,7 @@ from agiletrack.control.flatness import (
     reference_ahead,
     yaw_rate_command,
 )
-from agiletrack.control.shield import WallShieldConfig, tracker_shield
+from agiletrack.control.shield import WallShieldConfig, check_shield_field, tracker_shield
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE
 from agiletrack.core.setpoints import from_thrust_attitude, max_collective_thrust_n
@@ -115,9 +115,7 @@ class LQRConfig:
         if not isinstance(self.state_filter, (StateFilterConfig, type(None))):
             raise ConfigError(f"LQRConfig.state_filter: must be a StateFilterConfig or None, "
                              f"got {self.state_filter!r}")
-        if not isinstance(self.wall_shield, (WallShieldConfig, type(None))):
-            raise ConfigError(f"LQRConfig.wall_shield: must be a WallShieldConfig or None, "
-                             f"got {self.wall_shield!r}")
+        check_shield_field("LQRConfig", self.wall_shield)
         for f in dataclasses.fields(self):
             if f.name in ("compensate_latency", "state_filter", "wall_shield") or (
                     f.name == "max_int_error_z_m_s" and self.max_int_error_z_m_s is None):

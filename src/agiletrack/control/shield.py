@@ -255,8 +255,8 @@ def _corner_clearance(x0, hy, hu, cps, sps, phi, theta, lo, hi, need, n_steps, d
             if (away_x * ax - drag_c * vx * vx >= 0.0
                     and away_y * ay - drag_c * vy * vy >= 0.0):
                 return worst
-    if not math.isfinite(worst) or st[2] * ux + st[3] * uy < 0.0:
-        return -math.inf  # not finite, or still moving on toward the corner at the end
+    if st[2] * ux + st[3] * uy < 0.0:  # (a prediction not finite has returned above)
+        return -math.inf  # still moving on toward the corner at the end
     return worst
 
 
@@ -444,7 +444,6 @@ class WallShield:
         self.hist_y = np.zeros((n, 2, ARX_ORDER))  # estimated roll, pitch, newest first
         self.hist_u = np.zeros((n, 2, ARX_ORDER))  # commands sent, newest first
         self.interventions = np.zeros(n, dtype=np.int64)
-        self.n = n
 
     def filter(self, state: np.ndarray, cmd_rad: np.ndarray) -> np.ndarray:
         """Shielded copy of ``cmd_rad (N, 2)`` [roll, pitch] for ``state (N, 12)``."""
@@ -453,7 +452,8 @@ class WallShield:
         self.hist_y = observer_update(self.hist_y, self.hist_u, state[:, TILT], self.a_arx,
                                       self.b_arx, self.gain)
         out = np.array(cmd_rad, dtype=float)
-        kern = row_kernel(_shield_parallel, _shield_rows, self.n >= PARALLEL_MIN_BATCH, self.n)
+        n = out.shape[0]
+        kern = row_kernel(_shield_parallel, _shield_rows, n >= PARALLEL_MIN_BATCH, n)
         kern(out, np.ascontiguousarray(state, dtype=float), self.hist_y, self.hist_u,
              self.active, self._lo, self._hi, self._n_steps, self._dt, p.gravity_m_s2,
              p.drag_k_kg_m / p.mass_kg, self.a_arx, self.b_arx, self._lim, c.margin_m,
@@ -470,6 +470,14 @@ class WallShield:
         changed = np.any(out != cmd, axis=1)
         scale = (np.cos(phi_rad) * np.cos(theta_rad)) / (np.cos(out[:, 0]) * np.cos(out[:, 1]))
         return np.where(changed, thrust_n * scale, thrust_n), out[:, 0], out[:, 1]
+
+
+def check_shield_field(owner: str, value) -> None:
+    """A tracker configuration's ``wall_shield`` field: a :class:`WallShieldConfig` or
+    ``None``, else :class:`~agiletrack.core.errors.ConfigError` naming ``owner``'s field."""
+    if not isinstance(value, (WallShieldConfig, type(None))):
+        raise ConfigError(f"{owner}.wall_shield: must be a WallShieldConfig or None, "
+                          f"got {value!r}")
 
 
 def tracker_shield(config: WallShieldConfig | None, model_params, n: int, sim_config,
