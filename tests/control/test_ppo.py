@@ -135,10 +135,13 @@ def test_ppo_nominal_flies_the_policy_trained_on_the_nominal_plant():
     assert shipped_policy_path("current", nominal=True) == shipped_policy_path("current")
 
 
-def test_the_realistic_policy_file_records_its_domain():
-    from importlib import resources
-
-    from agiletrack.control.ppo import REALISTIC_POLICY
-    pol = MLPPolicy.load(resources.files("agiletrack") / "policies" / REALISTIC_POLICY)
+def test_the_shipped_policy_is_the_default_training_run_under_the_realistic_domain():
+    from agiletrack.control.ppo import shipped_policy_path
+    from agiletrack.learning.train import PPOTrainConfig
+    pol = MLPPolicy.load(shipped_policy_path())
     assert pol.manifest["plant"] == "realistic"
     assert pol.manifest["training"]["plant"]["name"] == "realistic"
+    # every field of its record is the default configuration's (the command reproduces it)
+    assert pol.manifest["training"] == json.loads(json.dumps(PPOTrainConfig().to_dict()))
+    nominal = MLPPolicy.load(shipped_policy_path(nominal=True))
+    assert nominal.weights[0][0].tobytes() != pol.weights[0][0].tobytes()

@@ -104,12 +104,27 @@ def test_corrected_reward_is_the_printed_one_plus_ten_and_positive():
     assert np.all(corrected_reward(p, v, a) >= 0)
 
 
+def test_tracking_reward_ignores_the_action_change_and_pays_no_hold_bonus():
+    from agiletrack.learning.env import tracking_reward
+    z = np.zeros((1, 2))
+    assert tracking_reward(z, z, z)[0] == 8.0  # the four tracking terms at their maximum
+    # the corrected reward pays 2 for an action that does not change at all (one held
+    # past the clip): the tracking reward pays the same for any action change
+    held, moved = z, np.array([[0.5, -0.2]])
+    e = np.array([[0.03, -0.01]])
+    assert corrected_reward(e, e, held)[0] - corrected_reward(e, e, moved)[0] > 1.99
+    assert tracking_reward(e, e, held)[0] == tracking_reward(e, e, moved)[0]
+    # ... which is the corrected reward less its fifth term (here e^-123, nothing)
+    assert tracking_reward(e, e, held)[0] == pytest.approx(
+        corrected_reward(e, e, moved)[0], abs=1e-12)
+
+
 def test_reward_functions_are_the_step_kernel_looped():
-    from agiletrack.learning.env import ALPHA, corrected_reward, step_reward
+    from agiletrack.learning.env import ALPHA, corrected_reward, step_reward, tracking_reward
     rng = np.random.Generator(np.random.PCG64(8))
     p, v, a = rng.normal(size=(3000, 2)), rng.normal(size=(3000, 2)), rng.normal(size=(3000, 2))
-    for corrected, fn in ((False, thesis_reward), (True, corrected_reward)):
-        want = [step_reward(*p[i], *v[i], *a[i], corrected, ALPHA) for i in range(3000)]
+    for mode, fn in ((0, thesis_reward), (1, corrected_reward), (2, tracking_reward)):
+        want = [step_reward(*p[i], *v[i], *a[i], mode, ALPHA) for i in range(3000)]
         assert np.array_equal(fn(p, v, a).view(np.uint64), np.array(want).view(np.uint64))
     with pytest.raises(ValueError, match="reward"):
         thesis_reward(np.zeros((2, 2)), np.zeros((3, 2)), np.zeros((2, 2)))

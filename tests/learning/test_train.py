@@ -22,7 +22,8 @@ from agiletrack.learning.train import (
 
 TINY = {"total_steps": 2048, "n_envs": 8, "n_steps": 64, "n_minibatches": 2, "n_epochs": 2,
         "pool_size": 4, "eval_every_steps": 1024, "n_validation": 2, "torch_threads": 1,
-        "plant": "realistic"}  # domain randomisation: resume must continue it exactly
+        "plant": "realistic",  # domain randomisation: resume must continue it exactly
+        "nominal_steps": 512}  # the curriculum's switch to the domain: at the second rollout
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +48,28 @@ def test_short_run_writes_checkpoints_curve_and_policies(trained):
     # trained under its domain, and the manifest says so
     assert pol.manifest["plant"] == "realistic"
     assert PPOTrainConfig.from_dict(pol.manifest["training"]).plant == REALISTIC
+    # the checkpoint at 0 holds the nominal environment (no plant state), the one at
+    # 2048 the domain's, switched to at 512
+    cks = sorted((a / "checkpoints").glob("step-*"))
+    assert [c.name for c in cks] == ["step-000000001024", "step-000000002048"]
+    with np.load(cks[-1] / "env.npz") as z:
+        assert any(k.startswith("plant.draw.") for k in z.files)
+
+
+def test_the_curriculum_trains_on_the_nominal_plant_first():
+    cfg = PPOTrainConfig(**TINY)
+    assert cfg.training_sim_config(0).plant == NOMINAL
+    assert cfg.training_sim_config(511).plant == NOMINAL
+    assert cfg.training_sim_config(512).plant == REALISTIC == cfg.sim_config.plant
+    assert PPOTrainConfig(nominal_steps=0).training_sim_config(0).plant == REALISTIC
+    # the default: 4 M nominal steps of 6 M, then the realistic domain (the shipped policy)
+    assert PPOTrainConfig().training_sim_config(3_999_999).plant == NOMINAL
+    assert PPOTrainConfig().training_sim_config(4_000_000).plant == REALISTIC
+    with pytest.raises(ValueError, match="nominal_steps"):
+        PPOTrainConfig(nominal_steps=-1)
+    # a record from before the field had no curriculum
+    old = {k: v for k, v in cfg.to_dict().items() if k != "nominal_steps"}
+    assert PPOTrainConfig.from_dict(old).nominal_steps == 0
 
 
 def test_numpy_inference_equals_the_torch_policy(trained):
@@ -138,7 +161,7 @@ def test_cli_resume_errors_are_one_line(tmp_path):
 
 def test_the_plant_domain_is_a_config_field_that_round_trips():
     cfg = PPOTrainConfig()
-    assert cfg.plant == NOMINAL and cfg.sim_config.plant == NOMINAL  # the shipped policy's
+    assert cfg.plant == REALISTIC and cfg.sim_config.plant == REALISTIC  # the shipped policy's
     assert PPOTrainConfig(plant="realistic").sim_config.plant == REALISTIC
     own = PlantModel(name="mine", latency_s=uniform(0.0, 0.02), attitude_noise_deg=0.3)
     d = PPOTrainConfig(**{**TINY, "plant": own}).to_dict()

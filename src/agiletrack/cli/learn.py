@@ -58,6 +58,9 @@ def train():
               help="Share of training trajectories moved to stop at a wall (docs/ppo.md).")
 @click.option("--wall-penalty", type=click.FloatRange(0.0), default=None,
               help="Reward lost per step at an x/y wall, fading out 1 cm from it (docs/ppo.md).")
+@option("--nominal-steps", type=int, default=None,
+        help="A curriculum: train this many steps on the nominal plant before the domain "
+             "(default {}).", help_default=_documented("nominal_steps", grouped))
 @option("--seed", type=int, default=None, help="Seed (default {}).",
         help_default=_documented("seed"))
 @firmware_option(default_ref=f"{TRAIN_CONFIG}.firmware", documented=True,
@@ -69,8 +72,8 @@ def train():
                help_default=_documented("plant", lambda m: m.name))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document at the end.")
 def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_size,
-              n_validation, no_advantage_norm, wall_fraction, wall_penalty, seed, firmware,
-              plant_file, domain, as_json):
+              n_validation, no_advantage_norm, wall_fraction, wall_penalty, nominal_steps, seed,
+              firmware, plant_file, domain, as_json):
     """PPO on the thesis trajectory distribution (thesis §4), with validation curve and
     checkpoints; writes best_policy.npz, policy.npz, curve.csv and curve.png."""
     from pathlib import Path
@@ -83,7 +86,8 @@ def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_
                                ("pool_size", pool_size), ("n_validation", n_validation),
                                ("normalize_advantage", False if no_advantage_norm else None),
                                ("wall_fraction", wall_fraction), ("wall_penalty", wall_penalty),
-                               ("seed", seed), ("firmware", firmware), ("plant", plant))
+                               ("nominal_steps", nominal_steps), ("seed", seed),
+                               ("firmware", firmware), ("plant", plant))
              if v is not None}
     if resume and given:
         raise click.BadParameter("a resumed run keeps its configuration; only --steps may "
@@ -121,7 +125,11 @@ def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_
                               progress=progress)
     from agiletrack.experiments import figures as plots
     outp = Path(out)
-    plots.training_curve_figure(record["curve"], outp / "curve.png")
+    cfg_done = record["config"]
+    plant_name = cfg_done.get("plant", {}).get("name", "nominal")  # before the field: nominal
+    plots.training_curve_figure(record["curve"], outp / "curve.png", domain=plant_name,
+                                domain_from_steps=(cfg_done.get("nominal_steps", 0)
+                                                   if plant_name != "nominal" else 0))
     if as_json:
         emit_json(record)
         return

@@ -47,10 +47,10 @@ from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
 from agiletrack.core.sim import SimConfig
 
 POLICY_FORMAT = "agiletrack.ppo-policy/1"
-SHIPPED_POLICY = "ppo_tracking.npz"  # thesis preset (today the nominal policy; docs/ppo.md)
+# thesis preset, trained by the default command: under the realistic domain after a nominal
+# curriculum, with observation noise and latency in the loop (docs/ppo.md#robustness)
+SHIPPED_POLICY = "ppo_tracking.npz"
 NOMINAL_POLICY = "ppo_tracking_nominal.npz"  # thesis preset, trained on the nominal plant
-# thesis preset, trained under the realistic domain (``--policy``; not a default: docs/ppo.md)
-REALISTIC_POLICY = "ppo_tracking_realistic.npz"
 # the shipped policy of each firmware preset (each trained on its preset, ``train
 # --firmware``; docs/ppo.md): ``ppo`` flies SHIPPED_POLICIES, ``ppo-nominal`` the policies
 # trained on the nominal plant (legacy-2015 and current have only those)

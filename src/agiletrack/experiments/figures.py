@@ -186,8 +186,11 @@ def avoid_figure(trial: dict, path) -> None:
     plt.close(fig)
 
 
-def training_curve_figure(curve: list[dict], path) -> None:
-    """Validation RMS against training steps and against wall time (``train ppo``)."""
+def training_curve_figure(curve: list[dict], path, domain: str | None = None,
+                          domain_from_steps: int = 0) -> None:
+    """Validation RMS against training steps and against wall time (``train ppo``);
+    ``domain``: the plant domain validation flies (in the title), and where a curriculum
+    switched training to it, ``domain_from_steps`` (> 0: a dashed line there)."""
     plt = _plt()
     steps = np.array([r["steps"] for r in curve], dtype=float)
     wall = np.array([r["wall_s"] for r in curve], dtype=float)
@@ -197,9 +200,13 @@ def training_curve_figure(curve: list[dict], path) -> None:
         v = np.array([r[key] for r in curve], dtype=float)
         ax[0].plot(steps / 1e6, v, ".-", label=label)
         ax[1].plot(wall / 60.0, v, ".-", label=label)
+    where = f" ({domain} plant)" if domain else ""
     ax[0].set(xlabel="training steps [millions]", ylabel="validation RMS (mean over runs)",
-              yscale="log", title="validation RMS against steps")
+              yscale="log", title=f"validation RMS{where} against steps")
     ax[1].set(xlabel="wall time [min]", yscale="log", title="against wall time")
+    if domain_from_steps > 0 and domain_from_steps <= steps[-1]:
+        ax[0].axvline(domain_from_steps / 1e6, color="0.4", ls="--", lw=1.0,
+                      label=f"training on {domain or 'the domain'} from here")
     for a in ax:
         a.grid(True, which="both", lw=0.3)
         a.legend(fontsize=8)

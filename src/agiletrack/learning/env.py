@@ -42,6 +42,13 @@ the action change in deg/s; ``alpha = (0.027, 0.027, 0.0085, 0.0085, 4)``):
   thresholds would agree with ``Omega_5`` as the per-step change in rad: 600
   deg/s is 6 deg per step, ``exp(-4 x 0.105) = 0.66``, the level of its 50 cm/s,
   ``exp(-0.0085 x 50) = 0.65``); that reading trained worse here (docs/ppo.md).
+- ``tracking`` (default of training): the corrected reward's four tracking terms
+  without the fifth, ``R = 2 sum_{i<=4} exp(-alpha_i |Omega_i|)`` (0..8).  As
+  printed, the fifth term pays only for an action that does not change at all, and
+  an action clipped to the box does not: a policy trained on ``corrected`` learned to
+  hold its commands past the clip for that bonus (held at the limit on 73 % of the
+  steps after 6 M steps under the realistic domain, where noisy observations leave it
+  no other way to earn the term), and its tracking got worse the longer it trained.
 
 ``wall_penalty`` (default 0) subtracts ``wall_penalty * (1 - d / 1 cm)^2`` per
 step for each x or y wall (of the box that ends the episode, so shrunk by
@@ -129,6 +136,11 @@ def check_wall_options(wall_fraction, wall_penalty, owner: str = "") -> None:
 class RewardMode(enum.Enum):
     THESIS = "thesis"
     CORRECTED = "corrected"
+    TRACKING = "tracking"
+
+
+#: the code of each reward mode in the compiled step (:func:`step_reward`)
+REWARD_CODE = {RewardMode.THESIS: 0, RewardMode.CORRECTED: 1, RewardMode.TRACKING: 2}
 
 
 
@@ -136,15 +148,21 @@ def thesis_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
     """Eq. 4.4 as printed (``(N,)``): position ``(N, 2)`` [m], velocity ``(N, 2)`` [m/s]
     errors and action change rate ``(N, 2)`` [rad/s], converted to cm, cm/s, deg/s
     (:func:`step_reward`, the environment's own kernel, per row)."""
-    return _rewards(pos_err_m, vel_err_m_s, action_rate_rad_s, False)
+    return _rewards(pos_err_m, vel_err_m_s, action_rate_rad_s, RewardMode.THESIS)
 
 
 def corrected_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
     """Eq. 4.4 without the ``-1`` (``(N,)``, 0..10): positive, as Table 4.1 says."""
-    return _rewards(pos_err_m, vel_err_m_s, action_rate_rad_s, True)
+    return _rewards(pos_err_m, vel_err_m_s, action_rate_rad_s, RewardMode.CORRECTED)
 
 
-def _rewards(pos_err_m, vel_err_m_s, action_rate_rad_s, corrected: bool) -> np.ndarray:
+def tracking_reward(pos_err_m, vel_err_m_s, action_rate_rad_s) -> np.ndarray:
+    """The corrected reward's four tracking terms (``(N,)``, 0..8); the action rate is
+    taken for the signature's sake and does not count (module doc)."""
+    return _rewards(pos_err_m, vel_err_m_s, action_rate_rad_s, RewardMode.TRACKING)
+
+
+def _rewards(pos_err_m, vel_err_m_s, action_rate_rad_s, mode: RewardMode) -> np.ndarray:
     e = [np.ascontiguousarray(a, dtype=float) for a in (pos_err_m, vel_err_m_s,
                                                          action_rate_rad_s)]
     n = e[0].shape[0]
@@ -152,7 +170,7 @@ def _rewards(pos_err_m, vel_err_m_s, action_rate_rad_s, corrected: bool) -> np.n
         raise ConfigError(f"reward: errors and action rates must be (N, 2), got "
                           f"{[a.shape for a in e]}")
     out = np.empty(n)
-    _reward_all(*e, corrected, ALPHA, out)
+    _reward_all(*e, REWARD_CODE[mode], ALPHA, out)
     return out
 
 
@@ -191,26 +209,32 @@ def training_pool(size: int, control_dt_s: float = 0.01, wall_fraction: float = 
 # (before and after the simulator), serial or threaded like the simulator itself.
 
 @leaf
-def step_reward(ex, ey, evx, evy, rate_x, rate_y, corrected, alpha):
+def step_reward(ex, ey, evx, evy, rate_x, rate_y, mode, alpha):
     """Eq. 4.4 of one vehicle (module doc): position errors ``ex, ey`` [m], velocity
-    errors ``evx, evy`` [m/s], action change rate [rad/s]; ``corrected``: + 10."""
+    errors ``evx, evy`` [m/s], action change rate [rad/s]; ``mode``
+    (:data:`REWARD_CODE`): 0 as printed, 1 corrected (+ 10), 2 tracking (no fifth
+    term, + 8)."""
     r = 0.0  # summed in numpy's order, term by term
     r += math.exp(-alpha[0] * (abs(ex) * M_TO_CM)) - 1.0
     r += math.exp(-alpha[1] * (abs(ey) * M_TO_CM)) - 1.0
     r += math.exp(-alpha[2] * (abs(evx) * M_TO_CM)) - 1.0
     r += math.exp(-alpha[3] * (abs(evy) * M_TO_CM)) - 1.0
-    r += math.exp(-alpha[4] * math.degrees(math.sqrt(rate_x * rate_x + rate_y * rate_y))) - 1.0
+    if mode != 2:
+        rate_deg_s = math.degrees(math.sqrt(rate_x * rate_x + rate_y * rate_y))
+        r += math.exp(-alpha[4] * rate_deg_s) - 1.0
     r *= 2.0
-    if corrected:
+    if mode == 1:
         r += 2.0 * alpha.shape[0]
+    elif mode == 2:
+        r += 2.0 * (alpha.shape[0] - 1)
     return r
 
 
 @leaf
-def _reward_all(pos_err, vel_err, rate, corrected, alpha, out):
+def _reward_all(pos_err, vel_err, rate, mode, alpha, out):
     for i in range(out.shape[0]):
         out[i] = step_reward(pos_err[i, 0], pos_err[i, 1], vel_err[i, 0], vel_err[i, 1],
-                             rate[i, 0], rate[i, 1], corrected, alpha)
+                             rate[i, 0], rate[i, 1], mode, alpha)
 
 
 @leaf
@@ -228,12 +252,12 @@ def _setpoint_row(i, action, scale_rad, state, table, k, integral, dt, kp, kd, k
 
 
 @leaf
-def _reward_row(i, corrected, state, table, k, a1, a2, dt, alpha, wall_w, wall_d, box, reward,
+def _reward_row(i, mode, state, table, k, a1, a2, dt, alpha, wall_w, wall_d, box, reward,
                 outside):
     kk = k[i]
     r = step_reward(table[i, kk, 0, 0] - state[i, X], table[i, kk, 0, 1] - state[i, Y],
                     table[i, kk, 1, 0] - state[i, VX], table[i, kk, 1, 1] - state[i, VY],
-                    (a1[i, 0] - a2[i, 0]) / dt, (a1[i, 1] - a2[i, 1]) / dt, corrected, alpha)
+                    (a1[i, 0] - a2[i, 0]) / dt, (a1[i, 1] - a2[i, 1]) / dt, mode, alpha)
     if wall_w > 0.0:  # wall proximity: quadratic from wall_d to wall_w at the wall
         for j in range(2):
             d = wall_distance(state, i, j, box)
@@ -267,23 +291,23 @@ def _pre_parallel(chunk, action, scale_rad, state, table, k, integral, dt, kp, k
 
 
 @leaf
-def _post_rows(lo, hi, corrected, feedforward, wall, true_state, state, table, k, ahead, a1, a2, dt,
+def _post_rows(lo, hi, mode, feedforward, wall, true_state, state, table, k, ahead, a1, a2, dt,
                alpha, wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward, outside,
                obs):
     for i in range(lo, hi):
-        _reward_row(i, corrected, true_state, table, k, a1, a2, dt, alpha, wall_w, wall_d,
+        _reward_row(i, mode, true_state, table, k, a1, a2, dt, alpha, wall_w, wall_d,
                     box, reward, outside)
         observe_row(i, feedforward, wall, state, table, k, ahead, a1, a2, scale_rad, ff_scale,
                      centre, obs_box, obs)
 
 
 @njit(cache=True, parallel=True)
-def _post_parallel(chunk, corrected, feedforward, wall, true_state, state, table, k, ahead, a1, a2,
+def _post_parallel(chunk, mode, feedforward, wall, true_state, state, table, k, ahead, a1, a2,
                    dt, alpha, wall_w, wall_d, box, scale_rad, ff_scale, centre, obs_box, reward,
                    outside, obs):
     n = state.shape[0]
     for b in prange((n + chunk - 1) // chunk):  # whole rows a task: one reference count each
-        _post_rows(b * chunk, min(n, (b + 1) * chunk), corrected, feedforward, wall, true_state,
+        _post_rows(b * chunk, min(n, (b + 1) * chunk), mode, feedforward, wall, true_state,
                    state, table, k, ahead, a1, a2, dt, alpha, wall_w, wall_d, box, scale_rad,
                    ff_scale, centre, obs_box, reward, outside, obs)
 
@@ -399,7 +423,7 @@ class _Core:
         outside = np.empty(self.n, dtype=np.bool_)
         obs = np.empty((self.n, OBS_SIZE[self.obs_mode]), dtype=np.float32)
         feedforward, wall, scale = observation_flags(self.obs_mode)
-        post(self.reward_mode is RewardMode.CORRECTED, feedforward, wall, self.sim.state,
+        post(REWARD_CODE[self.reward_mode], feedforward, wall, self.sim.state,
              self.state, self.table,
              self.k, self._ahead, self.a1, self.a2, self.config.control_dt_s, ALPHA,
              self.wall_penalty, WALL_PENALTY_DIST_M, self._term_box, self.scale_rad,

@@ -44,6 +44,7 @@ from agiletrack.core.checks import parse_enum
 from agiletrack.core.errors import ConfigError, MissingExtraError
 from agiletrack.core.plant import (
     NOMINAL,
+    REALISTIC,
     PlantModel,
     plant_as_data,
     plant_from_data,
@@ -119,10 +120,13 @@ class PPOTrainConfig:
     plant                         the plant domain of training and validation (a
                                   :class:`~agiletrack.core.plant.PlantModel`, a domain
                                   name or a file), drawn afresh for every episode
+    nominal_steps         1       a curriculum: the first this many steps train on the
+                                  nominal plant, the rest on ``plant`` (validation
+                                  always flies ``plant``); 0: ``plant`` throughout
     ====================  ======  ==================================================
     """
 
-    total_steps: int = 6_000_000  # decision: best validation by 4-6 M; longer runs degraded
+    total_steps: int = 6_000_000  # decision: the default fits in 5 min on our 2 cores
     n_envs: int = 256  # decision: many vehicles, short rollouts (the batch is nearly free)
     n_steps: int = 64
     n_minibatches: int = 4  # decision: 4096-sample minibatches run fast on CPU
@@ -140,7 +144,9 @@ class PPOTrainConfig:
     net_arch: tuple[int, ...] = (64, 64)
     reward_scale: float = 0.1  # decision: per-step reward ~1, the -100 ~ -10
     observation: str = "feedforward"
-    reward: str = "corrected"
+    # decision: ``corrected`` pays its fifth term only for a command held past the clip,
+    # and policies learned to hold it there (agiletrack.learning.env, docs/ppo.md)
+    reward: str = "tracking"
     pool_size: int = 4096
     box_margin_m: float = 0.0
     wall_fraction: float = 0.0
@@ -150,8 +156,11 @@ class PPOTrainConfig:
     seed: int = 0
     torch_threads: int = 1  # decision: 2 threads thrash when the other core is busy
     firmware: str = "thesis"
-    # the shipped policy's domain; ``realistic`` trained worse in 6 M steps (docs/ppo.md)
-    plant: PlantModel = NOMINAL
+    # the shipped policy's domain and curriculum (docs/ppo.md#robustness): 4 M nominal steps
+    # then 2 M under the domain; on 500 runs, nominal x / y 1.34 / 1.41 cm, realistic 3-D
+    # 2.61 cm (1.23x).  3 M + 3 M: 1.59 / 1.40, 2.59 (the domain costs nominal accuracy)
+    plant: PlantModel = REALISTIC
+    nominal_steps: int = 4_000_000
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "plant", plant_model(self.plant))
@@ -160,6 +169,9 @@ class PPOTrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"PPOTrainConfig.{name}: must be an integer >= 1, got {v!r}")
+        v = self.nominal_steps
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise ConfigError(f"PPOTrainConfig.nominal_steps: must be an integer >= 0, got {v!r}")
         if (self.n_envs * self.n_steps) % self.n_minibatches:
             raise ConfigError(f"PPOTrainConfig.n_minibatches: must divide n_envs x n_steps = "
                              f"{self.n_envs * self.n_steps}, got {self.n_minibatches}")
@@ -194,11 +206,18 @@ class PPOTrainConfig:
         and plant domain."""
         return SimConfig(firmware=self.firmware, plant=self.plant)
 
+    def training_sim_config(self, steps: int) -> SimConfig:
+        """The simulator configuration training flies at ``steps`` (the curriculum:
+        the nominal plant before ``nominal_steps``, :attr:`sim_config` from there)."""
+        if steps < self.nominal_steps:
+            return SimConfig(firmware=self.firmware, plant=NOMINAL)
+        return self.sim_config
+
     @classmethod
     def from_dict(cls, d: dict) -> PPOTrainConfig:
         # records before these fields (before ``plant``: trained on the nominal plant)
         d = {"wall_fraction": 0.0, "wall_penalty": 0.0, "firmware": "thesis",
-             "plant": plant_as_data(NOMINAL), **d}
+             "plant": plant_as_data(NOMINAL), "nominal_steps": 0, **d}
         d["net_arch"] = tuple(d["net_arch"])
         if isinstance(d["plant"], dict):
             d["plant"] = plant_from_data(d["plant"], "PPOTrainConfig.plant")
@@ -369,7 +388,7 @@ def _load_checkpoint(path: Path, venv_factory):
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise CheckpointError(f"{path / 'record.json'}: unreadable training record "
                               f"({exc})") from None
-    venv = venv_factory(config)
+    venv = venv_factory(config, record["steps"])
     sb3_env = make_sb3_vec_env(venv, config.reward_scale)
     try:
         model = PPO.load(path / "model.zip", env=sb3_env, device="cpu")
@@ -432,8 +451,9 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
 
-    def venv_factory(cfg):
-        return TrackingVectorEnv(cfg.n_envs, cfg.sim_config, observation=cfg.observation,
+    def venv_factory(cfg, steps):
+        return TrackingVectorEnv(cfg.n_envs, cfg.training_sim_config(steps),
+                                 observation=cfg.observation,
                                  reward=cfg.reward, pool_size=cfg.pool_size, parallel=False,
                                  box_margin_m=cfg.box_margin_m,
                                  wall_fraction=cfg.wall_fraction,
@@ -452,7 +472,7 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
             config = dataclasses.replace(config, total_steps=total_steps)
         torch.set_num_threads(config.torch_threads)
         torch.manual_seed(config.seed)
-        venv = venv_factory(config)
+        venv = venv_factory(config, 0)
         sb3_env = make_sb3_vec_env(venv, config.reward_scale)
         lr0 = config.learning_rate
         model = PPO(
@@ -486,11 +506,24 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
     def checkpoint():
         record["steps"] = int(model.num_timesteps)
         record["wall_s"] = time.perf_counter() - wall0
-        _save_checkpoint(out, model, venv, record)
+        _save_checkpoint(out, model, sb3_env.venv, record)
+
+    def next_phase(steps: int) -> None:
+        """The curriculum's switch to the domain, at the first rollout from
+        ``nominal_steps``: a new environment under the adapter, reset with seeds of its
+        own (``seed + n_envs ..``), every episode starting afresh."""
+        sim = config.training_sim_config(steps)
+        if sim.plant == sb3_env.venv.config.plant:
+            return
+        sb3_env.venv = venv_factory(config, steps)
+        obs, _ = sb3_env.venv.reset(seed=config.seed + config.n_envs)
+        model._last_obs = obs
+        model._last_episode_starts = np.ones(config.n_envs, dtype=bool)
 
     class Hooks(BaseCallback):
         def _on_rollout_start(self) -> None:
             steps = self.model.num_timesteps
+            next_phase(steps)
             last = record["curve"][-1]["steps"] if record["curve"] else -1
             if steps - max(last, 0) >= config.eval_every_steps or last < 0:
                 evaluate_now()
