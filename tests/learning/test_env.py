@@ -119,6 +119,19 @@ def test_tracking_reward_ignores_the_action_change_and_pays_no_hold_bonus():
         corrected_reward(e, e, moved)[0], abs=1e-12)
 
 
+def test_the_printed_and_corrected_rewards_keep_their_bits():
+    """The reward kernel got a third mode (tracking); the other two must give the bits
+    they gave before it (hashes taken with that kernel), so the policies trained on them
+    and their records stay reproducible."""
+    import hashlib
+    rng = np.random.Generator(np.random.PCG64(2026))
+    p, v = rng.normal(scale=0.05, size=(4000, 2)), rng.normal(scale=0.2, size=(4000, 2))
+    a = rng.normal(scale=0.02, size=(4000, 2))
+    a[::7] = 0.0  # unchanged actions: the fifth term's bonus
+    for fn, want in ((thesis_reward, "1ef16f9c684af17f"), (corrected_reward, "02468ec1ca88ee78")):
+        assert hashlib.sha256(fn(p, v, a).tobytes()).hexdigest()[:16] == want
+
+
 def test_reward_functions_are_the_step_kernel_looped():
     from agiletrack.learning.env import ALPHA, corrected_reward, step_reward, tracking_reward
     rng = np.random.Generator(np.random.PCG64(8))
@@ -241,6 +254,7 @@ def numpy_observation(observation, state, now, ahead, a1, a2):
 
 
 @pytest.mark.parametrize("observation, reward", [("feedforward", "corrected"),
+                                                 ("feedforward", "tracking"),
                                                  ("feedforward-wall", "corrected"),
                                                  ("thesis", "thesis")])
 def test_compiled_step_equals_the_numpy_reference_functions(observation, reward):
@@ -252,7 +266,9 @@ def test_compiled_step_equals_the_numpy_reference_functions(observation, reward)
     venv.reset(seed=2)
     c = venv._core
     hold = AltitudeHold(8, dt_s=c.config.control_dt_s)
-    fn = thesis_reward if reward == "thesis" else corrected_reward
+    from agiletrack.learning.env import tracking_reward
+    fn = {"thesis": thesis_reward, "corrected": corrected_reward,
+          "tracking": tracking_reward}[reward]
     rng = np.random.Generator(np.random.PCG64(5))
     rows = np.arange(8)
     for _ in range(150):

@@ -48,8 +48,8 @@ def test_short_run_writes_checkpoints_curve_and_policies(trained):
     # trained under its domain, and the manifest says so
     assert pol.manifest["plant"] == "realistic"
     assert PPOTrainConfig.from_dict(pol.manifest["training"]).plant == REALISTIC
-    # the checkpoint at 0 holds the nominal environment (no plant state), the one at
-    # 2048 the domain's, switched to at 512
+    # the last checkpoints hold the domain's environment, switched to at 512 (the one at 0,
+    # the nominal one, is pruned: test_resume_before_the_curriculum_switch_continues_exactly)
     cks = sorted((a / "checkpoints").glob("step-*"))
     assert [c.name for c in cks] == ["step-000000001024", "step-000000002048"]
     with np.load(cks[-1] / "env.npz") as z:
@@ -106,6 +106,38 @@ def test_resume_picks_up_the_step_count_and_continues_exactly(trained, tmp_path)
     # interrupted == uninterrupted
     for (wa, ba), (wb, bb) in zip(a.weights, b.weights, strict=True):
         assert np.array_equal(wa, wb) and np.array_equal(ba, bb)
+
+
+def test_resume_before_the_curriculum_switch_continues_exactly(trained, tmp_path):
+    out, _ = trained
+
+    def stop_at_once(steps, total, record):
+        raise Interrupt  # just after the checkpoint at 0, before the switch at 512
+
+    with pytest.raises(Interrupt):
+        train(PPOTrainConfig(**TINY), tmp_path / "b0", progress=stop_at_once)
+    ck = latest_checkpoint(tmp_path / "b0")
+    assert ck.name == "step-000000000000"
+    with np.load(ck / "env.npz") as z:  # the nominal environment: no plant state
+        assert not any(k.startswith("plant.") for k in z.files)
+    train(None, tmp_path / "b0", resume=True)  # builds it, then switches at 512
+    a = MLPPolicy.load(out / "a" / "policy.npz")
+    b = MLPPolicy.load(tmp_path / "b0" / "policy.npz")
+    for (wa, ba), (wb, bb) in zip(a.weights, b.weights, strict=True):
+        assert np.array_equal(wa, wb) and np.array_equal(ba, bb)
+
+
+def test_a_run_ending_at_the_switch_resumes_under_the_domain(tmp_path):
+    # 512 steps is one rollout: the run ends where the domain starts, before any rollout
+    # under it; its last checkpoint must hold the domain's environment, which a resume builds
+    rec = train(PPOTrainConfig(**{**TINY, "total_steps": 512}), tmp_path / "e")
+    assert rec["steps"] == 512
+    assert MLPPolicy.load(tmp_path / "e" / "policy.npz").manifest["plant"] == "nominal"
+    with np.load(latest_checkpoint(tmp_path / "e") / "env.npz") as z:
+        assert any(k.startswith("plant.draw.") for k in z.files)
+    rec = train(None, tmp_path / "e", resume=True, total_steps=1024)
+    assert rec["steps"] == 1024
+    assert MLPPolicy.load(tmp_path / "e" / "policy.npz").manifest["plant"] == "realistic"
 
 
 def test_resume_without_a_checkpoint_is_an_error_not_a_fresh_start(tmp_path):

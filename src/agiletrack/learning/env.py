@@ -47,8 +47,8 @@ the action change in deg/s; ``alpha = (0.027, 0.027, 0.0085, 0.0085, 4)``):
   printed, the fifth term pays only for an action that does not change at all, and
   an action clipped to the box does not: a policy trained on ``corrected`` learned to
   hold its commands past the clip for that bonus (held at the limit on 73 % of the
-  steps after 6 M steps under the realistic domain, where noisy observations leave it
-  no other way to earn the term), and its tracking got worse the longer it trained.
+  steps after 3 M nominal and 3 M realistic-domain steps, where noisy observations leave
+  it no other way to earn the term), and its tracking got worse the longer it trained.
 
 ``wall_penalty`` (default 0) subtracts ``wall_penalty * (1 - d / 1 cm)^2`` per
 step for each x or y wall (of the box that ends the episode, so shrunk by

@@ -126,7 +126,7 @@ class PPOTrainConfig:
     ====================  ======  ==================================================
     """
 
-    total_steps: int = 6_000_000  # decision: the default fits in 5 min on our 2 cores
+    total_steps: int = 6_000_000  # decision: the nominal policy's budget (the 5 min goal)
     n_envs: int = 256  # decision: many vehicles, short rollouts (the batch is nearly free)
     n_steps: int = 64
     n_minibatches: int = 4  # decision: 4096-sample minibatches run fast on CPU
@@ -291,7 +291,9 @@ def export_policy(model, config: PPOTrainConfig, extra: dict | None = None) -> M
                 "action_layout": ["phi_cmd", "theta_cmd"],
                 "normalisation": "fixed divisors agiletrack.control.observation.FF_SCALE "
                                  "(feedforward) or none (thesis); no running statistics",
-                "firmware": config.firmware, "plant": config.plant.name,
+                "firmware": config.firmware,
+                # the plant it trained on last (nominal for a run that ended in the curriculum)
+                "plant": config.training_sim_config(max(model.num_timesteps - 1, 0)).plant.name,
                 "training": config.to_dict()}
     manifest.update(extra or {})
     return MLPPolicy(weights, manifest)
@@ -411,7 +413,7 @@ def _load_checkpoint(path: Path, venv_factory):
     if model.num_timesteps != record["steps"]:
         raise CheckpointError(f"{path}: model step count {model.num_timesteps} differs from the "
                               f"record's {record['steps']}")
-    return model, venv, sb3_env, config, record
+    return model, sb3_env, config, record
 
 
 def write_curve_csv(rows: list[dict], path) -> None:
@@ -460,7 +462,7 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
                                  wall_penalty=cfg.wall_penalty)
 
     if resume:
-        model, venv, sb3_env, config, record = _load_checkpoint(latest_checkpoint(out),
+        model, sb3_env, config, record = _load_checkpoint(latest_checkpoint(out),
                                                                 venv_factory)
         if total_steps is not None:
             config = dataclasses.replace(config, total_steps=total_steps)
@@ -472,8 +474,7 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
             config = dataclasses.replace(config, total_steps=total_steps)
         torch.set_num_threads(config.torch_threads)
         torch.manual_seed(config.seed)
-        venv = venv_factory(config, 0)
-        sb3_env = make_sb3_vec_env(venv, config.reward_scale)
+        sb3_env = make_sb3_vec_env(venv_factory(config, 0), config.reward_scale)
         lr0 = config.learning_rate
         model = PPO(
             "MlpPolicy", sb3_env, learning_rate=lambda remaining: lr0 * remaining,
@@ -539,6 +540,10 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=Hooks(), reset_num_timesteps=False)
     evaluate_now()
+    # a run that ends past nominal_steps before the switch (it happens at a rollout start)
+    # switches now, as an uninterrupted longer run would at its next rollout: the checkpoint
+    # holds the environment its step belongs to, which is what a resume builds
+    next_phase(int(model.num_timesteps))
     checkpoint()
     final = record["curve"][-1]
     export_policy(model, config, {"validation": final, "steps": final["steps"],
