@@ -150,3 +150,46 @@ def test_closed_loop_records_the_setpoint_in_force_at_the_last_sample():
     _, res = _drive(loop, [traj], record=[0])
     assert np.array_equal(res.recording["setpoint"][-1], loop.sim.setpoint)
     assert res.control_ms.shape == (loop.n_samples - 1,)
+
+
+class _Watcher(Controller):
+    """Hovers; keeps each call's ``ref.active``."""
+
+    name = "watcher"
+
+    def reset(self, n, config, trajectories=None):
+        from agiletrack.core.setpoints import AltitudeHold
+        self.hold = AltitudeHold(n, dt_s=config.control_dt_s)
+        self.seen = []
+
+    def __call__(self, state, ref):
+        from agiletrack.core.setpoints import from_attitude_altitude
+        self.seen.append(None if ref.active is None else ref.active.copy())
+        z = np.zeros(state.shape[0])
+        return from_attitude_altitude(z, z, state, self.hold, ref.pos_m[:, 2], ref.vel_m_s[:, 2],
+                                      ref.acc_m_s2[:, 2])
+
+
+def test_skip_finished_marks_vehicles_past_their_span_inactive_but_recorded_ones():
+    trajs = [hover_trajectory(duration_s=d) for d in (0.5, 1.0, 0.3)]
+    w = _Watcher()
+    run_batch(w, trajs)
+    assert all(a is None for a in w.seen)  # by default every vehicle counts
+    run_batch(w, trajs, skip_finished=True, record=[2])
+    act = np.array(w.seen)  # (steps, 3): the step from sample k counts while k < last sample
+    assert act.shape == (100, 3)
+    assert act[:49, 0].all() and not act[50:, 0].any()
+    assert act[:, 1].all()  # the longest span
+    assert act[:, 2].all()  # recorded: kept active past its span
+
+
+def test_skip_finished_changes_no_metric_of_cem():
+    from agiletrack.core.plant import REALISTIC
+    trajs = thesis_suite(6, first_seed=20030)  # spans of different lengths
+    cfg = SimConfig(plant=REALISTIC)
+    a = run_batch(make_controller("cem"), trajs, cfg, seed=3)
+    b = run_batch(make_controller("cem"), trajs, cfg, seed=3, skip_finished=True)
+    for key in a.rms:
+        assert np.array_equal(a.rms[key], b.rms[key])
+    for f in ("pos_rms_cm", "max_pos_error_cm", "crashed", "out_of_bounds"):
+        assert np.array_equal(getattr(a, f), getattr(b, f))

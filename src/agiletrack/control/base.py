@@ -25,6 +25,12 @@ class Reference:
 
     ``pos_m, vel_m_s, acc_m_s2, jerk_m_s3, snap_m_s4`` are ``(N, 3)``; ``yaw_rad``
     ``(N,)`` (constant per trajectory, so the reference yaw rate is zero).
+
+    ``active`` ``(N,)`` bool, or ``None`` (every vehicle): the vehicles whose commands
+    still count.  A driver that reads nothing of a vehicle past its own span (a
+    robustness sweep) marks it inactive; a tracker may then give it any finite setpoint
+    at less cost (``cem`` skips its solve), and must fly the active ones exactly as it
+    would otherwise (each vehicle's commands depend on its own rows only).
     """
 
     t_s: float
@@ -34,9 +40,10 @@ class Reference:
     jerk_m_s3: np.ndarray
     snap_m_s4: np.ndarray
     yaw_rad: np.ndarray
+    active: np.ndarray | None = None
 
     @classmethod
-    def from_samples(cls, t_s: float, samples, yaw_rad) -> Reference:
+    def from_samples(cls, t_s: float, samples, yaw_rad, active=None) -> Reference:
         """The reference of one step from ``samples (N, 5, 3)`` (pos, vel, acc, jerk,
         snap: what :meth:`~agiletrack.reference.trajectory.Trajectory.evaluate_all`
         gives, one row per vehicle) and ``yaw_rad (N,)``: the one place a closed loop
@@ -47,7 +54,7 @@ class Reference:
                              f"got {samples.shape}")
         return cls(t_s=t_s, pos_m=samples[:, 0], vel_m_s=samples[:, 1],
                    acc_m_s2=samples[:, 2], jerk_m_s3=samples[:, 3], snap_m_s4=samples[:, 4],
-                   yaw_rad=np.asarray(yaw_rad, dtype=float))
+                   yaw_rad=np.asarray(yaw_rad, dtype=float), active=active)
 
 
 class Controller(abc.ABC):

@@ -397,18 +397,20 @@ def _solve_one(v, mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, t
 
 
 @njit(cache=True, parallel=True)
-def _solve_batch_parallel(mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, tick0,
-                          ints, reals, a_arx, b_arx, P, G, noise, costs_out, trace):
-    for v in prange(mean.shape[0]):
+def _solve_batch_parallel(rows, mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt,
+                          tick0, ints, reals, a_arx, b_arx, P, G, noise, costs_out, trace):
+    for j in prange(rows.shape[0]):  # the vehicles solved (Reference.active)
+        v = rows[j]
         _solve_one(v, mean, x0[v], hist_y[v], hist_u[v], psi[v], ref[v], u_prev[v], X0[v],
                    fw0[v], sp_alt[v], tick0, ints, reals, a_arx, b_arx, P, G, noise,
                    costs_out, trace)
 
 
 @njit(cache=True)
-def _solve_batch_serial(mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, tick0,
-                        ints, reals, a_arx, b_arx, P, G, noise, costs_out, trace):
-    for v in range(mean.shape[0]):
+def _solve_batch_serial(rows, mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt,
+                        tick0, ints, reals, a_arx, b_arx, P, G, noise, costs_out, trace):
+    for j in range(rows.shape[0]):
+        v = rows[j]
         _solve_one(v, mean, x0[v], hist_y[v], hist_u[v], psi[v], ref[v], u_prev[v], X0[v],
                    fw0[v], sp_alt[v], tick0, ints, reals, a_arx, b_arx, P, G, noise,
                    costs_out, trace)
@@ -566,9 +568,10 @@ class CEMController(Controller):
         new[:, K - 1] = self.ff_table[:, tail]
         self.mean = new
 
-    def solve(self, state: np.ndarray) -> np.ndarray:
-        """One cross-entropy solve for every vehicle from the observed state;
-        returns the first command of each plan (``(N, 2)`` roll, pitch [rad])."""
+    def solve(self, state: np.ndarray, active=None) -> np.ndarray:
+        """One cross-entropy solve for every vehicle from the observed state (``active``
+        ``(N,)`` bool: only those; the others keep their shifted plan); returns the first
+        command of each plan (``(N, 2)`` roll, pitch [rad])."""
         c = self.config
         H = c.horizon_steps
         k = self.step_index
@@ -593,8 +596,11 @@ class CEMController(Controller):
             X0, fw0, sp_alt = self._no_full
         keys = _step_keys(c.seed, k, 1)
         noise = _noise_table(keys[0], c.iterations * c.samples * c.n_knots * 2)
-        kern = _solve_batch_parallel if self.n >= self.PARALLEL_MIN_BATCH else _solve_batch_serial
-        kern(self.mean, x0, hist_y, hist_u, psi, ref, self.u_prev, X0, fw0, sp_alt,
+        rows = (np.arange(self.n, dtype=np.int64) if active is None
+                else np.flatnonzero(active).astype(np.int64))
+        kern = _solve_batch_parallel if rows.shape[0] >= self.PARALLEL_MIN_BATCH \
+            else _solve_batch_serial
+        kern(rows, self.mean, x0, hist_y, hist_u, psi, ref, self.u_prev, X0, fw0, sp_alt,
              self._shadow.tick, self._ints, self._reals, self.a_arx, self.b_arx, self._P,
              self._G, noise, self.last_costs, self.trace)
         return self.mean[:, 0].copy()
@@ -603,7 +609,7 @@ class CEMController(Controller):
         c = self.config
         if self.step_index > 0:
             self._shift()
-        u = self.solve(state)
+        u = self.solve(state, ref.active)
         # Fig. 5.1 compensator: PI on the measured position error, in the yaw frame
         e = ref.pos_m[:, 0:2] - state[:, POS_XY]
         lim = math.radians(c.comp_limit_deg)

@@ -262,7 +262,9 @@ def run_robustness(trackers=DEFAULT_TRACKERS, n_runs: int = DEFAULT_N, seed: int
                 if progress is not None:
                     def cb(k, _n, done=done, width=width, name=name):
                         progress(name, done + k * width, total)
-                r = run_batch(ctrl, batch, config, seed=seed, plant_draw=draw, progress=cb)
+                # no metric reads a vehicle past its span: cem skips those solves
+                r = run_batch(ctrl, batch, config, seed=seed, plant_draw=draw, progress=cb,
+                              skip_finished=True)
                 done += width * steps[id(s)]
                 if progress is not None:
                     progress(name, done, total)

@@ -177,8 +177,11 @@ class ClosedLoop:
     """
 
     def __init__(self, controller: Controller, config: SimConfig | None = None, *,
-                 seed=None, log: bool = False, plant_draw=None):
+                 seed=None, log: bool = False, plant_draw=None, skip_finished: bool = False):
         self.controller = controller
+        #: mark the vehicles past their own span (not recorded) inactive in each
+        #: :class:`~agiletrack.control.base.Reference`: no metric reads them
+        self.skip_finished = bool(skip_finished)
         self.config = config if config is not None else SimConfig()
         self.seed = seed
         #: per-vehicle plants (:class:`~agiletrack.core.plant.PlantDraw`) instead of
@@ -281,7 +284,12 @@ class ClosedLoop:
         """One control period: the controller on the last observation and the
         reference ``samples`` ``(N, 5, 3)`` at ``t_s``, then the simulator.  Returns
         the setpoint ``(N, 4)``; the new observation is :attr:`obs`."""
-        ref = Reference.from_samples(t_s, samples, self.yaw_rad)
+        active = None
+        if self.skip_finished:  # the step from sample k is measured at k + 1 at the earliest
+            active = self._k < self.last_sample
+            if self._rec is not None:
+                active[self._rec["vehicles"]] = True
+        ref = Reference.from_samples(t_s, samples, self.yaw_rad, active)
         t0 = time.perf_counter()
         sp = self.controller(self.obs, ref)
         self._ctrl_ms.append((time.perf_counter() - t0) * 1e3 / self.n)
@@ -321,7 +329,7 @@ class ClosedLoop:
 
 def run_batch(controller: Controller, trajectories, config: SimConfig | None = None, *,  # noqa: PLR0913  (keyword-only options)
               seed=None, record=None, log: bool = False, start_offset_m=None,
-              progress=None, plant_draw=None) -> BatchResult:
+              progress=None, plant_draw=None, skip_finished: bool = False) -> BatchResult:
     """Fly ``controller`` on every trajectory at once (vehicle ``i`` on trajectory ``i``):
     a :class:`ClosedLoop` measured at every control step ``k = 0 ..`` to the end of
     the longest trajectory, the reference sampled ``REF_CHUNK_STEPS`` steps at a time.
@@ -334,8 +342,12 @@ def run_batch(controller: Controller, trajectories, config: SimConfig | None = N
     ``progress``, if given, is called as ``progress(done_steps, total_steps)``.
     ``plant_draw``: each vehicle's plant (a
     :class:`~agiletrack.core.plant.PlantDraw`), else ``config.plant`` drawn from ``seed``.
+    ``skip_finished``: a vehicle past its own span (and not recorded) is inactive in the
+    controller's reference (:class:`~agiletrack.control.base.Reference`): every metric the
+    same, its flight after its span not (the batch flies to the longest span's end).
     """
-    loop = ClosedLoop(controller, config, seed=seed, log=log, plant_draw=plant_draw)
+    loop = ClosedLoop(controller, config, seed=seed, log=log, plant_draw=plant_draw,
+                      skip_finished=skip_finished)
     loop.reset(trajectories, start_offset_m=start_offset_m, record=record)
     trajs, dt, n_steps = loop.trajectories, loop.dt_s, loop.n_samples
     refs = None
