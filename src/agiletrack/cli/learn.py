@@ -125,20 +125,15 @@ def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_
                               progress=progress)
     from agiletrack.experiments import figures as plots
     outp = Path(out)
-    cfg_done = record["config"]
-    plant_name = cfg_done.get("plant", {}).get("name", "nominal")  # before the field: nominal
-    plots.training_curve_figure(record["curve"], outp / "curve.png", domain=plant_name,
-                                domain_from_steps=(cfg_done.get("nominal_steps", 0)
-                                                   if plant_name != "nominal" else 0))
+    done = PPOTrainConfig.from_dict(record["config"])  # older records: their defaults
+    plots.training_curve_figure(record["curve"], outp / "curve.png", domain=done.plant.name,
+                                domain_from_steps=0 if done.plant.nominal else done.nominal_steps)
     if as_json:
         emit_json(record)
         return
     best = record["best"]
-    firmware = record["config"].get("firmware", "thesis")  # records before the field: thesis
-    plant = record["config"].get("plant", {"name": "nominal"})  # before the field: nominal
-    plant = plant.get("name", "nominal") if isinstance(plant, dict) else str(plant)
-    print_table(f"ppo: {record['steps']:,} steps in {record['wall_s']:.0f} s ({firmware} "
-                f"firmware, {plant} plant)", [
+    print_table(f"ppo: {record['steps']:,} steps in {record['wall_s']:.0f} s ({done.firmware} "
+                f"firmware, {done.plant.name} plant)", [
         ["validation (mean RMS)", "x [cm]", "y [cm]", "vx [cm/s]", "vy [cm/s]", "crash/OOB",
          "wall-stop failures"],
         ["final"] + [f"{record['curve'][-1][k]:.2f}" for k in ("x_cm", "y_cm", "vx_cm_s",

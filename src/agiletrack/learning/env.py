@@ -140,7 +140,9 @@ class RewardMode(enum.Enum):
 
 
 #: the code of each reward mode in the compiled step (:func:`step_reward`)
-REWARD_CODE = {RewardMode.THESIS: 0, RewardMode.CORRECTED: 1, RewardMode.TRACKING: 2}
+_THESIS_CODE, _CORRECTED_CODE, _TRACKING_CODE = 0, 1, 2
+REWARD_CODE = {RewardMode.THESIS: _THESIS_CODE, RewardMode.CORRECTED: _CORRECTED_CODE,
+               RewardMode.TRACKING: _TRACKING_CODE}
 
 
 
@@ -219,13 +221,13 @@ def step_reward(ex, ey, evx, evy, rate_x, rate_y, mode, alpha):
     r += math.exp(-alpha[1] * (abs(ey) * M_TO_CM)) - 1.0
     r += math.exp(-alpha[2] * (abs(evx) * M_TO_CM)) - 1.0
     r += math.exp(-alpha[3] * (abs(evy) * M_TO_CM)) - 1.0
-    if mode != 2:
+    if mode != _TRACKING_CODE:
         rate_deg_s = math.degrees(math.sqrt(rate_x * rate_x + rate_y * rate_y))
         r += math.exp(-alpha[4] * rate_deg_s) - 1.0
     r *= 2.0
-    if mode == 1:
+    if mode == _CORRECTED_CODE:
         r += 2.0 * alpha.shape[0]
-    elif mode == 2:
+    elif mode == _TRACKING_CODE:
         r += 2.0 * (alpha.shape[0] - 1)
     return r
 

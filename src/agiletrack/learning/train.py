@@ -165,13 +165,12 @@ class PPOTrainConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "plant", plant_model(self.plant))
         for name in ("total_steps", "n_envs", "n_steps", "n_minibatches", "n_epochs", "pool_size",
-                     "eval_every_steps", "n_validation", "torch_threads"):
+                     "eval_every_steps", "n_validation", "torch_threads", "nominal_steps"):
+            least = 0 if name == "nominal_steps" else 1  # a curriculum may be empty
             v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ConfigError(f"PPOTrainConfig.{name}: must be an integer >= 1, got {v!r}")
-        v = self.nominal_steps
-        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-            raise ConfigError(f"PPOTrainConfig.nominal_steps: must be an integer >= 0, got {v!r}")
+            if not isinstance(v, int) or isinstance(v, bool) or v < least:
+                raise ConfigError(f"PPOTrainConfig.{name}: must be an integer >= {least}, "
+                                  f"got {v!r}")
         if (self.n_envs * self.n_steps) % self.n_minibatches:
             raise ConfigError(f"PPOTrainConfig.n_minibatches: must divide n_envs x n_steps = "
                              f"{self.n_envs * self.n_steps}, got {self.n_minibatches}")
