@@ -29,15 +29,17 @@ def console():
 
 
 def print_table(title, rows, out=None) -> None:
-    """``rows[0]`` the header, first column left-aligned, the others right-aligned."""
+    """``rows[0]`` the header, first column left-aligned, the others right-aligned.
+    Every string is plain text: a unit such as ``[cm]`` is printed, not read as markup."""
     from rich.console import Console
     from rich.table import Table
+    from rich.text import Text
     out = out or Console()
-    t = Table(title=title)
+    t = Table(title=Text(str(title)))
     for i, h in enumerate(rows[0]):
-        t.add_column(h, justify="left" if i == 0 else "right")
+        t.add_column(Text(str(h)), justify="left" if i == 0 else "right")
     for r in rows[1:]:
-        t.add_row(*[str(c) for c in r])
+        t.add_row(*[Text(str(c)) for c in r])
     out.print(t)
 
 

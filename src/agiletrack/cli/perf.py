@@ -31,6 +31,13 @@ def bench(quick, cem_tradeoff, out, as_json):
     for b, v in doc["sim_steps_per_s"].items():
         rows.append([f"simulator, batch {b} [vehicle-steps/s]", f"{v:,.0f}"])
     rows.append(["10 s flight, batch 1 [ms]", f"{doc['flight_10s_batch1_ms']:.1f}"])
+    for name, v in doc["firmware_steps_per_s_64"].items():
+        rows.append([f"firmware {name}, batch 64 [vehicle-steps/s] (10 s flight of 64 [ms])",
+                     f"{v:,.0f} ({doc['firmware_flight_10s_batch64_ms'][name]:.0f})"])
+    po = doc["plant_overhead_4096"]
+    rows.append([f"plant model, everything on, batch {po['batch']} [vehicle-steps/s] "
+                 "(slowdown against nominal)",
+                 f"{po['everything_steps_per_s']:,.0f} ({po['slowdown']:.2f}x)"])
     cem = doc["cem_solve_ms"]
     rows.append(["cem solve, one vehicle, one core [ms] median / p99",
                  f"{cem['median']:.3f} / {cem['p99']:.3f}"])
