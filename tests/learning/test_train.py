@@ -10,13 +10,17 @@ from helpers import cli_error_line, run_cli
 torch = pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 
+import contextlib
+
 from agiletrack.control.ppo import MLPPolicy
 from agiletrack.core.plant import NOMINAL, REALISTIC, PlantModel, uniform
 from agiletrack.learning.train import (
     CheckpointError,
     PPOTrainConfig,
+    RunControl,
     export_policy,
     latest_checkpoint,
+    load_model,
     train,
 )
 
@@ -73,9 +77,8 @@ def test_the_curriculum_trains_on_the_nominal_plant_first():
 
 
 def test_numpy_inference_equals_the_torch_policy(trained):
-    from stable_baselines3 import PPO
     out, _ = trained
-    model = PPO.load(latest_checkpoint(out / "a") / "model.zip", device="cpu")
+    model = load_model(latest_checkpoint(out / "a"))
     pol = export_policy(model, PPOTrainConfig(**TINY))
     obs = np.random.Generator(np.random.PCG64(3)).normal(size=(64, 18)).astype(np.float32)
     with torch.no_grad():
@@ -146,17 +149,165 @@ def test_resume_without_a_checkpoint_is_an_error_not_a_fresh_start(tmp_path):
     assert not (tmp_path / "empty" / "policy.npz").exists()
 
 
-def test_a_corrupted_checkpoint_is_a_clear_error(trained, tmp_path):
+def _same_weights(pa, pb) -> bool:
+    a, b = MLPPolicy.load(pa), MLPPolicy.load(pb)
+    return all(np.array_equal(wa, wb) and np.array_equal(ba, bb)
+               for (wa, ba), (wb, bb) in zip(a.weights, b.weights, strict=True))
+
+
+def test_a_damaged_newest_checkpoint_falls_back_to_the_older_intact_one(trained, tmp_path):
     out, _ = trained
     c = tmp_path / "c"
     shutil.copytree(out / "a", c)
-    ck = latest_checkpoint(c)
-    (ck / "model.zip").write_bytes(b"not a zip")
-    with pytest.raises(CheckpointError, match=r"model\.zip: cannot load the model"):
+    newest = latest_checkpoint(c)
+    raw = bytearray((newest / "learner.npz").read_bytes())
+    raw[len(raw) // 2] ^= 0xFF  # one flipped byte: the zip may still open, the hash differs
+    (newest / "learner.npz").write_bytes(bytes(raw))
+    heard = []
+    assert latest_checkpoint(c).name == "step-000000001024"
+    rec = train(None, c, resume=True, control=RunControl(warn=heard.append))
+    assert len(heard) == 1 and newest.name in heard[0] and "learner.npz" in heard[0]
+    assert "checksum" in heard[0] and "step-000000001024" in heard[0]
+    assert rec["steps"] == 2048 and _same_weights(out / "a" / "policy.npz", c / "policy.npz")
+    # nothing intact: one error naming the newest and its problem
+    for ck in (c / "checkpoints").glob("step-*"):
+        (ck / "env.npz").write_bytes(b"not an npz")
+    with pytest.raises(CheckpointError, match=r"step-000000002048: env\.npz: checksum mismatch; "
+                                              r"no intact checkpoint"):
         train(None, c, resume=True)
-    (ck / "record.json").write_text("{")
-    with pytest.raises(CheckpointError, match=r"record\.json: unreadable"):
+    (latest_checkpoint.__globals__["_checkpoint_dirs"](c)[-1] / "checkpoint.json").unlink()
+    with pytest.raises(CheckpointError, match=r"checkpoint\.json missing"):
         train(None, c, resume=True)
+
+
+class _Payload:
+    """Unpickling this writes the marker file: code run from a crafted file."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (exec, (f"open({self.marker!r}, 'w').write('ran')",))
+
+
+def test_no_file_of_a_run_folder_is_ever_unpickled(trained, tmp_path):
+    """A pickled payload in place of each file of a run folder, in turn (and an
+    stable-baselines3 model.zip whose data holds one), is never executed: the resume
+    and the policy loads fail or pass it over, and the marker is never written."""
+    import pickle
+    import zipfile
+
+    from agiletrack.core.errors import AgiletrackError
+    out, _ = trained
+    marker = tmp_path / "ran"
+    blob = pickle.dumps(_Payload(marker))
+    pickle.loads(blob)  # the payload works ...
+    assert marker.exists()
+    marker.unlink()  # ... and is never run again below
+    src = out / "a"
+    files = sorted(p.relative_to(src) for p in src.rglob("*") if p.is_file())
+    assert any(f.name == "learner.npz" for f in files)
+    for rel in [*files, "checkpoints/step-000000002048/model.zip"]:
+        c = tmp_path / "c"
+        shutil.rmtree(c, ignore_errors=True)
+        shutil.copytree(src, c)
+        target = c / rel
+        if target.name == "model.zip":  # the old format's attack: SB3's ":serialized:" data
+            with zipfile.ZipFile(target, "w") as z:
+                z.writestr("data", json.dumps({"policy_class": {":serialized:":
+                                                                 blob.hex()}}))
+            (target.parent / "checkpoint.json").unlink()
+        else:
+            target.write_bytes(blob)
+        with contextlib.suppress(AgiletrackError):
+            train(None, c, resume=True, total_steps=2048)
+        for pol in ("policy.npz", "best_policy.npz"):
+            with contextlib.suppress(AgiletrackError):
+                MLPPolicy.load(c / pol)
+        assert not marker.exists(), f"{rel}: the payload ran"
+
+
+def test_an_old_format_checkpoint_is_refused_not_unpickled(trained, tmp_path):
+    out, _ = trained
+    c = tmp_path / "old"
+    shutil.copytree(out / "a", c)
+    for ck in (c / "checkpoints").glob("step-*"):
+        (ck / "checkpoint.json").unlink()
+        (ck / "model.zip").write_bytes(b"PK")
+    with pytest.raises(CheckpointError, match=r"older format.*model\.zip.*not loaded"):
+        latest_checkpoint(c)
+
+
+def test_an_edited_configuration_is_refused_unless_overridden(trained, tmp_path):
+    out, _ = trained
+    c = tmp_path / "edit"
+    shutil.copytree(out / "a", c)
+    rec_file = latest_checkpoint(c) / "record.json"
+    rec = json.loads(rec_file.read_text())
+    rec["config"]["reward_scale"] = 0.3
+    rec_file.write_text(json.dumps(rec))
+    with pytest.raises(CheckpointError, match=r"configuration changed.*reward_scale 0\.1 -> "
+                                              r"0\.3.*--override reward_scale"):
+        train(None, c, resume=True, total_steps=2560)
+    with pytest.raises(ValueError, match="override: nosuch: not a PPOTrainConfig field"):
+        train(None, c, resume=True, override=["nosuch"])
+    done = train(None, c, resume=True, total_steps=2560, override=["reward_scale"])
+    assert done["steps"] == 2560 and done["config"]["reward_scale"] == 0.3
+    man = json.loads((latest_checkpoint(c) / "checkpoint.json").read_text())
+    assert man["config"]["reward_scale"] == 0.3  # the run's configuration from now on
+
+
+def test_a_stop_checkpoints_at_the_rollout_start_and_resumes_exactly(trained, tmp_path):
+    """stop() (what SIGINT sets) mid-run: a checkpoint where no validation falls
+    (rollouts of 512 steps, validations every 1024), no final policy; the resume
+    ends where the uninterrupted run did, bit for bit."""
+    out, _ = trained
+    asked = []
+
+    def stop():
+        asked.append(1)
+        return len(asked) >= 4  # at the rollout start of step 1536
+
+    rec = train(PPOTrainConfig(**TINY), tmp_path / "s", control=RunControl(stop=stop))
+    assert rec["interrupted"] and rec["steps"] == 1536
+    assert latest_checkpoint(tmp_path / "s").name == "step-000000001536"
+    assert not (tmp_path / "s" / "policy.npz").exists()
+    rec = train(None, tmp_path / "s", resume=True)
+    assert rec["steps"] == 2048 and "interrupted" not in rec
+    assert _same_weights(out / "a" / "policy.npz", tmp_path / "s" / "policy.npz")
+
+
+def test_checkpoints_by_wall_time_between_validations(tmp_path):
+    seen = []
+
+    def look(steps, total, record):
+        seen.append(sorted(p.name for p in (tmp_path / "w" / "checkpoints").glob("step-*")))
+
+    train(PPOTrainConfig(**{**TINY, "total_steps": 1536, "eval_every_steps": 100_000}),
+          tmp_path / "w", control=RunControl(checkpoint_every_s=1e-6, progress=look))
+    # validation (and a checkpoint) only at 0 and at the end; the clock adds one per rollout
+    assert "step-000000000512" in seen[2] and "step-000000001024" in seen[3]
+    with pytest.raises(ValueError, match="checkpoint_every_s"):
+        RunControl(checkpoint_every_s=0.0)
+
+
+def test_one_run_per_folder(trained, tmp_path):
+    from agiletrack.core._io import RunLockedError, run_lock
+    out, _ = trained
+    c = tmp_path / "busy"
+    shutil.copytree(out / "a", c)
+    with run_lock(c), pytest.raises(RunLockedError, match=r"busy: in use by another run "
+                                                          r"\(process \d+ on "):
+        train(None, c, resume=True)
+    assert not list(tmp_path.glob(".*"))  # the lock file goes with its run
+    # a fresh run does not write into another run's folder
+    with pytest.raises(CheckpointError, match="holds another training run"):
+        train(PPOTrainConfig(**TINY), c)
+    # what a killed run left half-written is removed
+    (c / "checkpoints" / ".tmp-step-000000003072-999").mkdir()
+    (c / ".policy.npz.k2j3.npz").write_bytes(b"half")
+    train(None, c, resume=True)
+    assert not list(c.rglob(".*"))
 
 
 def test_config_is_validated():
@@ -204,3 +355,50 @@ def test_the_plant_domain_is_a_config_field_that_round_trips():
     assert PPOTrainConfig.from_dict(old).plant == NOMINAL
     with pytest.raises(ValueError, match="unknown"):
         PPOTrainConfig(plant="no-such-domain")
+
+
+@pytest.mark.e2e
+def test_cli_sigint_checkpoints_then_resume_finishes(tmp_path):
+    """Ctrl-C (SIGINT) mid-run: a checkpoint at the next rollout start, exit 130 and the
+    resume command; the resume finishes the run.  A second run on the folder meanwhile
+    fails at once, naming the running process."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from helpers import cli_env
+    out = tmp_path / "run"
+    small = ["--n-envs", "8", "--pool-size", "4", "--n-validation", "2",
+             "--eval-every", "1000000", "--checkpoint-every-s", "3600"]
+    p = subprocess.Popen([sys.executable, "-m", "agiletrack.cli", "train", "ppo", "--out",
+                          str(out), "--steps", "1000000", *small], env=cli_env(),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not (out / "checkpoints" / "step-000000000000").is_dir():
+            assert p.poll() is None and time.monotonic() < deadline, p.communicate()
+            time.sleep(0.2)
+        r = _cli("train", "ppo", "--out", str(out), "--resume")
+        assert "in use by another run (process " in cli_error_line(r, code=2)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=300)
+    finally:
+        p.kill()
+    assert p.returncode == 130, err
+    assert "interrupted: checkpoint at step" in err and "--resume" in err
+    assert "Traceback" not in err
+    steps = int(latest_checkpoint(out).name[5:])
+    assert steps > 0  # past the step-0 checkpoint: the signal's own
+    r = _cli("train", "ppo", "--out", str(out), "--resume", "--steps", str(steps + 512),
+             "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["steps"] == steps + 512
+
+
+@pytest.mark.e2e
+def test_cli_override_errors_are_one_line(tmp_path):
+    r = _cli("train", "ppo", "--out", str(tmp_path / "x"), "--override", "reward_scale")
+    assert "--override" in cli_error_line(r, code=2)
+    r = _cli("train", "ppo", "--out", str(tmp_path / "x"), "--resume", "--override", "nosuch")
+    assert "nosuch: not a training configuration field" in cli_error_line(r, code=2)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import sys
+
 import click
 
+from agiletrack.cli.errors import EXIT_ABORTED
 from agiletrack.cli.options import (
     LibraryChoice,
     LibraryDefault,
@@ -34,7 +37,16 @@ def train():
               show_default=True, help="Folder for checkpoints, curve and policies.")
 @option("--steps", type=int, default=None, help="Total vehicle-steps (default {}).",
         help_default=_documented("total_steps", grouped))
-@click.option("--resume", is_flag=True, help="Continue from the newest checkpoint in --out.")
+@click.option("--resume", is_flag=True,
+              help="Continue from the newest intact checkpoint in --out (a damaged newer one "
+                   "is passed over with a warning).")
+@click.option("--override", default=None, metavar="FIELD[,FIELD]",
+              help="With --resume: configuration fields edited in the checkpoint's "
+                   "record.json to train on with (any other change is refused).")
+@option("--checkpoint-every-s", type=click.FloatRange(min=0.0, min_open=True), default=None,
+        help="Also checkpoint this often, in seconds of wall time (default {}); Ctrl-C or "
+             "SIGTERM checkpoints and stops.",
+        help_default=LibraryDefault("agiletrack.learning.train:CHECKPOINT_EVERY_S"))
 @option("--observation", type=LibraryChoice("agiletrack.learning.env:ObservationMode", sort=True),
         default=None, help="Observation variant (default {}).",
         help_default=_documented("observation"))
@@ -71,14 +83,21 @@ def train():
                default_help="the training configuration's, {}",
                help_default=_documented("plant", lambda m: m.name))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document at the end.")
-def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_size,
-              n_validation, no_advantage_norm, wall_fraction, wall_penalty, nominal_steps, seed,
-              firmware, plant_file, domain, as_json):
+def train_ppo(out, steps, resume, override, checkpoint_every_s, observation, reward, n_envs,
+              eval_every, pool_size, n_validation, no_advantage_norm, wall_fraction,
+              wall_penalty, nominal_steps, seed, firmware, plant_file, domain, as_json):
     """PPO on the thesis trajectory distribution (thesis §4), with validation curve and
     checkpoints; writes best_policy.npz, policy.npz, curve.csv and curve.png."""
+    import dataclasses
+    import signal
     from pathlib import Path
 
-    from agiletrack.learning.train import PPOTrainConfig, latest_checkpoint, require_torch
+    from agiletrack.learning.train import (
+        PPOTrainConfig,
+        RunControl,
+        require_torch,
+        resumable_checkpoint,
+    )
     from agiletrack.learning.train import train as run_training
     plant = plant_choice(plant_file, domain, unset=None)
     given = {k: v for k, v in (("observation", observation), ("reward", reward),
@@ -92,11 +111,22 @@ def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_
     if resume and given:
         raise click.BadParameter("a resumed run keeps its configuration; only --steps may "
                                  "change", param_hint="--resume")
+    fields = [f.strip() for f in override.split(",") if f.strip()] if override else []
+    if fields and not resume:
+        raise click.BadParameter("only a resumed run can override its configuration",
+                                 param_hint="--override")
+    known = {f.name for f in dataclasses.fields(PPOTrainConfig)}
+    if set(fields) - known:
+        raise click.BadParameter(f"{', '.join(sorted(set(fields) - known))}: not a training "
+                                 f"configuration field ({', '.join(sorted(known))})",
+                                 param_hint="--override")
+    control = RunControl(**({} if checkpoint_every_s is None
+                            else {"checkpoint_every_s": checkpoint_every_s}))
     if resume:
         if steps is not None:
             PPOTrainConfig(total_steps=steps)  # the configuration checks --steps now
         cfg = None
-        latest_checkpoint(out)  # no checkpoint: one line before anything starts
+        resumable_checkpoint(out)  # none intact: one line before anything starts
     else:
         cfg = PPOTrainConfig(**given, **({} if steps is None else {"total_steps": steps}))
         from agiletrack.core.sim import SimConfig
@@ -121,10 +151,35 @@ def train_ppo(out, steps, resume, observation, reward, n_envs, eval_every, pool_
             val = "" if last is None else f"val x {last['x_cm']:.2f} y {last['y_cm']:.2f} cm"
             bars.bar.update(state["task"], total=total, completed=done,
                             rate=f"{rate:,.0f} steps/s", val=val)
-        record = run_training(cfg, out, resume=resume, total_steps=steps if resume else None,
-                              progress=progress)
+        signals: list[int] = []
+
+        def on_signal(signum, frame):
+            if signals:  # the second: stop now, losing the rollout under way
+                raise KeyboardInterrupt
+            signals.append(signum)
+            click.echo(f"agiletrack: {signal.Signals(signum).name}: checkpointing at the next "
+                       "rollout start, then stopping (again to stop at once)", err=True)
+
+        control = dataclasses.replace(
+            control, progress=progress, stop=lambda: bool(signals),
+            warn=lambda line: click.echo(f"agiletrack: warning: {line}", err=True))
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            record = run_training(cfg, out, resume=resume,
+                                  total_steps=steps if resume else None, override=fields,
+                                  control=control)
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
     from agiletrack.experiments import figures as plots
     outp = Path(out)
+    if record.get("interrupted"):
+        click.echo(f"agiletrack: interrupted: checkpoint at step {record['steps']:,} in "
+                   f"{outp / 'checkpoints'}; continue with: agiletrack train ppo --out {out} "
+                   "--resume", err=True)
+        if as_json:
+            emit_json(record)
+        sys.exit(EXIT_ABORTED if signals[0] == signal.SIGINT else 128 + signals[0])
     done = PPOTrainConfig.from_dict(record["config"])  # older records: their defaults
     plots.training_curve_figure(record["curve"], outp / "curve.png", domain=done.plant.name,
                                 domain_from_steps=0 if done.plant.nominal else done.nominal_steps)

@@ -4,9 +4,18 @@ so nothing is ever left half-written."""
 from __future__ import annotations
 
 import os
+import socket
 import tempfile
-from contextlib import contextmanager
+import time
+from contextlib import contextmanager, suppress
 from pathlib import Path
+
+from agiletrack.core.errors import AgiletrackError
+
+try:
+    import fcntl
+except ImportError:  # Windows
+    fcntl = None
 
 
 @contextmanager
@@ -33,3 +42,57 @@ def atomic_path(path, suffix: str = ""):
 def write_text(path, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text)
+
+
+class RunLockedError(AgiletrackError):
+    """Another run holds the output folder's lock (one line naming its process)."""
+
+
+def _lock_holder(fd: int) -> str:
+    os.lseek(fd, 0, os.SEEK_SET)
+    text = os.read(fd, 512).decode("utf-8", "replace").strip()
+    return text or "a process that has not written its name yet"
+
+
+@contextmanager
+def run_lock(target):
+    """Hold ``target``'s run lock for the block: a lock file ``.<name>.lock`` beside
+    ``target`` (so that ``target`` itself can be replaced whole), locked with
+    ``flock`` and naming the holding process.  A second run on the same ``target``
+    raises :class:`RunLockedError` at once; a lock left by a killed process is free
+    (the kernel drops ``flock`` locks with their process).  The file is removed on
+    release."""
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    lock = target.parent / f".{target.name}.lock"
+    if fcntl is None:  # no flock (Windows): a lock file created exclusively
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            raise RunLockedError(f"{target}: in use by another run ({lock.read_text().strip()}; "
+                                 f"remove {lock} if that process is gone)") from None
+    else:
+        while True:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                holder = _lock_holder(fd)
+                os.close(fd)
+                raise RunLockedError(f"{target}: in use by another run ({holder})") from None
+            # its last holder may have removed the file between our open and flock
+            try:
+                if os.path.samestat(os.fstat(fd), os.stat(lock)):
+                    break
+            except FileNotFoundError:
+                pass
+            os.close(fd)
+    os.ftruncate(fd, 0)
+    started = time.strftime("%Y-%m-%d %H:%M:%S")
+    os.write(fd, f"process {os.getpid()} on {socket.gethostname()}, since {started}".encode())
+    try:
+        yield
+    finally:
+        with suppress(FileNotFoundError):
+            os.unlink(lock)
+        os.close(fd)

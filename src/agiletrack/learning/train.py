@@ -13,12 +13,25 @@ validation set (thesis trajectories, seeds ``VALIDATION_SEED0 ..``, never the
 not scored); the best score on the first is kept as ``best_policy.npz``.
 
 Checkpoints (``out/checkpoints/step-<n>/``) are written to a temporary folder
-and renamed into place; each holds the SB3 model (weights, Adam state,
-step count), the environment's full state (simulator, episode clocks, every
-vehicle's generator), the learner's last observation, the torch RNG state and
-the training record.  ``resume`` reloads the newest and continues at the start
-of the next rollout exactly where the run stopped; a missing or damaged
-checkpoint raises :class:`CheckpointError`, never a silent fresh start.
+and renamed into place; each holds only arrays and JSON, loaded without
+executing anything (no pickle, no ``torch.load``, no stable-baselines3 ``.zip``):
+``learner.npz`` (the policy and value weights, Adam's moments and step counts),
+``learner.json`` (Adam's settings, step and update counts), ``env.npz`` (the
+environment's full state: simulator, episode clocks, every vehicle's generator;
+the learner's last observation; the torch and numpy RNG states as data),
+``record.json`` (the training record, human-readable) and last
+``checkpoint.json`` (the format, the SHA-256 of each other file, the run's
+configuration and its hash).  ``resume`` continues from the newest intact one at
+the start of the next rollout exactly where the run stopped; a damaged newest
+checkpoint falls back to the next older intact one (a warning names it); none
+intact raises :class:`CheckpointError`, never a silent fresh start.  A
+configuration edited in ``record.json`` is refused unless the resume names the
+changed fields (``override``).
+
+Work kept (docs/ppo.md#checkpoints-and-resume): a checkpoint at every validation
+and at the first rollout start ``checkpoint_every_s`` after the last one, and one
+when ``stop()`` turns true (the command line's SIGINT / SIGTERM); a lock file
+(:func:`agiletrack.core._io.run_lock`) keeps a second run off the same folder.
 
 Hyperparameters (:class:`PPOTrainConfig`): stable-baselines3's PPO defaults
 (clip 0.2 as in the thesis, GAE lambda 0.95, gamma 0.99, 64-64 tanh actor and
@@ -28,19 +41,21 @@ critic, Adam 3e-4) except where a field's comment says otherwise.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from agiletrack.control.ppo import POLICY_FORMAT, MLPPolicy, PPOController
-from agiletrack.core._io import atomic_path
-from agiletrack.core.checks import parse_enum
+from agiletrack.core._io import atomic_path, run_lock
+from agiletrack.core.checks import is_real, parse_enum
 from agiletrack.core.errors import ConfigError, MissingExtraError
 from agiletrack.core.plant import (
     NOMINAL,
@@ -334,22 +349,131 @@ def _score(row: dict) -> float:
 
 
 # ------------------------------------------------------------------ checkpoints
+CHECKPOINT_FORMAT = "agiletrack.ppo-checkpoint/1"
+CHECKPOINT_MANIFEST = "checkpoint.json"  # written last: a checkpoint without it is incomplete
+_CHECKSUMMED = ("learner.npz", "learner.json", "env.npz")
+CHECKPOINT_EVERY_S = 60.0  # decision: a kill loses at most about a minute of training
+_TMP_PREFIX = ".tmp-step-"
+
+
+class CheckpointWarning(UserWarning):
+    """A damaged checkpoint passed over for an older intact one."""
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def config_sha256(config: dict) -> str:
+    """The hash of a training configuration (its JSON with sorted keys)."""
+    return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
+
+
 def _checkpoint_dirs(out: Path) -> list[Path]:
+    """Every ``step-<n>`` folder under ``out/checkpoints``, oldest first (intact or not)."""
     root = out / "checkpoints"
     if not root.is_dir():
         return []
     return sorted((p for p in root.iterdir() if p.is_dir() and p.name.startswith("step-")
-                   and (p / "record.json").is_file()), key=lambda p: int(p.name[5:]))
+                   and p.name[5:].isdigit()), key=lambda p: int(p.name[5:]))
 
 
-def latest_checkpoint(out) -> Path:
-    """The newest complete checkpoint under ``out``, or :class:`CheckpointError`."""
+def checkpoint_problem(path: Path) -> str | None:
+    """What makes the checkpoint folder ``path`` unusable, or ``None`` if it is intact:
+    its manifest missing or unreadable, a file whose SHA-256 differs from the
+    manifest's, a record that does not parse or names another step.  Reads only
+    JSON and hashes bytes: nothing in the folder is executed."""
+    man = path / CHECKPOINT_MANIFEST
+    if not man.is_file():
+        if (path / "model.zip").exists():
+            return ("an older format (stable-baselines3's model.zip, which only unpickling "
+                    "can read; not loaded)")
+        return f"{CHECKPOINT_MANIFEST} missing (written last: the checkpoint is incomplete)"
+    try:
+        m = json.loads(man.read_text())
+        files, config, steps = m["files"], m["config"], m["steps"]
+        ok = (m["format"] == CHECKPOINT_FORMAT and isinstance(files, dict)
+              and isinstance(config, dict) and isinstance(steps, int))
+    except (OSError, ValueError, KeyError, TypeError):
+        return f"{CHECKPOINT_MANIFEST} unreadable"
+    if not ok:
+        return f"{CHECKPOINT_MANIFEST}: not a {CHECKPOINT_FORMAT} manifest"
+    if m.get("config_sha256") != config_sha256(config):
+        return f"{CHECKPOINT_MANIFEST}: its configuration does not match its hash"
+    for name in _CHECKSUMMED:
+        if not (path / name).is_file():
+            return f"{name} missing"
+        if _sha256(path / name) != files.get(name):
+            return f"{name}: checksum mismatch"
+    try:
+        record = json.loads((path / "record.json").read_text())
+        if record["steps"] != steps or not isinstance(record["config"], dict):
+            return f"record.json names step {record['steps']}, the manifest {steps}"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "record.json unreadable"
+    return None
+
+
+def resumable_checkpoint(out) -> tuple[Path, list[str]]:
+    """The newest intact checkpoint under ``out`` and one line for each newer damaged
+    one passed over; :class:`CheckpointError` where there is none."""
     out = Path(out)
     dirs = _checkpoint_dirs(out)
     if not dirs:
         raise CheckpointError(f"{out}: no checkpoint to resume from (looked in "
                               f"{out / 'checkpoints'})")
-    return dirs[-1]
+    passed = []
+    for path in reversed(dirs):
+        problem = checkpoint_problem(path)
+        if problem is None:
+            return path, [f"{p}: damaged checkpoint passed over ({why}); resuming from "
+                          f"{path.name}" for p, why in passed]
+        passed.append((path, problem))
+    newest, why = passed[0]
+    raise CheckpointError(f"{newest}: {why}; no intact checkpoint to resume from "
+                          f"({len(dirs)} in {out / 'checkpoints'}, none intact)")
+
+
+def latest_checkpoint(out) -> Path:
+    """The newest intact checkpoint under ``out``, or :class:`CheckpointError`."""
+    return resumable_checkpoint(out)[0]
+
+
+def _learner_state(model) -> tuple[dict, dict]:
+    """The learner's weights and Adam state as arrays, its settings and counters as
+    JSON (what stable-baselines3's ``save`` would pickle, as data)."""
+    arrays = {f"policy.{k}": v.detach().cpu().numpy().copy()
+              for k, v in model.policy.state_dict().items()}
+    opt = model.policy.optimizer.state_dict()
+    for i, st in opt["state"].items():
+        for k, v in st.items():
+            arrays[f"optimizer.{int(i)}.{k}"] = np.asarray(v.detach().cpu().numpy()
+                                                           if hasattr(v, "detach") else v)
+    meta = {"num_timesteps": int(model.num_timesteps), "n_updates": int(model._n_updates),
+            "episode_num": int(model._episode_num), "param_groups": opt["param_groups"]}
+    return arrays, meta
+
+
+def _restore_learner(model, arrays: dict, meta: dict) -> None:
+    import torch
+    model.policy.load_state_dict({k[len("policy."):]: torch.from_numpy(v)
+                                  for k, v in arrays.items() if k.startswith("policy.")},
+                                 strict=True)
+    state: dict = {}
+    for k, v in arrays.items():
+        if k.startswith("optimizer."):
+            _, i, name = k.split(".", 2)
+            state.setdefault(int(i), {})[name] = torch.from_numpy(v)
+    groups = [{**g, **({"betas": tuple(g["betas"])} if "betas" in g else {})}
+              for g in meta["param_groups"]]
+    model.policy.optimizer.load_state_dict({"state": state, "param_groups": groups})
+    model.num_timesteps = int(meta["num_timesteps"])
+    model._n_updates = int(meta["n_updates"])
+    model._episode_num = int(meta["episode_num"])
 
 
 def _save_checkpoint(out: Path, model, venv: TrackingVectorEnv, record: dict) -> Path:
@@ -357,11 +481,13 @@ def _save_checkpoint(out: Path, model, venv: TrackingVectorEnv, record: dict) ->
     root = out / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
     final = root / f"step-{model.num_timesteps:012d}"
-    tmp = root / f".tmp-{final.name}-{os.getpid()}"
+    tmp = root / f"{_TMP_PREFIX}{model.num_timesteps:012d}-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()
-    model.save(tmp / "model.zip")
+    arrays, meta = _learner_state(model)
+    np.savez(tmp / "learner.npz", **arrays)
+    (tmp / "learner.json").write_text(json.dumps(meta, indent=1))
     state = venv.get_state()
     state["last_obs"] = np.asarray(model._last_obs)
     state["last_episode_starts"] = np.asarray(model._last_episode_starts)
@@ -371,7 +497,11 @@ def _save_checkpoint(out: Path, model, venv: TrackingVectorEnv, record: dict) ->
     state["np_global_keys"] = keys
     state["np_global_rest"] = np.array([pos, has_gauss, cached], dtype=float)
     np.savez(tmp / "env.npz", **state)
-    (tmp / "record.json").write_text(json.dumps(record, indent=1))  # written last: complete
+    (tmp / "record.json").write_text(json.dumps(record, indent=1))
+    manifest = {"format": CHECKPOINT_FORMAT, "steps": int(model.num_timesteps),
+                "files": {name: _sha256(tmp / name) for name in _CHECKSUMMED},
+                "config": record["config"], "config_sha256": config_sha256(record["config"])}
+    (tmp / CHECKPOINT_MANIFEST).write_text(json.dumps(manifest, indent=1))  # last: complete
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
@@ -380,21 +510,36 @@ def _save_checkpoint(out: Path, model, venv: TrackingVectorEnv, record: dict) ->
     return final
 
 
-def _load_checkpoint(path: Path, venv_factory):
+def _changed_fields(edited: dict, written: dict) -> list[str]:
+    return sorted(k for k in set(edited) | set(written) if edited.get(k) != written.get(k))
+
+
+def _load_checkpoint(path: Path, venv_factory, model_factory, override=()):
     torch, _ = require_torch()
-    from stable_baselines3 import PPO
+    manifest = json.loads((path / CHECKPOINT_MANIFEST).read_text())  # checked intact
+    record = json.loads((path / "record.json").read_text())
+    changed = _changed_fields(record["config"], manifest["config"])
+    refused = [k for k in changed if k not in set(override)]
+    if refused:
+        what = ", ".join(f"{k} {manifest['config'].get(k)!r} -> {record['config'].get(k)!r}"
+                         for k in refused)
+        raise CheckpointError(f"{path / 'record.json'}: configuration changed since the "
+                              f"checkpoint was written ({what}); resume with --override "
+                              f"{','.join(refused)} to train on with it")
     try:
-        record = json.loads((path / "record.json").read_text())
         config = PPOTrainConfig.from_dict(record["config"])
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CheckpointError(f"{path / 'record.json'}: unreadable training record "
-                              f"({exc})") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"{path / 'record.json'}: unusable configuration ({exc})") from None
     venv = venv_factory(config, record["steps"])
     sb3_env = make_sb3_vec_env(venv, config.reward_scale)
+    model = model_factory(config, sb3_env)
     try:
-        model = PPO.load(path / "model.zip", env=sb3_env, device="cpu")
-    except Exception as exc:  # noqa: BLE001  (zip, torch and pickle errors alike)
-        raise CheckpointError(f"{path / 'model.zip'}: cannot load the model ({exc})") from None
+        with np.load(path / "learner.npz", allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        _restore_learner(model, arrays, json.loads((path / "learner.json").read_text()))
+    except Exception as exc:  # noqa: BLE001  (shapes, keys, dtypes: an unusable learner)
+        raise CheckpointError(f"{path / 'learner.npz'}: cannot restore the learner "
+                              f"({exc})") from None
     try:
         with np.load(path / "env.npz", allow_pickle=False) as z:
             state = {k: z[k] for k in z.files}
@@ -410,9 +555,22 @@ def _load_checkpoint(path: Path, venv_factory):
         raise CheckpointError(f"{path / 'env.npz'}: cannot restore the environment "
                               f"({exc})") from None
     if model.num_timesteps != record["steps"]:
-        raise CheckpointError(f"{path}: model step count {model.num_timesteps} differs from the "
-                              f"record's {record['steps']}")
+        raise CheckpointError(f"{path}: learner step count {model.num_timesteps} differs from "
+                              f"the record's {record['steps']}")
     return model, sb3_env, config, record
+
+
+def _remove_orphans(out: Path) -> list[Path]:
+    """Temporary checkpoint folders and half-written outputs of a killed run (the caller
+    holds the folder's lock, so none is another run's)."""
+    root = out / "checkpoints"
+    orphans = [p for p in root.iterdir() if p.name.startswith(_TMP_PREFIX)] if root.is_dir() \
+        else []
+    orphans += [p for name in ("best_policy.npz", "policy.npz", "curve.csv", "curve.png")
+                for p in out.glob(f".{name}.*")]
+    for p in orphans:
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
+    return orphans
 
 
 def write_curve_csv(rows: list[dict], path) -> None:
@@ -426,46 +584,134 @@ def write_curve_csv(rows: list[dict], path) -> None:
 
 
 # ------------------------------------------------------------------ training
+@dataclass(frozen=True, kw_only=True)
+class RunControl:
+    """How a training run reports and keeps its work (none of it changes what it learns).
+
+    ====================  ======  ==================================================
+    progress                      ``progress(steps, total, record)`` at every rollout
+    stop                          ``stop()`` asked at every rollout start; once true,
+                                  the run checkpoints there and returns
+    warn                          ``warn(line)``: a damaged checkpoint passed over
+    checkpoint_every_s    s       a checkpoint at the first rollout start this long
+                                  after the last one (``None``: at validations only)
+    ====================  ======  ==================================================
+    """
+
+    progress: Callable | None = None
+    stop: Callable | None = None
+    warn: Callable | None = None
+    checkpoint_every_s: float | None = CHECKPOINT_EVERY_S
+
+    def __post_init__(self) -> None:
+        s = self.checkpoint_every_s
+        if s is not None and not (is_real(s) and math.isfinite(s) and s > 0):
+            raise ConfigError(f"RunControl.checkpoint_every_s: must be > 0 s, got {s!r}")
+
+
 def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool = False,
-          total_steps: int | None = None, progress=None) -> dict:
+          total_steps: int | None = None, progress=None, override=(),
+          control: RunControl | None = None) -> dict:
     """Train (or resume) and return the training record.
 
     Writes under ``out``: ``checkpoints/``, ``curve.csv`` (validation RMS against
     steps and wall time), ``best_policy.npz`` (best validation score) and
     ``policy.npz`` (the final actor).  ``progress(steps, total, record)`` is called
-    after every rollout (for a progress bar).  Validation flights use one numba
-    thread (restored on return).  ``total_steps`` overrides the
-    config's (to extend a resumed run).
+    after every rollout (for a progress bar; also :attr:`RunControl.progress`).
+    Validation flights use one numba thread (restored on return).  ``total_steps``
+    overrides the config's (to extend a resumed run).
+
+    Keeping the work (:class:`RunControl`): a checkpoint at every validation and at
+    the first rollout start ``checkpoint_every_s`` after the last checkpoint.  Once
+    ``stop()`` is true the run checkpoints at that rollout start and returns its
+    record with ``"interrupted": True`` (no ``policy.npz``; a resume continues
+    exactly).  ``override``: configuration fields a resume may find changed in
+    ``record.json``.
+
+    The folder is locked for the run (:func:`agiletrack.core._io.run_lock`): a second
+    run on it fails at once; a fresh run refuses a folder holding another run's
+    checkpoints; temporary files a killed run left are removed.
     """
     require_torch()
+    control = control if control is not None else RunControl()
+    if progress is not None:
+        control = dataclasses.replace(control, progress=progress)
+    known = {f.name for f in dataclasses.fields(PPOTrainConfig)}
+    unknown = sorted(set(override) - known)
+    if unknown:
+        raise ConfigError(f"override: {', '.join(unknown)}: not a PPOTrainConfig field")
     import numba
-    threads = numba.get_num_threads()
-    numba.set_num_threads(1)  # validation flights: no spinning worker threads beside torch
-    try:
-        return _train(config, Path(out), resume, total_steps, progress)
-    finally:
-        numba.set_num_threads(threads)
+    out = Path(out)
+    with run_lock(out):
+        if not resume and _checkpoint_dirs(out):
+            raise CheckpointError(f"{out}: holds another training run (checkpoints in "
+                                  f"{out / 'checkpoints'}); resume it or train into another "
+                                  f"folder")
+        out.mkdir(parents=True, exist_ok=True)
+        _remove_orphans(out)
+        threads = numba.get_num_threads()
+        numba.set_num_threads(1)  # validation flights: no spinning worker threads beside torch
+        try:
+            return _train(config, out, resume, total_steps, tuple(override), control)
+        finally:
+            numba.set_num_threads(threads)
 
 
-def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
+def _new_model(config: PPOTrainConfig, sb3_env):
+    """stable-baselines3's PPO for ``config`` (seeded; its weights are replaced when a
+    checkpoint is restored)."""
     torch, _ = require_torch()
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
+    lr0 = config.learning_rate
+    return PPO(
+        "MlpPolicy", sb3_env, learning_rate=lambda remaining: lr0 * remaining,
+        n_steps=config.n_steps, batch_size=config.batch_size, n_epochs=config.n_epochs,
+        gamma=config.gamma, gae_lambda=config.gae_lambda, clip_range=config.clip_range,
+        ent_coef=config.ent_coef, vf_coef=config.vf_coef,
+        max_grad_norm=config.max_grad_norm, target_kl=config.target_kl,
+        normalize_advantage=config.normalize_advantage, seed=config.seed,
+        device="cpu", verbose=0,
+        policy_kwargs={"net_arch": {"pi": list(config.net_arch), "vf": list(config.net_arch)},
+                       "activation_fn": torch.nn.Tanh, "log_std_init": config.log_std_init})
 
-    def venv_factory(cfg, steps):
-        return TrackingVectorEnv(cfg.n_envs, cfg.training_sim_config(steps),
-                                 observation=cfg.observation,
-                                 reward=cfg.reward, pool_size=cfg.pool_size, parallel=False,
-                                 box_margin_m=cfg.box_margin_m,
-                                 wall_fraction=cfg.wall_fraction,
-                                 wall_penalty=cfg.wall_penalty)
+
+def _training_env(cfg: PPOTrainConfig, steps: int) -> TrackingVectorEnv:
+    """The vector environment training flies at ``steps`` (the curriculum's plant)."""
+    return TrackingVectorEnv(cfg.n_envs, cfg.training_sim_config(steps),
+                             observation=cfg.observation,
+                             reward=cfg.reward, pool_size=cfg.pool_size, parallel=False,
+                             box_margin_m=cfg.box_margin_m,
+                             wall_fraction=cfg.wall_fraction,
+                             wall_penalty=cfg.wall_penalty)
+
+
+def load_model(path):
+    """The stable-baselines3 PPO model of the checkpoint folder ``path`` (its weights
+    and optimiser state restored from data, its environment built and restored),
+    checked intact first; :class:`CheckpointError` otherwise."""
+    path = Path(path)
+    problem = checkpoint_problem(path)
+    if problem is not None:
+        raise CheckpointError(f"{path}: {problem}")
+    return _load_checkpoint(path, _training_env, _new_model)[0]
+
+
+def _train(config, out: Path, resume: bool, total_steps, override, control: RunControl) -> dict:
+    torch, _ = require_torch()
+    progress, stop, every_s = control.progress, control.stop, control.checkpoint_every_s
+    from stable_baselines3.common.callbacks import BaseCallback
+    venv_factory = _training_env
 
     if resume:
-        model, sb3_env, config, record = _load_checkpoint(latest_checkpoint(out),
-                                                                venv_factory)
+        path, passed = resumable_checkpoint(out)
+        for line in passed:
+            if control.warn is not None:
+                control.warn(line)
+        model, sb3_env, config, record = _load_checkpoint(path, venv_factory, _new_model,
+                                                          override)
         if total_steps is not None:
             config = dataclasses.replace(config, total_steps=total_steps)
-            record["config"] = config.to_dict()
+        record["config"] = config.to_dict()
         torch.set_num_threads(config.torch_threads)
     else:
         config = config if config is not None else PPOTrainConfig()
@@ -474,23 +720,16 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
         torch.set_num_threads(config.torch_threads)
         torch.manual_seed(config.seed)
         sb3_env = make_sb3_vec_env(venv_factory(config, 0), config.reward_scale)
-        lr0 = config.learning_rate
-        model = PPO(
-            "MlpPolicy", sb3_env, learning_rate=lambda remaining: lr0 * remaining,
-            n_steps=config.n_steps, batch_size=config.batch_size, n_epochs=config.n_epochs,
-            gamma=config.gamma, gae_lambda=config.gae_lambda, clip_range=config.clip_range,
-            ent_coef=config.ent_coef, vf_coef=config.vf_coef,
-            max_grad_norm=config.max_grad_norm, target_kl=config.target_kl,
-            normalize_advantage=config.normalize_advantage, seed=config.seed,
-            device="cpu", verbose=0,
-            policy_kwargs={"net_arch": {"pi": list(config.net_arch), "vf": list(config.net_arch)},
-                           "activation_fn": torch.nn.Tanh, "log_std_init": config.log_std_init})
+        model = _new_model(config, sb3_env)
         model._last_obs = sb3_env.reset()  # seeded by PPO(seed=...)
         model._last_episode_starts = np.ones(config.n_envs, dtype=bool)
         record = {"config": config.to_dict(), "steps": 0, "wall_s": 0.0, "curve": [],
                   "best": None}
+    record.pop("interrupted", None)
     val, val_wall = validation_set(config.n_validation)
     wall0 = time.perf_counter() - record["wall_s"]
+    last_checkpoint = [time.perf_counter()]
+    interrupted = [False]
 
     def evaluate_now():
         pol = export_policy(model, config)
@@ -507,6 +746,7 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
         record["steps"] = int(model.num_timesteps)
         record["wall_s"] = time.perf_counter() - wall0
         _save_checkpoint(out, model, sb3_env.venv, record)
+        last_checkpoint[0] = time.perf_counter()
 
     def next_phase(steps: int) -> None:
         """The curriculum's switch to the domain, at the first rollout from
@@ -525,19 +765,30 @@ def _train(config, out: Path, resume: bool, total_steps, progress) -> dict:
             steps = self.model.num_timesteps
             next_phase(steps)
             last = record["curve"][-1]["steps"] if record["curve"] else -1
+            saved = False
             if steps - max(last, 0) >= config.eval_every_steps or last < 0:
                 evaluate_now()
                 checkpoint()
+                saved = True
+            elif every_s is not None and time.perf_counter() - last_checkpoint[0] >= every_s:
+                checkpoint()  # the state at a rollout start: a resume continues exactly
+                saved = True
             if progress is not None:
                 progress(steps, config.total_steps, record)
+            if stop is not None and stop():
+                if not saved:
+                    checkpoint()
+                interrupted[0] = True  # _on_step ends the run before its first step counts
 
         def _on_step(self) -> bool:
-            return True
+            return not interrupted[0]
 
-    out.mkdir(parents=True, exist_ok=True)
     remaining = config.total_steps - model.num_timesteps
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=Hooks(), reset_num_timesteps=False)
+    if interrupted[0]:
+        record["interrupted"] = True
+        return record
     evaluate_now()
     # a run that ends past nominal_steps before the switch (it happens at a rollout start)
     # switches now, as an uninterrupted longer run would at its next rollout: the checkpoint
