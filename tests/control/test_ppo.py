@@ -48,7 +48,16 @@ def test_policy_output_is_the_clipped_affine_tanh_network():
     (lambda a: a.__setitem__("manifest", np.array("{")), "manifest: not valid JSON"),
     (lambda a: a.pop("w1"), "w1: missing"),
     (lambda a: a.__setitem__("w0", np.zeros((8, 5))), "w0: shape"),
-    (lambda a: a.__setitem__("b2", np.array([np.nan, 0.0])), "w2: not finite"),
+    (lambda a: a.__setitem__("b2", np.array([np.nan, 0.0])), "b2: not finite"),
+    # finite but overflowing: +-1e308 made NaN actions that crashed the vehicle
+    (lambda a: a.__setitem__("w1", np.full((8, 8), 1e308)), r"w1: \|value\| up to 1e\+308, "
+                                                            "over the 1000 allowed"),
+    (lambda a: a.__setitem__("b0", np.full(8, -2e3)), "b0: .*over the 1000 allowed"),
+    (lambda a: a.update(w0=np.zeros((600, 18)), b0=np.zeros(600), w1=np.zeros((8, 600))),
+     "w0: 600 outputs, over the 512"),
+    (lambda a: a["manifest"].__setitem__((), json.dumps({**json.loads(str(a["manifest"])),
+                                                         "n_layers": 9})),
+     r"n_layers: must be an integer in \[1, 8\]"),
 ])
 def test_a_damaged_policy_file_is_one_clear_error(tmp_path, mutate, match):
     pol = random_policy()
@@ -76,8 +85,46 @@ def test_a_pickled_object_array_is_refused(tmp_path):
         arrays[f"w{j}"], arrays[f"b{j}"] = w, b
     arrays["w0"] = np.array([object()], dtype=object)
     np.savez(tmp_path / "pickled.npz", **arrays)
-    with pytest.raises(PolicyError, match=r"not a readable \.npz"):
+    with pytest.raises(PolicyError, match="w0: holds Python objects"):
         MLPPolicy.load(tmp_path / "pickled.npz")
+
+
+def test_an_oversized_policy_is_refused_before_it_is_read(tmp_path, monkeypatch):
+    """A 649 kB policy with a 10^6-wide layer took 1.5 GB: sizes are checked from the
+    file and the .npy headers before any array is read (a header may claim more than
+    the file holds, as a compressed array does)."""
+    import zipfile
+
+    from agiletrack.control import ppo
+    pol = random_policy()
+    pol.save(tmp_path / "p.npz")
+    with zipfile.ZipFile(tmp_path / "p.npz", "a") as z, z.open("w9.npy", "w") as fh:
+        np.lib.format.write_array_header_1_0(fh, {"descr": "<f8", "fortran_order": False,
+                                                  "shape": (1_000_000, 64)})
+    with pytest.raises(PolicyError, match="w9: arrays of over 33554432 bytes"):
+        MLPPolicy.load(tmp_path / "p.npz")
+    pol.save(tmp_path / "q.npz")
+    monkeypatch.setattr(ppo, "POLICY_MAX_FILE_BYTES", 1000)
+    with pytest.raises(PolicyError, match=r"file: \d+ bytes, over the 1000"):
+        MLPPolicy.load(tmp_path / "q.npz")
+
+
+def test_a_non_finite_action_flies_level_and_is_counted():
+    """A NaN in the state (so in the observation) gives a NaN action: that vehicle
+    flies the altitude hold's level command instead, the other its policy's."""
+    from agiletrack.control.base import Reference
+    from agiletrack.core.sim import SimConfig, Simulator
+    trajs = [thesis_trajectory(1), thesis_trajectory(2)]
+    ctrl = PPOController(random_policy(scale=1.0), shield=None)
+    ctrl.reset(2, SimConfig(), trajs)
+    state = Simulator(2, SimConfig(), seed=0).state.copy()
+    state[:, 0:3] = [trajs[0].evaluate(0.0, 0)[0], trajs[1].evaluate(0.0, 0)[0]]
+    state[1, 3] = np.nan  # vx of vehicle 1
+    samples = np.concatenate([t.evaluate_all(0.0) for t in trajs])
+    sp = ctrl(state, Reference.from_samples(0.0, samples, np.zeros(2)))
+    assert np.all(np.isfinite(sp))
+    assert sp[1, 0] == 0.0 and sp[1, 1] == 0.0 and (sp[0, 0] != 0.0 or sp[0, 1] != 0.0)
+    assert ctrl.fallback_steps.tolist() == [0, 1]
 
 
 @pytest.mark.parametrize("observation", ["thesis", "feedforward"])

@@ -76,6 +76,8 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, fir
     doc["trajectory"] = traj_file
     doc["firmware"] = cfg.firmware.name.value
     doc["plant"] = plant_record(cfg.plant, seed)
+    if hasattr(ctrl, "fallback_steps"):  # ppo: steps flown level for a non-finite action
+        doc["policy_fallback_steps"] = int(ctrl.fallback_steps[0])
     outp = Path(out)
     write_text(outp / "metrics.json", json.dumps(doc, indent=1))
     if not no_figure:

@@ -59,6 +59,16 @@ SHIPPED_POLICIES = {"thesis": SHIPPED_POLICY, "legacy-2015": "ppo_tracking_legac
 NOMINAL_POLICIES = {**SHIPPED_POLICIES, "thesis": NOMINAL_POLICY}
 DEFAULT_SHIELD = WallShieldConfig()
 ACTIVATIONS = ("tanh",)
+# Bounds a policy file is checked against at load (decision: far above any trained policy's,
+# far below what would overflow or stall a control step; docs/ppo.md#policy-files).  The
+# shipped policies: |weight| < 0.9, 64-wide layers, 3 layers, ~55 kB.  With |w| <= 1e3 and
+# widths <= 512 every pre-activation of a finite observation is finite (tanh bounds the
+# hidden ones to 1), so a checked policy cannot make NaN from finite inputs; the largest
+# admitted network costs ~2 M multiply-adds per vehicle and step.
+POLICY_MAX_ABS_WEIGHT = 1e3
+POLICY_MAX_WIDTH = 512
+POLICY_MAX_LAYERS = 8
+POLICY_MAX_FILE_BYTES = 32 * 2**20
 
 
 @leaf
@@ -131,9 +141,16 @@ class MLPPolicy:
         src = str(path)
         if not Path(path).is_file():
             raise PolicyError(src, "file", "not found")
+        size = Path(path).stat().st_size
+        if size > POLICY_MAX_FILE_BYTES:
+            raise PolicyError(src, "file", f"{size} bytes, over the {POLICY_MAX_FILE_BYTES} "
+                                           "a policy may have")
         try:
+            _check_npz_headers(path)  # before any array is read: a small file can inflate
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
+        except PolicyError:
+            raise
         except Exception as exc:  # noqa: BLE001  (zip, header or pickle errors alike)
             raise PolicyError(src, "file", f"not a readable .npz policy ({exc})") from None
         if "manifest" not in data:
@@ -155,9 +172,9 @@ class MLPPolicy:
             raise PolicyError(src, "manifest.action_scale_deg",
                               f"must be in (0, 90], got {scale!r}")
         n_layers = manifest.get("n_layers")
-        if not isinstance(n_layers, int) or n_layers < 1:
+        if not isinstance(n_layers, int) or not 1 <= n_layers <= POLICY_MAX_LAYERS:
             raise PolicyError(src, "manifest.n_layers",
-                              f"must be an integer >= 1, got {n_layers!r}")
+                              f"must be an integer in [1, {POLICY_MAX_LAYERS}], got {n_layers!r}")
         weights = []
         width = OBS_SIZE[ObservationMode(obs)]
         for j in range(n_layers):
@@ -168,13 +185,45 @@ class MLPPolicy:
             if w.ndim != 2 or w.shape[1] != width or b.shape != (w.shape[0],):
                 raise PolicyError(src, f"w{j}", f"shape {w.shape} / b {b.shape} does not take "
                                   f"{width} inputs")
-            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
-                raise PolicyError(src, f"w{j}", "not finite")
+            if w.shape[0] > POLICY_MAX_WIDTH:
+                raise PolicyError(src, f"w{j}", f"{w.shape[0]} outputs, over the "
+                                                f"{POLICY_MAX_WIDTH} a layer may have")
+            for key, arr in ((f"w{j}", w), (f"b{j}", b)):
+                if not np.all(np.isfinite(arr)):
+                    raise PolicyError(src, key, "not finite")
+                if np.max(np.abs(arr), initial=0.0) > POLICY_MAX_ABS_WEIGHT:
+                    raise PolicyError(src, key, f"|value| up to {np.max(np.abs(arr)):.3g}, "
+                                                f"over the {POLICY_MAX_ABS_WEIGHT:g} allowed")
             weights.append((w, b))
             width = w.shape[0]
         if width != 2:
             raise PolicyError(src, f"w{n_layers - 1}", f"must give 2 actions, gives {width}")
         return cls(weights, manifest)
+
+
+def _check_npz_headers(path) -> None:
+    """Every member of the ``.npz`` at ``path`` is a plain numeric ``.npy`` (or the
+    manifest's text) no larger than a policy may be, read from its header alone."""
+    import zipfile
+    src = str(path)
+    total = 0
+    with zipfile.ZipFile(path) as zf:
+        for info in zf.infolist():
+            with zf.open(info) as fh:
+                version = np.lib.format.read_magic(fh)
+                if version not in ((1, 0), (2, 0)):
+                    raise PolicyError(src, info.filename.removesuffix(".npy"),
+                                      f".npy format {version} (a policy uses 1.0 or 2.0)")
+                read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                        else np.lib.format.read_array_header_2_0)
+                shape, _, dtype = read(fh)
+            if dtype.hasobject:
+                raise PolicyError(src, info.filename.removesuffix(".npy"),
+                                  "holds Python objects (a policy holds numbers and text)")
+            total += int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+            if total > POLICY_MAX_FILE_BYTES:
+                raise PolicyError(src, info.filename.removesuffix(".npy"),
+                                  f"arrays of over {POLICY_MAX_FILE_BYTES} bytes")
 
 
 class PPOController(Controller):
@@ -185,7 +234,11 @@ class PPOController(Controller):
     :meth:`reset` (the rows each call's ``Reference`` carries), at the step
     ``ref.t_s`` names; the altitude PID reads ``ref`` itself.  ``shield``: a
     :class:`WallShieldConfig` (the default one when left out) or ``None`` for the
-    policy's commands unfiltered; the braking tilt is the policy's action scale."""
+    policy's commands unfiltered; the braking tilt is the policy's action scale.
+
+    A step whose action is not finite (a NaN or infinite observation) flies the level
+    command with the altitude hold instead, and ``fallback_steps (N,)`` counts those
+    steps per vehicle (``track`` reports it)."""
 
     name = "ppo"
 
@@ -227,6 +280,7 @@ class PPOController(Controller):
                                   firmware=config.firmware)
         self._a1 = np.zeros((n, 2))
         self._a2 = np.zeros((n, 2))
+        self.fallback_steps = np.zeros(n, dtype=np.int64)
         if self.shield is not None:
             self.shield.reset(n, config.control_hz, self._scale_rad, trajectories,
                               config.firmware)
@@ -239,6 +293,10 @@ class PPOController(Controller):
         obs = observe_table(self.policy.observation, state, self._table, k, self._a1,
                             self._a2, self._dt)
         a = self.policy(obs) * self._scale_rad
+        bad = ~np.all(np.isfinite(a), axis=1)
+        if bad.any():  # a non-finite observation (a NaN state): level, never NaN to the motors
+            a[bad] = 0.0
+            self.fallback_steps[bad] += 1
         if self.shield is not None:
             a = self.shield.filter(state, a)
         sp = from_attitude_altitude(a[:, 0], a[:, 1], state, self._hold, ref.pos_m[:, 2],
