@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 from helpers import cli_error_line, run_cli
 
-from agiletrack.control.ppo import POLICY_FORMAT, MLPPolicy, PolicyError, PPOController
+from agiletrack.control.ppo import (
+    DEFAULT_SHIELD,
+    POLICY_FORMAT,
+    MLPPolicy,
+    PolicyError,
+    PPOController,
+)
 from agiletrack.experiments.runner import run_batch
 from agiletrack.learning.env import ACTION_SCALE_DEG, TrackingEnv
 from agiletrack.reference.trajectory import thesis_trajectory
@@ -114,17 +120,22 @@ def test_a_non_finite_action_flies_level_and_is_counted():
     flies the altitude hold's level command instead, the other its policy's."""
     from agiletrack.control.base import Reference
     from agiletrack.core.sim import SimConfig, Simulator
-    trajs = [thesis_trajectory(1), thesis_trajectory(2)]
-    ctrl = PPOController(random_policy(scale=1.0), shield=None)
-    ctrl.reset(2, SimConfig(), trajs)
-    state = Simulator(2, SimConfig(), seed=0).state.copy()
-    state[:, 0:3] = [trajs[0].evaluate(0.0, 0)[0], trajs[1].evaluate(0.0, 0)[0]]
-    state[1, 3] = np.nan  # vx of vehicle 1
+    trajs = [thesis_trajectory(1), thesis_trajectory(2), thesis_trajectory(3)]
     samples = np.concatenate([t.evaluate_all(0.0) for t in trajs])
-    sp = ctrl(state, Reference.from_samples(0.0, samples, np.zeros(2)))
-    assert np.all(np.isfinite(sp))
-    assert sp[1, 0] == 0.0 and sp[1, 1] == 0.0 and (sp[0, 0] != 0.0 or sp[0, 1] != 0.0)
-    assert ctrl.fallback_steps.tolist() == [0, 1]
+    for shield in (None, DEFAULT_SHIELD):  # ppo-raw and ppo
+        ctrl = PPOController(random_policy(scale=1.0), shield=shield)
+        ctrl.reset(3, SimConfig(), trajs)
+        state = Simulator(3, SimConfig(), seed=0).state.copy()
+        state[:, 0:3] = samples[:, 0]
+        state[1, 3] = np.nan  # vx of vehicle 1: the policy's action is NaN
+        state[2, 2] = np.nan  # z of vehicle 2: the altitude hold's thrust is NaN too
+        for _ in range(2):
+            sp = ctrl(state, Reference.from_samples(0.0, samples, np.zeros(3)))
+            assert np.all(np.isfinite(sp))
+            assert np.all(sp[1:, :3] == 0.0) and np.any(sp[0, :2] != 0.0)
+        assert sp[2, 3] > 0  # hover thrust
+        assert ctrl.fallback_steps.tolist() == [0, 2, 2]
+        assert np.all(np.isfinite(ctrl._hold.integral_m_s))
 
 
 @pytest.mark.parametrize("observation", ["thesis", "feedforward"])

@@ -169,6 +169,10 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_older_intact_one(trained,
     assert len(heard) == 1 and newest.name in heard[0] and "learner.npz" in heard[0]
     assert "checksum" in heard[0] and "step-000000001024" in heard[0]
     assert rec["steps"] == 2048 and _same_weights(out / "a" / "policy.npz", c / "policy.npz")
+    # kept aside for a look, out of the pruning's count (which keeps two intact ones)
+    assert (c / "checkpoints" / f"damaged-{newest.name}").is_dir()
+    assert sorted(p.name for p in (c / "checkpoints").glob("step-*")) == [
+        "step-000000001024", "step-000000002048"]
     # nothing intact: one error naming the newest and its problem
     for ck in (c / "checkpoints").glob("step-*"):
         (ck / "env.npz").write_bytes(b"not an npz")
@@ -227,6 +231,19 @@ def test_no_file_of_a_run_folder_is_ever_unpickled(trained, tmp_path):
         assert not marker.exists(), f"{rel}: the payload ran"
 
 
+def test_an_edited_curve_is_damage_not_a_configuration_change(trained, tmp_path):
+    out, _ = trained
+    c = tmp_path / "curve"
+    shutil.copytree(out / "a", c)
+    newest = latest_checkpoint(c)
+    rec = json.loads((newest / "record.json").read_text())
+    rec["best"]["x_cm"] = 0.01  # would pick another policy as the best
+    (newest / "record.json").write_text(json.dumps(rec))
+    heard = []
+    train(None, c, resume=True, total_steps=2048, control=RunControl(warn=heard.append))
+    assert len(heard) == 1 and "curve, best or counts changed" in heard[0]
+
+
 def test_an_old_format_checkpoint_is_refused_not_unpickled(trained, tmp_path):
     out, _ = trained
     c = tmp_path / "old"
@@ -251,6 +268,8 @@ def test_an_edited_configuration_is_refused_unless_overridden(trained, tmp_path)
         train(None, c, resume=True, total_steps=2560)
     with pytest.raises(ValueError, match="override: nosuch: not a PPOTrainConfig field"):
         train(None, c, resume=True, override=["nosuch"])
+    with pytest.raises(ValueError, match="override: a collection of field names"):
+        train(None, c, resume=True, override="reward_scale")
     done = train(None, c, resume=True, total_steps=2560, override=["reward_scale"])
     assert done["steps"] == 2560 and done["config"]["reward_scale"] == 0.3
     man = json.loads((latest_checkpoint(c) / "checkpoint.json").read_text())
@@ -298,7 +317,7 @@ def test_one_run_per_folder(trained, tmp_path):
     shutil.copytree(out / "a", c)
     with run_lock(c), pytest.raises(RunLockedError, match=r"busy: in use by another run "
                                                           r"\(process \d+ on "):
-        train(None, c, resume=True)
+        train(None, tmp_path / "elsewhere" / ".." / "busy", resume=True)  # however spelled
     assert not list(tmp_path.glob(".*"))  # the lock file goes with its run
     # a fresh run does not write into another run's folder
     with pytest.raises(CheckpointError, match="holds another training run"):

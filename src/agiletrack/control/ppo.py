@@ -43,7 +43,7 @@ from agiletrack.control.observation import (
 from agiletrack.control.shield import WallShield, WallShieldConfig
 from agiletrack.core._jit import leaf
 from agiletrack.core.errors import ConfigError
-from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
+from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude, from_thrust_attitude
 from agiletrack.core.sim import SimConfig
 
 POLICY_FORMAT = "agiletrack.ppo-policy/1"
@@ -220,7 +220,7 @@ def _check_npz_headers(path) -> None:
             if dtype.hasobject:
                 raise PolicyError(src, info.filename.removesuffix(".npy"),
                                   "holds Python objects (a policy holds numbers and text)")
-            total += int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+            total += math.prod(shape) * dtype.itemsize
             if total > POLICY_MAX_FILE_BYTES:
                 raise PolicyError(src, info.filename.removesuffix(".npy"),
                                   f"arrays of over {POLICY_MAX_FILE_BYTES} bytes")
@@ -281,6 +281,10 @@ class PPOController(Controller):
         self._a1 = np.zeros((n, 2))
         self._a2 = np.zeros((n, 2))
         self.fallback_steps = np.zeros(n, dtype=np.int64)
+        # level at the model's hover thrust: the fallback where even the hold has no thrust
+        self._level_hover = from_thrust_attitude(
+            np.full(n, self.model_params.weight_n), np.zeros(n), np.zeros(n), 0.0,
+            self.model_params, config.firmware)
         if self.shield is not None:
             self.shield.reset(n, config.control_hz, self._scale_rad, trajectories,
                               config.firmware)
@@ -294,12 +298,20 @@ class PPOController(Controller):
                             self._a2, self._dt)
         a = self.policy(obs) * self._scale_rad
         bad = ~np.all(np.isfinite(a), axis=1)
-        if bad.any():  # a non-finite observation (a NaN state): level, never NaN to the motors
-            a[bad] = 0.0
-            self.fallback_steps[bad] += 1
+        a[bad] = 0.0
         if self.shield is not None:
             a = self.shield.filter(state, a)
+            a[bad] = 0.0
         sp = from_attitude_altitude(a[:, 0], a[:, 1], state, self._hold, ref.pos_m[:, 2],
                                     ref.vel_m_s[:, 2], ref.acc_m_s2[:, 2])
+        bad |= ~np.all(np.isfinite(sp), axis=1) | ~np.all(np.isfinite(a), axis=1)
+        if bad.any():  # a non-finite state or action: level, never NaN to the motors
+            a[bad] = 0.0
+            # [roll, pitch, yaw rate] level; thrust the hold's where finite, else hover's
+            no_thrust = bad & ~np.isfinite(sp[:, 3])
+            sp[no_thrust, 3] = self._level_hover[no_thrust, 3]
+            sp[bad, :3] = self._level_hover[bad, :3]
+            self._hold.integral_m_s[~np.isfinite(self._hold.integral_m_s)] = 0.0
+            self.fallback_steps[bad] += 1
         self._a2, self._a1 = self._a1, a
         return sp

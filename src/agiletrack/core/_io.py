@@ -62,7 +62,7 @@ def run_lock(target):
     raises :class:`RunLockedError` at once; a lock left by a killed process is free
     (the kernel drops ``flock`` locks with their process).  The file is removed on
     release."""
-    target = Path(target)
+    target = Path(target).resolve()  # one lock however the folder is spelled
     target.parent.mkdir(parents=True, exist_ok=True)
     lock = target.parent / f".{target.name}.lock"
     if fcntl is None:  # no flock (Windows): a lock file created exclusively
@@ -93,6 +93,9 @@ def run_lock(target):
     try:
         yield
     finally:
+        if fcntl is None:  # Windows cannot remove a file that is still open
+            os.close(fd)
         with suppress(FileNotFoundError):
             os.unlink(lock)
-        os.close(fd)
+        if fcntl is not None:  # removed while still locked: no one can lock the old file
+            os.close(fd)

@@ -373,6 +373,13 @@ def config_sha256(config: dict) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
 
 
+def _record_sha256(record: dict) -> str:
+    """The hash of a training record but its configuration (curve, best, counts): an
+    edit there is damage, an edit of the configuration a question for ``override``."""
+    return config_sha256({k: v for k, v in json.loads(json.dumps(record)).items()
+                          if k != "config"})
+
+
 def _checkpoint_dirs(out: Path) -> list[Path]:
     """Every ``step-<n>`` folder under ``out/checkpoints``, oldest first (intact or not)."""
     root = out / "checkpoints"
@@ -411,16 +418,24 @@ def checkpoint_problem(path: Path) -> str | None:
             return f"{name}: checksum mismatch"
     try:
         record = json.loads((path / "record.json").read_text())
-        if record["steps"] != steps or not isinstance(record["config"], dict):
-            return f"record.json names step {record['steps']}, the manifest {steps}"
+        if not isinstance(record["config"], dict):
+            return "record.json: no configuration"
     except (OSError, ValueError, KeyError, TypeError):
         return "record.json unreadable"
+    if _record_sha256(record) != m.get("record_sha256"):
+        return "record.json: its curve, best or counts changed since it was written"
     return None
 
 
 def resumable_checkpoint(out) -> tuple[Path, list[str]]:
     """The newest intact checkpoint under ``out`` and one line for each newer damaged
     one passed over; :class:`CheckpointError` where there is none."""
+    path, passed = _resumable(out)
+    return path, [f"{p}: damaged checkpoint passed over ({why}); resuming from {path.name}"
+                  for p, why in passed]
+
+
+def _resumable(out) -> tuple[Path, list[tuple[Path, str]]]:
     out = Path(out)
     dirs = _checkpoint_dirs(out)
     if not dirs:
@@ -430,8 +445,7 @@ def resumable_checkpoint(out) -> tuple[Path, list[str]]:
     for path in reversed(dirs):
         problem = checkpoint_problem(path)
         if problem is None:
-            return path, [f"{p}: damaged checkpoint passed over ({why}); resuming from "
-                          f"{path.name}" for p, why in passed]
+            return path, passed
         passed.append((path, problem))
     newest, why = passed[0]
     raise CheckpointError(f"{newest}: {why}; no intact checkpoint to resume from "
@@ -500,11 +514,16 @@ def _save_checkpoint(out: Path, model, venv: TrackingVectorEnv, record: dict) ->
     (tmp / "record.json").write_text(json.dumps(record, indent=1))
     manifest = {"format": CHECKPOINT_FORMAT, "steps": int(model.num_timesteps),
                 "files": {name: _sha256(tmp / name) for name in _CHECKSUMMED},
-                "config": record["config"], "config_sha256": config_sha256(record["config"])}
+                "config": record["config"], "config_sha256": config_sha256(record["config"]),
+                "record_sha256": _record_sha256(record)}
     (tmp / CHECKPOINT_MANIFEST).write_text(json.dumps(manifest, indent=1))  # last: complete
-    if final.exists():
-        shutil.rmtree(final)
-    os.replace(tmp, final)
+    if final.exists():  # the same step again (a resume stopped at once): swap, never a gap
+        aside = root / f"{_TMP_PREFIX}old-{final.name}-{os.getpid()}"
+        os.replace(final, aside)
+        os.replace(tmp, final)
+        shutil.rmtree(aside)
+    else:
+        os.replace(tmp, final)
     for old in _checkpoint_dirs(out)[:-CHECKPOINT_KEEP]:
         shutil.rmtree(old, ignore_errors=True)
     return final
@@ -636,6 +655,8 @@ def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool 
     control = control if control is not None else RunControl()
     if progress is not None:
         control = dataclasses.replace(control, progress=progress)
+    if isinstance(override, str):
+        raise ConfigError(f"override: a collection of field names, got the string {override!r}")
     known = {f.name for f in dataclasses.fields(PPOTrainConfig)}
     unknown = sorted(set(override) - known)
     if unknown:
@@ -703,10 +724,16 @@ def _train(config, out: Path, resume: bool, total_steps, override, control: RunC
     venv_factory = _training_env
 
     if resume:
-        path, passed = resumable_checkpoint(out)
-        for line in passed:
+        path, passed = _resumable(out)
+        for damaged, why in passed:
+            # moved aside (kept for a look), so that pruning counts intact checkpoints only
+            aside = damaged.with_name(f"damaged-{damaged.name}")
+            if aside.exists():
+                shutil.rmtree(aside)
+            os.replace(damaged, aside)
             if control.warn is not None:
-                control.warn(line)
+                control.warn(f"{damaged}: damaged checkpoint passed over ({why}); resuming "
+                             f"from {path.name}; the damaged one moved to {aside.name}")
         model, sb3_env, config, record = _load_checkpoint(path, venv_factory, _new_model,
                                                           override)
         if total_steps is not None:
