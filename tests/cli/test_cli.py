@@ -390,6 +390,46 @@ def test_compare_report(tmp_path):
     assert dot_files(tmp_path) == []
 
 
+def test_compare_reports_are_one_run_or_none(tmp_path):
+    """A run killed mid-way leaves the old report whole; a run beside another on the
+    same --out fails at once naming it; a folder of the user's is never replaced."""
+    import signal
+
+    from helpers import CLI
+
+    from agiletrack.core._io import run_lock
+    rc, _, err = run("compare", "--n", 1, "--controllers", "pid", "--out", "rep", cwd=tmp_path)
+    assert rc == 0, err
+    rep = tmp_path / "rep"
+    old = {p.name: p.read_bytes() for p in rep.iterdir()}
+    p = subprocess.Popen([*CLI, "compare", "--n", "200", "--controllers", "pid,lqr", "--out",
+                          "rep"], cwd=tmp_path, env=cli_env(), stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + TIMEOUT_S
+        while not list(tmp_path.glob(".rep.tmp-*")):  # under way
+            assert p.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        time.sleep(1.0)
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=30)
+    finally:
+        p.kill()
+    assert {p.name: p.read_bytes() for p in rep.iterdir()} == old
+    with run_lock(rep):
+        rc, out, err = run("compare", "--n", 1, "--controllers", "pid", "--out", "rep",
+                           cwd=tmp_path)
+    assert_clean_error(rc, out, err, "rep", "in use by another run (process")
+    (tmp_path / "notes.txt").write_text("mine")
+    rc, out, err = run("compare", "--n", 1, "--controllers", "pid", "--out", ".",
+                       cwd=tmp_path)
+    assert_clean_error(rc, out, err, "holds", "which this report does not write")
+    assert (tmp_path / "notes.txt").read_text() == "mine"
+    rc, _, err = run("compare", "--n", 1, "--controllers", "pid", "--out", "rep", cwd=tmp_path)
+    assert rc == 0, err
+    assert dot_files(tmp_path) == []  # the killed run's temporary folder went with this run
+
+
 def test_compare_wall_stop_suite(tmp_path):
     from agiletrack.reference.trajectory import wall_stop_suite
     rc, out, err = run("compare", "--n", 2, "--controllers", "cem", "--suite", "wall-stop",

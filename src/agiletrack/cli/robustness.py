@@ -62,9 +62,11 @@ def robustness(controllers, n, seed, firmware, perturbations, out, no_figure, as
     from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from agiletrack.cli.output import console
+    from agiletrack.core._io import report_folder
     from agiletrack.experiments.robustness import (
         DEFAULT_TRACKERS,
         REALISTIC_ROW,
+        REPORT_FILES,
         run_robustness,
         tables,
         write_report,
@@ -73,8 +75,9 @@ def robustness(controllers, n, seed, firmware, perturbations, out, no_figure, as
     names = list(DEFAULT_TRACKERS) if controllers is None else controllers
     if not names:
         raise click.BadParameter("no tracker named", param_hint="--controllers")
-    with LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn(),
-                      TimeRemainingColumn(), console=console(), transient=True) as bars:
+    with report_folder(out, REPORT_FILES) as tmp, \
+            LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn(),
+                         TimeRemainingColumn(), console=console(), transient=True) as bars:
         tasks = {}
 
         def progress(name, done, total):
@@ -83,7 +86,7 @@ def robustness(controllers, n, seed, firmware, perturbations, out, no_figure, as
             bars.bar.update(tasks[name], completed=done)
         result = run_robustness(names, n_runs=n, seed=seed, firmware=firmware,
                                 progress=progress, perturbations=perturbations)
-    write_report(result, out, figure=not no_figure)
+        write_report(result, tmp, figure=not no_figure)
     if as_json:
         emit_json(result.as_dict())
         return

@@ -33,6 +33,9 @@ def _main_loop_rates(presets: dict) -> str:
     return ", ".join(f"{p.main_loop_hz} Hz for {name}" for name, p in presets.items())
 
 
+TRACK_FILES = ("metrics.json", "tracking.png")  # what a track report folder holds
+
+
 @click.command()
 @click.option("--trajectory", "traj_file", required=True, help="Trajectory file (JSON or CSV).")
 @click.option("--controller", type=TRACKER, default="pid", show_default=True, help="Tracker name.")
@@ -62,7 +65,7 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, fir
     from pathlib import Path
 
     from agiletrack.control import make_controller
-    from agiletrack.core._io import write_text
+    from agiletrack.core._io import report_folder, write_text
     from agiletrack.core.sim import SimConfig
     from agiletrack.experiments.runner import run_batch, write_log_csv
     check_seed(seed)
@@ -71,18 +74,19 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, fir
     cfg = SimConfig(firmware=firmware, physics_hz=physics_hz, control_hz=control_hz,
                     plant=plant)
     traj, _ = load_checked(traj_file, allow_infeasible)
-    res = run_batch(ctrl, [traj], cfg, seed=seed, record=[0], log=log_file is not None)
-    doc = res.run_metrics(0)
-    doc["trajectory"] = traj_file
-    doc["firmware"] = cfg.firmware.name.value
-    doc["plant"] = plant_record(cfg.plant, seed)
-    if hasattr(ctrl, "fallback_steps"):  # ppo: steps flown level for a non-finite action
-        doc["policy_fallback_steps"] = int(ctrl.fallback_steps[0])
+    with report_folder(out, TRACK_FILES) as tmp:
+        res = run_batch(ctrl, [traj], cfg, seed=seed, record=[0], log=log_file is not None)
+        doc = res.run_metrics(0)
+        doc["trajectory"] = traj_file
+        doc["firmware"] = cfg.firmware.name.value
+        doc["plant"] = plant_record(cfg.plant, seed)
+        if hasattr(ctrl, "fallback_steps"):  # ppo: steps flown level for a non-finite action
+            doc["policy_fallback_steps"] = int(ctrl.fallback_steps[0])
+        write_text(tmp / "metrics.json", json.dumps(doc, indent=1))
+        if not no_figure:
+            from agiletrack.experiments import figures as plots
+            plots.tracking_figure({controller: res.recording}, tmp / "tracking.png")
     outp = Path(out)
-    write_text(outp / "metrics.json", json.dumps(doc, indent=1))
-    if not no_figure:
-        from agiletrack.experiments import figures as plots
-        plots.tracking_figure({controller: res.recording}, outp / "tracking.png")
     if log_file:
         write_log_csv(res.log, log_file, cfg.params)
     if as_json:
@@ -135,7 +139,8 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
 
     from agiletrack.cli.output import console
     from agiletrack.control import CONTROLLERS, POLICY_TRACKERS
-    from agiletrack.experiments.report import DEFAULT_N, run_comparison
+    from agiletrack.core._io import report_folder
+    from agiletrack.experiments.report import DEFAULT_N, REPORT_FILES, run_comparison
     names = sorted(CONTROLLERS) if controllers is None else controllers
     check_seed(seed)
     takers = [name for name in names if name in POLICY_TRACKERS]
@@ -144,15 +149,16 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
                                  "policy; add one to --controllers", param_hint="--policy")
     n = DEFAULT_N if n is None else n
     config = plant_config(mass_scale, drag_scale, firmware, plant_choice(plant_file, domain))
-    with LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
-                      console=console(), transient=True) as bars:
+    with report_folder(out, REPORT_FILES) as tmp, \
+            LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
+                         console=console(), transient=True) as bars:
         tasks = {}
 
         def progress(name, done, total):
             if name not in tasks:
                 tasks[name] = bars.bar.add_task(f"{name} x {n} runs", total=total)
             bars.bar.update(tasks[name], completed=done)
-        doc = run_comparison(names, n=n, seed=seed, out=out, progress=progress, config=config,
+        doc = run_comparison(names, n=n, seed=seed, out=tmp, progress=progress, config=config,
                              controller_options={name: policy_option(name, policy)
                                                  for name in takers},
                              suite=suite)

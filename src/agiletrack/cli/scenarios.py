@@ -22,6 +22,9 @@ from agiletrack.cli.options import (
 )
 from agiletrack.cli.output import LazyProgress, emit_json, print_table
 
+SWARM_FILES = ("report.json", "top_view.png", "xyz.png")  # what a report folder holds
+AVOID_FILES = ("report.json", "avoid.png")
+
 SWARM = "agiletrack.experiments.swarm"
 AVOID = "agiletrack.experiments.avoid"
 
@@ -65,7 +68,7 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
     from pathlib import Path
 
     from agiletrack.control import make_controller
-    from agiletrack.core._io import write_text
+    from agiletrack.core._io import report_folder, write_text
     from agiletrack.experiments import figures as plots
     from agiletrack.experiments.swarm import fly, make_scenario
     check_seed(seed)
@@ -73,11 +76,11 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
     ctrl = make_controller(controller)
     plant = plant_config(mass_scale, drag_scale, firmware, model)
     scenario = make_scenario(n, _point(meeting_point, "--meeting-point"), seed=seed)
-    report = fly(ctrl, scenario, min_gap_s=min_gap, timing=timing, config=plant, seed=seed)
-    outp = Path(out)
-    plots.swarm_figures(report, outp / "top_view.png", outp / "xyz.png")
-    doc = {k: v for k, v in report.items() if k != "recording"}
-    write_text(outp / "report.json", json.dumps(doc, indent=1))
+    with report_folder(out, SWARM_FILES) as tmp:
+        report = fly(ctrl, scenario, min_gap_s=min_gap, timing=timing, config=plant, seed=seed)
+        plots.swarm_figures(report, tmp / "top_view.png", tmp / "xyz.png")
+        doc = {k: v for k, v in report.items() if k != "recording"}
+        write_text(tmp / "report.json", json.dumps(doc, indent=1))
     if as_json:
         emit_json(doc)
         return
@@ -97,6 +100,7 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
                f"{'yes' if doc['all_inside_circle'] else 'NO'}; minimum separation "
                f"{'-' if sep is None else f'{sep:.2f} m'}; conflicts predicted before / after "
                f"scheduling: {len(doc['conflicts_before'])} / {len(doc['conflicts_after'])}")
+    outp = Path(out)
     click.echo(f"wrote {outp / 'report.json'}, {outp / 'top_view.png'}, {outp / 'xyz.png'}")
 
 
@@ -121,7 +125,7 @@ def avoid(trials, controller, density, seed, out, firmware, plant_file, domain, 
 
     from agiletrack.cli.output import console
     from agiletrack.control import make_controller
-    from agiletrack.core._io import write_text
+    from agiletrack.core._io import report_folder, write_text
     from agiletrack.core.sim import SimConfig
     from agiletrack.experiments import figures as plots
     from agiletrack.experiments.avoid import AvoidConfig, run_trial, run_trials
@@ -129,22 +133,22 @@ def avoid(trials, controller, density, seed, out, firmware, plant_file, domain, 
     model = plant_choice(plant_file, domain)
     cfg = AvoidConfig(density_per_m2=density)
     sim_config = SimConfig(firmware=firmware, plant=model)
-    with LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
-                      console=console(), transient=True) as bars:
-        tasks = []
+    with report_folder(out, AVOID_FILES) as tmp:
+        with LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
+                          console=console(), transient=True) as bars:
+            tasks = []
 
-        def progress(done, total):
-            if not tasks:
-                tasks.append(bars.bar.add_task(f"avoid x {trials} trials", total=trials))
-            bars.bar.update(tasks[0], completed=done)
-        doc = run_trials(lambda: make_controller(controller), trials, cfg, first_seed=seed,
-                         progress=progress, sim_config=sim_config)
-    doc["controller"] = controller
-    outp = Path(out)
-    write_text(outp / "report.json", json.dumps(doc, indent=1))
-    shown = run_trial(make_controller(controller), cfg, seed, sim_config=sim_config,
-                      record=True)
-    plots.avoid_figure(shown, outp / "avoid.png")
+            def progress(done, total):
+                if not tasks:
+                    tasks.append(bars.bar.add_task(f"avoid x {trials} trials", total=trials))
+                bars.bar.update(tasks[0], completed=done)
+            doc = run_trials(lambda: make_controller(controller), trials, cfg,
+                             first_seed=seed, progress=progress, sim_config=sim_config)
+        doc["controller"] = controller
+        write_text(tmp / "report.json", json.dumps(doc, indent=1))
+        shown = run_trial(make_controller(controller), cfg, seed, sim_config=sim_config,
+                          record=True)
+        plots.avoid_figure(shown, tmp / "avoid.png")
     if as_json:
         emit_json(doc)
         return
@@ -162,4 +166,5 @@ def avoid(trials, controller, density, seed, out, firmware, plant_file, domain, 
                f" / {doc['planner_ms_all_p99']:.2f} / {doc['planner_ms_max']:.2f} ms wall clock, "
                f"{doc['planner_cpu_ms_all_median']:.3f} / {doc['planner_cpu_ms_all_p99']:.2f} / "
                f"{doc['planner_cpu_ms_all_max']:.2f} ms CPU")
+    outp = Path(out)
     click.echo(f"wrote {outp / 'report.json'}, {outp / 'avoid.png'}")

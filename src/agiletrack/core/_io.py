@@ -4,13 +4,14 @@ so nothing is ever left half-written."""
 from __future__ import annotations
 
 import os
+import shutil
 import socket
 import tempfile
 import time
 from contextlib import contextmanager, suppress
 from pathlib import Path
 
-from agiletrack.core.errors import AgiletrackError
+from agiletrack.core.errors import AgiletrackError, ConfigError
 
 try:
     import fcntl
@@ -99,3 +100,44 @@ def run_lock(target):
             os.unlink(lock)
         if fcntl is not None:  # removed while still locked: no one can lock the old file
             os.close(fd)
+
+
+@contextmanager
+def report_folder(target, names):
+    """Write a report folder as one run or none: hold ``target``'s :func:`run_lock` for
+    the block, yield a fresh temporary folder beside ``target`` to write into, and on
+    success swap it in whole; on any failure (a kill included) ``target`` keeps what it
+    held.  An existing ``target`` is replaced only if it holds nothing but files named
+    in ``names`` (what this kind of report writes): :class:`ConfigError` otherwise,
+    before any work starts, so that ``--out .`` can never replace a user's folder."""
+    target = Path(target).resolve()
+    names = frozenset(names)
+    with run_lock(target):
+        if target.exists() and not target.is_dir():
+            raise ConfigError(f"{target}: exists and is not a folder")
+        for orphan in [*target.parent.glob(f".{target.name}.tmp-*"),
+                       *target.parent.glob(f".{target.name}.old-*")]:
+            shutil.rmtree(orphan, ignore_errors=True)  # a killed run's (we hold the lock)
+        if target.is_dir():
+            for p in sorted(target.iterdir()):
+                if p.name not in names or p.is_symlink() or not p.is_file():
+                    raise ConfigError(
+                        f"{target}: holds {p.name!r}, which this report does not write "
+                        f"({', '.join(sorted(names))}); the folder is replaced whole, so "
+                        f"choose a new or empty one")
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+        umask = os.umask(0)
+        os.umask(umask)
+        try:
+            yield tmp
+            os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes 0700; give the usual mode
+            if target.is_dir():
+                old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+                os.replace(target, old / target.name)
+                os.replace(tmp, target)
+                shutil.rmtree(old)
+            else:
+                os.replace(tmp, target)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise

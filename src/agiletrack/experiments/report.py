@@ -92,6 +92,11 @@ def _csv(summaries) -> str:
     return out.getvalue()
 
 
+# what a comparison's report folder holds (agiletrack.core._io.report_folder)
+REPORT_FILES = ("tracking.png", "rms_distribution.png", "summary.md", "summary.csv",
+                "metrics.json")
+
+
 def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
                    config: SimConfig | None = None, progress=None,
                    controller_options: dict | None = None, suite: str = "thesis") -> dict:

@@ -431,6 +431,9 @@ def robustness_figure(result: RobustnessResult, path) -> None:
     plt.close(fig)
 
 
+REPORT_FILES = ("robustness.png", "summary.md", "robustness.json")  # a report folder holds
+
+
 def write_report(result: RobustnessResult, out, figure: bool = True) -> None:
     """The report folder: ``robustness.png`` (first: if it fails, no text file claims
     a complete report), ``summary.md``, ``robustness.json``; each written atomically."""
