@@ -181,9 +181,10 @@ def test_a_pose_gap_starts_the_blind_descent_with_the_documented_timing():
     m = re.fullmatch(r"no pose for (\d+) ms: blind descent, motors off in ([0-9.]+) s",
                      f.events[-1])
     assert m and int(m.group(1)) == round(age_ms)
-    # hovering at 1 m: accelerate 0.3 s to -0.3 m/s, the rest at that speed, 1 s settle
-    total_s = 0.3 + (1.0 - 0.5 * 0.3 * 0.3) / 0.3 + BLIND_SETTLE_S
-    assert m.group(2) == f"{total_s:.1f}" == "4.5"
+    # hovering at 1 m: accelerate 0.3 s to -0.3 m/s, the rest at that speed, 1.5 s settle
+    down_s = 0.3 + (1.0 - 0.5 * 0.3 * 0.3) / 0.3
+    total_s = down_s + BLIND_SETTLE_S
+    assert m.group(2) == f"{total_s:.1f}" == "5.0"
     force = f.loop.blind.force_n  # the recent hover force, within 0.8..1.25 m g
     assert force == f.loop.hover_force_n != CRAZYFLIE.weight_n
     assert 0.8 * CRAZYFLIE.weight_n <= force <= 1.25 * CRAZYFLIE.weight_n
@@ -195,9 +196,12 @@ def test_a_pose_gap_starts_the_blind_descent_with_the_documented_timing():
     down = round(float(thrust_to_setpoint(force * (G - 1.0) / G, CRAZYFLIE, fw)))
     hover = round(float(thrust_to_setpoint(force, CRAZYFLIE, fw)))
     n_acc = math.ceil(0.3 / DT_S - 1e-9)
+    n_down = math.ceil(down_s / DT_S - 1e-9)  # then the settle: as the start, downward
     assert [_sp(c) for c in blind[:n_acc]] == [(0.0, 0.0, 0.0, down)] * n_acc
-    assert [_sp(c) for c in blind[n_acc + 1:-1]] == [(0.0, 0.0, 0.0, hover)] * (
-        len(blind) - n_acc - 2)
+    assert [_sp(c) for c in blind[n_acc + 1:n_down]] == [(0.0, 0.0, 0.0, hover)] * (
+        n_down - n_acc - 1)
+    assert [_sp(c) for c in blind[n_down + 1:-1]] == [(0.0, 0.0, 0.0, down)] * (
+        len(blind) - n_down - 2)
     assert f.events[-1] == "blind descent finished: motors off"
     assert _sp(blind[-1]) == (0.0, 0.0, 0.0, 0) and blind[-1].mode == Mode.STOP
     while not f.loop.done:
@@ -254,7 +258,7 @@ def test_leaving_the_geofence_descends_once_and_lands():
 
 
 def test_a_descent_that_never_reaches_the_floor_times_out():
-    f = Flight(envelope=SafetyEnvelope(descent_speed_m_s=1.0))  # a short leg
+    f = Flight(envelope=SafetyEnvelope(descent_speed_m_s=0.5))  # the shortest leg allowed
     f.to_leg("track")
     f.step(stops=1)
     assert f.loop.mode == Mode.DESCENT
@@ -417,9 +421,10 @@ def test_fly_lands_blind_after_the_pose_stream_stops():
     res = _fly(v.link, v.source, clock)
     assert not res.completed and res.safety_event == "pose lost"
     texts = [e["event"] for e in res.events]
-    m = next(re.fullmatch(r"no pose for \d+ ms: blind descent, motors off in ([0-9.]+) s", t)
+    m = next(re.fullmatch(r"no pose for \d+ ms: blind descent"
+                          r"(?:, braking [0-9.]+ m/s for [0-9.]+ s)?, motors off in ([0-9.]+) s", t)
              for t in texts if "blind descent," in t)
-    assert m and float(m.group(1)) <= 7.2
+    assert m and float(m.group(1)) <= 7.7
     assert texts[-2:] == ["blind descent finished: motors off",
                           "motors stopped; mission ended (pose lost)"]
     assert v.position_m[2] < 0.01 and not v.crashed  # a soft landing, without a pose
@@ -487,3 +492,54 @@ def test_a_missing_motioncapture_names_the_fly_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "motioncapture", None)
     with pytest.raises(MissingExtraError, match=r"agiletrack\[fly\]"):
         MocapPoseSource("vicon", "127.0.0.1", "cf").open(0.1)
+
+
+@pytest.mark.parametrize("seed, t_loss_s", [(15, 5.2), (3, 6.52), (7, 6.16)])
+def test_a_pose_loss_at_speed_brakes_and_lands_inside_the_fence(seed, t_loss_s):
+    """Lost at up to 2.5 m/s in a fast thesis trajectory (fly's default mission, the
+    simulator behind the firmware's commander as the vehicle): the blind descent brakes,
+    levels and comes down inside the fence, slower than the crash speed (the simulator
+    marks a faster touch-down crashed).  Before the brake, all three coasted out of the
+    fence and two crashed (40 moments of 4 trajectories: 6 inside, 33 crashed)."""
+    from agiletrack.core.sim import ExitStatus
+    traj = thesis_trajectory(seed)
+    start = traj.evaluate(traj.t_start_s, 0)[0]
+    clock = FakeClock()
+    v = SimVehicle(clock, [start[0], start[1], 0.0],
+                   fault=lambda since, p, e: None if since is not None and since >= t_loss_s
+                   else (p, e))
+    res = fly(v.link, v.source, traj, "lqi", None, FlightOptions(), first_pose=v.source.open(),
+              clock=clock, sleep=clock.sleep)
+    assert res.safety_event == "pose lost" and not res.completed
+    assert any("braking" in e["event"] for e in res.events)
+    for _ in range(1000):  # motors off: on until it rests on the floor
+        v.sim.step(np.zeros((1, 4)))
+    x = v.sim.state[0]
+    assert v.sim.status[0] == ExitStatus.FLYING and x[2] < 0.01  # landed, not crashed
+    fence = SafetyEnvelope().geofence
+    assert fence.lo_m[0] <= x[0] <= fence.hi_m[0] and fence.lo_m[1] <= x[1] <= fence.hi_m[1]
+
+
+def test_the_envelope_is_bounded_to_what_a_crazyflie_survives():
+    for kw, msg in [({"max_tilt_deg": 1000}, "--max-tilt-deg: at most 60"),
+                    ({"descent_speed_m_s": 1e6}, "--descent-speed-m-s: at most 0.5"),
+                    ({"pose_timeout_s": 1e9}, "--pose-timeout-s: at most 0.5"),
+                    ({"max_yawrate_deg_s": 1e4}, "--max-yawrate-deg-s: at most 400"),
+                    ({"trip_tilt_deg": 40.0}, "--trip-tilt-deg: must exceed --max-tilt-deg"),
+                    ({"max_tilt_deg": float("nan")}, "must be a positive number")]:
+        with pytest.raises(FlyError, match=re.escape(msg)):
+            SafetyEnvelope(**kw)
+
+
+def test_the_yaw_rate_is_clipped_and_a_crash_flag_ends_the_mission():
+    f = Flight(envelope=SafetyEnvelope(max_yawrate_deg_s=150.0))
+    sp = f.loop._limit(np.array([10.0, -70.0, -900.0, 70000.0]), 0.0)
+    assert sp.tolist() == [10.0, -45.0, -150.0, 60000.0]
+    f.to_leg("hold")
+    c = f.step(flags=PoseFlag.CRASHED | PoseFlag.MOTORS_ON)
+    assert c.mode == Mode.STOP and f.loop.crashed and f.loop.safety_event == "crashed"
+    assert f.events[-1] == "the vehicle reports a crash: motors off"
+    while not f.loop.done:
+        f.step()
+    f.loop.finish(link_lost=False)
+    assert not f.loop.succeeded and f.events[-1] == "motors stopped; mission ended (crashed)"

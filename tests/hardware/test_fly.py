@@ -158,9 +158,10 @@ def test_pose_loss_descends_and_stops_within_the_documented_time(traj_file, tmp_
     t_off = _event_time(summary, "motors stopped")
     assert t_loss is not None and t_off is not None
     # bound: pose timeout 0.1 s + the blind descent's announced time + 0.15 s slack; the
-    # announced time is at most 7.2 s (1 m high, climbing at 1 m/s: fly's docstring)
-    m = re.search(r"blind descent, motors off in ([0-9.]+) s", r.stderr)
-    assert m and float(m.group(1)) <= 7.2
+    # announced time is at most 7.7 s (1 m high, climbing at 1 m/s: fly's docstring)
+    m = re.search(r"blind descent(?:, braking [0-9.]+ m/s for [0-9.]+ s)?, motors off in "
+                  r"([0-9.]+) s", r.stderr)
+    assert m and float(m.group(1)) <= 7.7
     assert 0.1 < t_off - t_loss <= 0.1 + float(m.group(1)) + 0.15
     v = summary["vehicles"][0]
     assert not v["crashed"] and v["position_m"][2] < 0.01
@@ -172,7 +173,7 @@ def test_geofence_crossing_descends_and_stops(traj_file, tmp_path):
                 "--pose-offset-m", "4.5,0,0")
     try:
         r = run_cli("fly", "--uri", sitl.uri, "--trajectory", path, *QUICK,
-                    "--descent-speed-m-s", "0.6", "--json", "--out", str(tmp_path / "out"))
+                    "--descent-speed-m-s", "0.5", "--json", "--out", str(tmp_path / "out"))
     finally:
         summary = sitl.stop()
     assert r.returncode == 1
@@ -182,8 +183,9 @@ def test_geofence_crossing_descends_and_stops(traj_file, tmp_path):
     t_jump = _event_time(summary, "pose stream offset")
     t_off = _event_time(summary, "motors stopped")
     assert t_jump is not None and t_off is not None
-    # from 1 m at 0.6 m/s peak: a 1.875 * 1 / 0.6 = 3.1 s leg, touch-down at its end
-    assert 0 < t_off - t_jump <= 3.2 + 0.5
+    # from 1 m at 0.5 m/s peak (the most allowed): a 1.875 * 1 / 0.5 = 3.75 s leg,
+    # touch-down at its end
+    assert 0 < t_off - t_jump <= 3.75 + 0.5
     v = summary["vehicles"][0]
     assert not v["crashed"] and v["position_m"][2] < 0.01
 
@@ -220,7 +222,7 @@ def test_ctrl_c_lands_then_stops_the_motors(traj_file, tmp_path):
     tr, path = traj_file
     sitl = Sitl(tmp_path, *FIRMWARE, "--start", _start_xy(tr))
     mon = PoseMonitor(sitl.port)
-    proc = _start_fly(sitl, path, tmp_path, "--descent-speed-m-s", "0.6")
+    proc = _start_fly(sitl, path, tmp_path, "--descent-speed-m-s", "0.5")
     try:
         assert mon.wait_for(lambda p: p.pos_m[2] > 0.8, 30) is not None
         proc.send_signal(signal.SIGINT)

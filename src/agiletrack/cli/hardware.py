@@ -173,6 +173,11 @@ def sitl(port, host, n, start_xy, spacing_m, firmware, duration_s, pose_loss_aft
         show_default=True, help="No new pose for this long: blind descent.")
 @option("--descent-speed-m-s", type=float,
         default=LibraryDefault(f"{ENVELOPE}.descent_speed_m_s"), show_default=True)
+@option("--trip-tilt-deg", type=float, default=LibraryDefault(f"{ENVELOPE}.trip_tilt_deg"),
+        show_default=True, help="Measured tilt over this: motors off.")
+@option("--max-yawrate-deg-s", type=float,
+        default=LibraryDefault(f"{ENVELOPE}.max_yawrate_deg_s"), show_default=True,
+        help="Yaw-rate setpoints are clipped to this.")
 @option("--hold-s", type=float, default=LibraryDefault(f"{OPTIONS}.hold_s"), show_default=True,
         help="Hover before and after the trajectory.")
 @option("--transit-controller", type=TRACKER,
@@ -196,9 +201,9 @@ def sitl(port, host, n, start_xy, spacing_m, firmware, duration_s, pose_loss_aft
               show_default=True, help="Folder for metrics.json.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thrust_pwm,
-        pose_timeout_s, descent_speed_m_s, hold_s, transit_controller, transit_speed_m_s,
-        velocity_tau_s, firmware, connect_timeout_s, dry_run, allow_infeasible, log_file, out,
-        as_json):
+        pose_timeout_s, descent_speed_m_s, trip_tilt_deg, max_yawrate_deg_s, hold_s,
+        transit_controller, transit_speed_m_s, velocity_tau_s, firmware, connect_timeout_s,
+        dry_run, allow_infeasible, log_file, out, as_json):
     """Fly a trajectory on a Crazyflie (or the sitl) through cflib: take off, track, land."""
     import signal
     from pathlib import Path
@@ -215,10 +220,11 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
     traj, _ = load_checked(traj_file, allow_infeasible)
     env = fl.SafetyEnvelope(geofence=fl.Geofence.parse(geofence), max_tilt_deg=max_tilt_deg,
                             max_thrust_pwm=max_thrust_pwm, pose_timeout_s=pose_timeout_s,
-                            descent_speed_m_s=descent_speed_m_s)
-    if not (transit_speed_m_s > 0 and transit_speed_m_s < float("inf")):
-        raise click.BadParameter(f"must be > 0, got {transit_speed_m_s}",
-                                 param_hint="--transit-speed-m-s")
+                            descent_speed_m_s=descent_speed_m_s, trip_tilt_deg=trip_tilt_deg,
+                            max_yawrate_deg_s=max_yawrate_deg_s)
+    if not (transit_speed_m_s > 0 and transit_speed_m_s <= fl.MAX_TRANSIT_SPEED_M_S):
+        raise click.BadParameter(f"must be in (0, {fl.MAX_TRANSIT_SPEED_M_S:g}] m/s, got "
+                                 f"{transit_speed_m_s}", param_hint="--transit-speed-m-s")
     opts = fl.FlightOptions(hold_s=hold_s, transit_controller=transit_controller,
                             transit_speed_m_s=transit_speed_m_s,
                             velocity_tau_s=velocity_tau_s, dry_run=dry_run, firmware=firmware)

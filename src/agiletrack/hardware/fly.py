@@ -64,15 +64,18 @@ request (Ctrl-C) -> controlled descent, the second -> motors off.
 
 Controlled descent: the transit controller flies a minimum-jerk leg straight
 down from the measured position at ``descent_speed_m_s`` peak, motors off on
-touch-down.  Blind descent (no pose): level attitude, thrust from the recent
-hover thrust (the commanded vertical force, low-passed over the cycles where
-the vehicle is airborne and neither climbing nor commanded to, kept within
-0.8..1.25 of the model's ``m g``, which it starts from), accelerating at
+touch-down.  Blind descent (no pose): first a brake (:class:`BlindDescent`: the
+horizontal velocity the vehicle has once its attitude loop follows, from the last
+pose and the last commanded attitude, braked at :data:`BLIND_BRAKE_TILT_DEG`), then
+level attitude; thrust from the recent
+hover thrust (the commanded vertical force, low-passed over the cycles of the hold
+legs where the vehicle is airborne, near level and neither climbing nor commanded to,
+kept within 0.8..1.25 of the model's ``m g``, which it starts from), accelerating at
 ``a`` = :data:`BLIND_ACCEL_M_S2` from the last measured climb rate ``w`` to
 ``-v`` (``v = descent_speed_m_s``), then constant; motors off after
 ``t_a + h_a / v + BLIND_SETTLE_S``, ``t_a = |w + v| / a`` and ``h_a`` the height
-after it, from the last measured height ``h`` (hovering at 1 m: 4.5 s with the
-defaults; climbing at 1 m/s at 1 m: 7.2 s).
+after it, from the last measured height ``h``, the settle at ``a`` downward again
+(hovering at 1 m: 5.0 s with the defaults; climbing at 1 m/s at 1 m: 7.7 s).
 
 Structure: :class:`FlightLoop` holds the flight's state; its
 :meth:`~FlightLoop.step` is one control period (a pose in, a setpoint out, the
@@ -98,6 +101,7 @@ import numpy as np
 
 from agiletrack.control import make_controller
 from agiletrack.control.base import Reference
+from agiletrack.control.flatness import f_p, f_p_inverse, inner_loop_t63_s
 from agiletrack.core.errors import ConfigError, MissingExtraError
 from agiletrack.core.firmware import N_SETPOINT, SETPOINT_NAMES
 from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
@@ -106,7 +110,24 @@ from agiletrack.core.plant_runtime import backward_difference_weights
 from agiletrack.core.presets import CURRENT, FirmwarePreset, firmware_preset
 from agiletrack.core.setpoints import setpoint_to_thrust, thrust_to_setpoint
 from agiletrack.core.sim import SimConfig
-from agiletrack.core.state import ATT, N_STATE, PHI, POS, PSI, THETA, VEL, VZ, P, Q, R, X, Y, Z
+from agiletrack.core.state import (
+    ATT,
+    N_STATE,
+    PHI,
+    POS,
+    PSI,
+    THETA,
+    VEL,
+    VX,
+    VY,
+    VZ,
+    P,
+    Q,
+    R,
+    X,
+    Y,
+    Z,
+)
 from agiletrack.experiments.runner import M_TO_CM, RMS_KEYS, write_log_csv
 from agiletrack.hardware.protocol import (
     POSE_PORT_OFFSET,
@@ -123,13 +144,24 @@ WINDOW_LATE = 0.5  # ... and closes this many after it
 PLL_GAIN = 0.5  # the slot grid moves this fraction of a fresh pose's offset toward it ...
 PLL_STEP = 0.1  # ... by at most this many periods per cycle (phase only: 100 Hz on average)
 TRANSIT_MIN_S = 1.5
+# decision: take-off, move and landing legs peak at most this fast (the thesis's fastest
+# references reach ~2 m/s; a transit has no reason to be faster)
+MAX_TRANSIT_SPEED_M_S = 2.0
 LAND_BELOW_M = 0.02  # landing leg ends this far below the floor: a soft touch-down
 LANDED_HEIGHT_M = 0.03  # motors off once both the reference and the vehicle are this low
 LAND_SETTLE_S = 3.0  # the landing reference holds below the floor this long at most
 UNLOCK_S = 0.3
 STOP_S = 0.1
 BLIND_ACCEL_M_S2 = 1.0
-BLIND_SETTLE_S = 1.0
+# decision: a blind descent first brakes the horizontal velocity at this tilt (g tan 30 deg
+# = 5.7 m/s^2: 2 m/s is stopped in 0.35 s over 0.35 m), then flies level; the thrust is
+# raised by 1 / cos(tilt) meanwhile, so that the height is held as level
+BLIND_BRAKE_TILT_DEG = 30.0
+HOVER_TILT_DEG = 5.0  # the hover force is learnt only this close to level (see below)
+# the settle after the planned touch-down: the hover force less BLIND_ACCEL_M_S2's worth, so
+# that a vehicle the open loop left up (a descent 1/3 slower than planned left 9 cm) comes
+# down at under 1 m/s from 0.4 m, and one on the floor stays there
+BLIND_SETTLE_S = 1.5
 HOVER_EMA_S = 0.5  # hover thrust: low-pass of the commanded vertical force ...
 SETTLED_ACC_M_S2 = 0.2  # ... while the reference's vertical acceleration ...
 SETTLED_SPEED_M_S = 0.05  # ... and the measured climb rate are this small, airborne ...
@@ -180,12 +212,33 @@ class Geofence:
         return int(idx[0]) if idx.size else None
 
 
+# The envelope's options are refused beyond what a Crazyflie survives (decisions, each
+# with its reason; docs/hardware.md#the-safety-envelope):
+ENVELOPE_LIMITS = {
+    # more tilt loses height faster than the thrust can hold it (cos 60 deg = 0.5 of it)
+    "max_tilt_deg": 60.0,
+    "max_thrust_pwm": CRAZYFLIE.pwm_max,  # the 16-bit command's range
+    # the firmware's own watchdog levels off after 0.5 s without setpoints: flying longer
+    # than that on a stale pose is worse than what the vehicle would do alone
+    "pose_timeout_s": 0.5,
+    "trip_tilt_deg": 90.0,  # past 90 deg the vehicle is upside down
+    # half the crash speed (CrazyflieParams.crash_speed_m_s, 1 m/s): a blind descent's
+    # hover force may be off by 25 % and still touch down below it
+    "descent_speed_m_s": 0.5 * CRAZYFLIE.crash_speed_m_s,
+    # a fifth of the gyro's range, +-2000 deg/s (crazyflie-firmware 2026.08
+    # src/hal/src/sensors_bmi088_bmp3xx.c:68): the estimator keeps its margin; no tracker
+    # commands more than the trajectory's yaw rate
+    "max_yawrate_deg_s": 400.0,
+}
+
+
 @dataclass(frozen=True)
 class SafetyEnvelope:
     """Always-on limits (module docstring).  Defaults: the thesis's flight box
     (0..4, 0..4, 0..2 m), 45° roll and pitch (the trackers' own clip), thrust
     60000 (the firmware's ``MAX_THRUST``), 0.1 s pose timeout (10 frames), 70°
-    trip tilt, 0.3 m/s descent."""
+    trip tilt, 0.3 m/s descent, 200 deg/s yaw rate.  Each is refused beyond
+    :data:`ENVELOPE_LIMITS`, and the trip tilt must exceed the commanded one."""
 
     geofence: Geofence = field(default_factory=Geofence)
     max_tilt_deg: float = 45.0
@@ -193,16 +246,20 @@ class SafetyEnvelope:
     pose_timeout_s: float = 0.1
     trip_tilt_deg: float = 70.0
     descent_speed_m_s: float = 0.3
+    max_yawrate_deg_s: float = 200.0
 
     def __post_init__(self) -> None:
-        for name in ("max_tilt_deg", "max_thrust_pwm", "pose_timeout_s", "trip_tilt_deg",
-                     "descent_speed_m_s"):
+        for name, limit in ENVELOPE_LIMITS.items():
             v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise FlyError(f"--{name.replace('_', '-')}: must be a positive number, got {v}")
-        if self.max_thrust_pwm > CRAZYFLIE.pwm_max:
-            raise FlyError(f"--max-thrust-pwm: at most {CRAZYFLIE.pwm_max:.0f}, "
-                           f"got {self.max_thrust_pwm}")
+            flag = f"--{name.replace('_', '-')}"
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise FlyError(f"{flag}: must be a positive number, got {v}")
+            if v > limit:
+                raise FlyError(f"{flag}: at most {limit:g} (docs/hardware.md#the-safety-"
+                               f"envelope), got {v:g}")
+        if self.trip_tilt_deg <= self.max_tilt_deg:
+            raise FlyError(f"--trip-tilt-deg: must exceed --max-tilt-deg "
+                           f"({self.max_tilt_deg:g}), got {self.trip_tilt_deg:g}")
 
 
 @dataclass(frozen=True)
@@ -621,7 +678,14 @@ TRIP_MODES = (Mode.MISSION, Mode.DESCENT, Mode.BLIND)  # the tilt trip watches t
 LANDING_LEGS = ("land", "descent")  # legs that end with a touch-down
 _SP_TILT = slice(SETPOINT_NAMES.index("roll_deg"), SETPOINT_NAMES.index("pitch_deg") + 1)
 _SP_THRUST = SETPOINT_NAMES.index("thrust_pwm")
+_SP_YAWRATE = SETPOINT_NAMES.index("yawrate_deg_s")
 _REF_ACC = 2  # a reference sample's rows (5, 3): position, velocity, acceleration, ...
+
+
+def setpoint_attitude_rad(sp) -> tuple[float, float]:
+    """The roll and pitch [rad] a setpoint ``(4,)`` asks for, in the state's convention
+    (:func:`~agiletrack.core.setpoints.radio_setpoint` writes them in degrees as they are)."""
+    return math.radians(float(sp[0])), math.radians(float(sp[1]))
 
 
 def tilt_rad(state) -> float:
@@ -631,33 +695,96 @@ def tilt_rad(state) -> float:
 
 @dataclass(frozen=True)
 class BlindDescent:
-    """An open-loop descent without pose (module docstring): level attitude, the hover
-    force scaled by ``(g + a_z) / g``; ``a_z`` takes the climb rate at the loss to
-    ``-v`` at :data:`BLIND_ACCEL_M_S2`, then is zero; motors off after ``n_cycles``."""
+    """An open-loop descent without pose (module docstring), planned whole at the loss
+    (:attr:`setpoints`, one row per cycle).
+
+    Vertically: the hover force scaled by ``(g + a_z) / g``; ``a_z`` takes the climb
+    rate at the loss to ``-v`` at :data:`BLIND_ACCEL_M_S2`, then is zero.
+    Horizontally: first a brake, the acceleration ``g tan(BLIND_BRAKE_TILT_DEG)``
+    against the horizontal velocity the vehicle will have, for ``|w| / a`` of command;
+    then level.  The attitude is modelled as the firmware flies it, a first-order
+    response of time constant ``tau_s`` (the attitude loop's t63) from the last
+    measured attitude toward the last command, then toward the brake's: ``w`` is the
+    last measured velocity plus that attitude's acceleration (level flight assumed)
+    over the pose's age and ``tau_s`` (a first-order lag delays a command's start and
+    its end alike), and the thrust divides the vertical force by the modelled
+    ``cos(phi) cos(theta)`` (so that tilting to brake, or back to level, does not
+    climb).  Motors off after ``n_cycles``."""
 
     k0: int  # the cycle it started in
-    t_acc_s: float  # how long it accelerates
+    t_acc_s: float  # how long it accelerates vertically
     az_m_s2: float  # the vertical acceleration meanwhile
     total_s: float  # until the motors stop
     n_cycles: int
     force_n: float  # the hover force it starts from
+    brake_s: float  # how long the brake is commanded
+    brake_speed_m_s: float  # the horizontal speed it brakes
+    setpoints: np.ndarray  # (n_cycles, 4), the radio setpoints
 
     @classmethod
-    def plan(cls, k0: int, height_m, vz_m_s: float, speed_m_s: float, force_n: float,
-             dt_s: float) -> BlindDescent:
-        v, a = speed_m_s, BLIND_ACCEL_M_S2
+    def plan(cls, k0: int, x, floor_m: float, force_n: float, dt_s: float, *,
+             envelope: SafetyEnvelope, flight=None) -> BlindDescent:
+        """From the state ``x (12,)`` measured last, over the floor at ``floor_m``;
+        ``flight = (params, firmware, tau_s, age_s, (phi_cmd, theta_cmd))``: the model,
+        its firmware preset, the attitude loop's time constant, the pose's age and the
+        last commanded roll and pitch (default: the nominal Crazyflie, ``current``, no
+        lag, the measured attitude)."""
+        params, firmware, tau_s, age_s, cmd = (
+            flight if flight is not None
+            else (CRAZYFLIE, CURRENT, 0.0, 0.0, (float(x[PHI]), float(x[THETA]))))
+        g = params.gravity_m_s2
+        height_m, vz_m_s = max(float(x[Z]) - floor_m, 0.0), float(x[VZ])
+        v, a = envelope.descent_speed_m_s, BLIND_ACCEL_M_S2
         az = -a if vz_m_s > -v else a  # from the climb rate at the loss to -v
         t_acc = abs(vz_m_s + v) / a
         h_acc = max(height_m + vz_m_s * t_acc + 0.5 * az * t_acc * t_acc, 0.0)
-        total = t_acc + h_acc / v + BLIND_SETTLE_S
-        return cls(k0, t_acc, az, total, round(total / dt_s), force_n)
+        psi = float(x[PSI])
+        meas = np.array([float(x[PHI]), float(x[THETA])])
+        cmd = np.asarray(cmd, dtype=float)
 
-    def thrust_pwm(self, j: int, dt_s: float, params: CrazyflieParams = CRAZYFLIE,
-                   firmware: FirmwarePreset = CURRENT) -> float:
-        """The setpoint's thrust field of its cycle ``j`` (from 0) under ``firmware``."""
-        az = self.az_m_s2 if j * dt_s < self.t_acc_s else 0.0
-        f_n = self.force_n * (params.gravity_m_s2 + az) / params.gravity_m_s2
-        return float(thrust_to_setpoint(f_n, params, firmware))
+        def accel_h(att) -> np.ndarray:
+            b3 = f_p(1.0, att[0], att[1], psi, 1.0)
+            return g * b3[:2] / b3[2] if b3[2] > 0 else np.zeros(2)
+
+        # the attitude at the detection, and its mean over the age (first order to cmd)
+        if tau_s > 0:
+            e = math.exp(-age_s / tau_s)
+            att0 = cmd + (meas - cmd) * e
+            mean = cmd + (meas - cmd) * (tau_s / age_s * (1.0 - e) if age_s > 0 else 1.0)
+        else:
+            att0, mean = cmd, cmd
+        w = np.array([float(x[VX]), float(x[VY])]) + age_s * accel_h(mean) + tau_s * accel_h(att0)
+        speed_h = float(np.hypot(w[0], w[1]))
+        a_brake = g * math.tan(math.radians(min(BLIND_BRAKE_TILT_DEG, envelope.max_tilt_deg)))
+        brake_s = speed_h / a_brake
+        if brake_s < 0.5 * dt_s:  # less than a cycle's worth: none
+            brake_s = 0.0
+        t_down = max(t_acc + h_acc / v, brake_s)
+        total = t_down + BLIND_SETTLE_S
+        n = round(total / dt_s)
+        decay = math.exp(-dt_s / tau_s) if tau_s > 0 else 0.0
+        att = att0.copy()
+        rows = np.zeros((n, 4))
+        force_v = np.empty(n)
+        for j in range(n):
+            t = j * dt_s
+            az_j = az if t < t_acc else (-a if t >= t_down else 0.0)
+            c = np.zeros(2)
+            if t < brake_s:
+                u = np.array([[-w[0] / speed_h * a_brake, -w[1] / speed_h * a_brake, g + az_j]])
+                _, phi, theta = f_p_inverse(u, np.array([psi]), params.mass_kg)
+                c = np.array([float(phi[0]), float(theta[0])])
+            rows[j, 0], rows[j, 1] = math.degrees(c[0]), math.degrees(c[1])
+            cos_m = max(math.cos(att[0]) * math.cos(att[1]), 0.5)
+            force_v[j] = force_n * (g + az_j) / g / cos_m
+            att = c + (att - c) * decay  # the modelled attitude at the next cycle
+        if n:
+            rows[:, 3] = thrust_to_setpoint(force_v, params, firmware)
+        return cls(k0, t_acc, az, total, n, force_n, brake_s, speed_h, rows)
+
+    def setpoint(self, j: int) -> np.ndarray:
+        """The setpoint ``(4,)`` of its cycle ``j`` (from 0)."""
+        return self.setpoints[j].copy()
 
 
 @dataclass(frozen=True)
@@ -734,6 +861,10 @@ class FlightLoop:
         self.hover_force_n = self.params.weight_n
         self._handled_stops = 0
         self._trip_rad = math.radians(env.trip_tilt_deg)
+        # the attitude loop's time constant on the model: the lag a blind brake allows for
+        self._attitude_lag_s = inner_loop_t63_s(self.firmware, self.params)
+        self._hover_tilt_rad = math.radians(HOVER_TILT_DEG)
+        self._last_attitude_rad = (0.0, 0.0)  # the last roll, pitch commanded (model frame)
         self.last_seq = first_pose.seq
         self.last_recv_s = first_pose.recv_s
         self.flags = PoseFlag(first_pose.flags)
@@ -788,6 +919,8 @@ class FlightLoop:
         control_s = self._clock() - c0
         sp = self._limit(sp, t_s)
         self._track_hover_force(sp, ref, x)
+        if self.mode in AIRBORNE_MODES:
+            self._last_attitude_rad = setpoint_attitude_rad(sp)
         thrust = 0 if self.options.dry_run else round(sp[_SP_THRUST])
         cycle = Cycle(t_s=t_s, roll_deg=float(sp[0]), pitch_deg=float(sp[1]),
                       yawrate_deg_s=float(sp[2]), thrust_pwm=thrust, mode=self.mode,
@@ -808,10 +941,13 @@ class FlightLoop:
         self._check_tilt(x, t_s)
         if airborne and self.mode != Mode.STOP and pose_age_s > self.envelope.pose_timeout_s:
             self._flag("pose lost")
-            self._start_blind(f"no pose for {pose_age_s * 1e3:.0f} ms", t_s)
+            self._start_blind(f"no pose for {pose_age_s * 1e3:.0f} ms", t_s, pose_age_s)
         self._check_geofence(x, t_s)
-        if self.flags & PoseFlag.CRASHED:  # the virtual vehicle reports a crash
+        if self.flags & PoseFlag.CRASHED and not self.crashed:  # the vehicle reports a crash
             self.crashed = True
+            self._flag("crashed")
+            if self.mode != Mode.STOP:
+                self._start_stop("the vehicle reports a crash", t_s)
 
     def _on_stop_requests(self, count: int, airborne: bool, t_s: float) -> None:
         """The first stop request: controlled descent; the second (or any on the
@@ -866,13 +1002,16 @@ class FlightLoop:
         self._event(t_s, f"{reason}: controlled descent from "
                          f"({pos[0]:.2f}, {pos[1]:.2f}, {pos[2]:.2f}) m")
 
-    def _start_blind(self, reason: str, t_s: float) -> None:
+    def _start_blind(self, reason: str, t_s: float, pose_age_s: float = 0.0) -> None:
         x = self.estimator.state
-        self.blind = BlindDescent.plan(self.k, max(x[Z] - self.ground_m[2], 0.0), float(x[VZ]),
-                                       self.envelope.descent_speed_m_s, self.hover_force_n,
-                                       self.dt_s)
+        self.blind = b = BlindDescent.plan(
+            self.k, x, float(self.ground_m[2]), self.hover_force_n, self.dt_s,
+            envelope=self.envelope, flight=(self.params, self.firmware, self._attitude_lag_s,
+                                            pose_age_s, self._last_attitude_rad))
         self.mode = Mode.BLIND
-        self._event(t_s, f"{reason}: blind descent, motors off in {self.blind.total_s:.1f} s")
+        brake = (f", braking {b.brake_speed_m_s:.2f} m/s for {b.brake_s:.2f} s"
+                 if b.brake_s > 0 else "")
+        self._event(t_s, f"{reason}: blind descent{brake}, motors off in {b.total_s:.1f} s")
 
     def _start_stop(self, reason: str | None, t_s: float) -> None:
         self.mode, self.stop_left = Mode.STOP, self.n_stop
@@ -950,12 +1089,13 @@ class FlightLoop:
         if j >= b.n_cycles:
             self._start_stop("blind descent finished", t_s)
             return np.zeros(4)
-        return np.array([0.0, 0.0, 0.0, b.thrust_pwm(j, self.dt_s, self.params, self.firmware)])
+        return b.setpoint(j)
 
     # ---- envelope
     def _limit(self, sp: np.ndarray, t_s: float) -> np.ndarray:
         """A non-finite setpoint stops the motors; roll and pitch each clipped to
-        ``max_tilt_deg``, thrust to ``0..max_thrust_pwm``."""
+        ``max_tilt_deg``, the yaw rate to ``max_yawrate_deg_s``, thrust to
+        ``0..max_thrust_pwm``."""
         env = self.envelope
         if not np.all(np.isfinite(sp)):
             if self.mode != Mode.STOP:
@@ -963,13 +1103,19 @@ class FlightLoop:
                 self._start_stop("non-finite setpoint", t_s)
             sp = np.zeros(4)
         sp[_SP_TILT] = np.clip(sp[_SP_TILT], -env.max_tilt_deg, env.max_tilt_deg)
+        sp[_SP_YAWRATE] = min(max(sp[_SP_YAWRATE], -env.max_yawrate_deg_s), env.max_yawrate_deg_s)
         sp[_SP_THRUST] = min(max(sp[_SP_THRUST], 0.0), env.max_thrust_pwm)
         return sp
 
     def _track_hover_force(self, sp: np.ndarray, ref, x) -> None:
         """The recent hover force (module docstring), which a blind descent starts from."""
+        # hovering only (the hold legs, near level): in fast flight and at a leg's start
+        # the commands lead the motors (a tracker's first thrust at the trajectory's start,
+        # 1.2 m g, moved the estimate 0.4 % up: 0.2 m/s of climb after 4 s blind)
         if (self.mode == Mode.MISSION and sp[_SP_THRUST] > 0 and ref is not None
-                and abs(ref[_REF_ACC, 2]) < SETTLED_ACC_M_S2 and abs(x[VZ]) < SETTLED_SPEED_M_S
+                and self.legs[self.leg_i].name == "hold"
+                and float(np.linalg.norm(ref[_REF_ACC])) < SETTLED_ACC_M_S2
+                and abs(x[VZ]) < SETTLED_SPEED_M_S and tilt_rad(x) < self._hover_tilt_rad
                 and x[Z] - self.ground_m[2] > AIRBORNE_M):
             p, dt = self.params, self.dt_s
             f_v = (float(setpoint_to_thrust(sp[_SP_THRUST], p, self.firmware))
