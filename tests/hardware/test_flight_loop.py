@@ -181,10 +181,10 @@ def test_a_pose_gap_starts_the_blind_descent_with_the_documented_timing():
     m = re.fullmatch(r"no pose for (\d+) ms: blind descent, motors off in ([0-9.]+) s",
                      f.events[-1])
     assert m and int(m.group(1)) == round(age_ms)
-    # hovering at 1 m: accelerate 0.3 s to -0.3 m/s, the rest at that speed, 1.5 s settle
+    # hovering at 1 m: accelerate 0.3 s to -0.3 m/s, the rest at that speed, 2 s settle
     down_s = 0.3 + (1.0 - 0.5 * 0.3 * 0.3) / 0.3
     total_s = down_s + BLIND_SETTLE_S
-    assert m.group(2) == f"{total_s:.1f}" == "5.0"
+    assert m.group(2) == f"{total_s:.1f}" == "5.5"
     force = f.loop.blind.force_n  # the recent hover force, within 0.8..1.25 m g
     assert force == f.loop.hover_force_n != CRAZYFLIE.weight_n
     assert 0.8 * CRAZYFLIE.weight_n <= force <= 1.25 * CRAZYFLIE.weight_n
@@ -194,13 +194,14 @@ def test_a_pose_gap_starts_the_blind_descent_with_the_documented_timing():
     assert len(blind) == round(total_s / DT_S) + 1  # the last one switches to STOP
     fw = QUICK.firmware  # fly's default, current: its thrust field
     down = round(float(thrust_to_setpoint(force * (G - 1.0) / G, CRAZYFLIE, fw)))
+    settle = round(float(thrust_to_setpoint(force * (G - 0.5) / G, CRAZYFLIE, fw)))
     hover = round(float(thrust_to_setpoint(force, CRAZYFLIE, fw)))
     n_acc = math.ceil(0.3 / DT_S - 1e-9)
     n_down = math.ceil(down_s / DT_S - 1e-9)  # then the settle: as the start, downward
     assert [_sp(c) for c in blind[:n_acc]] == [(0.0, 0.0, 0.0, down)] * n_acc
     assert [_sp(c) for c in blind[n_acc + 1:n_down]] == [(0.0, 0.0, 0.0, hover)] * (
         n_down - n_acc - 1)
-    assert [_sp(c) for c in blind[n_down + 1:-1]] == [(0.0, 0.0, 0.0, down)] * (
+    assert [_sp(c) for c in blind[n_down + 1:-1]] == [(0.0, 0.0, 0.0, settle)] * (
         len(blind) - n_down - 2)
     assert f.events[-1] == "blind descent finished: motors off"
     assert _sp(blind[-1]) == (0.0, 0.0, 0.0, 0) and blind[-1].mode == Mode.STOP
@@ -424,7 +425,7 @@ def test_fly_lands_blind_after_the_pose_stream_stops():
     m = next(re.fullmatch(r"no pose for \d+ ms: blind descent"
                           r"(?:, braking [0-9.]+ m/s for [0-9.]+ s)?, motors off in ([0-9.]+) s", t)
              for t in texts if "blind descent," in t)
-    assert m and float(m.group(1)) <= 7.7
+    assert m and float(m.group(1)) <= 8.2
     assert texts[-2:] == ["blind descent finished: motors off",
                           "motors stopped; mission ended (pose lost)"]
     assert v.position_m[2] < 0.01 and not v.crashed  # a soft landing, without a pose

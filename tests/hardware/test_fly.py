@@ -158,10 +158,10 @@ def test_pose_loss_descends_and_stops_within_the_documented_time(traj_file, tmp_
     t_off = _event_time(summary, "motors stopped")
     assert t_loss is not None and t_off is not None
     # bound: pose timeout 0.1 s + the blind descent's announced time + 0.15 s slack; the
-    # announced time is at most 7.7 s (1 m high, climbing at 1 m/s: fly's docstring)
+    # announced time is at most 8.2 s (1 m high, climbing at 1 m/s: fly's docstring)
     m = re.search(r"blind descent(?:, braking [0-9.]+ m/s for [0-9.]+ s)?, motors off in "
                   r"([0-9.]+) s", r.stderr)
-    assert m and float(m.group(1)) <= 7.7
+    assert m and float(m.group(1)) <= 8.2
     assert 0.1 < t_off - t_loss <= 0.1 + float(m.group(1)) + 0.15
     v = summary["vehicles"][0]
     assert not v["crashed"] and v["position_m"][2] < 0.01

@@ -74,8 +74,10 @@ kept within 0.8..1.25 of the model's ``m g``, which it starts from), acceleratin
 ``a`` = :data:`BLIND_ACCEL_M_S2` from the last measured climb rate ``w`` to
 ``-v`` (``v = descent_speed_m_s``), then constant; motors off after
 ``t_a + h_a / v + BLIND_SETTLE_S``, ``t_a = |w + v| / a`` and ``h_a`` the height
-after it, from the last measured height ``h``, the settle at ``a`` downward again
-(hovering at 1 m: 5.0 s with the defaults; climbing at 1 m/s at 1 m: 7.7 s).
+after it, from the last measured height ``h`` (after a brake: from the end of the
+brake and its lag, the height held meanwhile), the settle at
+:data:`BLIND_SETTLE_ACCEL_M_S2` downward (hovering at 1 m: 5.5 s with the defaults;
+climbing at 1 m/s at 1 m: 8.2 s).
 
 Structure: :class:`FlightLoop` holds the flight's state; its
 :meth:`~FlightLoop.step` is one control period (a pose in, a setpoint out, the
@@ -158,10 +160,11 @@ BLIND_ACCEL_M_S2 = 1.0
 # raised by 1 / cos(tilt) meanwhile, so that the height is held as level
 BLIND_BRAKE_TILT_DEG = 30.0
 HOVER_TILT_DEG = 5.0  # the hover force is learnt only this close to level (see below)
-# the settle after the planned touch-down: the hover force less BLIND_ACCEL_M_S2's worth, so
-# that a vehicle the open loop left up (a descent 1/3 slower than planned left 9 cm) comes
-# down at under 1 m/s from 0.4 m, and one on the floor stays there
-BLIND_SETTLE_S = 1.5
+# the settle after the planned touch-down: the hover force less this acceleration's worth,
+# so that a vehicle the open loop left up (a descent at 0.13 m/s, not 0.3, left 0.6 m)
+# comes down under 1 m/s from up to 0.9 m, and one on the floor stays there
+BLIND_SETTLE_S = 2.0
+BLIND_SETTLE_ACCEL_M_S2 = 0.5
 HOVER_EMA_S = 0.5  # hover thrust: low-pass of the commanded vertical force ...
 SETTLED_ACC_M_S2 = 0.2  # ... while the reference's vertical acceleration ...
 SETTLED_SPEED_M_S = 0.05  # ... and the measured climb rate are this small, airborne ...
@@ -737,7 +740,6 @@ class BlindDescent:
         v, a = envelope.descent_speed_m_s, BLIND_ACCEL_M_S2
         az = -a if vz_m_s > -v else a  # from the climb rate at the loss to -v
         t_acc = abs(vz_m_s + v) / a
-        h_acc = max(height_m + vz_m_s * t_acc + 0.5 * az * t_acc * t_acc, 0.0)
         psi = float(x[PSI])
         meas = np.array([float(x[PHI]), float(x[THETA])])
         cmd = np.asarray(cmd, dtype=float)
@@ -759,7 +761,12 @@ class BlindDescent:
         brake_s = speed_h / a_brake
         if brake_s < 0.5 * dt_s:  # less than a cycle's worth: none
             brake_s = 0.0
-        t_down = max(t_acc + h_acc / v, brake_s)
+        # the height is held while braking and while the attitude follows (its transient
+        # would disturb the descent's start); then the descent profile
+        t_hold = brake_s + tau_s if brake_s > 0 else 0.0
+        h_hold = max(height_m + vz_m_s * t_hold, 0.0)
+        h_acc = max(h_hold + vz_m_s * t_acc + 0.5 * az * t_acc * t_acc, 0.0)
+        t_down = t_hold + t_acc + h_acc / v
         total = t_down + BLIND_SETTLE_S
         n = round(total / dt_s)
         decay = math.exp(-dt_s / tau_s) if tau_s > 0 else 0.0
@@ -768,7 +775,8 @@ class BlindDescent:
         force_v = np.empty(n)
         for j in range(n):
             t = j * dt_s
-            az_j = az if t < t_acc else (-a if t >= t_down else 0.0)
+            az_j = (0.0 if t < t_hold else az if t < t_hold + t_acc
+                    else -BLIND_SETTLE_ACCEL_M_S2 if t >= t_down else 0.0)
             c = np.zeros(2)
             if t < brake_s:
                 u = np.array([[-w[0] / speed_h * a_brake, -w[1] / speed_h * a_brake, g + az_j]])
