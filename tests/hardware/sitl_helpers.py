@@ -14,7 +14,13 @@ import time
 from helpers import CLI, free_port, run_cli
 from helpers import cli_env as env
 
-from agiletrack.hardware.sitl import POSE_PORT_OFFSET, POSE_SUBSCRIBE, POSE_UNSUBSCRIBE, unpack_pose
+from agiletrack.hardware.sitl import (
+    POSE_PORT_OFFSET,
+    POSE_RENEW_S,
+    POSE_SUBSCRIBE,
+    POSE_UNSUBSCRIBE,
+    unpack_pose,
+)
 
 __all__ = ["CLI", "READY_TIMEOUT_S", "PoseMonitor", "Sitl", "env", "free_port", "run_cli"]
 READY_TIMEOUT_S = 60.0
@@ -75,7 +81,12 @@ class PoseMonitor:
         self._th.start()
 
     def _run(self) -> None:
+        renewed = time.perf_counter()
         while not self._stop:
+            if time.perf_counter() - renewed >= POSE_RENEW_S:  # a subscription lapses
+                with contextlib.suppress(OSError):
+                    self.sock.send(POSE_SUBSCRIBE)
+                renewed = time.perf_counter()
             try:
                 data = self.sock.recv(128)
             except (TimeoutError, OSError):

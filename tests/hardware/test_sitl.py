@@ -206,3 +206,144 @@ def test_log_keeps_vehicle_0_over_the_last_window(tmp_path, monkeypatch):
     assert len(lines) == 1 + 5 * ticks  # header + the last 5 periods of one vehicle
     t0 = float(lines[1].split(",")[0])
     assert abs(t0 - (3 * ticks + 1) * srv.config.dt_s) < 1e-9  # times from the session start
+
+
+# ------------------------------------------------------------------ hardening
+def _rpyt(roll, pitch, yawrate, thrust) -> bytes:
+    from agiletrack.hardware.sitl import PORT_COMMANDER, RPYT_STRUCT, _header
+    return bytes([_header(PORT_COMMANDER, 0)]) + RPYT_STRUCT.pack(roll, pitch, yawrate, thrust)
+
+
+def _udp(port: int) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.connect(("127.0.0.1", port))
+    return s
+
+
+def _settle_udp() -> None:
+    time.sleep(0.02)  # loopback datagrams are in the socket's queue well within this
+
+
+def test_non_finite_setpoints_never_reach_the_simulation():
+    """A NaN roll froze the vehicle crashed, +-inf flipped it: the firmware (2026.08) has
+    no check, so the sitl refuses such a packet, keeps the setpoint in force, logs it,
+    and the simulation goes on finite."""
+    srv = VirtualCrazyflies(1, port=free_port_block(1))
+    v = srv.vehicles[0]
+    a = _udp(srv.port)
+    try:
+        for pkt in (_rpyt(0, 0, 0, 0), _rpyt(2.0, 0, 0, 40000)):
+            a.send(pkt)
+        _settle_udp()
+        srv._drain(v, 0.0, 0.0)
+        assert v.commander.sp.tolist() == [2.0, 0.0, 0.0, 40000.0]
+        for bad in (_rpyt(math.nan, 0, 0, 40000), _rpyt(0, math.inf, 0, 40000),
+                    _rpyt(0, 0, -math.inf, 40000)):
+            a.send(bad)
+        _settle_udp()
+        srv._drain(v, 0.05, 0.0)
+        assert v.commander.sp.tolist() == [2.0, 0.0, 0.0, 40000.0] and v.nonfinite == 3
+        assert sum("non-finite setpoint refused" in e["event"] for e in v.events) == 3
+        for k in range(50):
+            srv._step(0.05 + 0.01 * k)
+        assert np.all(np.isfinite(srv.sim.state)) and srv.summary()["vehicles"][0][
+            "nonfinite_setpoints"] == 3
+    finally:
+        a.close()
+        srv.close()
+
+
+def test_one_controlling_client_per_vehicle():
+    from agiletrack.hardware.sitl import CLIENT_TIMEOUT_S
+    srv = VirtualCrazyflies(1, port=free_port_block(1))
+    v = srv.vehicles[0]
+    a, b = _udp(srv.port), _udp(srv.port)
+    try:
+        a.send(_rpyt(0, 0, 0, 0))
+        a.send(_rpyt(0, 0, 0, 40000))
+        _settle_udp()
+        srv._drain(v, 0.0, 0.0)
+        b.send(_rpyt(0, 0, 0, 0))  # a second client tries to stop (or steer) it
+        b.send(_rpyt(30.0, 0, 0, 60000))
+        _settle_udp()
+        srv._drain(v, 0.5, 0.0)
+        assert v.commander.sp.tolist() == [0.0, 0.0, 0.0, 40000.0]
+        assert sum("link: refused" in e["event"] for e in v.events) == 1  # logged once
+        assert srv.summary()["vehicles"][0]["refused_packets"] == 2
+        # the controller silent past the timeout: the other peer may take over
+        b.send(_rpyt(0, 0, 0, 0))
+        _settle_udp()
+        srv._drain(v, 0.5 + CLIENT_TIMEOUT_S + 0.01, 0.0)
+        assert v.client == b.getsockname() and v.commander.sp[3] == 0.0
+        assert "controls now" in v.events[-1]["event"]
+        # the controller's STOP (what fly sends last) frees the vehicle at once
+        from agiletrack.hardware.sitl import GENERIC_TYPE_STOP, PORT_COMMANDER_GENERIC, _header
+        b.send(bytes([_header(PORT_COMMANDER_GENERIC, 0), GENERIC_TYPE_STOP]))
+        _settle_udp()
+        srv._drain(v, 3.0, 0.0)
+        a.send(_rpyt(0, 0, 0, 0))
+        _settle_udp()
+        srv._drain(v, 3.01, 0.0)
+        assert v.client == a.getsockname()
+    finally:
+        a.close()
+        b.close()
+        srv.close()
+
+
+def test_pose_subscriptions_are_capped_and_lapse_unless_renewed():
+    """2000 four-byte requests from sockets that then closed made the sitl send 144 k
+    datagrams/s for ever: now at most MAX_POSE_SUBSCRIBERS, each lapsing
+    POSE_SUBSCRIPTION_S after its last request."""
+    from agiletrack.hardware.sitl import MAX_POSE_SUBSCRIBERS, POSE_SUBSCRIPTION_S
+    srv = VirtualCrazyflies(1, port=free_port_block(1))
+    v = srv.vehicles[0]
+    socks = [_udp(srv.port + POSE_PORT_OFFSET) for _ in range(40)]
+    try:
+        for s in socks:
+            s.send(POSE_SUBSCRIBE)
+        _settle_udp()
+        srv._drain(v, 0.0, 0.0)
+        assert len(v.subscribers) == MAX_POSE_SUBSCRIBERS
+        # logged for the first few, counted for all
+        assert sum("pose: refused a subscription" in e["event"] for e in v.events) == 10
+        assert srv.summary()["vehicles"][0]["refused_pose_subscriptions"] == 32
+        keep = next(s for s in socks if s.getsockname() in v.subscribers)
+        for k in range(1, 7):  # one renews every second, the others never
+            keep.send(POSE_SUBSCRIBE)
+            _settle_udp()
+            srv._drain(v, float(k), 0.0)
+            srv._step(float(k))
+        assert POSE_SUBSCRIPTION_S < 6.0 and list(v.subscribers) == [keep.getsockname()]
+        srv._step(6.0 + POSE_SUBSCRIPTION_S + 0.01)
+        assert v.subscribers == {}
+    finally:
+        for s in socks:
+            s.close()
+        srv.close()
+
+
+def test_events_and_statistics_are_bounded(monkeypatch):
+    from agiletrack.hardware import sitl
+    monkeypatch.setattr(sitl, "EVENTS_MAX", 5)
+    srv = VirtualCrazyflies(1, port=free_port_block(1))
+    v = srv.vehicles[0]
+    try:
+        for k in range(20):
+            srv._event(v, f"event {k}")
+        assert len(v.events) == 5 and v.events_dropped == 15
+        assert v.rtt_ms.maxlen == sitl.RTT_WINDOW
+    finally:
+        srv.close()
+
+
+def test_a_host_that_is_not_loopback_is_warned_about():
+    from agiletrack.hardware.sitl import is_loopback
+    assert is_loopback("127.0.0.1") and is_loopback("localhost") and is_loopback("::1")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.10")
+    r = run_cli("sitl", "--host", "0.0.0.0", "--port", str(free_port_block(1)),
+                "--duration-s", "0.2")
+    assert r.returncode == 0, r.stderr
+    assert "--host 0.0.0.0 is not a loopback address" in r.stderr
+    r = run_cli("sitl", "--port", str(free_port_block(1)), "--duration-s", "0.2")
+    assert r.returncode == 0 and "warning" not in r.stderr

@@ -113,6 +113,11 @@ def sitl(port, host, n, start_xy, spacing_m, firmware, duration_s, pose_loss_aft
         out.write(text + "\n")
         out.flush()
 
+    from agiletrack.hardware.sitl import is_loopback
+    if not is_loopback(host):
+        click.echo(f"agiletrack: warning: --host {host} is not a loopback address: any machine "
+                   "that reaches it can steer the virtual vehicles (the link has no "
+                   "authentication); use 127.0.0.1 unless you mean it", err=True)
     srv = VirtualCrazyflies(n, host=host, port=port, start_m=start, spacing_m=spacing_m,
                             config=config, seed=seed,
                             pose_loss_after_s=pose_loss_after_s,

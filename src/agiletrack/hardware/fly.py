@@ -133,6 +133,7 @@ from agiletrack.core.state import (
 from agiletrack.experiments.runner import M_TO_CM, RMS_KEYS, write_log_csv
 from agiletrack.hardware.protocol import (
     POSE_PORT_OFFSET,
+    POSE_RENEW_S,
     POSE_SUBSCRIBE,
     POSE_UNSUBSCRIBE,
     PoseFlag,
@@ -304,6 +305,14 @@ class SitlPoseSource:
         self._sock.connect((host, port))
         self._sock.setblocking(False)
         self._latest: PoseSample | None = None
+        self._renewed_s = -math.inf
+
+    def _renew(self) -> None:
+        """Renew the subscription (the sitl drops one not renewed within 5 s)."""
+        if time.perf_counter() - self._renewed_s >= POSE_RENEW_S:
+            with contextlib.suppress(OSError):
+                self._sock.send(POSE_SUBSCRIBE)
+            self._renewed_s = time.perf_counter()
 
     def open(self, timeout_s: float) -> PoseSample:
         until = time.perf_counter() + timeout_s
@@ -336,6 +345,7 @@ class SitlPoseSource:
         """The newest pose with ``seq > after_seq``, waiting until ``until_s``
         (``time.perf_counter()``); ``None`` if none came."""
         while True:
+            self._renew()
             self._drain()
             if self._latest is not None and self._latest.seq > after_seq:
                 return self._latest

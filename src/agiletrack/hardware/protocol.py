@@ -24,6 +24,10 @@ POSE_PORT_OFFSET = 1000
 POSE_MAGIC = b"AGP1"
 POSE_SUBSCRIBE = b"AGPS"
 POSE_UNSUBSCRIBE = b"AGPU"
+# decision: a subscription lapses this long after its last POSE_SUBSCRIBE, so a client that
+# went away stops costing datagrams; a client renews every POSE_RENEW_S
+POSE_SUBSCRIPTION_S = 5.0
+POSE_RENEW_S = 1.0
 POSE_STRUCT = struct.Struct("<4sHHId3d4d")
 
 

@@ -143,8 +143,10 @@ from agiletrack.hardware.protocol import (  # noqa: F401  (re-exported: the sitl
     DEFAULT_PORT,
     POSE_MAGIC,
     POSE_PORT_OFFSET,
+    POSE_RENEW_S,
     POSE_STRUCT,
     POSE_SUBSCRIBE,
+    POSE_SUBSCRIPTION_S,
     POSE_UNSUBSCRIBE,
     Pose,
     PoseFlag,
@@ -180,10 +182,35 @@ IS_FLYING_HYSTERESIS_S = 2.0
 
 PREROLL_S = 1.0  # motors spin down on the ground before the link opens
 
+# Hardening (docs/hardware.md#the-virtual-crazyflie), decisions:
+# pose subscriptions lapse (protocol.POSE_SUBSCRIPTION_S) unless renewed, and are capped
+MAX_POSE_SUBSCRIBERS = 8  # per vehicle; more are refused (and logged)
+# the controlling client (the peer whose packet opened the link) is released after this long
+# without a packet from it: the firmware's own shutdown watchdog time (2 s)
+CLIENT_TIMEOUT_S = CURRENT.shutdown_after_s
+EVENTS_MAX = 1000  # events kept per vehicle (the first ones and a count of the rest)
+REFUSALS_LOGGED = 10  # refused peers logged per vehicle; the rest are counted
+RTT_WINDOW = 10_000  # setpoint round trips kept per vehicle (the newest)
+
 # (group, name, type code of cflib's ParamTocElement, read-only); value = vehicle index or 0
 PARAM_UINT8 = 0x08
 PARAM_RO = 0x40
 PARAMS = (("sitl", "vehicle", True), ("commander", "enHighLevel", False))
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or a name) is this machine's loopback only: a name
+    counts if every address it resolves to is a loopback one."""
+    import ipaddress
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        pass
+    try:
+        infos = socket.getaddrinfo(host, None)
+    except OSError:
+        return False
+    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
 
 
 def _header(port: int, channel: int) -> int:
@@ -327,13 +354,19 @@ class VehicleLink:
     pose: socket.socket
     commander: Commander = field(default_factory=Commander)
     params: list = field(default_factory=list)
-    subscribers: set = field(default_factory=set)
-    client: tuple | None = None
+    subscribers: dict = field(default_factory=dict)  # address -> expiry (server clock) [s]
+    client: tuple | None = None  # the controlling peer
+    client_last_s: float = -math.inf  # its last packet (server clock)
+    refused: dict = field(default_factory=dict)  # other peers -> packets refused
+    nonfinite: int = 0  # setpoints refused for a non-finite field
+    pose_refused: int = 0  # subscriptions refused (over MAX_POSE_SUBSCRIBERS)
+    events_dropped: int = 0
     pose_fault: bool = False
     pose_offset: bool = False
     last_flags: PoseFlag = PoseFlag.THRUST_LOCKED
     events: list = field(default_factory=list)
-    rtt_ms: list = field(default_factory=list)  # setpoint arrival after the last pose sent
+    # setpoint arrival after the last pose sent, the newest RTT_WINDOW
+    rtt_ms: collections.deque = field(default_factory=lambda: collections.deque(maxlen=RTT_WINDOW))
     t_first_thrust_s: float | None = None
     reported_lock: bool = False
 
@@ -348,6 +381,11 @@ def handle_crtp(v: VehicleLink, data: bytes, now_s: float) -> list[bytes]:
     port, ch, pl = (h >> 4) & 0x0F, h & 0x03, data[1:]
     if port == PORT_COMMANDER and ch == 0 and len(pl) == RPYT_STRUCT.size:
         roll, pitch_wire, yawrate, thrust = RPYT_STRUCT.unpack(pl)
+        if not (math.isfinite(roll) and math.isfinite(pitch_wire) and math.isfinite(yawrate)):
+            # the firmware flies it (module doc, "Non-finite setpoints"); the sitl cannot
+            # fly undefined behaviour: it keeps the setpoint in force and says so
+            v.nonfinite += 1
+            return []
         v.commander.on_rpyt(roll, pitch_wire, yawrate, thrust, now_s)
         return []
     if port == PORT_COMMANDER_GENERIC and pl:
@@ -509,9 +547,32 @@ class VirtualCrazyflies:
             v.pose.close()
 
     def _event(self, v: VehicleLink, text: str) -> None:
-        v.events.append({"t_s": round(self.t_s, 4), "event": text})
+        if len(v.events) < EVENTS_MAX:
+            v.events.append({"t_s": round(self.t_s, 4), "event": text})
+        else:
+            v.events_dropped += 1
         if self.on_event is not None:
             self.on_event(v.index, self.t_s, text)
+
+    def _controller_of(self, v: VehicleLink, addr, now_s: float) -> bool:
+        """Whether a commander packet from ``addr`` may reach vehicle ``v``: the peer
+        whose commander packet came first controls it until it sends ``STOP`` or nothing
+        for CLIENT_TIMEOUT_S; any other peer's commander packets meanwhile are refused
+        (the first from each logged).  Link, parameter and log packets are anyone's."""
+        if (v.client is None or addr == v.client
+                or now_s - v.client_last_s > CLIENT_TIMEOUT_S):
+            if v.client is not None and addr != v.client:
+                self._event(v, f"link: {v.client[0]}:{v.client[1]} silent for "
+                               f"{CLIENT_TIMEOUT_S:g} s; {addr[0]}:{addr[1]} controls now")
+            v.client, v.client_last_s = addr, now_s
+            return True
+        n = v.refused.get(addr, 0)
+        if n == 0 and len(v.refused) < REFUSALS_LOGGED:
+            self._event(v, f"link: refused {addr[0]}:{addr[1]}, the vehicle is controlled by "
+                           f"{v.client[0]}:{v.client[1]}")
+        if addr in v.refused or len(v.refused) < EVENTS_MAX:  # bounded: the first peers
+            v.refused[addr] = n + 1
+        return False
 
     def _drain(self, v: VehicleLink, now_s: float, t_pose_s: float) -> None:
         while True:
@@ -521,13 +582,23 @@ class VirtualCrazyflies:
                 break
             except OSError:
                 break
-            v.client = addr
-            before = v.commander.n_setpoints
+            port = (data[0] >> 4) & 0x0F if data and data[0] != NULL_HEADER else None
+            steers = port in (PORT_COMMANDER, PORT_COMMANDER_GENERIC)
+            if steers and not self._controller_of(v, addr, now_s):
+                continue
+            if steers and port == PORT_COMMANDER_GENERIC and data[0] & 0x03 == 0 \
+                    and data[1:2] == bytes([GENERIC_TYPE_STOP]):
+                v.client = None  # the controller's STOP (fly's last packet) frees the vehicle
+            before, bad = v.commander.n_setpoints, v.nonfinite
             for reply in handle_crtp(v, data, now_s):
                 with contextlib.suppress(OSError):
                     v.crtp.sendto(reply, addr)
             if v.commander.n_setpoints != before:
                 v.rtt_ms.append((now_s - t_pose_s) * 1e3)
+            if v.nonfinite != bad and (bad < 10 or v.nonfinite % 1000 == 0):
+                self._event(v, f"non-finite setpoint refused ({v.nonfinite} so far): the "
+                               "firmware has no check and would fly it into its attitude "
+                               "PIDs; the setpoint in force is kept")
         while True:
             try:
                 data, addr = v.pose.recvfrom(64)
@@ -536,9 +607,16 @@ class VirtualCrazyflies:
             except OSError:
                 break
             if data == POSE_SUBSCRIBE:
-                v.subscribers.add(addr)
+                if addr in v.subscribers or len(v.subscribers) < MAX_POSE_SUBSCRIBERS:
+                    v.subscribers[addr] = now_s + POSE_SUBSCRIPTION_S
+                else:
+                    v.pose_refused += 1
+                    if v.pose_refused <= REFUSALS_LOGGED:
+                        more = "; more are counted" if v.pose_refused == REFUSALS_LOGGED else ""
+                        self._event(v, f"pose: refused a subscription from {addr[0]}:{addr[1]} "
+                                       f"({MAX_POSE_SUBSCRIBERS} already{more})")
             elif data == POSE_UNSUBSCRIBE:
-                v.subscribers.discard(addr)
+                v.subscribers.pop(addr, None)
 
     def _step(self, now_s: float) -> None:
         sp = np.zeros((self.n, 4))
@@ -585,11 +663,14 @@ class VirtualCrazyflies:
                                    "(fault injection)")
                 pos = pos + self.pose_offset_m
             pkt = pack_pose(i, f, self.seq, t, pos, q[i])
-            for addr in list(v.subscribers):
+            for addr, expiry in list(v.subscribers.items()):
+                if now_s > expiry:  # not renewed: lapsed
+                    del v.subscribers[addr]
+                    continue
                 try:
                     v.pose.sendto(pkt, addr)
                 except OSError:
-                    v.subscribers.discard(addr)
+                    v.subscribers.pop(addr, None)
 
     def _events_for(self, v: VehicleLink, f: PoseFlag, sp) -> None:
         old = v.last_flags
@@ -659,7 +740,11 @@ class VirtualCrazyflies:
                 "locked_until_restart": c.locked_until_restart,
                 "crashed": PoseFlag.CRASHED in v.last_flags,
                 "position_m": [float(a) for a in x[v.index, POS]],
-                "events": v.events,
+                "events": v.events, "events_dropped": v.events_dropped,
+                "nonfinite_setpoints": v.nonfinite,
+                "refused_packets": int(sum(v.refused.values())),
+                "refused_pose_subscriptions": v.pose_refused,
+                "pose_subscribers": len(v.subscribers),
                 "setpoint_after_pose_ms": ({"median": float(np.median(rtt)),
                                             "p99": float(np.percentile(rtt, 99)),
                                             "n": int(rtt.size)} if rtt.size else None),
