@@ -86,6 +86,17 @@ Its times and thrust limits are the preset's fields (``level_off_after_s``,
   "Motors on" is the setpoint in force having thrust (the ``MOTORS_ON`` flag);
   the firmware's own test is a motor PWM above idle.
 
+Non-finite setpoints: the firmware (2026.08) has no check; crtp_commander_rpyt.c copies
+the floats into the setpoint, controller_pid.c feeds them to the attitude PIDs, pid.c
+clamps a NaN integral (``constrain`` is ``fminf(max, fmaxf(min, v))``, num.c:103-106)
+but passes a NaN proportional term on, attitude_pid_controller.c:46-55 converts it to
+``int16_t`` (undefined behaviour in C), and a NaN yaw rate keeps the yaw setpoint NaN
+until a zero-thrust setpoint (controller_pid.c:88, 163-179).  Decision: the sitl refuses
+such a packet, keeps the setpoint in force (the watchdog's clock not refreshed) and logs
+that the firmware would have flown it; the simulation never sees a NaN.  Link hardening
+(one controlling client, capped and lapsing pose subscriptions, bounded logs):
+docs/hardware.md#the-virtual-crazyflie.
+
 Every control period (``SimConfig.control_hz``, 100 Hz) is one
 :meth:`Simulator.step` under the setpoint in force, on a wall-clock schedule.
 
