@@ -423,8 +423,14 @@ def test_compare_reports_are_one_run_or_none(tmp_path):
     (tmp_path / "notes.txt").write_text("mine")
     rc, out, err = run("compare", "--n", 1, "--controllers", "pid", "--out", ".",
                        cwd=tmp_path)
-    assert_clean_error(rc, out, err, "holds", "which this report does not write")
+    assert_clean_error(rc, out, err, "is the working folder")
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("mine")
+    rc, out, err = run("compare", "--n", 1, "--controllers", "pid", "--out", "mine",
+                       cwd=tmp_path)
+    assert_clean_error(rc, out, err, "holds 'notes.txt'", "which this report does not write")
     assert (tmp_path / "notes.txt").read_text() == "mine"
+    shutil.rmtree(tmp_path / "mine")
     rc, _, err = run("compare", "--n", 1, "--controllers", "pid", "--out", "rep", cwd=tmp_path)
     assert rc == 0, err
     assert dot_files(tmp_path) == []  # the killed run's temporary folder went with this run

@@ -72,3 +72,32 @@ def test_a_second_run_on_the_folder_fails_at_once(tmp_path):
     with report_folder(rep, NAMES) as tmp:  # free again once released
         (tmp / "summary.md").write_text("ok")
     assert not list(tmp_path.glob(".*"))
+
+
+def test_a_run_killed_between_its_renames_gets_the_old_report_back(tmp_path):
+    """The swap is two renames: killed between them, the old report sits in
+    ``.rep.old-*``; the next run puts it back before anything else."""
+    rep = tmp_path / "rep"
+    old = tmp_path / ".rep.old-killed"
+    old.mkdir()
+    (old / "rep").mkdir()
+    (old / "rep" / "summary.md").write_text("old")
+    with pytest.raises(KeyboardInterrupt), report_folder(rep, NAMES):
+        raise KeyboardInterrupt  # this run fails too: the old report must survive it
+    assert _contents(rep) == {"summary.md": b"old"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rep"]
+
+
+def test_names_with_glob_characters_touch_only_their_own_leftovers(tmp_path):
+    other = tmp_path / ".rep1.tmp-another-run"
+    other.mkdir()
+    with report_folder(tmp_path / "rep[1]", NAMES) as tmp:
+        (tmp / "summary.md").write_text("x")
+    assert other.is_dir()  # "[1]" is not a pattern
+
+
+def test_the_working_folder_is_never_replaced(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for target in (tmp_path, tmp_path.parent):
+        with pytest.raises(ConfigError, match="working folder"), report_folder(target, NAMES):
+            pytest.fail("no work may start")

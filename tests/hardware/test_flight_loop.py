@@ -544,3 +544,38 @@ def test_the_yaw_rate_is_clipped_and_a_crash_flag_ends_the_mission():
         f.step()
     f.loop.finish(link_lost=False)
     assert not f.loop.succeeded and f.events[-1] == "motors stopped; mission ended (crashed)"
+
+
+def test_the_blind_brake_opposes_the_velocity_at_the_measured_yaw():
+    """Against +x at yaw 0: pitch back (negative), no roll; against +y at yaw 0.3 rad: the
+    roll and pitch that give -y in the world (f_p); commanded for |v| / a, level after."""
+    from agiletrack.control.flatness import f_p
+    from agiletrack.core.state import N_STATE, PSI, VX, VY
+    from agiletrack.hardware.fly import BLIND_BRAKE_TILT_DEG, BlindDescent
+    env = SafetyEnvelope()
+    a_brake = G * math.tan(math.radians(BLIND_BRAKE_TILT_DEG))
+    for vel, psi in (((2.0, 0.0), 0.0), ((0.0, 2.0), 0.3)):
+        x = np.zeros(N_STATE)
+        x[2], x[VX], x[VY], x[PSI] = 1.0, vel[0], vel[1], psi
+        b = BlindDescent.plan(0, x, 0.0, CRAZYFLIE.weight_n, DT_S, envelope=env)
+        assert b.brake_s == pytest.approx(2.0 / a_brake)
+        phi, theta = np.radians(b.setpoints[0, 0]), np.radians(b.setpoints[0, 1])
+        acc = f_p(1.0, phi, theta, psi, 1.0)  # the thrust's direction
+        want = -np.asarray(vel) / 2.0  # against the velocity ...
+        assert acc[:2] / np.linalg.norm(acc[:2]) == pytest.approx(want, abs=1e-9)
+        tilt = math.degrees(math.acos(math.cos(phi) * math.cos(theta)))
+        assert tilt == pytest.approx(BLIND_BRAKE_TILT_DEG)  # ... at the brake's tilt
+        assert np.all(b.setpoints[math.ceil(b.brake_s / DT_S) + 1:, :3] == 0.0)
+
+
+def test_a_blind_descent_falling_fast_slows_at_once_even_while_braking():
+    from agiletrack.core.state import N_STATE, VX, VZ
+    from agiletrack.hardware.fly import BlindDescent
+    x = np.zeros(N_STATE)
+    x[2], x[VX], x[VZ] = 0.5, 2.0, -1.0  # falling at 1 m/s, 0.5 m up, moving fast
+    b = BlindDescent.plan(0, x, 0.0, CRAZYFLIE.weight_n, DT_S, envelope=SafetyEnvelope())
+    assert b.brake_s > 0 and b.az_m_s2 > 0
+    # from the first cycle the vertical force exceeds the hover force (the fall is slowed)
+    thrust = b.setpoints[0, 3]
+    level_hover = thrust_to_setpoint(CRAZYFLIE.weight_n, CRAZYFLIE, CURRENT)
+    assert thrust > level_hover

@@ -3,6 +3,7 @@ so nothing is ever left half-written."""
 
 from __future__ import annotations
 
+import glob
 import os
 import shutil
 import socket
@@ -112,11 +113,24 @@ def report_folder(target, names):
     before any work starts, so that ``--out .`` can never replace a user's folder."""
     target = Path(target).resolve()
     names = frozenset(names)
+    cwd = Path.cwd().resolve()
+    if cwd == target or target in cwd.parents:
+        raise ConfigError(f"{target}: is the working folder or holds it; a report folder is "
+                          f"replaced whole, so name a folder inside it (e.g. {target / 'report'})")
+    if os.path.ismount(target):
+        raise ConfigError(f"{target}: is a mount point, which cannot be replaced whole; name a "
+                          f"folder inside it (e.g. {target / 'report'})")
     with run_lock(target):
         if target.exists() and not target.is_dir():
             raise ConfigError(f"{target}: exists and is not a folder")
-        for orphan in [*target.parent.glob(f".{target.name}.tmp-*"),
-                       *target.parent.glob(f".{target.name}.old-*")]:
+        stem = glob.escape(f".{target.name}")
+        if not target.exists():  # a run killed between its two renames: its old report back
+            for old in sorted(target.parent.glob(f"{stem}.old-*")):
+                if (old / target.name).is_dir():
+                    os.replace(old / target.name, target)
+                    break
+        for orphan in [*target.parent.glob(f"{stem}.tmp-*"),
+                       *target.parent.glob(f"{stem}.old-*")]:
             shutil.rmtree(orphan, ignore_errors=True)  # a killed run's (we hold the lock)
         if target.is_dir():
             for p in sorted(target.iterdir()):

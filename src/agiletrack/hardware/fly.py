@@ -772,8 +772,10 @@ class BlindDescent:
         if brake_s < 0.5 * dt_s:  # less than a cycle's worth: none
             brake_s = 0.0
         # the height is held while braking and while the attitude follows (its transient
-        # would disturb the descent's start); then the descent profile
-        t_hold = brake_s + tau_s if brake_s > 0 else 0.0
+        # would disturb the descent's start); then the descent profile.  Not when falling
+        # faster than the descent: that is slowed at once (holding the climb rate would
+        # keep the fall)
+        t_hold = brake_s + tau_s if brake_s > 0 and vz_m_s >= -v else 0.0
         h_hold = max(height_m + vz_m_s * t_hold, 0.0)
         h_acc = max(h_hold + vz_m_s * t_acc + 0.5 * az * t_acc * t_acc, 0.0)
         t_down = t_hold + t_acc + h_acc / v
