@@ -402,6 +402,7 @@ def handle_crtp(v: VehicleLink, data: bytes, now_s: float) -> list[bytes]:
     if port == PORT_COMMANDER_GENERIC and pl:
         if ch == 0 and pl[0] == GENERIC_TYPE_STOP:
             v.commander.on_stop(now_s)
+            v.client = None  # the controller's STOP (fly's last packet) frees the vehicle
         elif ch == 1 and pl[0] == META_NOTIFY_SETPOINT_STOP and len(pl) >= 5:
             v.commander.on_notify_stop(struct.unpack("<I", pl[1:5])[0], now_s)
         return []
@@ -597,9 +598,6 @@ class VirtualCrazyflies:
             steers = port in (PORT_COMMANDER, PORT_COMMANDER_GENERIC)
             if steers and not self._controller_of(v, addr, now_s):
                 continue
-            if steers and port == PORT_COMMANDER_GENERIC and data[0] & 0x03 == 0 \
-                    and data[1:2] == bytes([GENERIC_TYPE_STOP]):
-                v.client = None  # the controller's STOP (fly's last packet) frees the vehicle
             before, bad = v.commander.n_setpoints, v.nonfinite
             for reply in handle_crtp(v, data, now_s):
                 with contextlib.suppress(OSError):
