@@ -222,33 +222,59 @@ def test_twice_the_motor_lag_neither_crashes_nor_leaves_the_box():
     assert (fast.crashed | fast.out_of_bounds).any()
 
 
-def test_pruned_rollouts_stop_only_above_the_bound():
-    """Branch and bound: with a finite bound a rollout returns its full cost whenever that
-    is <= the bound, and a partial sum > the bound otherwise (never a smaller value), so
-    the round's elites are those of full rollouts."""
-    from agiletrack.control.cem import _cost_reduced
+@pytest.mark.parametrize("n_plans", [1, 5, 64, 70])
+def test_side_by_side_rollouts_equal_one_at_a_time(n_plans):
+    """The vectorised rollouts (``_costs_reduced``, plans in lanes, blocks of LANE_BLOCK)
+    give each plan the cost of its own rollout on ``predict_reduced``, bit for bit, for
+    a batch below, at and across the lane block."""
+    from agiletrack.control.cem import LANE_BLOCK, N_LANE_ROWS, _costs_reduced
 
     rng = np.random.default_rng(4)
     a_arx, b_arx = identify_attitude_response()
     H, K = 40, 8
-    plans = rng.normal(0.0, 0.05, (32, K, 2))
-    x0 = np.array([2.0, 2.0, 0.5, -0.3])
-    hy = rng.normal(0.0, 0.02, (2, ARX_ORDER))
-    hu = rng.normal(0.0, 0.02, (2, ARX_ORDER))
+    plans = rng.normal(0.0, 0.05, (n_plans, K, 2))
+    x0 = np.array([2.0, 3.9, 0.5, 0.8])  # heading for the y wall: the box term counts
+    # a history the model could have made (a random one excites its fast modes)
+    hu = np.full((2, ARX_ORDER), 0.02)
+    hy = np.full((2, ARX_ORDER), 0.02 * b_arx[0].sum() / (1.0 - a_arx[0].sum()))
     ref = np.column_stack([2.0 + 0.01 * np.arange(H), np.full(H, 2.0),
                            np.full(H, 1.0), np.zeros(H)])
     box = np.array([1000.0, 0.01, 0.01, 3.99, 3.99])
-    st, y, u = np.empty(4), np.empty((2, ARX_ORDER)), np.empty((2, ARX_ORDER))
+    spacing, dt, g, drag_c, w_v, w_du, w_gap = (H - 1) / (K - 1), 0.01, 9.81, 0.1, 0.1, 0.01, 0.2
+    u_prev = np.array([0.01, -0.02])
+    cost = np.empty(n_plans)
+    _costs_reduced(plans, x0, hy, hu, 0.3, ref, spacing, dt, g, drag_c, a_arx, b_arx, w_v,
+                   w_du, w_gap, u_prev, box, cost, np.empty((2 * H + 2) * LANE_BLOCK),
+                   np.empty(N_LANE_ROWS * LANE_BLOCK))
 
-    def cost(s, bound):
-        return _cost_reduced(plans, s, x0, hy, hu, 0.3, ref, (H - 1) / (K - 1), 0.01, 9.81, 0.1,
-                             a_arx, b_arx, 0.1, 0.01, 0.0, np.zeros(2), box, bound, st, y, u)
+    def one(plan):  # the same sums in the same order, one plan, in Python floats
+        cmds = []
+        for j in range(H):
+            pos = j / spacing
+            i = int(pos)
+            if i >= K - 1:
+                cmds.append(plan[K - 1])
+            else:
+                f = pos - i
+                cmds.append(plan[i] + f * (plan[i + 1] - plan[i]))
+        cmds = np.array(cmds)
+        pred = predict_reduced(x0, hy, hu, 0.3, cmds, dt, g, drag_c, a_arx, b_arx)
+        c, last, angles = 0.0, u_prev, np.concatenate([[hy[:, 0]], pred[:-1, 4:6]])
+        for j in range(H):
+            du = cmds[j] - last
+            c += w_du * (du[0] * du[0] + du[1] * du[1])
+            gap = cmds[j] - angles[j]
+            c += w_gap * (gap[0] * gap[0] + gap[1] * gap[1])
+            last = cmds[j]
+            px, py = pred[j, 0:2]
+            e = ref[j] - pred[j, 0:4]
+            d = [max(box[1] - px, 0.0), max(px - box[3], 0.0), max(box[2] - py, 0.0),
+                 max(py - box[4], 0.0)]
+            out = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + d[3] * d[3]
+            c += (0.5 * (e[0] * e[0] + e[1] * e[1] + w_v * (e[2] * e[2] + e[3] * e[3]))
+                  + box[0] * out)
+        return c
 
-    full = np.array([cost(s, np.inf) for s in range(len(plans))])
-    assert np.all(np.isfinite(full))
-    bound = float(np.median(full))
-    pruned = np.array([cost(s, bound) for s in range(len(plans))])
-    keep = full <= bound
-    np.testing.assert_array_equal(pruned[keep], full[keep])
-    assert np.all(pruned[~keep] > bound) and np.all(pruned[~keep] <= full[~keep])
-    assert np.any(pruned[~keep] < full[~keep])  # some did stop early
+    expected = np.array([one(p) for p in plans])
+    np.testing.assert_array_equal(cost, expected)
+    assert np.all(np.isfinite(cost)) and (n_plans == 1 or np.ptp(cost) > 0)

@@ -24,6 +24,7 @@ from agiletrack.core.presets import THESIS, FirmwarePreset
 from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude
 from agiletrack.core.sim import SimConfig, Simulator
 from agiletrack.core.state import TILT
+from agiletrack.core.trig import sin_cos
 
 ARX_ORDER = 4  # past angles and commands in the identified attitude model
 
@@ -136,41 +137,97 @@ def observer_update(hist_y: np.ndarray, hist_u: np.ndarray, measured: np.ndarray
 
 
 # ------------------------------------------------------------ compiled model
-@njit(cache=True, inline="always")
-def model_step(st, y, u, c0, c1, cps, sps, g, drag_c, a_arx, b_arx, dt):
-    """One control step of the reduced model, in place.
+# The reduced model's state as one tuple of scalars (kept in registers through a
+# rollout; decision: the history shifts and array traffic of an in-place step were
+# most of a cem solve's time): x, y, vx, vy [m, m/s], then the roll and pitch angle
+# histories and the roll and pitch command histories [rad], newest first, ARX_ORDER each.
+_S_ROLL, _S_PITCH, _S_UROLL, _S_UPITCH = 4, 8, 12, 16
+assert ARX_ORDER == 4
 
-    ``st`` = [x, y, vx, vy]; ``y``/``u`` (2, n): angle and command histories,
-    newest first.  The new command (c0, c1) enters the history; the horizontal
-    acceleration under altitude hold is ``g b_3h / b_3z - (k/m) v|v|`` at the
-    attitude of the step's start; the attitude advances by the ARX model.
+
+@njit(cache=True, inline="always")
+def arx_coefficients(a_arx, b_arx):
+    """The ARX model ``a (2, 4)``, ``b (2, 4)`` as one tuple of scalars (roll's a and b,
+    then pitch's; loop-invariant registers in a rollout, no array loads)."""
+    return (a_arx[0, 0], a_arx[0, 1], a_arx[0, 2], a_arx[0, 3],
+            b_arx[0, 0], b_arx[0, 1], b_arx[0, 2], b_arx[0, 3],
+            a_arx[1, 0], a_arx[1, 1], a_arx[1, 2], a_arx[1, 3],
+            b_arx[1, 0], b_arx[1, 1], b_arx[1, 2], b_arx[1, 3])
+
+
+@njit(cache=True, inline="always")
+def _arx_next(a0, a1, a2, a3, b0, b1, b2, b3, y0, y1, y2, y3, u0, u1, u2, u3):
+    """An axis's next angle: ``sum_i a_i y_i + b_i u_i`` (newest first), summed from
+    i = 0 up."""
+    nxt = 0.0
+    nxt += a0 * y0 + b0 * u0
+    nxt += a1 * y1 + b1 * u1
+    nxt += a2 * y2 + b2 * u2
+    nxt += a3 * y3 + b3 * u3
+    return nxt
+
+
+@njit(cache=True, inline="always")
+def reduced_step(s, c0, c1, cps, sps, g, drag_c, arx, dt):
+    """One control step of the reduced model: the state tuple ``s`` (see above) one
+    step on under the roll/pitch command (c0, c1) [rad]; ``arx`` from
+    :func:`arx_coefficients`.
+
+    The new command enters the history; the horizontal acceleration under altitude
+    hold is ``g b_3h / b_3z - (k/m) v|v|`` at the attitude of the step's start; the
+    attitude advances by the ARX model.
     """
-    n = a_arx.shape[1]
-    for ax in range(2):
-        for i in range(n - 1, 0, -1):
-            u[ax, i] = u[ax, i - 1]
-    u[0, 0] = c0
-    u[1, 0] = c1
-    cph = math.cos(y[0, 0])
-    sph = math.sin(y[0, 0])
-    cth = math.cos(y[1, 0])
-    sth = math.sin(y[1, 0])
+    r0, p0 = s[_S_ROLL], s[_S_PITCH]
+    sph, cph = sin_cos(r0)
+    sth, cth = sin_cos(p0)
     bz = cph * cth
-    vx = st[2]
-    vy = st[3]
+    vx = s[2]
+    vy = s[3]
     ax_ = g * (cph * sth * cps + sph * sps) / bz - drag_c * vx * abs(vx)
     ay_ = g * (cph * sth * sps - sph * cps) / bz - drag_c * vy * abs(vy)
-    st[2] = vx + ax_ * dt
-    st[3] = vy + ay_ * dt
-    st[0] += st[2] * dt
-    st[1] += st[3] * dt
-    for ax in range(2):
-        nxt = 0.0
-        for i in range(n):
-            nxt += a_arx[ax, i] * y[ax, i] + b_arx[ax, i] * u[ax, i]
-        for i in range(n - 1, 0, -1):
-            y[ax, i] = y[ax, i - 1]
-        y[ax, 0] = nxt
+    vx1 = vx + ax_ * dt
+    vy1 = vy + ay_ * dt
+    u1r, u2r, u3r = s[_S_UROLL], s[_S_UROLL + 1], s[_S_UROLL + 2]
+    u1p, u2p, u3p = s[_S_UPITCH], s[_S_UPITCH + 1], s[_S_UPITCH + 2]
+    r1, r2 = s[_S_ROLL + 1], s[_S_ROLL + 2]
+    p1, p2 = s[_S_PITCH + 1], s[_S_PITCH + 2]
+    (ar0, ar1, ar2, ar3, br0, br1, br2, br3, ap0, ap1, ap2, ap3, bp0, bp1, bp2, bp3) = arx
+    rn = _arx_next(ar0, ar1, ar2, ar3, br0, br1, br2, br3, r0, r1, r2, s[_S_ROLL + 3], c0, u1r,
+                   u2r, u3r)
+    pn = _arx_next(ap0, ap1, ap2, ap3, bp0, bp1, bp2, bp3, p0, p1, p2, s[_S_PITCH + 3], c1, u1p,
+                   u2p, u3p)
+    return (s[0] + vx1 * dt, s[1] + vy1 * dt, vx1, vy1, rn, r0, r1, r2, pn, p0, p1, p2,
+            c0, u1r, u2r, u3r, c1, u1p, u2p, u3p)
+
+
+@njit(cache=True, inline="always")
+def pack_reduced(st, y, u):
+    """The state tuple of ``st`` = [x, y, vx, vy] and the ``(2, ARX_ORDER)`` angle and
+    command histories (newest first)."""
+    return (st[0], st[1], st[2], st[3], y[0, 0], y[0, 1], y[0, 2], y[0, 3],
+            y[1, 0], y[1, 1], y[1, 2], y[1, 3], u[0, 0], u[0, 1], u[0, 2], u[0, 3],
+            u[1, 0], u[1, 1], u[1, 2], u[1, 3])
+
+
+@njit(cache=True, inline="always")
+def unpack_reduced(s, st, y, u):
+    """The state tuple written back into ``st``, ``y``, ``u`` (as :func:`pack_reduced`)."""
+    for i in range(4):
+        st[i] = s[i]
+    for i in range(ARX_ORDER):
+        y[0, i] = s[_S_ROLL + i]
+        y[1, i] = s[_S_PITCH + i]
+        u[0, i] = s[_S_UROLL + i]
+        u[1, i] = s[_S_UPITCH + i]
+
+
+@njit(cache=True, inline="always")
+def model_step(st, y, u, c0, c1, cps, sps, g, drag_c, a_arx, b_arx, dt):
+    """:func:`reduced_step` in place: ``st`` = [x, y, vx, vy]; ``y``/``u``
+    ``(2, ARX_ORDER)``: angle and command histories, newest first."""
+    s = reduced_step(pack_reduced(st, y, u), c0, c1, cps, sps, g, drag_c,
+                     arx_coefficients(a_arx, b_arx), dt)
+    unpack_reduced(s, st, y, u)
 
 
 @njit(cache=True)

@@ -48,11 +48,14 @@ from numba import njit, prange
 
 from agiletrack.control.attitude_model import (
     ARX_ORDER,
+    arx_coefficients,
     identify_attitude_response,
     model_step,
     observer_gain,
     observer_update,
+    pack_reduced,
     push_newest,
+    reduced_step,
 )
 from agiletrack.control.base import Controller, Reference
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
@@ -210,54 +213,128 @@ def _plan_at(plan, j, spacing):
 
 
 @njit(cache=True, inline="always")
+def _stage_cost_at(rx, ry, rvx, rvy, px, py, vx, vy, w_v, bw, b_xlo, b_ylo, b_xhi, b_yhi):
+    """Eq. 5.1 at one horizon step, reference ``(rx, ry, rvx, rvy)`` (velocity errors
+    weighted by ``w_v``), plus the flight-box penalty ``bw * (distance past the inner
+    box)^2``."""
+    ex = rx - px
+    ey = ry - py
+    evx = rvx - vx
+    evy = rvy - vy
+    d0 = max(b_xlo - px, 0.0)
+    d1 = max(px - b_xhi, 0.0)
+    d2 = max(b_ylo - py, 0.0)
+    d3 = max(py - b_yhi, 0.0)
+    out = d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3
+    return 0.5 * (ex * ex + ey * ey + w_v * (evx * evx + evy * evy)) + bw * out
+
+
+@njit(cache=True, inline="always")
 def _stage_cost(ref, j, px, py, vx, vy, w_v, box):
-    """Eq. 5.1 at horizon step ``j`` of ``ref (H, 4)`` (velocity errors weighted by
-    ``w_v``), plus the flight-box penalty ``box[0] * (distance past the inner box
-    box[1:5])^2``."""
-    ex = ref[j, 0] - px
-    ey = ref[j, 1] - py
-    evx = ref[j, 2] - vx
-    evy = ref[j, 3] - vy
-    out = (max(box[1] - px, 0.0) ** 2 + max(px - box[3], 0.0) ** 2
-           + max(box[2] - py, 0.0) ** 2 + max(py - box[4], 0.0) ** 2)
-    return 0.5 * (ex * ex + ey * ey + w_v * (evx * evx + evy * evy)) + box[0] * out
+    """:func:`_stage_cost_at` at horizon step ``j`` of ``ref (H, 4)``, the box
+    ``box = (weight, x_lo, y_lo, x_hi, y_hi)``."""
+    return _stage_cost_at(ref[j, 0], ref[j, 1], ref[j, 2], ref[j, 3], px, py, vx, vy, w_v,
+                          box[0], box[1], box[2], box[3], box[4])
 
 
-@njit(cache=True)
-def _cost_reduced(plans, smp, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, a_arx,
-                  b_arx, w_v, w_du, w_gap, u_prev, box, bound, st, y, u):
-    """Eq. 5.1 summed over the horizon for plan ``plans[smp]`` on the reduced model,
-    plus ``w_gap`` times the squared gap between each command and the attitude
-    it is sent at; the partial sum as soon as it exceeds ``bound`` (every term is
-    >= 0, so the whole sum would too: :func:`_solve_one`'s pruning).  ``st``, ``y``,
-    ``u``: scratch arrays shaped as ``x0``, ``hist_y``, ``hist_u`` (no allocation, no
-    array view in the loop)."""
-    plan = plans[smp]
-    for i in range(x0.shape[0]):
-        st[i] = x0[i]
-    for ax in range(hist_y.shape[0]):
-        for i in range(hist_y.shape[1]):
-            y[ax, i] = hist_y[ax, i]
-            u[ax, i] = hist_u[ax, i]
+@njit(cache=True, inline="always")
+def _plan_row_at(plans, smp, j, spacing):
+    """:func:`_plan_at` of plan ``plans[smp]`` (no array view)."""
+    pos = j / spacing
+    i = int(pos)
+    last = plans.shape[1] - 1
+    if i >= last:
+        return plans[smp, last, 0], plans[smp, last, 1]
+    f = pos - i
+    return (plans[smp, i, 0] + f * (plans[smp, i + 1, 0] - plans[smp, i, 0]),
+            plans[smp, i, 1] + f * (plans[smp, i + 1, 1] - plans[smp, i, 1]))
+
+
+# The reduced model's rollouts run side by side, LANE_BLOCK plans at a time: lane ``i``'s
+# row ``r`` of the state is ``lanes[r * LANE_BLOCK + i]`` (the 20 of reduced_step's state
+# tuple, then the cost), its command at horizon step ``j`` and axis ``a`` is
+# ``cmd[(2 * j + a) * LANE_BLOCK + i]`` (j = 0: the command in force).  Decision: a stride
+# known when the kernel compiles is what lets the vectoriser prove the lanes independent
+# (with the batch's own size as the stride it gave up, and the rollouts ran one at a time).
+LANE_BLOCK = 64
+N_LANE_ROWS = 21
+
+
+@njit(cache=True, inline="always")
+def _load_lane(lanes, i):
+    """Lane ``i`` of ``lanes``: the state tuple and the cost."""
+    L = LANE_BLOCK
+    return ((lanes[i], lanes[L + i], lanes[2 * L + i], lanes[3 * L + i], lanes[4 * L + i],
+             lanes[5 * L + i], lanes[6 * L + i], lanes[7 * L + i], lanes[8 * L + i],
+             lanes[9 * L + i], lanes[10 * L + i], lanes[11 * L + i], lanes[12 * L + i],
+             lanes[13 * L + i], lanes[14 * L + i], lanes[15 * L + i], lanes[16 * L + i],
+             lanes[17 * L + i], lanes[18 * L + i], lanes[19 * L + i]), lanes[20 * L + i])
+
+
+@njit(cache=True, inline="always")
+def _store_lane(lanes, i, s, c):
+    """The state tuple ``s`` and cost ``c`` into lane ``i`` of ``lanes``."""
+    L = LANE_BLOCK
+    (lanes[i], lanes[L + i], lanes[2 * L + i], lanes[3 * L + i], lanes[4 * L + i],
+     lanes[5 * L + i], lanes[6 * L + i], lanes[7 * L + i], lanes[8 * L + i],
+     lanes[9 * L + i], lanes[10 * L + i], lanes[11 * L + i], lanes[12 * L + i],
+     lanes[13 * L + i], lanes[14 * L + i], lanes[15 * L + i], lanes[16 * L + i],
+     lanes[17 * L + i], lanes[18 * L + i], lanes[19 * L + i]) = s
+    lanes[20 * L + i] = c
+
+
+@njit(cache=True, error_model="numpy")
+def _costs_reduced(plans, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, a_arx, b_arx,
+                   w_v, w_du, w_gap, u_prev, box, cost, cmd, lanes):
+    """Eq. 5.1 summed over the horizon for every plan ``plans (S, K, 2)`` on the reduced
+    model, plus ``w_gap`` times the squared gap between each command and the attitude
+    it is sent at: into ``cost (S,)``.
+
+    Per block of LANE_BLOCK plans the horizon step is the outer loop and the plans the
+    inner one, every loop-invariant in a register, so that the rollouts run side by side
+    in vector lanes; every plan gets the same operations in the same order as alone (the
+    same bits).  Scratch: ``cmd ((2 H + 2) LANE_BLOCK,)``, ``lanes (N_LANE_ROWS
+    LANE_BLOCK,)`` (layout above).  No rollout stops early: the elites are those of whole
+    rollouts either way."""
+    S = plans.shape[0]
+    H = ref.shape[0]
+    L = LANE_BLOCK
+    s0 = pack_reduced(x0, hist_y, hist_u)
     cps = math.cos(psi)
     sps = math.sin(psi)
-    cost = 0.0
-    lu0, lu1 = u_prev[0], u_prev[1]
-    for j in range(ref.shape[0]):
-        c0, c1 = _plan_at(plan, j, spacing)
-        du0 = c0 - lu0
-        du1 = c1 - lu1
-        cost += w_du * (du0 * du0 + du1 * du1)
-        if w_gap > 0.0:
-            g0 = c0 - y[0, 0]
-            g1 = c1 - y[1, 0]
-            cost += w_gap * (g0 * g0 + g1 * g1)
-        lu0, lu1 = c0, c1
-        model_step(st, y, u, c0, c1, cps, sps, g, drag_c, a_arx, b_arx, dt)
-        cost += _stage_cost(ref, j, st[0], st[1], st[2], st[3], w_v, box)
-        if cost > bound:
-            return cost
-    return cost
+    arx = arx_coefficients(a_arx, b_arx)
+    bw, b_xlo, b_ylo, b_xhi, b_yhi = box[0], box[1], box[2], box[3], box[4]
+    gap = w_gap > 0.0
+    for first in range(0, S, L):
+        n = min(L, S - first)
+        for i in range(n):
+            cmd[i] = u_prev[0]
+            cmd[L + i] = u_prev[1]
+            for j in range(H):
+                c0, c1 = _plan_row_at(plans, first + i, j, spacing)
+                cmd[(2 * j + 2) * L + i] = c0
+                cmd[(2 * j + 3) * L + i] = c1
+            _store_lane(lanes, i, s0, 0.0)
+        for j in range(H):
+            rx, ry, rvx, rvy = ref[j, 0], ref[j, 1], ref[j, 2], ref[j, 3]
+            o = 2 * j * L
+            for i in range(n):
+                c0 = cmd[o + 2 * L + i]
+                c1 = cmd[o + 3 * L + i]
+                du0 = c0 - cmd[o + i]
+                du1 = c1 - cmd[o + L + i]
+                s, c = _load_lane(lanes, i)
+                c += w_du * (du0 * du0 + du1 * du1)
+                if gap:
+                    g0 = c0 - s[4]
+                    g1 = c1 - s[8]
+                    c += w_gap * (g0 * g0 + g1 * g1)
+                s = reduced_step(s, c0, c1, cps, sps, g, drag_c, arx, dt)
+                c += _stage_cost_at(rx, ry, rvx, rvy, s[0], s[1], s[2], s[3], w_v, bw, b_xlo,
+                                    b_ylo, b_xhi, b_yhi)
+                _store_lane(lanes, i, s, c)
+        for i in range(n):
+            cost[first + i] = lanes[20 * L + i]
 
 
 @njit(cache=True)
@@ -333,13 +410,13 @@ def _solve_one(v, mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, t
     work = np.empty((5, dyn.N_INTEGRATED))
     best = np.empty((K, 2))
     best_cost = np.inf
-    st = np.empty_like(x0)
-    y = np.empty_like(hist_y)
-    u = np.empty_like(hist_u)
-    # Pruning (branch and bound): a rollout whose partial cost already exceeds the
-    # E-th smallest complete cost of this round cannot be an elite (every term of the
-    # cost is >= 0, and a float sum of non-negative terms never falls), so it stops
-    # there.  The elites, their costs and their order are those of full rollouts.
+    cmd = np.empty((2 * ref.shape[0] + 2) * LANE_BLOCK)
+    lanes = np.empty(N_LANE_ROWS * LANE_BLOCK)
+    # Pruning of the full model's rollouts (branch and bound): a rollout whose partial
+    # cost already exceeds the E-th smallest complete cost of this round cannot be an
+    # elite (every term of the cost is >= 0, and a float sum of non-negative terms never
+    # falls), so it stops there.  The elites, their costs and their order are those of
+    # whole rollouts.  The reduced model's rollouts run whole, side by side.
     top = np.empty(E)  # the E smallest complete costs of the round, ascending
     for it in range(iters):
         for e in range(E):
@@ -355,14 +432,11 @@ def _solve_one(v, mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, t
                         idx = ((it * S + smp) * K + k) * 2 + ax
                         val = m[k, ax] + std[k, ax] * noise[idx]
                     plans[smp, k, ax] = min(max(val, -lim), lim)
-            if full:
-                cost[smp] = _cost_full(plans[smp], X0, fw0, sp_alt, ref, spacing, n_ticks,
-                                       dt_phys, att_div, rate_div, tick0, P, G, w_v, w_du,
-                                       w_gap, u_prev, top[E - 1], s, f, sp, work, box)
-            else:
-                cost[smp] = _cost_reduced(plans, smp, x0, hist_y, hist_u, psi, ref, spacing,
-                                          dt, g, drag_c, a_arx, b_arx, w_v, w_du, w_gap, u_prev,
-                                          box, top[E - 1], st, y, u)
+            if not full:
+                continue
+            cost[smp] = _cost_full(plans[smp], X0, fw0, sp_alt, ref, spacing, n_ticks,
+                                   dt_phys, att_div, rate_div, tick0, P, G, w_v, w_du,
+                                   w_gap, u_prev, top[E - 1], s, f, sp, work, box)
             c_new = cost[smp]
             if c_new < top[E - 1]:  # complete (a pruned one exceeds top[E - 1]): insert
                 e = E - 1
@@ -370,6 +444,9 @@ def _solve_one(v, mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, t
                     top[e] = top[e - 1]
                     e -= 1
                 top[e] = c_new
+        if not full:
+            _costs_reduced(plans, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, a_arx,
+                           b_arx, w_v, w_du, w_gap, u_prev, box, cost, cmd, lanes)
         order = np.argsort(cost)
         if cost[order[0]] < best_cost:
             best_cost = cost[order[0]]

@@ -72,15 +72,22 @@ POLICY_MAX_FILE_BYTES = 32 * 2**20
 
 
 @leaf
-def _dense(x, w, b, tanh, out):
-    """``out = x @ w.T + b`` (then ``tanh`` if asked), ``x (N, i)``, ``w (o, i)``: each
-    output summed over ``i`` in index order, the same for any ``N``."""
+def _dense(x, wt, b, tanh, out):
+    """``out = x @ wt + b`` (then ``tanh`` if asked), ``x (N, i)``, ``wt (i, o)`` (the
+    layer's weights transposed): each output summed over ``i`` in index order, from
+    ``b``, the same for any ``N``.  The outputs of a row accumulate side by side (the
+    inner loop runs over them: vector lanes), each in its own order."""
+    n_in, n_out = wt.shape
     for n in range(x.shape[0]):
-        for o in range(w.shape[0]):
-            acc = b[o]
-            for k in range(w.shape[1]):
-                acc += x[n, k] * w[o, k]
-            out[n, o] = math.tanh(acc) if tanh else acc
+        for o in range(n_out):
+            out[n, o] = b[o]
+        for k in range(n_in):
+            xk = x[n, k]
+            for o in range(n_out):
+                out[n, o] += xk * wt[k, o]
+        if tanh:
+            for o in range(n_out):
+                out[n, o] = math.tanh(out[n, o])
 
 
 class PolicyError(ConfigError):
@@ -108,6 +115,7 @@ class MLPPolicy:
             if w.ndim != 2 or w.shape[1] != width or b.shape != (w.shape[0],):
                 raise ConfigError(f"policy: layer {j} has w {w.shape}, b {b.shape}; "
                                  f"it must take {width} inputs")
+        self._transposed = [np.ascontiguousarray(w.T) for w, _ in self.weights]  # for _dense
         self.manifest = manifest
         self.observation = ObservationMode(manifest["observation"])
         self.activation = manifest["activation"]
@@ -121,7 +129,7 @@ class MLPPolicy:
         last = len(self.weights) - 1
         for j, (w, b) in enumerate(self.weights):
             out = np.empty((x.shape[0], w.shape[0]))
-            _dense(x, w, b, j < last, out)
+            _dense(x, self._transposed[j], b, j < last, out)
             x = out
         return np.clip(x, -1.0, 1.0)
 
