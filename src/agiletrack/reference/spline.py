@@ -136,9 +136,9 @@ class Trajectory:
         self.yaw_rad = float(yaw_rad)
         self.source = src
         self._t0, self._t1 = t0, t1
-        spline = BSpline(knots, cp, p)
-        # Eq. 2.24: derivative k is itself a B-spline of degree p - k.
-        self._splines = (spline, *(spline.derivative(k) for k in range(1, 5)))
+        # Eq. 2.24: derivative k is itself a B-spline of degree p - k (made when first used:
+        # a pool of thousands of trajectories evaluates some only to order 2)
+        self._splines = [BSpline(knots, cp, p), None, None, None, None]
         self._basis = None
 
     # ---------------------------------------------------------------- props
@@ -177,7 +177,10 @@ class Trajectory:
         """Outside the span the reference holds its end point: position clamped,
         every derivative zero (a clamped spline's jerk and snap are not zero at
         its ends, and a tracker that feeds them forward must not keep them)."""
-        out = self._splines[order](np.clip(t, self._t0, self._t1))
+        spline = self._splines[order]
+        if spline is None:
+            spline = self._splines[order] = self._splines[0].derivative(order)
+        out = spline(np.clip(t, self._t0, self._t1))
         if order > 0:
             out[(t < self._t0) | (t > self._t1)] = 0.0
         return out

@@ -4,10 +4,10 @@ distribution, and hovering at a point."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+from numba import njit
 
+from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.checks import is_int, is_real
 from agiletrack.core.errors import ConfigError
@@ -35,6 +35,28 @@ _THESIS_RATIO_TOL = 1e-3
 
 
 # --------------------------------------------------------- thesis distribution
+@njit(cache=True)
+def _bisect_time_scale(a_h, v_h2, a0, c, target, lo, hi, steps):
+    """The bisection of :func:`thesis_trajectory`: ``steps`` halvings of ``[lo, hi]``
+    toward the factor ``s`` where ``max(a_h / (a0 s^2 - c v_h2))`` (infinite where a
+    denominator is <= 0) falls to ``target``; returns ``hi``.  Compiled for the pool of
+    thousands of trajectories training draws (the numpy loop was a third of one)."""
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        ratio = -np.inf
+        for i in range(a_h.size):
+            den = a0 * mid * mid - c * v_h2[i]
+            if den <= 0.0:
+                ratio = np.inf
+                break
+            ratio = max(ratio, a_h[i] / den)
+        if ratio > target:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
 def _thesis_shape(seed: int) -> tuple[np.ndarray, np.ndarray, float]:
     """Control points, nominal knots and target ratio of the thesis distribution."""
     rng = np.random.Generator(np.random.PCG64(seed))
@@ -61,24 +83,12 @@ def thesis_trajectory(seed: int, params: CrazyflieParams = CRAZYFLIE) -> Traject
     a = nominal.evaluate(tau, 2)
     v_h2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]
     a_h = np.hypot(a[:, 0], a[:, 1])
-    a0 = params.a_max_m_s2(0.0)
+    a0 = float(params.a_max_m_s2(0.0))
     c = params.drag_k_kg_m / params.mass_kg
-
-    def ratio(s: float) -> float:
-        # scaled by s: a_h / s^2 over a0 - c v_h^2 / s^2  ==  a_h / (a0 s^2 - c v_h^2)
-        den = a0 * s * s - c * v_h2
-        if np.any(den <= 0):
-            return math.inf
-        return float(np.max(a_h / den))
-
+    # scaled by s: a_h / s^2 over a0 - c v_h^2 / s^2  ==  a_h / (a0 s^2 - c v_h^2)
     lo, hi = _THESIS_FACTOR_BRACKET
-    for _ in range(_THESIS_BISECTION_STEPS):
-        mid = 0.5 * (lo + hi)
-        if ratio(mid) > target:
-            lo = mid
-        else:
-            hi = mid
-    traj = nominal.time_scaled(hi)
+    hi = _bisect_time_scale(a_h, v_h2, a0, c, target, lo, hi, _THESIS_BISECTION_STEPS)
+    traj = nominal.time_scaled(float(hi))
     report = check_feasibility(traj, params)
     if not report.feasible or abs(report.peak_accel_ratio - target) > _THESIS_RATIO_TOL:
         raise RuntimeError(f"thesis_trajectory({seed}): scaling failed (target ratio "
