@@ -4,9 +4,10 @@ import csv
 import json
 
 import pytest
+from markdown_tables import rendered_tables
 
 from agiletrack.control import CONTROLLERS
-from agiletrack.experiments.report import THESIS_RMS, run_comparison
+from agiletrack.experiments.report import TABLE_ROWS, THESIS_RMS, markdown_table, run_comparison
 
 
 def test_compare_n5_writes_every_file_of_the_report(tmp_path):
@@ -29,12 +30,25 @@ def test_compare_n5_writes_every_file_of_the_report(tmp_path):
     assert float(rows[0]["rms_x_cm_mean"]) == pytest.approx(
         metrics["controllers"][names[0]]["rms"]["x_cm"], abs=1e-4)
     md = (tmp_path / "summary.md").read_text()
-    for name in names:
-        assert f"{name} (ours)" in md
-    for thesis_col in THESIS_RMS:
-        assert f"{thesis_col} (thesis)" in md
+    [table] = rendered_tables(md)  # as a reader sees it: every row as wide as the header
+    header, body = table[0], table[1:]
+    assert header[1:] == ([f"{n} (ours)" for n in names]
+                          + [f"{t} (thesis)" for t in THESIS_RMS])
+    assert all(len(row) == len(header) for row in body)
+    labels = [row[0] for row in body]
+    for key, label in TABLE_ROWS:  # |P_x - x| and the like, whole, in the first column
+        row = body[labels.index(label)]
+        for j, name in enumerate(names, start=1):
+            assert float(row[j]) == pytest.approx(metrics["controllers"][name]["rms"][key],
+                                                  abs=0.006)
     for png in ("tracking.png", "rms_distribution.png"):
         assert (tmp_path / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_markdown_cells_keep_bars_and_backslashes():
+    rows = [["a | b", "c\\d"], ["|P_x - x| [cm]", "1.5\nnext"]]
+    assert rendered_tables(markdown_table(rows)) == [[["a | b", "c\\d"],
+                                                     ["|P_x - x| [cm]", "1.5 next"]]]
 
 
 def test_compare_refuses_bad_n_and_names(tmp_path):

@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 from helpers import cli_error_line, run_cli
+from markdown_tables import rendered_tables
 
 from agiletrack.control import make_controller
 from agiletrack.core.errors import ConfigError
@@ -88,7 +89,10 @@ def test_report_folder_and_document(result, tmp_path):
     assert (tmp_path / "robustness.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (tmp_path / "summary.md").read_text()
     assert "## Realistic domain" in md and "## motor_lag" in md
-    assert f"{res.nominal['lqi']['pos_cm']:.3g}" in md
+    tables = rendered_tables(md)
+    assert all(len(row) == len(t[0]) for t in tables for row in t)
+    assert tables[0][1][0] == "nominal"
+    assert tables[0][1][res.trackers.index("lqi") + 1] == f"{res.nominal['lqi']['pos_cm']:.3g}"
 
 
 def test_first_leaving_is_the_first_magnitude_with_a_failed_run():

@@ -59,15 +59,27 @@ def suite_title(suite: str, n: int, seeds) -> str:
     return f"{n} runs of {what}, seeds {seeds[0]}..{seeds[-1]}"
 
 
+def markdown_cell(value) -> str:
+    """A table cell's text for a Markdown table: ``|`` escaped (``|P_x - x|`` would
+    otherwise end the cell), a line break a space."""
+    return str(value).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ")
+
+
+def markdown_table(rows) -> str:
+    """``rows[0]`` the header, the rest the body, as a GitHub-flavoured Markdown table
+    (every cell through :func:`markdown_cell`)."""
+    lines = ["| " + " | ".join(markdown_cell(c) for c in rows[0]) + " |",
+             "|" + "---|" * len(rows[0])]
+    lines += ["| " + " | ".join(markdown_cell(c) for c in r) + " |" for r in rows[1:]]
+    return "\n".join(lines) + "\n"
+
+
 def _markdown(rows, title, thesis: bool, firmware=None) -> str:
     out = io.StringIO()
     out.write(f"# agiletrack comparison: {title}\n\n")
     if firmware is not None:
         out.write(f"Firmware preset: `{firmware.name.value}` ({firmware.tag}).\n\n")
-    out.write("| " + " | ".join(rows[0]) + " |\n")
-    out.write("|" + "---|" * len(rows[0]) + "\n")
-    for r in rows[1:]:
-        out.write("| " + " | ".join(r) + " |\n")
+    out.write(markdown_table(rows))
     out.write("\nOurs: mean of the per-run RMS."
               + (" Thesis: Tables 4.2 and 5.1 (simulation).\n" if thesis else
                  " The thesis printed no figures for this suite.\n"))

@@ -43,6 +43,7 @@ from agiletrack.control import make_controller
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.plant import _SHARED_SETTINGS, NOMINAL, REALISTIC, PlantDraw, PlantModel
 from agiletrack.core.sim import SimConfig
+from agiletrack.experiments.report import markdown_table
 from agiletrack.experiments.runner import run_batch
 from agiletrack.reference.suites import thesis_suite
 
@@ -330,12 +331,6 @@ def tables(result: RobustnessResult) -> dict:
     return out
 
 
-def _md_table(rows) -> str:
-    lines = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
-    lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
-    return "\n".join(lines) + "\n"
-
-
 def summary_markdown(result: RobustnessResult) -> str:
     tab = tables(result)
     out = [f"# agiletrack robustness: {result.n_runs} runs of the thesis suite, seeds "
@@ -343,13 +338,13 @@ def summary_markdown(result: RobustnessResult) -> str:
            f"Firmware preset: `{result.firmware}`. Cells: mean over runs of the 3-D position "
            "RMS [cm]; `[c/o]`: crashed / out-of-bounds runs where any. Plants drawn from seed "
            f"{result.seed}; the latency sweep declares its latency to the tracker.\n",
-           "## Realistic domain\n", _md_table(tab[REALISTIC_ROW]),
+           "## Realistic domain\n", markdown_table(tab[REALISTIC_ROW]),
            "\n## First magnitude at which any run crashes or leaves the box\n",
-           _md_table(tab["first_leaving"])]
+           markdown_table(tab["first_leaving"])]
     for p in result.perturbations:
-        out += [f"\n## {p.name}: {p.description}\n", _md_table(tab[p.name])]
+        out += [f"\n## {p.name}: {p.description}\n", markdown_table(tab[p.name])]
     out += ["\n## Wall time [s]\n",
-            _md_table([["tracker", "wall [s]"]]
+            markdown_table([["tracker", "wall [s]"]]
                       + [[n, f"{result.wall_s[n]:.0f}"] for n in result.trackers])]
     return "\n".join(out)
 
