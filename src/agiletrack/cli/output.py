@@ -28,19 +28,52 @@ def console():
     return Console(stderr=True)
 
 
-def print_table(title, rows, out=None) -> None:
-    """``rows[0]`` the header, first column left-aligned, the others right-aligned.
-    Every string is plain text: a unit such as ``[cm]`` is printed, not read as markup."""
-    from rich.console import Console
+TABLE_WIDTH = 80  # columns a printed table is laid out in, piped or in a terminal
+
+
+def _table(title, rows):
     from rich.table import Table
     from rich.text import Text
-    out = out or Console()
     t = Table(title=Text(str(title)))
+    # the row labels' column keeps its words whole (up to 24 characters)
+    label_width = min(24, max(len(w) for r in rows for w in str(r[0]).split() or [""]))
     for i, h in enumerate(rows[0]):
-        t.add_column(Text(str(h)), justify="left" if i == 0 else "right")
+        # fold: a cell too wide for its column wraps; nothing is cut to an ellipsis
+        t.add_column(Text(str(h)), justify="left" if i == 0 else "right", overflow="fold",
+                     min_width=label_width if i == 0 else None)
     for r in rows[1:]:
         t.add_row(*[Text(str(c)) for c in r])
-    out.print(t)
+    return t
+
+
+def print_table(title, rows, out=None) -> None:
+    """``rows[0]`` the header, first column left-aligned, the others right-aligned.
+    Every string is plain text: a unit such as ``[cm]`` is printed, not read as markup.
+
+    Laid out in :data:`TABLE_WIDTH` columns whether or not the output is a terminal (the
+    same text either way).  A table wider than that with more columns than rows is
+    transposed (``compare``'s trackers as rows); cells wrap rather than being cut, and
+    what still does not fit is printed as several tables, the first column repeated."""
+    from rich.console import Console
+    out = out or Console(width=TABLE_WIDTH)
+
+    def fits(rs):  # the widths rich lays the table out in, its borders and padding
+        widths = _table(title, rs)._calculate_column_widths(out, out.options)
+        return sum(widths) + 3 * len(widths) + 1 <= out.width
+
+    if len(rows[0]) > len(rows) and not fits(rows):
+        rows = [list(col) for col in zip(*rows, strict=True)]
+    # columns 1.. in groups that fit beside the label column
+    groups, start = [], 1
+    while start < len(rows[0]):
+        stop = start + 1
+        while stop < len(rows[0]) and fits([[r[0], *r[start:stop + 1]] for r in rows]):
+            stop += 1
+        groups.append((start, stop))
+        start = stop
+    for k, (a, b) in enumerate(groups or [(1, 1)]):
+        part = f" ({k + 1}/{len(groups)})" if len(groups) > 1 else ""
+        out.print(_table(f"{title}{part}", [[r[0], *r[a:b]] for r in rows]))
 
 
 class LazyProgress:

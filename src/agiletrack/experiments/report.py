@@ -25,6 +25,7 @@ THESIS_RMS = {
     "Cross-entropy": {"x_cm": 3.1, "y_cm": 3.6, "vx_cm_s": 10.5, "vy_cm_s": 15.5},
 }
 TABLE_ROWS = (("x_cm", "|P_x - x| [cm]"), ("y_cm", "|P_y - y| [cm]"),
+              ("z_cm", "|P_z - z| [cm]"),  # the thesis printed none: a mass error shows here
               ("vx_cm_s", "|dP_x - u| [cm/s]"), ("vy_cm_s", "|dP_y - v| [cm/s]"),
               ("pos_cm", "3-D position [cm]"))
 DEFAULT_N = 50  # runs in the default comparison (about a minute on 2 cores)
