@@ -14,3 +14,29 @@ def test_print_table_keeps_units_in_brackets():
     text = con.export_text()
     for s in ("title [s]", "metric [cm]", "value [ms]", "x [cm]", "1.0 [2/3]"):
         assert s in text, (s, text)
+
+
+def test_progress_off_a_terminal_prints_periodic_lines(monkeypatch):
+    """Redirected, a progress bar draws nothing: LazyProgress prints a line per task every
+    PROGRESS_LINE_S seconds and a last one, so a long run does not look hung."""
+    import io
+
+    from rich.console import Console
+    from rich.progress import BarColumn, TextColumn
+
+    import agiletrack.cli.output as out
+    monkeypatch.setattr(out, "PROGRESS_LINE_S", 0.0)
+    buf = io.StringIO()
+    con = Console(file=buf, force_terminal=False)
+    with out.LazyProgress(TextColumn("{task.description}"), BarColumn(), console=con,
+                          transient=True) as bars:
+        task = bars.bar.add_task("cem x 10 runs", total=10)
+        for k in range(0, 11, 5):
+            bars.bar.update(task, completed=k)
+        other = bars.bar.add_task("lqr x 10 runs", total=10)
+        bars.bar.update(other, completed=3)
+    lines = [line for line in buf.getvalue().splitlines() if line.strip()]
+    assert lines[0].startswith("cem x 10 runs: 50 % (5/10), 0:00 elapsed")
+    assert lines[1].startswith("cem x 10 runs: 100 % (10/10)") and "left" not in lines[1]
+    assert lines[-1].startswith("lqr x 10 runs: done")
+    assert len(lines) == 3

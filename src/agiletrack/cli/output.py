@@ -76,10 +76,54 @@ def print_table(title, rows, out=None) -> None:
         out.print(_table(f"{title}{part}", [[r[0], *r[a:b]] for r in rows]))
 
 
+PROGRESS_LINE_S = 15.0  # seconds between a task's progress lines off a terminal
+
+
+def _clock(seconds) -> str:
+    s = int(seconds)
+    if s >= 3600:
+        return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+    return f"{s // 60}:{s % 60:02d}"
+
+
+def _progress_line(progress, task_id) -> None:
+    """One line for task ``task_id`` of ``progress`` where one is due (see LazyProgress)."""
+    import time
+    task = progress._tasks[task_id]
+    now = time.monotonic()
+    last = task.fields.get("_line_at")
+    done = task.total is not None and task.completed >= task.total
+    if done and task.fields.get("_line_done"):
+        return
+    if last is None:  # the first update starts the clock; no line yet
+        task.fields["_line_at"] = now
+        if not done:
+            return
+    elif not done and now - last < PROGRESS_LINE_S:
+        return
+    task.fields["_line_at"] = now
+    task.fields["_line_done"] = done
+    parts = [str(task.description)]
+    if task.total:
+        parts.append(f"{100 * task.completed / task.total:.0f} % "
+                     f"({task.completed:,.0f}/{task.total:,.0f})")
+    else:
+        parts.append(f"{task.completed:,.0f}")
+    text = f"{parts[0]}: {parts[1]}, {_clock(task.elapsed or 0.0)} elapsed"
+    if not done and task.time_remaining is not None:
+        text += f", about {_clock(task.time_remaining)} left"
+    progress.console.print(text, markup=False, highlight=False, soft_wrap=True)
+
+
 class LazyProgress:
     """A rich progress bar (``rich.progress.Progress(*columns, **options)``) that
     starts at its first use (:attr:`bar`), so that an error raised before any work
-    starts is the one line on stderr, with no bar before it."""
+    starts is the one line on stderr, with no bar before it.
+
+    Where its console is not a terminal (output redirected to a file, a CI log) a bar
+    draws nothing, and a long run would look hung: there it prints a plain line per
+    task every :data:`PROGRESS_LINE_S` seconds and when the task completes
+    (``description: 45 % (1,200/2,700), 2:01 elapsed, about 2:30 left``)."""
 
     def __init__(self, *columns, **options):
         self._columns = columns
@@ -90,13 +134,31 @@ class LazyProgress:
     def bar(self):
         if self._bar is None:
             from rich.progress import Progress
-            self._bar = Progress(*self._columns, **self._options)
+
+            class LineProgress(Progress):
+                """Progress that also prints periodic lines off a terminal."""
+
+                def update(self, task_id, **fields):
+                    super().update(task_id, **fields)
+                    _progress_line(self, task_id)
+
+            cls = Progress
+            console = self._options.get("console")
+            if console is not None and not console.is_terminal:
+                cls = LineProgress
+            self._bar = cls(*self._columns, **self._options)
             self._bar.start()
         return self._bar
 
     def __enter__(self) -> LazyProgress:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, *exc) -> None:
         if self._bar is not None:
+            if exc_type is None and type(self._bar).__name__ == "LineProgress":
+                for task in self._bar.tasks:  # the last line of a task that ran past its clock
+                    if "_line_at" in task.fields and not task.fields.get("_line_done"):
+                        self._bar.console.print(
+                            f"{task.description}: done, {_clock(task.elapsed or 0.0)} elapsed",
+                            markup=False, highlight=False, soft_wrap=True)
             self._bar.stop()
