@@ -57,9 +57,9 @@ def print_table(title, rows, out=None) -> None:
     from rich.console import Console
     out = out or Console(width=TABLE_WIDTH)
 
-    def fits(rs):  # the widths rich lays the table out in, its borders and padding
+    def fits(rs):  # the widths rich lays the table out in (padding included), its borders
         widths = _table(title, rs)._calculate_column_widths(out, out.options)
-        return sum(widths) + 3 * len(widths) + 1 <= out.width
+        return sum(widths) + len(widths) + 1 <= out.width
 
     if len(rows[0]) > len(rows) and not fits(rows):
         rows = [list(col) for col in zip(*rows, strict=True)]
