@@ -129,6 +129,7 @@ class LazyProgress:
         self._columns = columns
         self._options = options
         self._bar = None
+        self._lines = False  # LineProgress: periodic lines, the console not a terminal
 
     @property
     def bar(self):
@@ -142,11 +143,10 @@ class LazyProgress:
                     super().update(task_id, **fields)
                     _progress_line(self, task_id)
 
-            cls = Progress
             console = self._options.get("console")
-            if console is not None and not console.is_terminal:
-                cls = LineProgress
-            self._bar = cls(*self._columns, **self._options)
+            self._lines = console is not None and not console.is_terminal
+            self._bar = (LineProgress if self._lines else Progress)(*self._columns,
+                                                                   **self._options)
             self._bar.start()
         return self._bar
 
@@ -155,7 +155,7 @@ class LazyProgress:
 
     def __exit__(self, exc_type, *exc) -> None:
         if self._bar is not None:
-            if exc_type is None and type(self._bar).__name__ == "LineProgress":
+            if exc_type is None and self._lines:
                 for task in self._bar.tasks:  # the last line of a task that ran past its clock
                     if "_line_at" in task.fields and not task.fields.get("_line_done"):
                         self._bar.console.print(

@@ -141,7 +141,7 @@ def observer_update(hist_y: np.ndarray, hist_u: np.ndarray, measured: np.ndarray
 # rollout; decision: the history shifts and array traffic of an in-place step were
 # most of a cem solve's time): x, y, vx, vy [m, m/s], then the roll and pitch angle
 # histories and the roll and pitch command histories [rad], newest first, ARX_ORDER each.
-_S_ROLL, _S_PITCH, _S_UROLL, _S_UPITCH = 4, 8, 12, 16
+S_ROLL, S_PITCH, S_UROLL, S_UPITCH = 4, 8, 12, 16
 assert ARX_ORDER == 4
 
 
@@ -177,7 +177,7 @@ def reduced_step(s, c0, c1, cps, sps, g, drag_c, arx, dt):
     hold is ``g b_3h / b_3z - (k/m) v|v|`` at the attitude of the step's start; the
     attitude advances by the ARX model.
     """
-    r0, p0 = s[_S_ROLL], s[_S_PITCH]
+    r0, p0 = s[S_ROLL], s[S_PITCH]
     sph, cph = sin_cos(r0)
     sth, cth = sin_cos(p0)
     bz = cph * cth
@@ -187,14 +187,14 @@ def reduced_step(s, c0, c1, cps, sps, g, drag_c, arx, dt):
     ay_ = g * (cph * sth * sps - sph * cps) / bz - drag_c * vy * abs(vy)
     vx1 = vx + ax_ * dt
     vy1 = vy + ay_ * dt
-    u1r, u2r, u3r = s[_S_UROLL], s[_S_UROLL + 1], s[_S_UROLL + 2]
-    u1p, u2p, u3p = s[_S_UPITCH], s[_S_UPITCH + 1], s[_S_UPITCH + 2]
-    r1, r2 = s[_S_ROLL + 1], s[_S_ROLL + 2]
-    p1, p2 = s[_S_PITCH + 1], s[_S_PITCH + 2]
+    u1r, u2r, u3r = s[S_UROLL], s[S_UROLL + 1], s[S_UROLL + 2]
+    u1p, u2p, u3p = s[S_UPITCH], s[S_UPITCH + 1], s[S_UPITCH + 2]
+    r1, r2 = s[S_ROLL + 1], s[S_ROLL + 2]
+    p1, p2 = s[S_PITCH + 1], s[S_PITCH + 2]
     (ar0, ar1, ar2, ar3, br0, br1, br2, br3, ap0, ap1, ap2, ap3, bp0, bp1, bp2, bp3) = arx
-    rn = _arx_next(ar0, ar1, ar2, ar3, br0, br1, br2, br3, r0, r1, r2, s[_S_ROLL + 3], c0, u1r,
+    rn = _arx_next(ar0, ar1, ar2, ar3, br0, br1, br2, br3, r0, r1, r2, s[S_ROLL + 3], c0, u1r,
                    u2r, u3r)
-    pn = _arx_next(ap0, ap1, ap2, ap3, bp0, bp1, bp2, bp3, p0, p1, p2, s[_S_PITCH + 3], c1, u1p,
+    pn = _arx_next(ap0, ap1, ap2, ap3, bp0, bp1, bp2, bp3, p0, p1, p2, s[S_PITCH + 3], c1, u1p,
                    u2p, u3p)
     return (s[0] + vx1 * dt, s[1] + vy1 * dt, vx1, vy1, rn, r0, r1, r2, pn, p0, p1, p2,
             c0, u1r, u2r, u3r, c1, u1p, u2p, u3p)
@@ -215,10 +215,10 @@ def unpack_reduced(s, st, y, u):
     for i in range(4):
         st[i] = s[i]
     for i in range(ARX_ORDER):
-        y[0, i] = s[_S_ROLL + i]
-        y[1, i] = s[_S_PITCH + i]
-        u[0, i] = s[_S_UROLL + i]
-        u[1, i] = s[_S_UPITCH + i]
+        y[0, i] = s[S_ROLL + i]
+        y[1, i] = s[S_PITCH + i]
+        u[0, i] = s[S_UROLL + i]
+        u[1, i] = s[S_UPITCH + i]
 
 
 @njit(cache=True, inline="always")

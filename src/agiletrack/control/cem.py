@@ -48,6 +48,8 @@ from numba import njit, prange
 
 from agiletrack.control.attitude_model import (
     ARX_ORDER,
+    S_PITCH,
+    S_ROLL,
     arx_coefficients,
     identify_attitude_response,
     model_step,
@@ -201,18 +203,6 @@ class CEMConfig:
 
 # ------------------------------------------------------------ compiled core
 @njit(cache=True, inline="always")
-def _plan_at(plan, j, spacing):
-    """Linear interpolation of the knot plan (K, 2) at horizon step j."""
-    pos = j / spacing
-    i = int(pos)
-    if i >= plan.shape[0] - 1:
-        return plan[plan.shape[0] - 1, 0], plan[plan.shape[0] - 1, 1]
-    f = pos - i
-    return (plan[i, 0] + f * (plan[i + 1, 0] - plan[i, 0]),
-            plan[i, 1] + f * (plan[i + 1, 1] - plan[i, 1]))
-
-
-@njit(cache=True, inline="always")
 def _stage_cost_at(rx, ry, rvx, rvy, px, py, vx, vy, w_v, bw, b_xlo, b_ylo, b_xhi, b_yhi):
     """Eq. 5.1 at one horizon step, reference ``(rx, ry, rvx, rvy)`` (velocity errors
     weighted by ``w_v``), plus the flight-box penalty ``bw * (distance past the inner
@@ -238,8 +228,9 @@ def _stage_cost(ref, j, px, py, vx, vy, w_v, box):
 
 
 @njit(cache=True, inline="always")
-def _plan_row_at(plans, smp, j, spacing):
-    """:func:`_plan_at` of plan ``plans[smp]`` (no array view)."""
+def _plan_at(plans, smp, j, spacing):
+    """Linear interpolation of the knot plan ``plans[smp] (K, 2)`` at horizon step ``j``
+    (indexed in place: no array view)."""
     pos = j / spacing
     i = int(pos)
     last = plans.shape[1] - 1
@@ -258,6 +249,7 @@ def _plan_row_at(plans, smp, j, spacing):
 # (with the batch's own size as the stride it gave up, and the rollouts ran one at a time).
 LANE_BLOCK = 64
 N_LANE_ROWS = 21
+_COST_ROW = N_LANE_ROWS - 1  # the last row of lanes: the cost
 
 
 @njit(cache=True, inline="always")
@@ -268,7 +260,7 @@ def _load_lane(lanes, i):
              lanes[5 * L + i], lanes[6 * L + i], lanes[7 * L + i], lanes[8 * L + i],
              lanes[9 * L + i], lanes[10 * L + i], lanes[11 * L + i], lanes[12 * L + i],
              lanes[13 * L + i], lanes[14 * L + i], lanes[15 * L + i], lanes[16 * L + i],
-             lanes[17 * L + i], lanes[18 * L + i], lanes[19 * L + i]), lanes[20 * L + i])
+             lanes[17 * L + i], lanes[18 * L + i], lanes[19 * L + i]), lanes[_COST_ROW * L + i])
 
 
 @njit(cache=True, inline="always")
@@ -280,7 +272,7 @@ def _store_lane(lanes, i, s, c):
      lanes[9 * L + i], lanes[10 * L + i], lanes[11 * L + i], lanes[12 * L + i],
      lanes[13 * L + i], lanes[14 * L + i], lanes[15 * L + i], lanes[16 * L + i],
      lanes[17 * L + i], lanes[18 * L + i], lanes[19 * L + i]) = s
-    lanes[20 * L + i] = c
+    lanes[_COST_ROW * L + i] = c
 
 
 @njit(cache=True, error_model="numpy")
@@ -311,7 +303,7 @@ def _costs_reduced(plans, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, 
             cmd[i] = u_prev[0]
             cmd[L + i] = u_prev[1]
             for j in range(H):
-                c0, c1 = _plan_row_at(plans, first + i, j, spacing)
+                c0, c1 = _plan_at(plans, first + i, j, spacing)
                 cmd[(2 * j + 2) * L + i] = c0
                 cmd[(2 * j + 3) * L + i] = c1
             _store_lane(lanes, i, s0, 0.0)
@@ -326,22 +318,22 @@ def _costs_reduced(plans, x0, hist_y, hist_u, psi, ref, spacing, dt, g, drag_c, 
                 s, c = _load_lane(lanes, i)
                 c += w_du * (du0 * du0 + du1 * du1)
                 if gap:
-                    g0 = c0 - s[4]
-                    g1 = c1 - s[8]
+                    g0 = c0 - s[S_ROLL]
+                    g1 = c1 - s[S_PITCH]
                     c += w_gap * (g0 * g0 + g1 * g1)
                 s = reduced_step(s, c0, c1, cps, sps, g, drag_c, arx, dt)
                 c += _stage_cost_at(rx, ry, rvx, rvy, s[0], s[1], s[2], s[3], w_v, bw, b_xlo,
                                     b_ylo, b_xhi, b_yhi)
                 _store_lane(lanes, i, s, c)
         for i in range(n):
-            cost[first + i] = lanes[20 * L + i]
+            cost[first + i] = lanes[_COST_ROW * L + i]
 
 
 @njit(cache=True)
-def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_div, tick0, P, G,
-               w_v, w_du, w_gap, u_prev, bound, s, f, sp, work, box):
-    """Eq. 5.1 summed over the horizon on the simulator itself (one plan); the partial
-    sum as soon as it exceeds ``bound`` (as :func:`_cost_reduced`)."""
+def _cost_full(plans, smp, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_div, tick0,
+               P, G, w_v, w_du, w_gap, u_prev, bound, s, f, sp, work, box):
+    """Eq. 5.1 summed over the horizon on the simulator itself for plan ``plans[smp]``;
+    the partial sum as soon as it exceeds ``bound`` (:func:`_solve_one`'s pruning)."""
     H = ref.shape[0]
     for i in range(X0.shape[0]):
         s[i] = X0[i]
@@ -354,7 +346,7 @@ def _cost_full(plan, X0, fw0, sp_alt, ref, spacing, n_ticks, dt, att_div, rate_d
     tick = tick0
     pwm = f[fwm.FW_PWM1:fwm.FW_PWM4 + 1]
     for j in range(H):
-        c0, c1 = _plan_at(plan, j, spacing)
+        c0, c1 = _plan_at(plans, smp, j, spacing)
         du0 = c0 - lu0
         du1 = c1 - lu1
         cost += w_du * (du0 * du0 + du1 * du1)
@@ -434,7 +426,7 @@ def _solve_one(v, mean, x0, hist_y, hist_u, psi, ref, u_prev, X0, fw0, sp_alt, t
                     plans[smp, k, ax] = min(max(val, -lim), lim)
             if not full:
                 continue
-            cost[smp] = _cost_full(plans[smp], X0, fw0, sp_alt, ref, spacing, n_ticks,
+            cost[smp] = _cost_full(plans, smp, X0, fw0, sp_alt, ref, spacing, n_ticks,
                                    dt_phys, att_div, rate_div, tick0, P, G, w_v, w_du,
                                    w_gap, u_prev, top[E - 1], s, f, sp, work, box)
             c_new = cost[smp]

@@ -2,10 +2,11 @@
 
 The reduced model that ``cem`` plans on and the wall shield predicts with
 (:mod:`agiletrack.control.attitude_model`) takes the sine and cosine of the roll and
-pitch at every predicted step: four libm calls that were about 90 % of a ``cem``
-solve (53 ns a sine-cosine pair on the 2-core development machine, against a few
-ns of the rest of a step).  :func:`sin_cos` gives both from one argument
-reduction and two polynomials in the same square.
+pitch at every predicted step.  Four libm calls there kept the compiler from running
+the rollouts side by side in vector lanes (a call cannot go into a lane); alone, one
+rollout at a time, replacing them took a solve from 0.52 to 0.46 ms, and in lanes to
+0.215 ms (docs/performance.md).  :func:`sin_cos` gives both from one argument reduction
+and two polynomials in the same square.
 
 Decision (docs/performance.md#trigonometry): one Cody-Waite reduction by ``pi/2``
 (``x = k pi/2 + r``, ``|r| <= pi/4``, ``pi/2`` split so that ``k`` times its first part

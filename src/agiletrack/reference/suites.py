@@ -40,7 +40,8 @@ def _bisect_time_scale(a_h, v_h2, a0, c, target, lo, hi, steps):
     """The bisection of :func:`thesis_trajectory`: ``steps`` halvings of ``[lo, hi]``
     toward the factor ``s`` where ``max(a_h / (a0 s^2 - c v_h2))`` (infinite where a
     denominator is <= 0) falls to ``target``; returns ``hi``.  Compiled for the pool of
-    thousands of trajectories training draws (the numpy loop was a third of one)."""
+    thousands of trajectories training draws (the numpy loop was a quarter of one's time
+    under the profiler)."""
     for _ in range(steps):
         mid = 0.5 * (lo + hi)
         ratio = -np.inf
