@@ -296,6 +296,49 @@ def test_a_stop_checkpoints_at_the_rollout_start_and_resumes_exactly(trained, tm
     assert _same_weights(out / "a" / "policy.npz", tmp_path / "s" / "policy.npz")
 
 
+def _without_wall(rows):
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+
+
+def test_the_helper_process_changes_nothing_learned_or_recorded(trained, tmp_path):
+    """Validations and half the pool in the helper process: the same weights, curve
+    (but its wall times), best policy and checkpoints' record as the serial run, also
+    interrupted at a validation's own checkpoint (which lacks that row; the resume
+    flies it again, to the same row)."""
+    out, rec = trained
+
+    def stop_at_the_second_validation(steps, total, record):
+        if steps >= 1024:
+            raise Interrupt  # just after the checkpoint at 1024, its validation in flight
+
+    with pytest.raises(Interrupt):
+        train(PPOTrainConfig(**TINY), tmp_path / "h", progress=stop_at_the_second_validation,
+              control=RunControl(helper=True))
+    ck = latest_checkpoint(tmp_path / "h")
+    assert ck.name == "step-000000001024"
+    assert [r["steps"] for r in json.loads((ck / "record.json").read_text())["curve"]] == [0]
+    got = train(None, tmp_path / "h", resume=True, control=RunControl(helper=True))
+    assert _without_wall(got["curve"]) == _without_wall(rec["curve"])
+    assert [r["steps"] for r in got["curve"]] == [0, 1024, 2048]
+    assert _same_weights(out / "a" / "policy.npz", tmp_path / "h" / "policy.npz")
+    assert _same_weights(out / "a" / "best_policy.npz", tmp_path / "h" / "best_policy.npz")
+    best_a = MLPPolicy.load(out / "a" / "best_policy.npz").manifest
+    best_h = MLPPolicy.load(tmp_path / "h" / "best_policy.npz").manifest
+    assert best_h["steps"] == best_a["steps"]
+    assert {k: v for k, v in best_h.items() if k not in ("wall_s", "validation")} == \
+        {k: v for k, v in best_a.items() if k not in ("wall_s", "validation")}
+    # the helper built half the pool: entry for entry the serial one
+    from concurrent.futures import ThreadPoolExecutor
+
+    from agiletrack.learning import env
+    with ThreadPoolExecutor(1) as ex:
+        split = env.training_pool(6, 0.01, 0.0, executor=ex)
+    serial = env.pool_entries(0, 6, 0.01, 0.0)
+    for (ta, tab), (tb, tbb) in zip(split, serial, strict=True):
+        assert np.array_equal(ta.knots_s, tb.knots_s) and np.array_equal(tab, tbb)
+        assert np.array_equal(ta.control_points_m, tb.control_points_m)
+
+
 def test_checkpoints_by_wall_time_between_validations(tmp_path):
     seen = []
 

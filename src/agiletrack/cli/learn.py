@@ -120,8 +120,8 @@ def train_ppo(out, steps, resume, override, checkpoint_every_s, observation, rew
         raise click.BadParameter(f"{', '.join(sorted(set(fields) - known))}: not a training "
                                  f"configuration field ({', '.join(sorted(known))})",
                                  param_hint="--override")
-    control = RunControl(**({} if checkpoint_every_s is None
-                            else {"checkpoint_every_s": checkpoint_every_s}))
+    control = RunControl(helper=None, **({} if checkpoint_every_s is None
+                                         else {"checkpoint_every_s": checkpoint_every_s}))
     if resume:
         if steps is not None:
             PPOTrainConfig(total_steps=steps)  # the configuration checks --steps now

@@ -73,7 +73,6 @@ from __future__ import annotations
 import ast
 import copy
 import enum
-import functools
 import math
 from typing import ClassVar
 
@@ -191,13 +190,43 @@ def training_trajectory(seed: int, wall_fraction: float = 0.0):
     return traj
 
 
-@functools.lru_cache(maxsize=4)
-def training_pool(size: int, control_dt_s: float = 0.01, wall_fraction: float = 0.0) -> tuple:
+_POOL_CACHE: dict = {}  # (size, control_dt_s, wall_fraction) -> pool, the newest _POOL_KEEP
+_POOL_KEEP = 4
+
+
+def training_pool(size: int, control_dt_s: float = 0.01, wall_fraction: float = 0.0, *,
+                  executor=None) -> tuple:
     """The first ``size`` training trajectories, seeds ``TRAIN_SEED_MIN + j``
     (:func:`training_trajectory`), each with its reference table
     (:func:`reference_table` over its span plus the look-ahead): generating one
-    costs ~3 ms, evaluating it ~0.3 ms, so a pool keeps a large batch's resets cheap."""
-    trajs = (training_trajectory(TRAIN_SEED_MIN + j, wall_fraction) for j in range(size))
+    costs ~3 ms, evaluating it ~0.3 ms, so a pool keeps a large batch's resets cheap.
+
+    Kept for the next call with the same arguments.  ``executor`` (a
+    ``concurrent.futures`` executor of another process): its second half is built
+    there while this process builds the first (the same entries: each depends only on
+    its seed)."""
+    key = (int(size), float(control_dt_s), float(wall_fraction))
+    pool = _POOL_CACHE.pop(key, None)
+    if pool is None:
+        half = key[0] // 2 if executor is not None else key[0]
+        tail = (executor.submit(pool_entries, half, key[0], control_dt_s, wall_fraction)
+                if half < key[0] else None)
+        pool = pool_entries(0, half, control_dt_s, wall_fraction)
+        if tail is not None:
+            from concurrent.futures.process import BrokenProcessPool
+            try:
+                pool += tail.result()
+            except BrokenProcessPool:  # the helper is gone: the rest is built here
+                pool += pool_entries(half, key[0], control_dt_s, wall_fraction)
+        while len(_POOL_CACHE) >= _POOL_KEEP:
+            _POOL_CACHE.pop(next(iter(_POOL_CACHE)))
+    _POOL_CACHE[key] = pool  # the newest last
+    return pool
+
+
+def pool_entries(lo: int, hi: int, control_dt_s: float, wall_fraction: float) -> tuple:
+    """Entries ``lo .. hi - 1`` of :func:`training_pool`."""
+    trajs = (training_trajectory(TRAIN_SEED_MIN + j, wall_fraction) for j in range(lo, hi))
     return tuple((traj, episode_table(traj, control_dt_s)) for traj in trajs)
 
 

@@ -75,6 +75,7 @@ from agiletrack.learning.env import (
     TrackingVectorEnv,
     check_wall_options,
     observation_layout,
+    training_pool,
 )
 from agiletrack.reference.trajectory import thesis_trajectory, wall_stop_suite
 
@@ -614,6 +615,13 @@ class RunControl:
     warn                          ``warn(line)``: a damaged checkpoint passed over
     checkpoint_every_s    s       a checkpoint at the first rollout start this long
                                   after the last one (``None``: at validations only)
+    helper                        True: validation flights and half the trajectory
+                                  pool in a helper process, on the other core, while
+                                  the learner goes on; False: all in this process;
+                                  None: True for runs of ``HELPER_MIN_STEPS`` or more
+                                  (the command line's choice).  The helper is a fresh
+                                  interpreter (multiprocessing's spawn), so a script
+                                  that asks for it must guard its main
     ====================  ======  ==================================================
     """
 
@@ -621,6 +629,7 @@ class RunControl:
     stop: Callable | None = None
     warn: Callable | None = None
     checkpoint_every_s: float | None = CHECKPOINT_EVERY_S
+    helper: bool | None = False
 
     def __post_init__(self) -> None:
         s = self.checkpoint_every_s
@@ -678,6 +687,47 @@ def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool 
             numba.set_num_threads(threads)
 
 
+# ------------------------------------------------------------------ the helper process
+# Validation flies a fixed set with a copy of the actor: nothing it does feeds back into the
+# learner, so it runs beside it.  The learner collects a validation's row at the first rollout
+# start after it is done, and before any checkpoint but the one at its own step: the curve,
+# the best policy and every checkpoint are what the serial run writes, except that a
+# checkpoint at a validation step holds the curve up to the validation before (a resume from
+# it flies that validation again, at the same step, to the same row).
+_HELPER: list = [None]  # the helper's executor: made at first use, kept for later runs
+# decision: below this a run is a test or a look; the helper's start (a fresh interpreter
+# loading the kernels, ~2-8 s on the other core) would cost it more than it saves
+HELPER_MIN_STEPS = 1_000_000
+
+
+def _helper():
+    if _HELPER[0] is None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        _HELPER[0] = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=_helper_init)
+    return _HELPER[0]
+
+
+def _helper_init() -> None:
+    import signal
+
+    import numba
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the learner's: it checkpoints
+    numba.set_num_threads(1)
+
+
+_HELPER_SETS: dict = {}  # n_validation -> validation_set(n_validation), in the helper
+
+
+def _validate_job(policy: MLPPolicy, n_validation: int, sim_config: SimConfig) -> dict:
+    """:func:`validate` on :func:`validation_set` (made once per size), in the helper."""
+    sets = _HELPER_SETS.get(n_validation)
+    if sets is None:
+        sets = _HELPER_SETS[n_validation] = validation_set(n_validation)
+    return validate(policy, *sets, sim_config=sim_config)
+
+
 def _new_model(config: PPOTrainConfig, sb3_env):
     """stable-baselines3's PPO for ``config`` (seeded; its weights are replaced when a
     checkpoint is restored)."""
@@ -720,8 +770,25 @@ def load_model(path):
 def _train(config, out: Path, resume: bool, total_steps, override, control: RunControl) -> dict:
     torch, _ = require_torch()
     progress, stop, every_s = control.progress, control.stop, control.checkpoint_every_s
+    from concurrent.futures.process import BrokenProcessPool
+
     from stable_baselines3.common.callbacks import BaseCallback
-    venv_factory = _training_env
+    chosen: list = []  # [the helper's executor or None], once the configuration is known
+
+    def helper_for(cfg: PPOTrainConfig):
+        if not chosen:
+            wanted = control.helper
+            if wanted is None:
+                total = total_steps if total_steps is not None else cfg.total_steps
+                wanted = total >= HELPER_MIN_STEPS
+            chosen.append(_helper() if wanted else None)
+        return chosen[0]
+
+    def venv_factory(cfg: PPOTrainConfig, steps: int) -> TrackingVectorEnv:
+        if helper_for(cfg) is not None:  # the pool first, half of it built in the helper
+            training_pool(cfg.pool_size, cfg.sim_config.control_dt_s, cfg.wall_fraction,
+                          executor=helper_for(cfg))
+        return _training_env(cfg, steps)
 
     if resume:
         path, passed = _resumable(out)
@@ -753,20 +820,49 @@ def _train(config, out: Path, resume: bool, total_steps, override, control: RunC
         record = {"config": config.to_dict(), "steps": 0, "wall_s": 0.0, "curve": [],
                   "best": None}
     record.pop("interrupted", None)
-    val, val_wall = validation_set(config.n_validation)
+    helper = helper_for(config)
+    local_sets: list = []  # the validation set, made here only if this process flies it
     wall0 = time.perf_counter() - record["wall_s"]
     last_checkpoint = [time.perf_counter()]
     interrupted = [False]
+    pending: list = []  # the validation in flight: (future or None, policy, steps, wall_s)
 
-    def evaluate_now():
+    def start_validation():
+        finish_validation()
         pol = export_policy(model, config)
-        row = {"steps": int(model.num_timesteps), "wall_s": time.perf_counter() - wall0,
-               **validate(pol, val, val_wall, sim_config=config.sim_config)}
+        fut = None
+        if helper is not None:
+            try:
+                fut = helper.submit(_validate_job, pol, config.n_validation, config.sim_config)
+            except BrokenProcessPool:
+                _HELPER[0] = None  # the helper is gone (killed): validations fly here
+        pending.append((fut, pol, int(model.num_timesteps), time.perf_counter() - wall0))
+        if fut is None:
+            finish_validation()
+
+    def finish_validation(wait: bool = True):
+        if not pending:
+            return
+        fut, pol, steps, wall_s = pending[0]
+        if fut is not None and not wait and not fut.done():
+            return
+        pending.clear()
+        metrics = None
+        if fut is not None:
+            try:
+                metrics = fut.result()
+            except BrokenProcessPool:
+                _HELPER[0] = None
+        if metrics is None:
+            if not local_sets:
+                local_sets.extend(validation_set(config.n_validation))
+            metrics = validate(pol, *local_sets, sim_config=config.sim_config)
+        row = {"steps": steps, "wall_s": wall_s, **metrics}
         record["curve"].append(row)
         if record["best"] is None or _score(row) < _score(record["best"]):
             record["best"] = row
-            export_policy(model, config, {"validation": row, "steps": row["steps"],
-                                          "wall_s": row["wall_s"]}).save(out / "best_policy.npz")
+            MLPPolicy(pol.weights, {**pol.manifest, "validation": row, "steps": steps,
+                                    "wall_s": wall_s}).save(out / "best_policy.npz")
         write_curve_csv(record["curve"], out / "curve.csv")
 
     def checkpoint():
@@ -791,18 +887,22 @@ def _train(config, out: Path, resume: bool, total_steps, override, control: RunC
         def _on_rollout_start(self) -> None:
             steps = self.model.num_timesteps
             next_phase(steps)
-            last = record["curve"][-1]["steps"] if record["curve"] else -1
+            finish_validation(wait=False)
+            last = (pending[0][2] if pending else record["curve"][-1]["steps"]
+                    if record["curve"] else -1)
             saved = False
             if steps - max(last, 0) >= config.eval_every_steps or last < 0:
-                evaluate_now()
+                start_validation()
                 checkpoint()
                 saved = True
             elif every_s is not None and time.perf_counter() - last_checkpoint[0] >= every_s:
+                finish_validation()
                 checkpoint()  # the state at a rollout start: a resume continues exactly
                 saved = True
             if progress is not None:
                 progress(steps, config.total_steps, record)
             if stop is not None and stop():
+                finish_validation()
                 if not saved:
                     checkpoint()
                 interrupted[0] = True  # _on_step ends the run before its first step counts
@@ -816,7 +916,8 @@ def _train(config, out: Path, resume: bool, total_steps, override, control: RunC
     if interrupted[0]:
         record["interrupted"] = True
         return record
-    evaluate_now()
+    start_validation()
+    finish_validation()
     # a run that ends past nominal_steps before the switch (it happens at a rollout start)
     # switches now, as an uninterrupted longer run would at its next rollout: the checkpoint
     # holds the environment its step belongs to, which is what a resume builds
