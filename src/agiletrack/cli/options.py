@@ -246,7 +246,8 @@ def load_checked(path: str, allow_infeasible: bool):
     if not rep.feasible and not allow_infeasible:
         raise TrajectoryError(path, "trajectory",
                               f"infeasible: {rep.first_violation} "
-                              "(time-scale it, or pass --allow-infeasible)")
+                              "(slow it down with `agiletrack trajectory scale`, or pass "
+                              "--allow-infeasible)")
     return traj, rep
 
 

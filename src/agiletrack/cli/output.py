@@ -22,6 +22,34 @@ def _json_default(o):
     raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
 
 
+def writable_output(path, flag: str, *, folder: bool = False) -> None:
+    """Refuse, before any work starts, an output ``path`` (a file, or with ``folder`` a
+    folder) that cannot be written: one line naming ``flag``.  A file is probed in the
+    nearest folder that exists (and removed), so a read-only or virtual file system
+    fails here, not after the work."""
+    import os
+    import tempfile
+    from pathlib import Path
+    p = Path(path)
+    if not folder and p.is_dir():
+        raise click.BadParameter(f"{path}: is a folder, expected a file", param_hint=flag)
+    if folder and p.exists() and not p.is_dir():
+        raise click.BadParameter(f"{path}: is a file, expected a folder", param_hint=flag)
+    here = p if folder else p.parent
+    here = here if str(here) else Path(".")
+    while not here.exists() and here != here.parent:
+        here = here.parent
+    if not here.is_dir():
+        raise click.BadParameter(f"{path}: {here} is not a folder", param_hint=flag)
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".agiletrack-probe-", dir=here)
+    except OSError as exc:
+        raise click.BadParameter(f"{path}: cannot write in {here} "
+                                 f"({exc.strerror or exc})", param_hint=flag) from None
+    os.close(fd)
+    os.unlink(probe)
+
+
 def console():
     """A rich console on stderr (progress, notes), leaving stdout to results."""
     from rich.console import Console

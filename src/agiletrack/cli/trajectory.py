@@ -2,17 +2,49 @@
 
 from __future__ import annotations
 
+import math
 import os
 
 import click
 
-from agiletrack.cli.options import LibraryChoice, check_seed
-from agiletrack.cli.output import emit_json
+from agiletrack.cli.options import LibraryChoice, check_seed, parse_floats
+from agiletrack.cli.output import emit_json, writable_output
 
 
 @click.group()
 def trajectory():
-    """Make, check and plot trajectory files (agiletrack.bspline/1 JSON, or CSV t,x,y,z)."""
+    """Make, check, convert, time-scale and plot trajectory files: agiletrack.bspline/1
+    JSON, waypoint CSV (t,x,y,z[,vx,vy,vz][,ax,ay,az]) or uav_trajectories / Crazyswarm
+    polynomial CSV (duration,x^0..yaw^7)."""
+
+
+def _floats_option(text, n: int, flag: str, what: str):
+    if text is None:
+        return None
+    v = parse_floats(text, n)
+    if v is None or not all(math.isfinite(a) for a in v):
+        raise click.BadParameter(f"expected {what}, got {text!r}", param_hint=flag)
+    return v
+
+
+def _box_option(text: str):
+    """``--box``: thesis (default), none (the ground only) or six numbers."""
+    import numpy as np
+
+    from agiletrack.core.arena import THESIS_BOX_M
+    if text == "thesis":
+        return THESIS_BOX_M
+    if text == "none":
+        return np.array([[-np.inf, -np.inf, 0.0], [np.inf, np.inf, np.inf]])
+    v = _floats_option(text, 6, "--box", "thesis, none or X0,Y0,Z0,X1,Y1,Z1 [m]")
+    box = np.array(v, dtype=float).reshape(2, 3)
+    if np.any(box[1] <= box[0]):
+        raise click.BadParameter(f"each max must be above its min, got {text!r}",
+                                 param_hint="--box")
+    if box[0, 2] < 0.0:
+        raise click.BadParameter(f"its floor z0 = {box[0, 2]:g} m is below the ground",
+                                 param_hint="--box")
+    return box
 
 
 def _wrote(out, traj, rep) -> str:
@@ -59,22 +91,141 @@ def trajectory_shape(name, out):
 
 @trajectory.command("check")
 @click.argument("file", type=str)
+@click.option("--box", "box_text", default="thesis", show_default=True,
+              help="The flight box the path must stay in: thesis (0..4 x 0..4 x 0..2 m), "
+                   "none (the ground only) or X0,Y0,Z0,X1,Y1,Z1 [m].")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def trajectory_check(file, as_json):
-    """Check a trajectory's feasibility; exit 1 naming the first violated constraint."""
+def trajectory_check(file, box_text, as_json):
+    """Check a trajectory's feasibility (speed, climb, acceleration, thrust) and that it
+    stays in the flight box and above the ground; exit 1 naming the first violation."""
     from agiletrack.reference.trajectory import check_feasibility, load_trajectory
+    box = _box_option(box_text)
     traj = load_trajectory(file)
-    rep = check_feasibility(traj)
-    doc = {"file": file, "duration_s": traj.duration_s, **rep.to_dict()}
+    rep = check_feasibility(traj, box_m=box)
+    doc = {"file": file, "duration_s": traj.duration_s,
+           "box_m": [[v if math.isfinite(v) else None for v in row] for row in box.tolist()],
+           **rep.to_dict()}
     if as_json:
         emit_json(doc)
     elif rep.feasible:
         click.echo(f"{file}: feasible ({traj.duration_s:.2f} s, peak acceleration "
                    f"{100 * rep.peak_accel_ratio:.0f} % of a_max(v))")
     if not rep.feasible:
-        click.echo(f"{file}: infeasible: {rep.first_violation}", err=True)
+        hint = ("" if rep.first_violation.constraint.value == "flight_box"
+                else "; `agiletrack trajectory scale` slows it down")
+        click.echo(f"{file}: infeasible: {rep.first_violation}{hint}", err=True)
         return 1
     return 0
+
+
+def _read_option_error(exc) -> click.BadParameter:
+    return click.BadParameter(str(exc))
+
+
+@trajectory.command("convert")
+@click.argument("file", type=str)
+@click.option("--out", "out", type=click.Path(dir_okay=False), required=True,
+              help="The file to write; its format from --to, else from its extension "
+                   "(.json: agiletrack.bspline/1, .csv: polynomial pieces).")
+@click.option("--to", "to", type=click.Choice(["bspline", "poly", "waypoints"]), default=None,
+              help="Output format: bspline (JSON), poly (uav_trajectories CSV, relative to "
+                   "the take-off point), waypoints (CSV of t,x..az every --dt).")
+@click.option("--offset", "offset_text", default=None, metavar="X,Y,Z",
+              help="Move the trajectory by this [m] (a polynomial file read: its take-off "
+                   "point lands at (2, 2, 1) m plus this).")
+@click.option("--time-scale", "time_scale", type=click.FloatRange(min=0, min_open=True),
+              default=None, help="Stretch time by this factor (2: twice as slow).")
+@click.option("--fit", "fit", type=click.Choice(["interpolate", "lsq"]), default="interpolate",
+              show_default=True, help="Waypoint CSV input: through every waypoint "
+              "(minimum snap), or a least-squares fit that misses them (printed).")
+@click.option("--control-points", "n_cp", type=click.IntRange(min=6), default=None,
+              help="With --fit lsq: control points (default about one per 0.25 s).")
+@click.option("--dt", "dt_s", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="--to waypoints: a row every this many seconds (default 0.1).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def trajectory_convert(file, out, to, offset_text, time_scale, fit, n_cp, dt_s, as_json):
+    """Convert a trajectory between agiletrack.bspline/1, waypoint CSV and the
+    uav_trajectories (Crazyswarm) polynomial CSV."""
+    from agiletrack.reference.files import WAYPOINTS_DT_S, read_trajectory, save_trajectory
+    from agiletrack.reference.files import trajectory_file_format as file_format
+    offset = _floats_option(offset_text, 3, "--offset", "X,Y,Z [m]")
+    if n_cp is not None and fit != "lsq":
+        raise click.BadParameter("only with --fit lsq", param_hint="--control-points")
+    try:
+        fmt = file_format(out, to)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc).split(": ", 1)[-1], param_hint="--out") from None
+    if dt_s is not None and fmt.value != "waypoints":
+        raise click.BadParameter("only with --to waypoints", param_hint="--dt")
+    writable_output(out, "--out")
+    if offset is not None:
+        import numpy as np
+        offset = np.array(offset)
+    traj, info = read_trajectory(file, fit=fit, n_control_points=n_cp, offset_m=offset)
+    if time_scale is not None:
+        traj = traj.time_scaled(time_scale)
+    save_trajectory(traj, out, fmt, dt_s=dt_s if dt_s is not None else WAYPOINTS_DT_S)
+    doc = {"file": file, "out": out, "from": info["format"], "to": fmt.value,
+           "rows": info["rows"], "duration_s": traj.duration_s,
+           "max_deviation_m": info["max_deviation_m"]}
+    if fit == "lsq" and info["format"] == "waypoints":
+        doc.update(worst_row=info["worst_row"], worst_t_s=info["worst_t_s"])
+        click.echo(f"{file}: warning: a least-squares fit misses the waypoints by up to "
+                   f"{100 * info['max_deviation_m']:.2f} cm (row {info['worst_row']}, "
+                   f"t={info['worst_t_s']:.3f} s); without --fit lsq the curve passes "
+                   "through every one", err=True)
+    if as_json:
+        emit_json(doc)
+    else:
+        dev = info["max_deviation_m"]
+        how = (f"; within {1000 * dev:.3f} mm of the file's "
+               f"{'polynomials' if info['format'] == 'poly' else 'waypoints'}"
+               if info["format"] != "bspline" else "")
+        click.echo(f"wrote {out} ({fmt.value}): {traj.duration_s:.2f} s{how}")
+
+
+@trajectory.command("scale")
+@click.argument("file", type=str)
+@click.option("--out", "out", type=click.Path(dir_okay=False), required=True,
+              help="The time-scaled trajectory (format by extension, as convert).")
+@click.option("--margin", type=click.FloatRange(min=0, max=1, max_open=True), default=0.1,
+              show_default=True, help="Keep every limit's use at most 1 - margin "
+              "(0.1: 90 % of the speed, climb, acceleration and thrust limits).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def trajectory_scale(file, out, margin, as_json):
+    """Time-scale a trajectory to a feasibility margin: slower if it is too fast, faster
+    if it has room to spare."""
+    from agiletrack.reference.feasibility import (
+        check_feasibility,
+        margin_problem,
+        max_margin,
+        scale_to_margin,
+        tightest_limit,
+    )
+    if margin > max_margin():
+        raise click.BadParameter(margin_problem(margin), param_hint="--margin")
+    from agiletrack.reference.files import save_trajectory
+    from agiletrack.reference.files import trajectory_file_format as file_format
+    from agiletrack.reference.trajectory import load_trajectory
+    try:
+        fmt = file_format(out)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc).split(": ", 1)[-1], param_hint="--out") from None
+    writable_output(out, "--out")
+    traj = load_trajectory(file)
+    scaled, factor = scale_to_margin(traj, margin)
+    save_trajectory(scaled, out, fmt)
+    rep = check_feasibility(scaled)
+    which, use = tightest_limit(rep)
+    doc = {"file": file, "out": out, "margin": margin, "factor": factor,
+           "duration_s": scaled.duration_s, "tightest": which.value, "tightest_use": use,
+           **rep.to_dict()}
+    if as_json:
+        emit_json(doc)
+    else:
+        click.echo(f"wrote {out}: time x {factor:.4f}, {traj.duration_s:.2f} -> "
+                   f"{scaled.duration_s:.2f} s; its tightest limit, {which.value}, used to "
+                   f"{100 * use:.1f} %")
 
 
 @trajectory.command("show")

@@ -23,7 +23,9 @@ _CHUNK_SAMPLES = 65536
 
 # scale_to_feasible: relative bracket width at which bisection stops.
 _SCALE_REL_TOL = 1e-4
-_SCALE_MAX_DOUBLINGS = 64
+# decision: ten doublings (a trajectory 1024x slower) and no further; the grid of a slower
+# one grows with it, and one that is still infeasible there is infeasible at rest too
+_SCALE_MAX_DOUBLINGS = 10
 
 
 class Constraint(enum.Enum):
@@ -33,11 +35,14 @@ class Constraint(enum.Enum):
     CLIMB_RATE = "climb_rate"
     HORIZONTAL_ACCEL = "horizontal_accel"
     THRUST = "thrust"
+    FLIGHT_BOX = "flight_box"  # checked where a box is given (the ground: its floor)
 
 
 _UNITS = {Constraint.HORIZONTAL_SPEED: "m/s", Constraint.CLIMB_RATE: "m/s",
-          Constraint.HORIZONTAL_ACCEL: "m/s^2", Constraint.THRUST: "N"}
+          Constraint.HORIZONTAL_ACCEL: "m/s^2", Constraint.THRUST: "N",
+          Constraint.FLIGHT_BOX: "m"}
 _CONSTRAINTS = tuple(Constraint)
+_AXES = "xyz"
 
 
 @dataclass(frozen=True)
@@ -49,15 +54,25 @@ class Violation:
     value: float
     limit: float
     margin: float
+    axis: str | None = None  # the flight box: the coordinate that leaves it
 
     def __str__(self) -> str:
+        if self.constraint is Constraint.FLIGHT_BOX:
+            side = "below" if self.value < self.limit else "above"
+            what = ("goes below the ground" if self.axis == "z" and side == "below"
+                    and self.limit == 0.0 else "leaves the flight box")
+            return (f"{what} at t={self.time_s:.3f} s: {self.axis} = {self.value:.3f} m, "
+                    f"{side} {self.limit:.3f} m (margin {self.margin:.3f})")
         return (f"{self.constraint.value} exceeds its limit at t={self.time_s:.3f} s: "
                 f"{self.value:.3f} > {self.limit:.3f} {_UNITS[self.constraint]} "
                 f"(margin {self.margin:.3f})")
 
     def to_dict(self) -> dict:
-        return {"constraint": self.constraint.value, "time_s": self.time_s,
-                "value": self.value, "limit": self.limit, "margin": self.margin}
+        out = {"constraint": self.constraint.value, "time_s": self.time_s,
+               "value": self.value, "limit": self.limit, "margin": self.margin}
+        if self.axis is not None:
+            out["axis"] = self.axis
+        return out
 
 
 def _json_float(x: float):
@@ -106,9 +121,13 @@ def _sample_times(traj: Trajectory, dt_s: float, window=None) -> np.ndarray:
 
 
 def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
-                      dt_s: float = SAMPLE_DT_S, window=None) -> FeasibilityReport:
+                      dt_s: float = SAMPLE_DT_S, window=None, *, margin: float = 0.0,
+                      box_m=None) -> FeasibilityReport:
     """Check §2.3.2 / docs/spec.md §3 on a uniform grid (endpoints included, step <= dt),
-    over the whole span or only ``window = (t0, t1)`` (a local re-plan):
+    over the whole span or only ``window = (t0, t1)`` (a local re-plan).  ``margin``
+    (0 <= margin < 1) asks for every limit times ``1 - margin``; ``box_m`` ``(2, 3)``
+    [min, max] corners also asks the position to stay inside that box (its floor the
+    ground, as the thesis box's is):
 
     - horizontal speed ``|v_xy| <= v_max`` (Eq. 2.28b);
     - climb rate ``v_z <= v_climb`` (Eq. 2.28a; descent unconstrained);
@@ -118,9 +137,14 @@ def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
     """
     if not is_real(dt_s) or not math.isfinite(dt_s) or not dt_s > 0:
         raise ConfigError(f"dt_s must be finite and > 0, got {dt_s!r}")
+    if not is_real(margin) or not 0.0 <= margin < 1.0:
+        raise ConfigError(f"margin must be in [0, 1), got {margin!r}")
+    box = _box(box_m)
     t_all = _sample_times(traj, float(dt_s), window)
     m, g, k = params.mass_kg, params.gravity_m_s2, params.drag_k_kg_m
-    limits = (params.max_forward_speed_m_s, params.max_climb_rate_m_s, None, params.max_thrust_n)
+    keep = 1.0 - float(margin)
+    limits = (keep * params.max_forward_speed_m_s, keep * params.max_climb_rate_m_s, None,
+              keep * params.max_thrust_n)
     peaks = np.full(7, -np.inf)
     first = None
     for lo in range(0, t_all.size, _CHUNK_SAMPLES):
@@ -129,7 +153,7 @@ def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
         a = traj.evaluate(t, 2)
         v_h = np.hypot(v[:, 0], v[:, 1])
         a_h = np.hypot(a[:, 0], a[:, 1])
-        a_lim = np.asarray(params.a_max_m_s2(v_h), dtype=float)
+        a_lim = keep * np.asarray(params.a_max_m_s2(v_h), dtype=float)
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(a_lim > 0, a_h / a_lim, np.inf)
         force = m * a + k * v * np.abs(v)
@@ -145,17 +169,108 @@ def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
                     np.full(t.size, limits[3])]
             bad = np.stack([val > lim for val, lim in zip(values, lims, strict=True)])  # (4, T)
             any_bad = bad.any(axis=0)
-            if any_bad.any():
-                i = int(np.argmax(any_bad))
-                c = int(np.argmax(bad[:, i]))  # first in Constraint order
-                val, lim = float(values[c][i]), float(lims[c][i])
-                first = Violation(_CONSTRAINTS[c], float(t[i]), val, lim, lim - val)
+            out_at = None
+            if box is not None:
+                p = traj.evaluate(t, 0)
+                outside = (p < box[0]) | (p > box[1])  # (T, 3)
+                if outside.any():
+                    out_at = int(np.argmax(outside.any(axis=1)))
+            if any_bad.any() or out_at is not None:
+                i = int(np.argmax(any_bad)) if any_bad.any() else t.size
+                if out_at is not None and out_at < i:
+                    a = int(np.argmax(outside[out_at]))
+                    val = float(p[out_at, a])
+                    low = val < box[0, a]
+                    lim = float(box[0, a] if low else box[1, a])
+                    first = Violation(Constraint.FLIGHT_BOX, float(t[out_at]), val, lim,
+                                      val - lim if low else lim - val, _AXES[a])
+                else:
+                    c = int(np.argmax(bad[:, i]))  # first in Constraint order
+                    val, lim = float(values[c][i]), float(lims[c][i])
+                    first = Violation(_CONSTRAINTS[c], float(t[i]), val, lim, lim - val)
     return FeasibilityReport(
         feasible=first is None, first_violation=first,
         peak_horizontal_speed_m_s=float(peaks[0]), peak_climb_rate_m_s=float(peaks[1]),
         peak_horizontal_accel_m_s2=float(peaks[2]), peak_accel_ratio=float(peaks[3]),
         peak_speed_m_s=float(peaks[4]), peak_accel_m_s2=float(peaks[5]),
         peak_thrust_n=float(peaks[6]))
+
+
+def max_margin(params: CrazyflieParams = CRAZYFLIE) -> float:
+    """The largest margin any trajectory can keep: hovering takes ``m g`` of the
+    thrust limit."""
+    return 1.0 - params.mass_kg * params.gravity_m_s2 / params.max_thrust_n
+
+
+def margin_problem(margin: float, params: CrazyflieParams = CRAZYFLIE) -> str:
+    """Why a margin above :func:`max_margin` cannot be met, in words."""
+    return (f"leaves {(1.0 - margin) * params.max_thrust_n:.3f} N of thrust, less than "
+            f"hovering takes ({params.mass_kg * params.gravity_m_s2:.3f} N); no time scaling "
+            f"meets it (at most {max_margin(params):.3f})")
+
+
+def tightest_limit(rep: FeasibilityReport, params: CrazyflieParams = CRAZYFLIE
+                   ) -> tuple[Constraint, float]:
+    """The dynamical constraint ``rep``'s trajectory uses most, and its peak use (peak
+    value over its limit; for the acceleration, of ``a_max(v)`` where it peaks)."""
+    uses = {Constraint.HORIZONTAL_SPEED: rep.peak_horizontal_speed_m_s
+            / params.max_forward_speed_m_s,
+            Constraint.CLIMB_RATE: rep.peak_climb_rate_m_s / params.max_climb_rate_m_s,
+            Constraint.HORIZONTAL_ACCEL: rep.peak_accel_ratio,
+            Constraint.THRUST: rep.peak_thrust_n / params.max_thrust_n}
+    worst = max(uses, key=uses.get)
+    return worst, float(uses[worst])
+
+
+def _box(box_m):
+    if box_m is None:
+        return None
+    box = np.asarray(box_m, dtype=float)
+    if box.shape != (2, 3) or np.any(np.isnan(box)) or np.any(box[1] <= box[0]):
+        raise ConfigError(f"box: must be [[x0, y0, z0], [x1, y1, z1]] with each max above "
+                          f"its min [m] (a side may be infinite), got {box_m!r}")
+    return box
+
+
+def scale_to_margin(traj: Trajectory, margin: float, params: CrazyflieParams = CRAZYFLIE
+                    ) -> tuple[Trajectory, float]:
+    """The time scaling that brings ``traj`` to within ``margin`` of its tightest limit
+    (:func:`check_feasibility` with that margin, to ~1e-4 relative): the smallest factor
+    (below 1 speeds a slack trajectory up, above 1 slows it down) at which it is feasible.
+    Feasibility is monotone in the factor (:func:`scale_to_feasible`).  Returns
+    ``(scaled, factor)``."""
+
+    def ok(s: float) -> bool:
+        return check_feasibility(traj.time_scaled(s), params, margin=margin).feasible
+
+    if not is_real(margin) or not 0.0 <= margin < 1.0:
+        raise ConfigError(f"margin must be in [0, 1), got {margin!r}")
+    if margin > max_margin(params):
+        raise ConfigError(f"margin {margin:g}: {margin_problem(margin, params)}")
+
+    if ok(1.0):
+        lo, hi = 0.5, 1.0
+        for _ in range(_SCALE_MAX_DOUBLINGS):
+            if not ok(lo):
+                break
+            lo, hi = 0.5 * lo, lo
+        else:
+            raise ConfigError(f"{traj.source}: feasible at every time scaling down to {lo:g}")
+    else:
+        lo, hi = 1.0, 2.0
+        for _ in range(_SCALE_MAX_DOUBLINGS):
+            if ok(hi):
+                break
+            lo, hi = hi, 2.0 * hi
+        else:
+            raise ConfigError(f"{traj.source}: no feasible time scaling up to {hi:g}")
+    while (hi - lo) > _SCALE_REL_TOL * hi:
+        mid = 0.5 * (lo + hi)
+        if ok(mid):
+            hi = mid
+        else:
+            lo = mid
+    return traj.time_scaled(hi), hi
 
 
 def scale_to_feasible(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE

@@ -329,3 +329,191 @@ def _uniform_clamped_knots(t0_s: float, t1_s: float, n_control_points: int) -> n
     n_spans = n_control_points - DEGREE
     interior = t0_s + (t1_s - t0_s) * (np.arange(1, n_spans) / n_spans)
     return np.concatenate((np.full(DEGREE + 1, t0_s), interior, np.full(DEGREE + 1, t1_s)))
+
+
+# ------------------------------------------------------ interpolation and conversion
+# Trajectory.interpolate: knot spans per waypoint interval.  decision: three, so that
+# position, velocity and acceleration given at every waypoint (3 conditions each) still
+# leave the minimum-snap problem its freedom (3T + 2 control points for T waypoints)
+INTERP_SPANS_PER_INTERVAL = 3
+# dense least-squares systems: beyond this many waypoints a file is a flight's samples,
+# for the least-squares fit (``fit="lsq"``), not waypoints
+INTERP_MAX_WAYPOINTS = 500
+# Trajectory.from_polynomials: the degree-5 fit of a piecewise polynomial must stay within
+# this of it everywhere (checked on a dense grid), with the spans per piece doubled from
+# POLY_FIT_SPANS up to POLY_FIT_MAX_SPANS until it does
+POLY_FIT_TOL_M = 1e-4
+POLY_FIT_SPANS = 2
+POLY_FIT_MAX_SPANS = 16
+_POLY_SAMPLES_PER_SPAN = 12
+_POLY_CHECK_PER_SPAN = 40
+
+
+def _span_knots(breaks_s: np.ndarray, spans: int) -> np.ndarray:
+    """A clamped degree-5 knot vector with ``spans`` equal spans in each interval of
+    ``breaks_s`` (the breaks themselves are knots)."""
+    frac = np.arange(spans) / spans
+    inner = (breaks_s[:-1, None] + np.diff(breaks_s)[:, None] * frac[None, :]).ravel()[1:]
+    return np.concatenate((np.full(DEGREE + 1, breaks_s[0]), inner,
+                           np.full(DEGREE + 1, breaks_s[-1])))
+
+
+def _basis(knots: np.ndarray, t: np.ndarray, order: int) -> np.ndarray:
+    n = knots.size - DEGREE - 1
+    return BSpline(knots, np.eye(n), DEGREE)(t, nu=order)
+
+
+def _snap_gram(knots: np.ndarray) -> np.ndarray:
+    """``Q`` with ``c^T Q c`` = the integral of the squared snap over the span (snap is
+    linear on each span: two-point Gauss-Legendre quadrature is exact)."""
+    lo, hi = knots[DEGREE:-DEGREE - 1], knots[DEGREE + 1:-DEGREE]
+    keep = hi > lo
+    lo, hi = lo[keep], hi[keep]
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    g = 1.0 / math.sqrt(3.0)
+    t = np.concatenate((mid - g * half, mid + g * half))
+    w = np.concatenate((half, half))
+    b4 = _basis(knots, t, 4)
+    return b4.T @ (w[:, None] * b4)
+
+
+def _solve_constrained(hess: np.ndarray, grad: np.ndarray, rows: np.ndarray,
+                       rhs: np.ndarray, source: str, what: str) -> np.ndarray:
+    """``argmin c^T H c / 2 + g^T c`` subject to ``rows @ c = rhs`` (each of the three
+    axes a column of ``g`` and ``rhs``), by its KKT system."""
+    from scipy.linalg import LinAlgError, solve
+    n, m = hess.shape[0], rows.shape[0]
+    scale = float(np.abs(hess).max()) or 1.0  # the same minimiser, a conditioned system
+    kkt = np.zeros((n + m, n + m))
+    kkt[:n, :n] = hess / scale
+    kkt[:n, n:] = rows.T
+    kkt[n:, :n] = rows
+    try:
+        sol = solve(kkt, np.vstack((-grad / scale, rhs)), assume_a="sym")
+    except (LinAlgError, ValueError) as exc:
+        raise TrajectoryError(source, what, f"the conditions cannot all be met ({exc})") from None
+    return sol[:n]
+
+
+def interpolate_waypoints(t_s, pos_m, vel_m_s=None, acc_m_s2=None, *,
+                          source="<memory>") -> Trajectory:
+    """The minimum-snap degree-5 trajectory through every waypoint.
+
+    ``t_s`` (T,) strictly increasing, ``pos_m`` (T, 3); ``vel_m_s`` and ``acc_m_s2``
+    (T, 3) or None, NaN where free.  At each end the vehicle is at rest (velocity and
+    acceleration zero) in every component whose end velocity is not given; an end
+    velocity that is given leaves that end's acceleration free unless it is given too.
+    Knots: every waypoint, and ``INTERP_SPANS_PER_INTERVAL`` equal spans between two.
+    The snap's squared integral is minimised subject to every condition, which the
+    curve meets to rounding."""
+    src = str(source)
+    t = _float_array(t_s, src, "t", "times")
+    pos = _float_array(pos_m, src, "pos", "positions")
+    count = t.shape[0] if t.ndim == 1 else 0
+    if t.ndim != 1 or count < 2:
+        raise TrajectoryError(src, "t", f"needs at least 2 waypoints, got {count}")
+    if count > INTERP_MAX_WAYPOINTS:
+        raise TrajectoryError(src, "t", f"{count} waypoints: interpolation takes at most "
+                              f"{INTERP_MAX_WAYPOINTS}; fit samples by least squares instead "
+                              "(--fit lsq)")
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise TrajectoryError(src, "t", "times must be finite and strictly increasing")
+    if pos.shape != (count, 3) or not np.all(np.isfinite(pos)):
+        raise TrajectoryError(src, "pos", f"must be finite, shape ({count}, 3)")
+    given = {}
+    for order, arr, name in ((1, vel_m_s, "vel"), (2, acc_m_s2, "acc")):
+        a = np.full((count, 3), np.nan) if arr is None else _float_array(arr, src, name, name)
+        if a.shape != (count, 3) or np.any(np.isinf(a)):
+            raise TrajectoryError(src, name, f"must be finite or NaN (free), shape ({count}, 3)")
+        given[order] = a.copy()
+    for end in (0, -1):  # rest unless told otherwise
+        free_v = np.isnan(given[1][end])
+        given[2][end][free_v & np.isnan(given[2][end])] = 0.0
+        given[1][end][free_v] = 0.0
+    knots = _span_knots(t, INTERP_SPANS_PER_INTERVAL)
+    rows, rhs = [_basis(knots, t, 0)], [pos]
+    for order in (1, 2):  # a row per waypoint with a condition, NaN in its free axes
+        at = np.flatnonzero(~np.isnan(given[order]).all(axis=1))
+        if at.size:
+            rows.append(_basis(knots, t[at], order))
+            rhs.append(given[order][at])
+    a_all, b_all = np.vstack(rows), np.vstack(rhs)
+    q = _snap_gram(knots)
+    cp = np.empty((knots.size - DEGREE - 1, 3))
+    masks = ~np.isnan(b_all)  # the axes with the same conditions share one solve
+    for axes in _groups(masks):
+        use = masks[:, axes[0]]
+        cp[:, axes] = _solve_constrained(q, np.zeros((q.shape[0], len(axes))), a_all[use],
+                                         b_all[np.ix_(use, axes)], src, "t")
+    return Trajectory(knots, cp, source=src)
+
+
+def _groups(masks: np.ndarray) -> list[list[int]]:
+    groups: list[list[int]] = []
+    for axis in range(masks.shape[1]):
+        for g in groups:
+            if np.array_equal(masks[:, g[0]], masks[:, axis]):
+                g.append(axis)
+                break
+        else:
+            groups.append([axis])
+    return groups
+
+
+def evaluate_pieces(breaks_s, coeffs, t_s, order: int = 0) -> np.ndarray:
+    """``(T, 3)``: derivative ``order`` of the piecewise polynomial at ``t_s``."""
+    t = np.clip(np.asarray(t_s, dtype=float), breaks_s[0], breaks_s[-1])
+    j = np.clip(np.searchsorted(breaks_s, t, side="right") - 1, 0, coeffs.shape[0] - 1)
+    tau = t - breaks_s[j]
+    k = coeffs.shape[2]
+    out = np.zeros((t.size, 3))
+    for p in range(order, k):
+        scale = math.perm(p, order)
+        out += scale * coeffs[j, :, p] * (tau ** (p - order))[:, None]
+    return out
+
+
+def fit_pieces(breaks_s: np.ndarray, coeffs: np.ndarray, *, source="<memory>"
+               ) -> tuple[Trajectory, float]:
+    """The degree-5 trajectory nearest (least squares on a dense grid) to a piecewise
+    polynomial, meeting its position, velocity and acceleration at both ends exactly;
+    knots at every break and ``POLY_FIT_SPANS`` (doubled as needed, to
+    ``POLY_FIT_MAX_SPANS``) equal spans in each piece, until it stays within
+    ``POLY_FIT_TOL_M``.  Returns it and its worst deviation [m] on the check grid."""
+    src = str(source)
+    ends = np.array([breaks_s[0], breaks_s[-1]])
+    spans = POLY_FIT_SPANS
+    while True:
+        knots = _span_knots(breaks_s, spans)
+        grid = _dense_grid(breaks_s, spans * _POLY_SAMPLES_PER_SPAN)
+        b = _basis(knots, grid, 0)
+        y = evaluate_pieces(breaks_s, coeffs, grid)
+        rows = np.vstack([_basis(knots, ends, k) for k in range(3)])
+        rhs = np.vstack([evaluate_pieces(breaks_s, coeffs, ends, k) for k in range(3)])
+        cp = _solve_constrained(b.T @ b, -(b.T @ y), rows, rhs, src, "coefficients")
+        traj = Trajectory(knots, cp, source=src)
+        check = _dense_grid(breaks_s, spans * _POLY_CHECK_PER_SPAN)
+        worst = float(np.abs(traj.evaluate(check) - evaluate_pieces(breaks_s, coeffs,
+                                                                    check)).max())
+        if worst <= POLY_FIT_TOL_M or spans >= POLY_FIT_MAX_SPANS:
+            return traj, worst
+        spans *= 2
+
+
+def _dense_grid(breaks_s: np.ndarray, per_piece: int) -> np.ndarray:
+    frac = np.arange(per_piece) / per_piece
+    inner = (breaks_s[:-1, None] + np.diff(breaks_s)[:, None] * frac[None, :]).ravel()
+    return np.append(inner, breaks_s[-1])
+
+
+def to_pieces(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """The trajectory as polynomial pieces, exactly (each knot span of a degree-5 spline
+    is a quintic): ``(durations_s (P,), coeffs (P, 3, 6))`` in ascending powers of the
+    time since each piece's start."""
+    from scipy.interpolate import PPoly
+    pps = [PPoly.from_spline(BSpline(traj.knots_s, traj.control_points_m[:, a], DEGREE))
+           for a in range(3)]
+    x = pps[0].x
+    keep = np.flatnonzero(np.diff(x) > 0)
+    coeffs = np.stack([pp.c[::-1, keep].T for pp in pps], axis=1)  # (P, 3, 6)
+    return np.diff(x)[keep], coeffs
