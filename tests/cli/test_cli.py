@@ -27,7 +27,8 @@ from helpers import cli_env, cli_error_line, run_cli
 TIMEOUT_S = 180  # per command; the first run may compile numba kernels
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 LOG_HEADER = ("t,x,y,z,vx,vy,vz,phi,theta,psi,p,q,r,rpm1,rpm2,rpm3,rpm4,"
-              "sp_roll_deg,sp_pitch_deg,sp_yawrate_deg_s,sp_thrust_pwm")
+              "sp_roll_deg,sp_pitch_deg,sp_yawrate_deg_s,sp_thrust_pwm,"
+              "ref_x,ref_y,ref_z,ref_vx,ref_vy,ref_vz,ref_yaw")
 RMS_KEYS = {"x_cm", "y_cm", "z_cm", "vx_cm_s", "vy_cm_s", "vz_cm_s", "pos_cm"}
 METRICS_KEYS = {"controller", "n_runs", "rms", "max_pos_error_cm", "crashed", "out_of_bounds",
                 "ref_peak_accel_m_s2", "ref_peak_speed_m_s", "control_ms"}
@@ -199,6 +200,15 @@ def test_track_log_csv(tracked, files):
     assert data.shape[0] == steps
     assert t[0] == pytest.approx(PHYSICS_DT_S)
     assert abs(t[-1] - duration) < CONTROL_DT_S
+    # the reference beside the state: the trajectory at that time
+    from agiletrack.reference.trajectory import load_trajectory
+    traj = load_trajectory(files["valid"])
+    ref = traj.reference(traj.t_start_s + t)
+    np.testing.assert_allclose(data[:, 21:24], ref["pos_m"], rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(data[:, 24:27], ref["vel_m_s"], rtol=1e-8, atol=1e-8)
+    assert np.all(data[:, 27] == traj.yaw_rad)
+    assert np.abs(data[:, 1:4] - data[:, 21:24]).max() < 1.0  # pid flies within 1 m of it
+    assert np.abs(data[:, 1:4] - data[:, 21:24]).max() > 1e-4
 
 
 def test_track_out_folder(tracked):

@@ -43,6 +43,13 @@ def raising(monkeypatch):
     return make
 
 
+def test_a_comparison_past_the_bound_states_its_cost_and_asks_for_yes(capsys):
+    code, _, err = run_main(capsys, "compare", "--n", "100000000", "--controllers", "pid")
+    line = one_error_line(code, err, EXIT_BAD_INPUT)
+    assert "--n" in line and "--yes" in line
+    assert "100,000,000 runs x 1 trackers: about" in line and "min and" in line and "GiB" in line
+
+
 # ------------------------------------------------------------- error mapping
 @pytest.mark.parametrize("exc", [
     AgiletrackError("t.json: trajectory: infeasible"),

@@ -139,8 +139,18 @@ def test_fly_through_cflib_matches_track(name, firmware, traj_file, tmp_path):
           f" ms; at the vehicle: setpoint {rtt['median']:.2f} ms (p99 {rtt['p99']:.2f}) after "
           f"its pose; missed frames {lp['missed_frames']}")
     assert fly_cm <= RMS_FACTOR * track_cm
-    header = (tmp_path / "fly.csv").read_text().splitlines()[0]
-    assert header.startswith("t,x,y,z,vx,vy,vz,phi,theta,psi,p,q,r,rpm1")
+    import csv
+    with open(tmp_path / "fly.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0])[:14] == ["t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
+                                  "p", "q", "r", "rpm1"]
+    assert list(rows[0])[-9:] == ["ref_x", "ref_y", "ref_z", "ref_vx", "ref_vy", "ref_vz",
+                                  "ref_yaw", "leg", "phase"]
+    phases = list(dict.fromkeys(r["phase"] for r in rows))  # in the order flown
+    assert phases[0] == "unlock" and "track" in phases and phases[-1] == "stop", phases
+    on = [r for r in rows if r["phase"] == "track"]
+    err = max(abs(float(r["x"]) - float(r["ref_x"])) for r in on)
+    assert 0 < err < 0.5  # the reference beside the state, flown close to it
 
 
 # ---------------------------------------------------------------- safety

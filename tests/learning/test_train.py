@@ -370,6 +370,17 @@ def test_one_run_per_folder(trained, tmp_path):
     (c / ".policy.npz.k2j3.npz").write_bytes(b"half")
     train(None, c, resume=True)
     assert not list(c.rglob(".*"))
+    # an earlier run's outputs alone are refused too; overwrite starts afresh without them
+    only = tmp_path / "only"
+    only.mkdir()
+    shutil.copy(out / "a" / "best_policy.npz", only)
+    with pytest.raises(CheckpointError, match=r"\(best_policy\.npz\)"):
+        train(PPOTrainConfig(**TINY), only)
+    (c / "checkpoints" / "step-000000009999").mkdir()  # a step this run never reaches
+    rec = train(PPOTrainConfig(**TINY), c, overwrite=True)
+    assert [r["steps"] for r in rec["curve"]] == [0, 1024, 2048]
+    assert not (c / "checkpoints" / "step-000000009999").exists()
+    assert _same_weights(out / "a" / "policy.npz", c / "policy.npz")
 
 
 def test_config_is_validated():
@@ -387,10 +398,14 @@ def _cli(*args):
 def test_cli_train_then_resume(tmp_path):
     out = str(tmp_path / "run")
     small = ["--n-envs", "8", "--pool-size", "4", "--n-validation", "2", "--eval-every", "512"]
-    r = _cli("train", "ppo", "--out", out, "--steps", "512", *small, "--json")
+    r = _cli("train", "ppo", "--out", out, "--steps", "500", *small, "--json")
     assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["steps"] == 512
+    assert json.loads(r.stdout)["steps"] == 512  # whole rollouts, and it says so
+    assert "500 steps train as 512, whole rollouts of 8 vehicles x 64 steps" in r.stderr
     assert (tmp_path / "run" / "curve.png").is_file()
+    # a fresh run into it is refused, naming the flag, before any work
+    line = cli_error_line(_cli("train", "ppo", "--out", out, *small), code=2)
+    assert "--out" in line and "holds an earlier training run" in line and "--overwrite" in line
     r = _cli("train", "ppo", "--out", out, "--resume", "--steps", "1024", "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["steps"] == 1024

@@ -8,7 +8,7 @@ import enum
 import click
 
 from agiletrack.cli.options import LibraryChoice, LibraryDefault, firmware_option, option
-from agiletrack.cli.output import emit_json, print_table
+from agiletrack.cli.output import OutputPath, emit_json, print_table
 
 STEP = "agiletrack.core.response"
 METRICS = ("t63_s", "t90_s", "peak", "overshoot_pct", "value_at_end")
@@ -81,7 +81,7 @@ def _fmt(v, spec: str) -> str:
                    "sends it); nonzero, within the axis's limit.")
 @option("--duration", type=float, default=LibraryDefault(f"{STEP}:step_response.duration_s"),
         show_default=True, help="How long the step is held [s].")
-@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-firmware",
+@click.option("--out", type=OutputPath(folder=True), default="agiletrack-firmware",
               show_default=True, help="Folder for the figure step-AXIS-FIRMWARE.png.")
 @click.option("--no-figure", is_flag=True, help="Skip the PNG (and the other presets' runs).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")

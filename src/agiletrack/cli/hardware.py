@@ -23,7 +23,7 @@ from agiletrack.cli.options import (
     plant_options,
     positive_int,
 )
-from agiletrack.cli.output import emit_json, print_table
+from agiletrack.cli.output import OutputPath, emit_json, print_table
 
 SITL = "agiletrack.hardware.sitl:VirtualCrazyflies"
 ENVELOPE = "agiletrack.hardware.fly:SafetyEnvelope"
@@ -77,7 +77,7 @@ def _coordinates(value: str, n: int, what: str, hint: str):
         show_default=True, help="dx,dy,dz [m].")
 @click.option("--summary", "summary_file", type=click.Path(dir_okay=False), default=None,
               help="Write the session summary (events, setpoints, timing) as JSON on exit.")
-@click.option("--log", "log_file", type=click.Path(dir_okay=False), default=None,
+@click.option("--log", "log_file", type=OutputPath(), default=None,
               help="Write vehicle 0's per-physics-step log (track's CSV format; the last "
                    "10 min at most) on exit.")
 @plant_options(extra="Its latency, loss, motors, mass and wind act in the simulator, its "
@@ -200,9 +200,9 @@ def sitl(port, host, n, start_xy, spacing_m, firmware, duration_s, pose_loss_aft
 @click.option("--connect-timeout-s", type=float, default=5.0, show_default=True)
 @click.option("--dry-run", is_flag=True, help="Run everything but send zero thrust.")
 @click.option("--allow-infeasible", is_flag=True, help="Fly an infeasible trajectory anyway.")
-@click.option("--log", "log_file", type=click.Path(dir_okay=False), default=None,
+@click.option("--log", "log_file", type=OutputPath(), default=None,
               help="Write a CSV log (track's columns), one row per control cycle.")
-@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-fly",
+@click.option("--out", type=OutputPath(folder=True), default="agiletrack-fly",
               show_default=True, help="Folder for metrics.json.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thrust_pwm,
@@ -281,7 +281,7 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
     outp = Path(out)
     write_text(outp / "metrics.json", json.dumps(doc, indent=1))
     if log_file:
-        fl.write_flight_log(res.log, log_file)
+        fl.write_flight_log(res.log, log_file, res.legs, traj.yaw_rad)
     if as_json:
         emit_json(doc)
     else:

@@ -16,7 +16,7 @@ from agiletrack.cli.options import (
     plant_choice,
     plant_options,
 )
-from agiletrack.cli.output import LazyProgress, emit_json, print_table
+from agiletrack.cli.output import LazyProgress, OutputPath, emit_json, print_table
 
 TRAIN_CONFIG = "agiletrack.learning.train:PPOTrainConfig"
 
@@ -33,13 +33,17 @@ def train():
 
 
 @train.command("ppo")
-@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-train",
+@click.option("--out", type=OutputPath(folder=True), default="agiletrack-train",
               show_default=True, help="Folder for checkpoints, curve and policies.")
 @option("--steps", type=int, default=None, help="Total vehicle-steps (default {}).",
         help_default=_documented("total_steps", grouped))
 @click.option("--resume", is_flag=True,
               help="Continue from the newest intact checkpoint in --out (a damaged newer one "
                    "is passed over with a warning).")
+@click.option("--overwrite", is_flag=True,
+              help="Train afresh into an --out that holds an earlier run, removing its "
+                   "checkpoints, policies and curve first (without it such an --out is "
+                   "refused).")
 @click.option("--override", default=None, metavar="FIELD[,FIELD]",
               help="With --resume: configuration fields edited in the checkpoint's "
                    "record.json to train on with (any other change is refused).")
@@ -83,7 +87,8 @@ def train():
                default_help="the training configuration's, {}",
                help_default=_documented("plant", lambda m: m.name))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document at the end.")
-def train_ppo(out, steps, resume, override, checkpoint_every_s, observation, reward, n_envs,
+def train_ppo(out, steps, resume, overwrite, override, checkpoint_every_s, observation, reward,
+              n_envs,
               eval_every, pool_size, n_validation, no_advantage_norm, wall_fraction,
               wall_penalty, nominal_steps, seed, firmware, plant_file, domain, as_json):
     """PPO on the thesis trajectory distribution (thesis §4), with validation curve and
@@ -95,6 +100,7 @@ def train_ppo(out, steps, resume, override, checkpoint_every_s, observation, rew
     from agiletrack.learning.train import (
         PPOTrainConfig,
         RunControl,
+        earlier_run,
         require_torch,
         resumable_checkpoint,
     )
@@ -108,6 +114,13 @@ def train_ppo(out, steps, resume, override, checkpoint_every_s, observation, rew
                                ("nominal_steps", nominal_steps), ("seed", seed),
                                ("firmware", firmware), ("plant", plant))
              if v is not None}
+    if resume and overwrite:
+        raise click.BadParameter("--resume continues the run that --overwrite would remove",
+                                 param_hint="--overwrite")
+    if not resume and not overwrite and earlier_run(out):
+        raise click.BadParameter(f"{out} holds an earlier training run "
+                                 f"({', '.join(earlier_run(out))}); --resume it, --overwrite "
+                                 "it, or train into another folder", param_hint="--out")
     if resume and given:
         raise click.BadParameter("a resumed run keeps its configuration; only --steps may "
                                  "change", param_hint="--resume")
@@ -132,6 +145,12 @@ def train_ppo(out, steps, resume, override, checkpoint_every_s, observation, rew
         from agiletrack.core.sim import SimConfig
         SimConfig(firmware=cfg.firmware, plant=cfg.plant)  # the plant's latency ticks, now
     require_torch()
+    if cfg is not None:  # stable-baselines3 learns in whole rollouts: say what it rounds to
+        rollout = cfg.n_envs * cfg.n_steps
+        whole = -(-cfg.total_steps // rollout) * rollout
+        if whole != cfg.total_steps:
+            click.echo(f"agiletrack: note: {cfg.total_steps:,} steps train as {whole:,}, whole "
+                       f"rollouts of {cfg.n_envs} vehicles x {cfg.n_steps} steps", err=True)
     from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from agiletrack.cli.output import console
@@ -167,7 +186,7 @@ def train_ppo(out, steps, resume, override, checkpoint_every_s, observation, rew
         try:
             record = run_training(cfg, out, resume=resume,
                                   total_steps=steps if resume else None, override=fields,
-                                  control=control)
+                                  control=control, overwrite=overwrite)
         finally:
             for s, h in old.items():
                 signal.signal(s, h)

@@ -22,32 +22,53 @@ def _json_default(o):
     raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
 
 
-def writable_output(path, flag: str, *, folder: bool = False) -> None:
-    """Refuse, before any work starts, an output ``path`` (a file, or with ``folder`` a
-    folder) that cannot be written: one line naming ``flag``.  A file is probed in the
-    nearest folder that exists (and removed), so a read-only or virtual file system
-    fails here, not after the work."""
+def output_problem(path, *, folder: bool = False) -> str | None:
+    """Why an output ``path`` (a file, or with ``folder`` a folder) cannot be written, or
+    ``None``.  A file is probed in the nearest folder that exists (and removed), so a
+    read-only or virtual file system fails here, before any work, not after it."""
     import os
     import tempfile
     from pathlib import Path
     p = Path(path)
     if not folder and p.is_dir():
-        raise click.BadParameter(f"{path}: is a folder, expected a file", param_hint=flag)
+        return f"{path}: is a folder, expected a file"
     if folder and p.exists() and not p.is_dir():
-        raise click.BadParameter(f"{path}: is a file, expected a folder", param_hint=flag)
+        return f"{path}: is a file, expected a folder"
     here = p if folder else p.parent
-    here = here if str(here) else Path(".")
     while not here.exists() and here != here.parent:
         here = here.parent
     if not here.is_dir():
-        raise click.BadParameter(f"{path}: {here} is not a folder", param_hint=flag)
+        return f"{path}: {here} is not a folder"
     try:
         fd, probe = tempfile.mkstemp(prefix=".agiletrack-probe-", dir=here)
     except OSError as exc:
-        raise click.BadParameter(f"{path}: cannot write in {here} "
-                                 f"({exc.strerror or exc})", param_hint=flag) from None
+        return f"{path}: cannot write in {here} ({exc.strerror or exc})"
     os.close(fd)
     os.unlink(probe)
+    return None
+
+
+def writable_output(path, flag: str, *, folder: bool = False) -> None:
+    """:func:`output_problem` as one line naming ``flag`` (click's usage error)."""
+    problem = output_problem(path, folder=folder)
+    if problem is not None:
+        raise click.BadParameter(problem, param_hint=flag)
+
+
+class OutputPath(click.Path):
+    """An output file (or ``folder=True`` folder) option, checked writable when the
+    command line is parsed: before any work starts."""
+
+    def __init__(self, *, folder: bool = False):
+        super().__init__(file_okay=not folder, dir_okay=folder)
+        self.folder = folder
+
+    def convert(self, value, param, ctx):
+        value = super().convert(value, param, ctx)
+        problem = output_problem(value, folder=self.folder)
+        if problem is not None:
+            self.fail(problem, param, ctx)
+        return value
 
 
 def console():

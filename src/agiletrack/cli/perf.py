@@ -6,14 +6,14 @@ import json
 
 import click
 
-from agiletrack.cli.output import console, emit_json, print_table
+from agiletrack.cli.output import OutputPath, console, emit_json, print_table
 
 
 @click.command()
 @click.option("--quick", is_flag=True, help="Skip the 500-run comparison and memory runs.")
 @click.option("--cem-tradeoff", is_flag=True,
               help="Instead: sweep cem's samples and horizon (RMS against solve time).")
-@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-bench",
+@click.option("--out", type=OutputPath(folder=True), default="agiletrack-bench",
               show_default=True, help="Folder for the --cem-tradeoff table and figure.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def bench(quick, cem_tradeoff, out, as_json):

@@ -13,7 +13,7 @@ from agiletrack.cli.options import (
     option,
     positive_int,
 )
-from agiletrack.cli.output import LazyProgress, emit_json, print_table
+from agiletrack.cli.output import LazyProgress, OutputPath, emit_json, print_table
 
 ROBUSTNESS = "agiletrack.experiments.robustness"
 
@@ -51,7 +51,7 @@ class PerturbationNames(click.ParamType):
 @option("--perturbations", type=PerturbationNames(), default=None,
         help="Comma-separated names of the standard set (default: all: {}).",
         help_default=LibraryDefault(f"{ROBUSTNESS}:PERTURBATION_NAMES", ",".join))
-@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-robustness",
+@click.option("--out", type=OutputPath(folder=True), default="agiletrack-robustness",
               show_default=True, help="Report folder.")
 @click.option("--no-figure", is_flag=True, help="Skip robustness.png.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")

@@ -22,7 +22,7 @@ from agiletrack.cli.options import (
     plant_record,
     policy_option,
 )
-from agiletrack.cli.output import LazyProgress, emit_json, print_table
+from agiletrack.cli.output import LazyProgress, OutputPath, emit_json, print_table
 
 SIM_CONFIG = "agiletrack.core.sim:SimConfig"
 PRESETS = "agiletrack.core.presets:PRESETS"
@@ -39,9 +39,9 @@ TRACK_FILES = ("metrics.json", "tracking.png")  # what a track report folder hol
 @click.command()
 @click.option("--trajectory", "traj_file", required=True, help="Trajectory file (JSON or CSV).")
 @click.option("--controller", type=TRACKER, default="pid", show_default=True, help="Tracker name.")
-@click.option("--log", "log_file", type=click.Path(dir_okay=False), default=None,
+@click.option("--log", "log_file", type=OutputPath(), default=None,
               help="Write a CSV log, one row per physics step.")
-@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-track",
+@click.option("--out", type=OutputPath(folder=True), default="agiletrack-track",
               show_default=True, help="Folder for metrics.json and tracking.png.")
 @click.option("--no-figure", is_flag=True, help="Skip the PNG.")
 @click.option("--allow-infeasible", is_flag=True, help="Fly an infeasible trajectory anyway.")
@@ -88,7 +88,7 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, fir
             plots.tracking_figure({controller: res.recording}, tmp / "tracking.png")
     outp = Path(out)
     if log_file:
-        write_log_csv(res.log, log_file, cfg.params)
+        write_log_csv(res.log, log_file, cfg.params, trajectory=traj)
     if as_json:
         emit_json(doc)
         return
@@ -116,7 +116,7 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, fir
 @option("--seed", type=int, default=LibraryDefault(f"{COMPARISON}.seed"), show_default=True,
         help="First seed of the suite; also the seed of the plant's draws and sensing noise "
              "(with --plant or --domain).")
-@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-report",
+@click.option("--out", type=OutputPath(folder=True), default="agiletrack-report",
               show_default=True, help="Report folder.")
 @click.option("--mass-scale", type=float, default=1.0, show_default=True,
               help="Plant mass = nominal x this (trackers keep the nominal model).")
@@ -130,9 +130,13 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, fir
              "stop 0.5 mm from a wall (stress).")
 @firmware_option()
 @plant_options
+@option("--yes", is_flag=True, help="Run a comparison above {} runs per tracker (its time "
+        "and memory are printed, and it is refused without this).",
+        help_default=LibraryDefault("agiletrack.experiments.report:LARGE_COMPARISON_N",
+                                    lambda v: f"{v:,}"))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, firmware,
-            plant_file, domain, as_json):
+            plant_file, domain, yes, as_json):
     """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1), or on
     the wall-stop stress suite."""
     from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
@@ -140,9 +144,23 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
     from agiletrack.cli.output import console
     from agiletrack.control import CONTROLLERS, POLICY_TRACKERS
     from agiletrack.core._io import report_folder
-    from agiletrack.experiments.report import DEFAULT_N, REPORT_FILES, run_comparison
+    from agiletrack.experiments.report import (
+        DEFAULT_N,
+        LARGE_COMPARISON_N,
+        REPORT_FILES,
+        comparison_estimate,
+        run_comparison,
+    )
     names = sorted(CONTROLLERS) if controllers is None else controllers
     check_seed(seed)
+    if n is not None and n > LARGE_COMPARISON_N:
+        seconds, mib = comparison_estimate(n, len(names))
+        say = (f"{n:,} runs x {len(names)} trackers: about {seconds / 60:,.0f} min and "
+               f"{mib / 1024:,.1f} GiB on a 2-core machine like ours")
+        if not yes:
+            raise click.BadParameter(f"{say}, more than {LARGE_COMPARISON_N:,} runs per "
+                                     "tracker; add --yes to run it", param_hint="--n")
+        click.echo(f"agiletrack: note: {say}", err=True)
     takers = [name for name in names if name in POLICY_TRACKERS]
     if policy is not None and not takers:
         raise click.BadParameter(f"only the {' and '.join(POLICY_TRACKERS)} trackers take a "

@@ -20,7 +20,7 @@ from agiletrack.cli.options import (
     plant_config,
     plant_options,
 )
-from agiletrack.cli.output import LazyProgress, emit_json, print_table
+from agiletrack.cli.output import LazyProgress, OutputPath, emit_json, print_table
 
 SWARM_FILES = ("report.json", "top_view.png", "xyz.png")  # what a report folder holds
 AVOID_FILES = ("report.json", "avoid.png")
@@ -55,7 +55,7 @@ def _point(value: str, hint: str):
               help="Flown plant mass = nominal x this (the timing prediction keeps the nominal).")
 @click.option("--drag-scale", type=float, default=1.0, show_default=True,
               help="Flown plant body drag = nominal x this (prediction: nominal).")
-@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-swarm",
+@click.option("--out", type=OutputPath(folder=True), default="agiletrack-swarm",
               show_default=True, help="Folder for report.json and the figures.")
 @firmware_option(help_text="Firmware preset every vehicle runs, in the flight and in the "
                            "timing prediction.")
@@ -112,7 +112,7 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
 @option("--seed", type=int, default=LibraryDefault(f"{AVOID}:run_trials.first_seed"),
         show_default=True, help="First seed (trial i: seed + i, its field and its plant's "
         "draw).")
-@click.option("--out", type=click.Path(file_okay=False), default="agiletrack-avoid",
+@click.option("--out", type=OutputPath(folder=True), default="agiletrack-avoid",
               show_default=True, help="Folder for report.json and the figure.")
 @firmware_option()
 @plant_options

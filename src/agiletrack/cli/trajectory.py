@@ -8,7 +8,7 @@ import os
 import click
 
 from agiletrack.cli.options import LibraryChoice, check_seed, parse_floats
-from agiletrack.cli.output import emit_json, writable_output
+from agiletrack.cli.output import OutputPath, emit_json
 
 
 @click.group()
@@ -57,7 +57,7 @@ def _wrote(out, traj, rep) -> str:
 @trajectory.command("random")
 @click.option("--seed", type=int, default=0, show_default=True,
               help="Seed of the thesis distribution.")
-@click.option("--out", "out", type=click.Path(dir_okay=False), default=None,
+@click.option("--out", "out", type=OutputPath(), default=None,
               help="Write the trajectory here (JSON); default: trajectory-SEED.json")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def trajectory_random(seed, out, as_json):
@@ -77,7 +77,7 @@ def trajectory_random(seed, out, as_json):
 
 @trajectory.command("shape")
 @click.argument("name", type=LibraryChoice("agiletrack.reference.trajectory:SHAPES"))
-@click.option("--out", "out", type=click.Path(dir_okay=False), default=None,
+@click.option("--out", "out", type=OutputPath(), default=None,
               help="Write the trajectory here (JSON); default: NAME.json")
 def trajectory_shape(name, out):
     """A shape outside the thesis distribution (generalisation tests)."""
@@ -124,7 +124,7 @@ def _read_option_error(exc) -> click.BadParameter:
 
 @trajectory.command("convert")
 @click.argument("file", type=str)
-@click.option("--out", "out", type=click.Path(dir_okay=False), required=True,
+@click.option("--out", "out", type=OutputPath(), required=True,
               help="The file to write; its format from --to, else from its extension "
                    "(.json: agiletrack.bspline/1, .csv: polynomial pieces).")
 @click.option("--to", "to", type=click.Choice(["bspline", "poly", "waypoints"]), default=None,
@@ -157,7 +157,6 @@ def trajectory_convert(file, out, to, offset_text, time_scale, fit, n_cp, dt_s, 
         raise click.BadParameter(str(exc).split(": ", 1)[-1], param_hint="--out") from None
     if dt_s is not None and fmt.value != "waypoints":
         raise click.BadParameter("only with --to waypoints", param_hint="--dt")
-    writable_output(out, "--out")
     if offset is not None:
         import numpy as np
         offset = np.array(offset)
@@ -186,7 +185,7 @@ def trajectory_convert(file, out, to, offset_text, time_scale, fit, n_cp, dt_s, 
 
 @trajectory.command("scale")
 @click.argument("file", type=str)
-@click.option("--out", "out", type=click.Path(dir_okay=False), required=True,
+@click.option("--out", "out", type=OutputPath(), required=True,
               help="The time-scaled trajectory (format by extension, as convert).")
 @click.option("--margin", type=click.FloatRange(min=0, max=1, max_open=True), default=0.1,
               show_default=True, help="Keep every limit's use at most 1 - margin "
@@ -211,7 +210,6 @@ def trajectory_scale(file, out, margin, as_json):
         fmt = file_format(out)
     except ValueError as exc:
         raise click.BadParameter(str(exc).split(": ", 1)[-1], param_hint="--out") from None
-    writable_output(out, "--out")
     traj = load_trajectory(file)
     scaled, factor = scale_to_margin(traj, margin)
     save_trajectory(scaled, out, fmt)
@@ -230,7 +228,7 @@ def trajectory_scale(file, out, margin, as_json):
 
 @trajectory.command("show")
 @click.argument("file", type=str)
-@click.option("--out", type=click.Path(dir_okay=False), default=None,
+@click.option("--out", type=OutputPath(), default=None,
               help="PNG to write; default: FILE with .png")
 def trajectory_show(file, out):
     """Plot a trajectory: top view, speed and acceleration against the limits (PNG)."""

@@ -30,6 +30,19 @@ TABLE_ROWS = (("x_cm", "|P_x - x| [cm]"), ("y_cm", "|P_y - y| [cm]"),
               ("pos_cm", "3-D position [cm]"))
 DEFAULT_N = 50  # runs in the default comparison (about a minute on 2 cores)
 REPRESENTATIVE_RUN = 0  # which run of the suite the tracking figure shows
+# A comparison of more runs than this per tracker states its estimate and asks for consent
+# (the command line's --yes): each tracker's runs fly as one batch, held in memory at once
+LARGE_COMPARISON_N = 10_000
+# measured on our 2-core dev machine: `agiletrack compare --n 500`, 10 trackers, 104.8 s
+# (README); `agiletrack bench`: 10 000 vehicles x 10 s with pid and metrics, peak 622 MiB
+_COMPARE_S_PER_RUN = 104.8 / (500 * 10)
+_MIB_PER_RUN = 622.0 / 10_000
+
+
+def comparison_estimate(n: int, n_trackers: int) -> tuple[float, float]:
+    """``(seconds, MiB)`` a comparison of ``n`` runs per tracker takes on our machine,
+    about: the time grows with runs x trackers, the memory with one tracker's batch."""
+    return n * n_trackers * _COMPARE_S_PER_RUN, n * _MIB_PER_RUN
 
 
 def comparison_table(summaries: dict, thesis: bool = True) -> list[list[str]]:

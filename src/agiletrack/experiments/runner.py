@@ -369,19 +369,30 @@ def run_batch(controller: Controller, trajectories, config: SimConfig | None = N
 LOG_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r",
                "rpm1", "rpm2", "rpm3", "rpm4",
                "sp_roll_deg", "sp_pitch_deg", "sp_yawrate_deg_s", "sp_thrust_pwm")
+#: the reference beside the state, where the log is given its trajectory (SI, radians)
+REF_LOG_COLUMNS = ("ref_x", "ref_y", "ref_z", "ref_vx", "ref_vy", "ref_vz", "ref_yaw")
 
 
-def write_log_csv(log: dict, path, params=None, vehicle: int = 0) -> None:
+def write_log_csv(log: dict, path, params=None, vehicle: int = 0, trajectory=None) -> None:
     """The per-physics-step log of one vehicle as CSV (``track --log``): ``t`` [s],
     the 12 states of Eq. 2.1 (SI, radians), the four actual motor speeds [RPM]
-    and the setpoint in force.  Written atomically."""
+    and the setpoint in force; with ``trajectory`` (the vehicle's) also the reference
+    at that time, :data:`REF_LOG_COLUMNS` (the trajectory at ``t_start + t``, which the
+    tracker samples at its control steps).  Written atomically."""
     from agiletrack.core._io import atomic_path
     from agiletrack.core.params import CRAZYFLIE
     p = params if params is not None else CRAZYFLIE
     x = log["x"][:, vehicle]
     pwm = x[:, MOTOR_PWM]
     rpm = motor_rpm(pwm, p.rpm_per_pwm, p.rpm_offset, p.motor_off_pwm)
-    table = np.column_stack([log["t_s"], x[:, :N_STATE], rpm, log["setpoint"][:, vehicle]])
+    cols = [log["t_s"], x[:, :N_STATE], rpm, log["setpoint"][:, vehicle]]
+    header = LOG_COLUMNS
+    if trajectory is not None:
+        t = trajectory.t_start_s + np.asarray(log["t_s"], dtype=float)
+        cols += [trajectory.evaluate(t, 0), trajectory.evaluate(t, 1),
+                 np.full((t.size, 1), trajectory.yaw_rad)]
+        header = LOG_COLUMNS + REF_LOG_COLUMNS
+    table = np.column_stack(cols)
     with atomic_path(path, ".csv") as tmp:
-        np.savetxt(tmp, table, delimiter=",", header=",".join(LOG_COLUMNS), comments="",
+        np.savetxt(tmp, table, delimiter=",", header=",".join(header), comments="",
                    fmt="%.9g")

@@ -130,7 +130,7 @@ from agiletrack.core.state import (
     Y,
     Z,
 )
-from agiletrack.experiments.runner import M_TO_CM, RMS_KEYS, write_log_csv
+from agiletrack.experiments.runner import LOG_COLUMNS, M_TO_CM, REF_LOG_COLUMNS, RMS_KEYS
 from agiletrack.hardware.protocol import (
     POSE_PORT_OFFSET,
     POSE_RENEW_S,
@@ -669,6 +669,7 @@ class FlightResult:
     events: list
     completed: bool
     safety_event: str | None
+    legs: tuple = ()  # the mission's leg names, by the log's ``leg`` index
 
 
 class Mode(enum.IntEnum):
@@ -1173,7 +1174,8 @@ class FlightLoop:
                      "pose_to_setpoint_ms": _stats_ms(log["latency_s"][log["fresh"]]),
                      "missed_frames": int(missed_frames), "resyncs": int(resyncs)},
         })
-        return FlightResult(metrics, log, self.events, bool(self.succeeded), self.safety_event)
+        return FlightResult(metrics, log, self.events, bool(self.succeeded), self.safety_event,
+                            tuple(leg.name for leg in self.legs))
 
 
 class SlotClock:
@@ -1343,12 +1345,29 @@ def flight_metrics(log: dict, track_leg: Leg, track_index: int, controller: str,
     }
 
 
-def write_flight_log(log: dict, path) -> None:
-    """The flight log in ``track --log``'s CSV columns, one row per control cycle
-    (``t`` from the first setpoint; motor speeds are not measured off board: NaN)."""
+FLIGHT_LOG_EXTRA = ("leg", "phase")
+
+
+def write_flight_log(log: dict, path, legs=(), yaw_rad: float = 0.0) -> None:
+    """The flight log, one row per control cycle: ``track --log``'s columns (``t`` from
+    the first setpoint; motor speeds are not measured off board: NaN), the reference
+    flown (position, velocity, ``yaw_rad``; empty outside the mission), then the leg
+    index and the phase: the leg's name in ``legs`` during the mission, else the mode
+    (``unlock``, ``descent``, ``blind-descent``, ``stop``).  Written atomically."""
+    import csv
+
+    from agiletrack.core._io import atomic_path
     n = log["t_s"].shape[0]
-    x = np.concatenate([log["x"], np.full((n, 4), np.nan)], axis=1)[:, None, :]
-    write_log_csv({"t_s": log["t_s"], "x": x, "setpoint": log["setpoint"][:, None, :]}, path)
+    ref = log["ref"].reshape(n, 6)
+    table = np.column_stack([log["t_s"], log["x"], np.full((n, 4), np.nan), log["setpoint"],
+                             ref, np.where(np.isnan(ref[:, 0]), np.nan, yaw_rad)])
+    with atomic_path(path, ".csv") as tmp, open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(LOG_COLUMNS + REF_LOG_COLUMNS + FLIGHT_LOG_EXTRA)
+        for k in range(n):
+            mode, leg = Mode(int(log["mode"][k])), int(log["leg"][k])
+            phase = legs[leg] if mode is Mode.MISSION and 0 <= leg < len(legs) else mode.label
+            w.writerow([("" if np.isnan(v) else f"{v:.9g}") for v in table[k]] + [leg, phase])
 
 
 def parse_mocap(text: str) -> tuple[str, str]:

@@ -381,6 +381,17 @@ def _record_sha256(record: dict) -> str:
                           if k != "config"})
 
 
+RUN_OUTPUTS = ("best_policy.npz", "policy.npz", "curve.csv", "curve.png")
+
+
+def earlier_run(out) -> list[str]:
+    """What an earlier training run left in ``out`` (``checkpoints/`` and the files of
+    :data:`RUN_OUTPUTS`), by name; empty if none."""
+    out = Path(out)
+    found = ["checkpoints/"] if _checkpoint_dirs(out) else []
+    return found + [name for name in RUN_OUTPUTS if (out / name).exists()]
+
+
 def _checkpoint_dirs(out: Path) -> list[Path]:
     """Every ``step-<n>`` folder under ``out/checkpoints``, oldest first (intact or not)."""
     root = out / "checkpoints"
@@ -639,7 +650,7 @@ class RunControl:
 
 def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool = False,
           total_steps: int | None = None, progress=None, override=(),
-          control: RunControl | None = None) -> dict:
+          control: RunControl | None = None, overwrite: bool = False) -> dict:
     """Train (or resume) and return the training record.
 
     Writes under ``out``: ``checkpoints/``, ``curve.csv`` (validation RMS against
@@ -658,7 +669,8 @@ def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool 
 
     The folder is locked for the run (:func:`agiletrack.core._io.run_lock`): a second
     run on it fails at once; a fresh run refuses a folder holding another run's
-    checkpoints; temporary files a killed run left are removed.
+    checkpoints or outputs (:func:`earlier_run`), unless ``overwrite``, which removes
+    them first; temporary files a killed run left are removed.
     """
     require_torch()
     control = control if control is not None else RunControl()
@@ -673,10 +685,14 @@ def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool 
     import numba
     out = Path(out)
     with run_lock(out):
-        if not resume and _checkpoint_dirs(out):
-            raise CheckpointError(f"{out}: holds another training run (checkpoints in "
-                                  f"{out / 'checkpoints'}); resume it or train into another "
-                                  f"folder")
+        if not resume and overwrite:
+            for name in earlier_run(out):
+                path = out / name.rstrip("/")
+                shutil.rmtree(path) if path.is_dir() else path.unlink()
+        left = [] if resume else earlier_run(out)
+        if left:
+            raise CheckpointError(f"{out}: holds another training run ({', '.join(left)}); "
+                                  "resume it, overwrite it, or train into another folder")
         out.mkdir(parents=True, exist_ok=True)
         _remove_orphans(out)
         threads = numba.get_num_threads()
