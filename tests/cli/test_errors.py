@@ -50,6 +50,18 @@ def test_a_comparison_past_the_bound_states_its_cost_and_asks_for_yes(capsys):
     assert "100,000,000 runs x 1 trackers: about" in line and "min and" in line and "GiB" in line
 
 
+def test_unwritable_outputs_are_refused_before_any_work(capsys, tmp_path):
+    (tmp_path / "a-file").write_text("")
+    for argv, flag in ((["compare", "--n", "5", "--out", "/proc/rep"], "--out"),
+                       (["track", "--trajectory", "nope.json", "--log", "/proc/x.csv"], "--log"),
+                       (["robustness", "--out", str(tmp_path / "a-file")], "--out"),
+                       (["trajectory", "random", "--out", str(tmp_path)], "--out")):
+        code, out, err = run_main(capsys, *argv)
+        line = one_error_line(code, err, EXIT_BAD_INPUT)
+        assert flag in line and out == "", (argv, line)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]  # no probe left behind
+
+
 # ------------------------------------------------------------- error mapping
 @pytest.mark.parametrize("exc", [
     AgiletrackError("t.json: trajectory: infeasible"),
