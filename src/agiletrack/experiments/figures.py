@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from agiletrack.core._io import atomic_path
-from agiletrack.core.state import POS, VX, VY, X, Y
+from agiletrack.core.state import POS, VEL, X, Y, Z
+from agiletrack.experiments.runner import M_TO_CM
 
 
 def _plt():
@@ -54,33 +55,70 @@ def trajectory_figure(traj, params, path, dt_s: float = 0.01) -> None:
     plt.close(fig)
 
 
-def tracking_figure(recordings: dict, path, vehicle: int = 0) -> None:
-    """Thesis Fig. 4.3/4.4 layout: one row per controller: position and velocity
-    errors over time, x- and y-axis tracking.  ``recordings``: name -> recording."""
+def _arrows(ax, xy: np.ndarray, color: str, n: int = 6) -> None:
+    """Direction arrows at ``n`` points along a path ``(T, 2)``."""
+    if xy.shape[0] < 3:
+        return
+    for k in np.linspace(1, xy.shape[0] - 2, n).astype(int):
+        d = xy[k + 1] - xy[k - 1]
+        if np.hypot(*d) > 0:
+            ax.annotate("", xy=xy[k] + 0.5 * d, xytext=xy[k] - 0.5 * d,
+                        arrowprops={"arrowstyle": "-|>", "color": color, "lw": 1.2})
+
+
+def tracking_figure(recordings: dict, path, vehicle: int = 0, title: str | None = None,
+                    span_s: float | None = None) -> None:
+    """One row per tracker (``recordings``: name -> recording): the x-y path, reference
+    and flown, with its start, end and direction; z against time; the position errors
+    (x, y, z) and velocity errors (vx, vy) against time, each with its RMS over the
+    flight in the legend.  The error panels share one scale down the rows, so trackers
+    compare at a glance; ``title`` names the trajectory or the run.  ``span_s``: the
+    trajectory's duration, where the plot and its RMS end (a batch flies on to its longest
+    trajectory's end, hovering)."""
     plt = _plt()
     rows = len(recordings)
-    fig, ax = plt.subplots(rows, 4, figsize=(17, 3.3 * rows), squeeze=False)
-    for row, (name, rec) in enumerate(recordings.items()):
-        t = rec["t_s"]
-        x = rec["state"][:, vehicle]
-        rp = rec["ref_pos_m"][:, vehicle]
-        rv = rec["ref_vel_m_s"][:, vehicle]
-        ax[row, 0].plot(t, 100 * (rp[:, 0] - x[:, X]), label="x")
-        ax[row, 0].plot(t, 100 * (rp[:, 1] - x[:, Y]), label="y")
-        ax[row, 0].set(ylabel="error [cm]", title=f"{name}: position error")
-        ax[row, 1].plot(t, 100 * (rv[:, 0] - x[:, VX]), label="vx")
-        ax[row, 1].plot(t, 100 * (rv[:, 1] - x[:, VY]), label="vy")
-        ax[row, 1].set(ylabel="error [cm/s]", title=f"{name}: velocity error")
-        for col, axis in ((2, X), (3, Y)):
-            ax[row, col].plot(t, rp[:, axis], "b-", label="reference")
-            ax[row, col].plot(t, x[:, axis], "r--", label="flown")
-            ax[row, col].set(ylabel=f"{'xy'[axis]} [m]",
-                             title=f"{name}: {'xy'[axis]}-axis tracking")
+    fig, ax = plt.subplots(rows, 4, figsize=(18, 3.6 * rows + 0.6), squeeze=False,
+                           gridspec_kw={"width_ratios": [1.0, 1.2, 1.4, 1.4]},
+                           layout="constrained")
+    data = {}
+    for name, rec in recordings.items():
+        keep = slice(None) if span_s is None else rec["t_s"] <= span_s + 1e-9
+        x = rec["state"][keep, vehicle]
+        rp, rv = rec["ref_pos_m"][keep, vehicle], rec["ref_vel_m_s"][keep, vehicle]
+        data[name] = (rec["t_s"][keep], x, rp, M_TO_CM * (x[:, POS] - rp),
+                      M_TO_CM * (x[:, VEL][:, :2] - rv[:, :2]))
+    lim_p = 1.08 * max(float(np.abs(d[3]).max()) for d in data.values()) or 1.0
+    lim_v = 1.08 * max(float(np.abs(d[4]).max()) for d in data.values()) or 1.0
+    for row, (name, (t, x, rp, ep, ev)) in enumerate(data.items()):
+        a = ax[row, 0]
+        a.plot(rp[:, 0], rp[:, 1], "b-", lw=1.5, label="reference")
+        a.plot(x[:, X], x[:, Y], "r--", lw=1.2, label="flown")
+        _arrows(a, rp[:, :2], "b")
+        a.plot(*rp[0, :2], "ko", ms=6, label="start")
+        a.plot(*rp[-1, :2], "ks", ms=6, label="end")
+        a.set(xlabel="x [m]", ylabel="y [m]", title=f"{name}: x-y path")
+        a.set_aspect("equal", adjustable="datalim")
+        a = ax[row, 1]
+        a.plot(t, rp[:, 2], "b-", label="reference")
+        a.plot(t, x[:, Z], "r--", label="flown")
+        a.set(xlabel="t [s]", ylabel="z [m]", title=f"{name}: altitude")
+        a = ax[row, 2]
+        for j, axis in enumerate("xyz"):
+            rms = float(np.sqrt(np.mean(ep[:, j] ** 2)))
+            a.plot(t, ep[:, j], lw=1, label=f"{axis} (RMS {rms:.2f} cm)")
+        a.set(xlabel="t [s]", ylabel="flown - reference [cm]", ylim=(-lim_p, lim_p),
+              title=f"{name}: position error")
+        a = ax[row, 3]
+        for j, axis in enumerate(("vx", "vy")):
+            rms = float(np.sqrt(np.mean(ev[:, j] ** 2)))
+            a.plot(t, ev[:, j], lw=1, label=f"{axis} (RMS {rms:.2f} cm/s)")
+        a.set(xlabel="t [s]", ylabel="flown - reference [cm/s]", ylim=(-lim_v, lim_v),
+              title=f"{name}: velocity error")
         for a in ax[row]:
-            a.set_xlabel("t [s]")
-            a.legend(fontsize=8)
+            a.legend(fontsize=7.5, loc="best")
             a.grid(alpha=0.3)
-    fig.tight_layout()
+    if title:
+        fig.suptitle(title)
     _save(fig, path)
     plt.close(fig)
 

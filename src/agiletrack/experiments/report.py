@@ -186,7 +186,10 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
         out.mkdir(parents=True, exist_ok=True)
         # figures first: if one fails, no text file claims a complete report
         plots.tracking_figure({k: r.recording for k, r in results.items()},
-                              out / "tracking.png", vehicle=0)
+                              out / "tracking.png", vehicle=0,
+                              title=f"run {rep} of {doc['suite']['title']} (seed {seeds[rep]}); "
+                                    "error panels share one scale",
+                              span_s=trajs[rep].duration_s)
         plots.rms_distribution_figure(results, out / "rms_distribution.png")
         write_text(out / "summary.md", _markdown(table, doc["suite"]["title"],
                                                  thesis=suite == "thesis",
