@@ -201,7 +201,8 @@ def train_ppo(out, steps, resume, overwrite, override, checkpoint_every_s, obser
         sys.exit(EXIT_ABORTED if signals[0] == signal.SIGINT else 128 + signals[0])
     done = PPOTrainConfig.from_dict(record["config"])  # older records: their defaults
     plots.training_curve_figure(record["curve"], outp / "curve.png", domain=done.plant.name,
-                                domain_from_steps=0 if done.plant.nominal else done.nominal_steps)
+                                domain_from_steps=0 if done.plant.nominal else done.nominal_steps,
+                                best_steps=record["best"]["steps"] if record["best"] else None)
     if as_json:
         emit_json(record)
         return

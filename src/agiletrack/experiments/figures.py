@@ -171,29 +171,37 @@ def swarm_figures(report: dict, top_path, xyz_path) -> None:
     m = np.asarray(report["meeting_point_m"])
     n = pos.shape[1]
     fig, ax = plt.subplots(figsize=(6.5, 6))
-    for i in range(n):
-        line, = ax.plot(pos[:, i, 0], pos[:, i, 1], "-", lw=1.2, label=f"vehicle {i}")
-        ax.plot(ref[:, i, 0], ref[:, i, 1], ":", color=line.get_color(), lw=0.8)
+    for i in range(n):  # the flown path light and wide, the reference dark and thin on top
+        line, = ax.plot(pos[:, i, 0], pos[:, i, 1], "-", lw=3.0, alpha=0.45,
+                        label=f"vehicle {i} flown")
+        ax.plot(ref[:, i, 0], ref[:, i, 1], "--", color=line.get_color(), lw=1.0, zorder=3)
         ax.plot(pos[0, i, 0], pos[0, i, 1], "o", color=line.get_color())
-    circ = plt.Circle((m[0], m[1]), report["circle_radius_m"], fill=False, color="k", lw=1.5)
+    ax.plot([], [], "k--", lw=1.0, label="reference (each vehicle's colour)")
+    ax.plot([], [], "ko", label="start")
+    circ = plt.Circle((m[0], m[1]), report["circle_radius_m"], fill=False, color="k", lw=1.5,
+                      label=f"{100 * report['circle_radius_m']:.0f} cm circle")
     ax.add_patch(circ)
     ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal",
-           title=f"{report['controller']}: {n} vehicles through the 20 cm circle "
-           "(dotted: reference)")
+           title=f"{report['controller']}: {n} vehicles through the "
+           f"{100 * report['circle_radius_m']:.0f} cm circle")
     ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     _save(fig, top_path)
     plt.close(fig)
-    fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8.0), sharex=True)
     for k, name in enumerate("xyz"):
         for i in range(n):
-            axes[k].plot(t, pos[:, i, k], lw=1.0)
-        axes[k].axhline(m[k], color="k", ls="--", lw=0.8)
-        for v in report["vehicles"]:
-            axes[k].axvline(v["planned_time_s"], color="0.7", lw=0.6)
+            axes[k].plot(t, pos[:, i, k], lw=1.0, label=f"vehicle {i}" if k == 0 else None)
+        axes[k].axhline(m[k], color="k", ls="--", lw=0.8,
+                        label="meeting point" if k == 0 else None)
+        for j, v in enumerate(report["vehicles"]):
+            axes[k].axvline(v["planned_time_s"], color="0.7", lw=0.6,
+                            label="planned meeting time" if k == 0 and j == 0 else None)
         axes[k].set_ylabel(f"{name} [m]")
-    axes[2].set_xlabel("t [s] (grey: planned meeting times; dashed: meeting point)")
+        axes[k].grid(alpha=0.3)
+    axes[2].set_xlabel("t [s]")
     axes[0].set_title(f"{report['controller']}: x, y, z of every vehicle")
+    axes[0].legend(fontsize=7, ncol=min(4, n + 2), loc="best")
     fig.tight_layout()
     _save(fig, xyz_path)
     plt.close(fig)
@@ -225,10 +233,12 @@ def avoid_figure(trial: dict, path) -> None:
 
 
 def training_curve_figure(curve: list[dict], path, domain: str | None = None,
-                          domain_from_steps: int = 0) -> None:
+                          domain_from_steps: int = 0, best_steps: int | None = None) -> None:
     """Validation RMS against training steps and against wall time (``train ppo``);
     ``domain``: the plant domain validation flies (in the title), and where a curriculum
-    switched training to it, ``domain_from_steps`` (> 0: a dashed line there)."""
+    switched training to it, ``domain_from_steps`` (> 0: a dashed line there).  Every
+    validation with crashed or out-of-bounds runs is marked with their count, and
+    ``best_steps`` (the kept ``best_policy.npz``) with a star."""
     plt = _plt()
     steps = np.array([r["steps"] for r in curve], dtype=float)
     wall = np.array([r["wall_s"] for r in curve], dtype=float)
@@ -238,6 +248,22 @@ def training_curve_figure(curve: list[dict], path, domain: str | None = None,
         v = np.array([r[key] for r in curve], dtype=float)
         ax[0].plot(steps / 1e6, v, ".-", label=label)
         ax[1].plot(wall / 60.0, v, ".-", label=label)
+    failed = [(k, r["crashed"] + r["out_of_bounds"]) for k, r in enumerate(curve)
+              if r["crashed"] + r["out_of_bounds"] > 0]
+    for a, xs in ((ax[0], steps / 1e6), (ax[1], wall / 60.0)):
+        for j, (k, count) in enumerate(failed):
+            y = curve[k]["x_cm"]
+            a.plot(xs[k], y, "x", color="red", ms=8, mew=1.5,
+                   label="crashed + out of bounds (count)" if j == 0 else None)
+            a.annotate(str(count), (xs[k], y), textcoords="offset points", xytext=(6, -12),
+                       fontsize=8, color="red", zorder=6,
+                       bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
+                             "alpha": 0.85})
+        best = [k for k, r in enumerate(curve) if r["steps"] == best_steps]
+        if best:
+            k = best[-1]
+            a.plot(xs[k], curve[k]["x_cm"], "*", color="gold", mec="k", ms=14, zorder=5,
+                   label=f"best: best_policy.npz ({curve[k]['steps'] / 1e6:.2f} M steps)")
     where = f" ({domain} plant)" if domain else ""
     ax[0].set(xlabel="training steps [millions]", ylabel="validation RMS (mean over runs)",
               yscale="log", title=f"validation RMS{where} against steps")
