@@ -254,11 +254,19 @@ def test_swarm_records_the_preset(tmp_path):
 
 @pytest.mark.slow
 def test_avoid_records_the_preset(tmp_path):
-    p = run_cli("avoid", "--trials", 1, "--firmware", "legacy-2015", "--out", "a", "--json",
-                cwd=tmp_path)
+    p = run_cli("avoid", "--trials", 2, "--show", 1, "--firmware", "legacy-2015", "--out", "a",
+                "--json", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert one_json(p.stdout)["firmware"] == "legacy-2015"
-    assert json.loads((tmp_path / "a" / "report.json").read_text())["firmware"] == "legacy-2015"
+    report = json.loads((tmp_path / "a" / "report.json").read_text())
+    assert report["firmware"] == "legacy-2015"
+    assert [r["seed"] for r in report["runs"]] == [0, 1]
+    assert not any("recording" in r for r in report["runs"])  # figures only, not JSON
+    for name in ("avoid.png", "avoid_trials.png"):  # the chosen trial, and every trial
+        assert (tmp_path / "a" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    p = run_cli("avoid", "--trials", 2, "--show", 5, "--out", "b", cwd=tmp_path)
+    assert p.returncode == 2 and "--show" in p.stderr and "0..1" in p.stderr
+    assert not (tmp_path / "b").exists()
 
 
 @pytest.mark.slow

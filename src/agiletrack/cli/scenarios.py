@@ -23,7 +23,7 @@ from agiletrack.cli.options import (
 from agiletrack.cli.output import LazyProgress, OutputPath, emit_json, print_table
 
 SWARM_FILES = ("report.json", "top_view.png", "xyz.png")  # what a report folder holds
-AVOID_FILES = ("report.json", "avoid.png")
+AVOID_FILES = ("report.json", "avoid.png", "avoid_trials.png")
 
 SWARM = "agiletrack.experiments.swarm"
 AVOID = "agiletrack.experiments.avoid"
@@ -113,11 +113,15 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
         show_default=True, help="First seed (trial i: seed + i, its field and its plant's "
         "draw).")
 @click.option("--out", type=OutputPath(folder=True), default="agiletrack-avoid",
-              show_default=True, help="Folder for report.json and the figure.")
+              show_default=True, help="Folder for report.json and the figures.")
+@click.option("--show", "show", type=int, default=None,
+              help="The trial (its seed) avoid.png draws; default: the first that failed, "
+                   "else the first.")
 @firmware_option()
 @plant_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def avoid(trials, controller, density, seed, out, firmware, plant_file, domain, as_json):
+def avoid(trials, controller, density, seed, out, show, firmware, plant_file, domain,
+          as_json):
     """Collision avoidance through a random obstacle field with a 1 m, 20 deg sensor (§3.2.1)."""
     from pathlib import Path
 
@@ -128,8 +132,11 @@ def avoid(trials, controller, density, seed, out, firmware, plant_file, domain, 
     from agiletrack.core._io import report_folder, write_text
     from agiletrack.core.sim import SimConfig
     from agiletrack.experiments import figures as plots
-    from agiletrack.experiments.avoid import AvoidConfig, run_trial, run_trials
+    from agiletrack.experiments.avoid import AvoidConfig, run_trials
     check_seed(seed)
+    if show is not None and not seed <= show < seed + trials:
+        raise click.BadParameter(f"must be a trial's seed, {seed}..{seed + trials - 1}, got "
+                                 f"{show}", param_hint="--show")
     model = plant_choice(plant_file, domain)
     cfg = AvoidConfig(density_per_m2=density)
     sim_config = SimConfig(firmware=firmware, plant=model)
@@ -143,12 +150,17 @@ def avoid(trials, controller, density, seed, out, firmware, plant_file, domain, 
                     tasks.append(bars.bar.add_task(f"avoid x {trials} trials", total=trials))
                 bars.bar.update(tasks[0], completed=done)
             doc = run_trials(lambda: make_controller(controller), trials, cfg,
-                             first_seed=seed, progress=progress, sim_config=sim_config)
+                             first_seed=seed, progress=progress, sim_config=sim_config,
+                             record=True)
         doc["controller"] = controller
+        recorded = [dict(r) for r in doc["runs"]]
+        for r in doc["runs"]:
+            r.pop("recording")
         write_text(tmp / "report.json", json.dumps(doc, indent=1))
-        shown = run_trial(make_controller(controller), cfg, seed, sim_config=sim_config,
-                          record=True)
-        plots.avoid_figure(shown, tmp / "avoid.png")
+        failed = [r["seed"] for r in recorded if not r["success"]]
+        pick = show if show is not None else (failed[0] if failed else seed)
+        plots.avoid_figure(recorded[pick - seed], tmp / "avoid.png", cfg)
+        plots.avoid_trials_figure(recorded, tmp / "avoid_trials.png", cfg)
     if as_json:
         emit_json(doc)
         return
@@ -167,4 +179,5 @@ def avoid(trials, controller, density, seed, out, firmware, plant_file, domain, 
                f"{doc['planner_cpu_ms_all_median']:.3f} / {doc['planner_cpu_ms_all_p99']:.2f} / "
                f"{doc['planner_cpu_ms_all_max']:.2f} ms CPU")
     outp = Path(out)
-    click.echo(f"wrote {outp / 'report.json'}, {outp / 'avoid.png'}")
+    click.echo(f"wrote {outp / 'report.json'}, {outp / 'avoid.png'} (seed {pick}), "
+               f"{outp / 'avoid_trials.png'}")

@@ -493,17 +493,19 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
 
 
 def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfig(),
-               first_seed: int = 0, progress=None, sim_config: SimConfig | None = None) -> dict:
+               first_seed: int = 0, progress=None, sim_config: SimConfig | None = None,
+               record: bool = False) -> dict:
     """``trials`` seeded fields; per-trial reports and the success rate.  Every trial
     flies ``sim_config`` (default :class:`SimConfig`); ``firmware`` names its preset,
     ``plant`` its plant model's ``name`` and, off nominal, the ``model`` (trial ``i``'s
-    vehicle drawn from its seed, ``first_seed + i``)."""
+    vehicle drawn from its seed, ``first_seed + i``).  ``record``: every run keeps its
+    ``recording`` (:func:`run_trial`; not JSON, for figures)."""
     if not isinstance(trials, (int, np.integer)) or trials < 1:
         raise ConfigError(f"run_trials.trials: must be a positive integer, got {trials!r}")
     runs = []
     for i in range(trials):
         runs.append(run_trial(controller_factory(), config, first_seed + i,
-                              sim_config=sim_config))
+                              sim_config=sim_config, record=record))
         if progress:
             progress(i + 1, trials)
     succ = [r["success"] for r in runs]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from agiletrack.core._io import atomic_path
-from agiletrack.core.state import POS, VEL, X, Y, Z
+from agiletrack.core.state import POS, VEL, VX, VY, X, Y, Z
 from agiletrack.experiments.runner import M_TO_CM
 
 
@@ -207,16 +207,60 @@ def swarm_figures(report: dict, top_path, xyz_path) -> None:
     plt.close(fig)
 
 
-def avoid_figure(trial: dict, path) -> None:
+AVOID_CONE_EVERY_S = 0.5  # avoid.png: the sensor's field drawn this often along the flight,
+AVOID_CONE_MIN_SPEED_M_S = 0.1  # while the vehicle moves (hovering at the goal, it looks about)
+
+
+def _closest_approach(rec, contact_m: float):
+    """``(k, clearance_m)``: the recorded step nearest an obstacle and its clearance."""
+    obs = rec["obstacles"]
+    if not obs.centers_m.size:
+        return None, None
+    d = np.linalg.norm(rec["state"][:, None, X:Y + 1] - obs.centers_m[None], axis=2).min(axis=1)
+    k = int(np.argmin(d))
+    return k, float(d[k] - contact_m)
+
+
+def avoid_figure(trial: dict, path, config=None) -> None:
     """Thesis Fig. 3.11: initial straight line, re-planned reference, flown path, obstacles
-    (seen ones filled)."""
+    (seen ones dark); with ``config`` (the :class:`AvoidConfig` flown) also the sensor's
+    field every ``AVOID_CONE_EVERY_S`` (looking at the reference ahead, as the planner's
+    sensor does) and the closest approach, marked as the collision where it was one."""
     plt = _plt()
+    from matplotlib.patches import Wedge
     rec = trial["recording"]
-    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    fig, ax = plt.subplots(figsize=(7, 6.5))
     obs = rec["obstacles"]
     known = set(rec["known"])
     for i, c in enumerate(obs.centers_m):
-        ax.add_patch(plt.Circle(c, obs.radius_m, color="r", alpha=0.9 if i in known else 0.3))
+        ax.add_patch(plt.Circle(c, obs.radius_m, color="r", alpha=0.9 if i in known else 0.3,
+                                label=None))
+    ax.plot([], [], "o", color="r", alpha=0.9, label="obstacle, seen")
+    ax.plot([], [], "o", color="r", alpha=0.3, label="obstacle, never seen")
+    if config is not None and rec["t_s"].size > 1:
+        dt = float(rec["t_s"][1] - rec["t_s"][0])
+        every = max(1, round(AVOID_CONE_EVERY_S / dt))
+        ahead = max(1, round(config.look_ahead_s / dt))
+        pos, ref = rec["state"][:, X:Y + 1], rec["ref_m"][:, 0:2]
+        for j, k in enumerate(range(0, pos.shape[0] - 1, every)):
+            h = ref[min(k + ahead, ref.shape[0] - 1)] - pos[k]
+            speed = float(np.linalg.norm(rec["state"][k, VX:VY + 1]))
+            if np.linalg.norm(h) < 1e-3 or speed < AVOID_CONE_MIN_SPEED_M_S:
+                continue
+            mid = np.degrees(np.arctan2(h[1], h[0]))
+            half = config.sensor_fov_deg / 2
+            ax.add_patch(Wedge(pos[k], config.sensor_range_m, mid - half, mid + half,
+                               color="tab:blue", alpha=0.12, lw=0,
+                               label=(f"sensor field ({config.sensor_range_m:g} m, "
+                                      f"{config.sensor_fov_deg:g} deg) every "
+                                      f"{AVOID_CONE_EVERY_S:g} s") if j == 0 else None))
+    if config is not None:
+        k, clear = _closest_approach(rec, config.contact_m)
+        if k is not None:
+            hit = clear < 0
+            ax.plot(*rec["state"][k, X:Y + 1], "X" if hit else "D", color="k", ms=10, zorder=6,
+                    label=(f"collision (clearance {M_TO_CM * clear:.1f} cm)" if hit else
+                           f"closest approach ({M_TO_CM * clear:.1f} cm clear)"))
     t0 = np.linspace(rec["initial"].t_start_s, rec["initial"].t_end_s, 400)
     p0 = rec["initial"].evaluate(t0)
     ax.plot(p0[:, 0], p0[:, 1], color="purple", lw=1.0, label="initial straight line")
@@ -224,10 +268,50 @@ def avoid_figure(trial: dict, path) -> None:
     ax.plot(rec["state"][:, X], rec["state"][:, Y], color="orange", lw=1.2, ls="--",
             label="flown")
     ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal",
-           title=f"seed {trial['seed']}: {'success' if trial['success'] else 'FAILED'}, "
+           title=f"seed {trial['seed']}: {_outcome(trial)}, "
            f"min clearance {100 * trial['min_clearance_m']:.0f} cm")
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def _outcome(trial: dict) -> str:
+    if trial["success"]:
+        return "success"
+    return "collided" if trial["collided"] else "crashed" if trial["crashed"] else \
+        "missed the goal"
+
+
+def avoid_trials_figure(trials: list[dict], path, config, max_panels: int = 30) -> None:
+    """Every trial (up to ``max_panels``) in its own panel: its obstacles, reference and
+    flown path, the closest approach, its outcome in the title."""
+    plt = _plt()
+    shown = trials[:max_panels]
+    cols = min(5, len(shown))
+    rows = -(-len(shown) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.3 * rows), squeeze=False,
+                             layout="constrained")
+    for a in axes.ravel()[len(shown):]:
+        a.set_visible(False)
+    for a, trial in zip(axes.ravel(), shown, strict=False):
+        rec = trial["recording"]
+        obs = rec["obstacles"]
+        for c in obs.centers_m:
+            a.add_patch(plt.Circle(c, obs.radius_m, color="r", alpha=0.6))
+        a.plot(rec["ref_m"][:, 0], rec["ref_m"][:, 1], "-", color="0.45", lw=0.8)
+        color = "tab:green" if trial["success"] else "tab:red"
+        a.plot(rec["state"][:, X], rec["state"][:, Y], color=color, lw=1.4, ls="--")
+        k, clear = _closest_approach(rec, config.contact_m)
+        if k is not None:
+            a.plot(*rec["state"][k, X:Y + 1], "X" if clear < 0 else "D", color="k", ms=6)
+        a.set_title(f"seed {trial['seed']}: {_outcome(trial)}", fontsize=9,
+                    color="k" if trial["success"] else "tab:red")
+        a.set_aspect("equal")
+        a.tick_params(labelsize=7)
+    more = f" (the first {len(shown)} of {len(trials)})" if len(trials) > len(shown) else ""
+    fig.suptitle(f"every trial{more}: grey reference, dashed flight (green: success, red: "
+                 "failed), black: closest approach (X: collision)", fontsize=10)
     _save(fig, path)
     plt.close(fig)
 
