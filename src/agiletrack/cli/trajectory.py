@@ -234,8 +234,9 @@ def trajectory_show(file, out):
     """Plot a trajectory: top view, speed and acceleration against the limits (PNG)."""
     from agiletrack.core.params import CRAZYFLIE
     from agiletrack.experiments import figures as plots
-    from agiletrack.reference.trajectory import load_trajectory
-    traj = load_trajectory(file)
+    from agiletrack.reference.files import read_trajectory
+    traj, info = read_trajectory(file)
     out = out or os.path.splitext(file)[0] + ".png"
-    plots.trajectory_figure(traj, CRAZYFLIE, out)
+    plots.trajectory_figure(traj, CRAZYFLIE, out, waypoints_m=info.get("waypoints_m"),
+                            title=f"{file} ({info['format']}, {traj.duration_s:.2f} s)")
     click.echo(f"wrote {out}")

@@ -25,8 +25,10 @@ def _save(fig, path) -> None:
     fig.clf()
 
 
-def trajectory_figure(traj, params, path, dt_s: float = 0.01) -> None:
-    """Top view of the path, and speed / horizontal acceleration against the limits."""
+def trajectory_figure(traj, params, path, dt_s: float = 0.01, waypoints_m=None,
+                      title: str | None = None) -> None:
+    """Top view of the path (with the file's ``waypoints_m`` ``(T, 3)`` where it had
+    them), and speed / horizontal acceleration against the limits."""
     plt = _plt()
     t = np.arange(traj.t_start_s, traj.t_end_s + 0.5 * dt_s, dt_s)
     pos = traj.evaluate(t, 0)
@@ -38,6 +40,12 @@ def trajectory_figure(traj, params, path, dt_s: float = 0.01) -> None:
     ax[0].plot(pos[:, 0], pos[:, 1], "b-")
     ax[0].plot(traj.control_points_m[:, 0], traj.control_points_m[:, 1], "k.--", lw=0.6,
                label="control points")
+    if waypoints_m is not None:
+        w = np.asarray(waypoints_m)
+        ax[0].plot(w[:, 0], w[:, 1], "o", mfc="none", mec="tab:orange", ms=8, mew=1.5,
+                   label="the file's waypoints")
+    ax[0].plot(*pos[0, :2], "ko", ms=6, label="start")
+    ax[0].plot(*pos[-1, :2], "ks", ms=6, label="end")
     ax[0].set(xlabel="x [m]", ylabel="y [m]", title="path (top view)", aspect="equal")
     ax[0].legend(loc="best", fontsize=8)
     ax[1].plot(t, vh, label="horizontal speed")
@@ -50,6 +58,8 @@ def trajectory_figure(traj, params, path, dt_s: float = 0.01) -> None:
     ax[2].plot(t, params.a_max_m_s2(vh), "r--", label="a_max(v)")
     ax[2].set(xlabel="t [s]", ylabel="[m/s^2]", title="acceleration")
     ax[2].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)

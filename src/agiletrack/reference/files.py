@@ -195,7 +195,7 @@ def _load_csv(rows: list, src: str, fit: CsvFit, n_control_points,
                 if n in col:
                     block[:, j] = data[:, col[n]]
             groups[names[0][0]] = block
-    info = {"format": FileFormat.WAYPOINTS.value, "rows": int(t.size)}
+    info = {"format": FileFormat.WAYPOINTS.value, "rows": int(t.size), "waypoints_m": pos}
     if fit is CsvFit.LSQ:
         traj = Trajectory.fit_samples(t, pos, n_control_points, source=src)
         miss = np.linalg.norm(traj.evaluate(t) - pos, axis=1)
