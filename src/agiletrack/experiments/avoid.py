@@ -131,8 +131,9 @@ def make_field(config: AvoidConfig, seed: int) -> ObstacleField:
     hi = np.array(GOAL_M)
     area = float(np.prod(hi - lo))
     if config.density_per_m2 * math.pi * config.obstacle_radius_m ** 2 > 1.0:
-        raise ConfigError(f"obstacle field: {config.density_per_m2} obstacles per m^2 of radius "
-                         f"{config.obstacle_radius_m} m would cover the whole square")
+        raise ConfigError(f"AvoidConfig.density_per_m2: {config.density_per_m2} obstacles per "
+                         f"m^2 of radius {config.obstacle_radius_m} m would cover the whole "
+                         "square")
     n = round(config.density_per_m2 * area)
     rng = np.random.Generator(np.random.PCG64(seed))
     pts = []
