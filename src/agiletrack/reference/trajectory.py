@@ -5,7 +5,9 @@ The pieces live in their own modules, and every name is re-exported here:
 
 - :mod:`agiletrack.reference.spline`: :class:`Trajectory` (evaluation, time
   scaling, fitting, the file document), :class:`TrajectoryError`;
-- :mod:`agiletrack.reference.files`: :func:`load_trajectory` (JSON and CSV files);
+- :mod:`agiletrack.reference.files`: :func:`load_trajectory`, :func:`read_trajectory`
+  and :func:`save_trajectory` (the B-spline JSON, waypoint CSV and uav_trajectories
+  polynomial CSV);
 - :mod:`agiletrack.reference.feasibility`: :func:`check_feasibility` (§2.3.2,
   Eq. 2.26-2.28) and :func:`scale_to_feasible`;
 - :mod:`agiletrack.reference.suites`: the thesis Monte Carlo distribution
@@ -25,14 +27,23 @@ from agiletrack.reference.feasibility import (
     Violation,
     check_feasibility,
     scale_to_feasible,
+    scale_to_margin,
 )
-from agiletrack.reference.files import load_trajectory
+from agiletrack.reference.files import (
+    POLY_ORIGIN_M,
+    CsvFit,
+    FileFormat,
+    load_trajectory,
+    read_trajectory,
+    save_trajectory,
+)
 from agiletrack.reference.spline import (
     DEGREE,
     FIT_SECONDS_PER_CONTROL_POINT,
     FORMAT_TAG,
     Trajectory,
     TrajectoryError,
+    interpolate_waypoints,
 )
 from agiletrack.reference.suites import (
     SHAPE_SLOWDOWN,
@@ -55,6 +66,7 @@ __all__ = [
     "DEGREE",
     "FIT_SECONDS_PER_CONTROL_POINT",
     "FORMAT_TAG",
+    "POLY_ORIGIN_M",
     "SAMPLE_DT_S",
     "SHAPES",
     "SHAPE_SLOWDOWN",
@@ -65,14 +77,20 @@ __all__ = [
     "THESIS_WAYPOINT_SPAN_M",
     "WALL_STOP_MARGIN_M",
     "Constraint",
+    "CsvFit",
     "FeasibilityReport",
+    "FileFormat",
     "Trajectory",
     "TrajectoryError",
     "Violation",
     "check_feasibility",
     "hover_trajectory",
+    "interpolate_waypoints",
     "load_trajectory",
+    "read_trajectory",
+    "save_trajectory",
     "scale_to_feasible",
+    "scale_to_margin",
     "shape_trajectory",
     "thesis_suite",
     "thesis_trajectory",
