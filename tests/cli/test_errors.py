@@ -165,6 +165,7 @@ def _cases():
         "CrazyflieParams.max_thrust_n": lambda: plant_config(100.0, 1.0),
         "run_comparison.n": lambda: run_comparison(["pid"], n=0),
         "run_comparison.controllers": lambda: run_comparison([], n=1),
+        "run_comparison.figure_run": lambda: run_comparison(["pid"], n=2, figure_run=2),
         "number of vehicles": lambda: make_scenario(0),
         "meeting point": lambda: make_scenario(2, (5.0, 2.0, 1.0)),
         "min_gap_s": lambda: schedule(_swarm_scenario().trajectories, (2.0, 2.0, 1.0), -1.0),

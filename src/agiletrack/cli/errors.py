@@ -33,6 +33,7 @@ FIELD_FLAGS = {
     # compare
     "run_comparison.n": "--n",
     "run_comparison.controllers": "--controllers",
+    "run_comparison.figure_run": "--run",
     # swarm (experiments.swarm names its inputs in words)
     "number of vehicles": "--n",
     "meeting point": "--meeting-point",

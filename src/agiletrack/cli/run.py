@@ -129,6 +129,8 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, fir
         default=LibraryDefault(f"{COMPARISON}.suite"), show_default=True,
         help="thesis: the Monte Carlo suite; wall-stop: its runs that can be moved to "
              "stop 0.5 mm from a wall (stress).")
+@click.option("--run", "figure_run", type=click.IntRange(min=0), default=0, show_default=True,
+              help="The run (0..N-1 of the suite) tracking.png draws.")
 @firmware_option()
 @plant_options
 @option("--yes", is_flag=True, help="Run a comparison above {} runs per tracker (its time "
@@ -136,8 +138,8 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, fir
         help_default=LibraryDefault("agiletrack.experiments.report:LARGE_COMPARISON_N",
                                     lambda v: f"{v:,}"))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, firmware,
-            plant_file, domain, yes, as_json):
+def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, figure_run,
+            firmware, plant_file, domain, yes, as_json):
     """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1), or on
     the wall-stop stress suite."""
     from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
@@ -167,6 +169,9 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
         raise click.BadParameter(f"only the {' and '.join(POLICY_TRACKERS)} trackers take a "
                                  "policy; add one to --controllers", param_hint="--policy")
     n = DEFAULT_N if n is None else n
+    if figure_run >= n:
+        raise click.BadParameter(f"must be a run of the {n}, 0..{n - 1}, got {figure_run}",
+                                 param_hint="--run")
     config = plant_config(mass_scale, drag_scale, firmware, plant_choice(plant_file, domain))
     with report_folder(out, REPORT_FILES) as tmp, \
             LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
@@ -180,7 +185,7 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
         doc = run_comparison(names, n=n, seed=seed, out=tmp, progress=progress, config=config,
                              controller_options={name: policy_option(name, policy)
                                                  for name in takers},
-                             suite=suite)
+                             suite=suite, figure_run=figure_run)
     if as_json:
         emit_json(doc)
         return

@@ -123,16 +123,17 @@ REPORT_FILES = ("tracking.png", "rms_distribution.png", "summary.md", "summary.c
                 "metrics.json")
 
 
-def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
+def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # noqa: PLR0913
                    config: SimConfig | None = None, progress=None,
-                   controller_options: dict | None = None, suite: str = "thesis") -> dict:
+                   controller_options: dict | None = None, suite: str = "thesis",
+                   figure_run: int = REPRESENTATIVE_RUN) -> dict:
     """Fly each controller on runs ``seed .. seed+n-1`` of the thesis suite, or on
     the first ``n`` runs of the wall-stop stress suite from thesis seed ``seed`` on
     (``suite="wall-stop"``, :func:`~agiletrack.reference.trajectory.wall_stop_suite`).
 
     Writes the report folder ``out`` (if given): ``summary.md``, ``summary.csv``,
-    ``metrics.json``, ``tracking.png`` (Fig. 4.3/4.4 layout, run
-    ``REPRESENTATIVE_RUN``), ``rms_distribution.png``.  The document's ``firmware``
+    ``metrics.json``, ``tracking.png`` (one row per tracker, run ``figure_run`` of the
+    ``n``, default ``REPRESENTATIVE_RUN``), ``rms_distribution.png``.  The document's ``firmware``
     names the preset the vehicles ran (``config.firmware``), its ``plant`` the plant
     model's ``name`` and, off nominal, the ``model`` (``config.plant``, drawn per run
     from ``seed``: every controller flies the same draws).  ``progress(name, done,
@@ -154,7 +155,10 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,
         trajs, seeds = thesis_suite(n, first_seed=seed), list(range(seed, seed + n))
     else:
         trajs, seeds = wall_stop_suite(n, first_seed=seed)
-    rep = min(REPRESENTATIVE_RUN, n - 1)
+    if not isinstance(figure_run, (int, np.integer)) or not 0 <= figure_run < n:
+        raise ConfigError(f"run_comparison.figure_run: must be a run of the {n}, 0..{n - 1}, "
+                          f"got {figure_run!r}")
+    rep = int(figure_run)
     results = {}
     for name, ctrl in zip(names, ctrls, strict=True):
         cb = None if progress is None else (lambda d, t, name=name: progress(name, d, t))
