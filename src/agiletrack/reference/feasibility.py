@@ -232,6 +232,29 @@ def _box(box_m):
     return box
 
 
+def _slower_bracket(ok, source) -> tuple[float, float]:
+    """``(lo, hi)`` with ``ok(hi)`` and not ``ok(lo)``, doubling up from 1 (``ok(1)``
+    false) at most ``_SCALE_MAX_DOUBLINGS`` times."""
+    lo, hi = 1.0, 2.0
+    for _ in range(_SCALE_MAX_DOUBLINGS):
+        if ok(hi):
+            return lo, hi
+        lo, hi = hi, 2.0 * hi
+    raise ConfigError(f"{source}: no feasible time scaling up to {hi:g}")
+
+
+def _bisect(ok, lo: float, hi: float) -> float:
+    """The smallest feasible factor in ``(lo, hi]`` (``ok(hi)``, not ``ok(lo)``), to
+    ``_SCALE_REL_TOL`` relative."""
+    while (hi - lo) > _SCALE_REL_TOL * hi:
+        mid = 0.5 * (lo + hi)
+        if ok(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
 def scale_to_margin(traj: Trajectory, margin: float, params: CrazyflieParams = CRAZYFLIE
                     ) -> tuple[Trajectory, float]:
     """The time scaling that brings ``traj`` to within ``margin`` of its tightest limit
@@ -243,11 +266,10 @@ def scale_to_margin(traj: Trajectory, margin: float, params: CrazyflieParams = C
     def ok(s: float) -> bool:
         return check_feasibility(traj.time_scaled(s), params, margin=margin).feasible
 
-    if not is_real(margin) or not 0.0 <= margin < 1.0:
+    if not is_real(margin) or not 0.0 <= margin < 1.0:  # before max_margin compares it
         raise ConfigError(f"margin must be in [0, 1), got {margin!r}")
     if margin > max_margin(params):
         raise ConfigError(f"margin {margin:g}: {margin_problem(margin, params)}")
-
     if ok(1.0):
         lo, hi = 0.5, 1.0
         for _ in range(_SCALE_MAX_DOUBLINGS):
@@ -257,20 +279,9 @@ def scale_to_margin(traj: Trajectory, margin: float, params: CrazyflieParams = C
         else:
             raise ConfigError(f"{traj.source}: feasible at every time scaling down to {lo:g}")
     else:
-        lo, hi = 1.0, 2.0
-        for _ in range(_SCALE_MAX_DOUBLINGS):
-            if ok(hi):
-                break
-            lo, hi = hi, 2.0 * hi
-        else:
-            raise ConfigError(f"{traj.source}: no feasible time scaling up to {hi:g}")
-    while (hi - lo) > _SCALE_REL_TOL * hi:
-        mid = 0.5 * (lo + hi)
-        if ok(mid):
-            hi = mid
-        else:
-            lo = mid
-    return traj.time_scaled(hi), hi
+        lo, hi = _slower_bracket(ok, traj.source)
+    factor = _bisect(ok, lo, hi)
+    return traj.time_scaled(factor), factor
 
 
 def scale_to_feasible(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE
@@ -279,22 +290,11 @@ def scale_to_feasible(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE
     ``traj`` feasible; returns ``(scaled, factor)``, factor 1.0 if already
     feasible.  Feasibility is monotone in the factor: speeds scale 1/s,
     accelerations 1/s^2 and the thrust set is convex in 1/s^2."""
+
+    def ok(s: float) -> bool:
+        return check_feasibility(traj.time_scaled(s), params).feasible
+
     if check_feasibility(traj, params).feasible:
         return traj, 1.0
-    lo, hi = 1.0, 2.0
-    for _ in range(_SCALE_MAX_DOUBLINGS):
-        cand = traj.time_scaled(hi)
-        if check_feasibility(cand, params).feasible:
-            break
-        lo, hi = hi, 2.0 * hi
-    else:
-        raise ConfigError(f"{traj.source}: no feasible time scaling up to {hi:g}")
-    best = cand
-    while (hi - lo) > _SCALE_REL_TOL * hi:
-        mid = 0.5 * (lo + hi)
-        cand = traj.time_scaled(mid)
-        if check_feasibility(cand, params).feasible:
-            hi, best = mid, cand
-        else:
-            lo = mid
-    return best, hi
+    factor = _bisect(ok, *_slower_bracket(ok, traj.source))
+    return traj.time_scaled(factor), factor

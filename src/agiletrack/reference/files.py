@@ -35,8 +35,6 @@ POLY_ORIGIN_M = (float((THESIS_BOX_M[0, 0] + THESIS_BOX_M[1, 0]) / 2),
                  float((THESIS_BOX_M[0, 1] + THESIS_BOX_M[1, 1]) / 2), 1.0)
 # the firmware's pieces are degree 7: PP_DEGREE, PP_SIZE in src/modules/interface/pptraj.h:43-44
 # of crazyflie-firmware tag 2026.08
-# the firmware's pieces are degree 7: PP_DEGREE, PP_SIZE in src/modules/interface/pptraj.h:43-44
-# of crazyflie-firmware tag 2026.08
 POLY_MAX_COEFFS = 8
 # pieces must join within these (the published files round coefficients to 1e-6)
 POLY_JOIN_TOL_M = 1e-3
