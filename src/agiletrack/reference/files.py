@@ -254,17 +254,15 @@ def _load_poly(rows: list, src: str, offset: np.ndarray) -> tuple[Trajectory, di
                 what = "position" if order == 0 else "velocity"
                 raise TrajectoryError(src, f"row {p + 3}", f"does not join the piece before: "
                                       f"{what} jumps by {gap:.4g} {unit} (more than {tol:g})")
-    if np.abs(yaw[:, 1:]).max(initial=0.0) > POLY_YAW_TOL_RAD or \
-            np.abs(yaw[:, 0] - yaw[0, 0]).max() > POLY_YAW_TOL_RAD:
-        r = int(np.flatnonzero((np.abs(yaw[:, 1:]).max(axis=1) > POLY_YAW_TOL_RAD)
-                               | (np.abs(yaw[:, 0] - yaw[0, 0]) > POLY_YAW_TOL_RAD))[0])
-        raise TrajectoryError(src, f"row {r + 2}", "yaw changes along the file; an agiletrack "
-                              "trajectory holds one yaw (yaw^0 of every row, the rest zero)")
+    turning = ((np.abs(yaw[:, 1:]).max(axis=1, initial=0.0) > POLY_YAW_TOL_RAD)
+               | (np.abs(yaw[:, 0] - yaw[0, 0]) > POLY_YAW_TOL_RAD))
+    if turning.any():
+        raise TrajectoryError(src, f"row {int(np.argmax(turning)) + 2}", "yaw changes along "
+                              "the file; an agiletrack trajectory holds one yaw (yaw^0 of every "
+                              "row, the rest zero)")
     shifted = xyz.copy()
     shifted[:, :, 0] += offset
-    traj, worst = fit_pieces(breaks, shifted, source=src)
-    traj = Trajectory(traj.knots_s, traj.control_points_m, yaw_rad=float(yaw[0, 0]),
-                      source=src)
+    traj, worst = fit_pieces(breaks, shifted, yaw_rad=float(yaw[0, 0]), source=src)
     return traj, {"format": FileFormat.POLY.value, "rows": len(dur),
                   "max_deviation_m": worst}
 

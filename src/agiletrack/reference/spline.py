@@ -332,14 +332,14 @@ def _uniform_clamped_knots(t0_s: float, t1_s: float, n_control_points: int) -> n
 
 
 # ------------------------------------------------------ interpolation and conversion
-# Trajectory.interpolate: knot spans per waypoint interval.  decision: three, so that
+# interpolate_waypoints: knot spans per waypoint interval.  decision: three, so that
 # position, velocity and acceleration given at every waypoint (3 conditions each) still
 # leave the minimum-snap problem its freedom (3T + 2 control points for T waypoints)
 INTERP_SPANS_PER_INTERVAL = 3
 # dense least-squares systems: beyond this many waypoints a file is a flight's samples,
 # for the least-squares fit (``fit="lsq"``), not waypoints
 INTERP_MAX_WAYPOINTS = 500
-# Trajectory.from_polynomials: the degree-5 fit of a piecewise polynomial must stay within
+# fit_pieces: the degree-5 fit of a piecewise polynomial must stay within
 # this of it everywhere (checked on a dense grid), with the spans per piece doubled from
 # POLY_FIT_SPANS up to POLY_FIT_MAX_SPANS until it does
 POLY_FIT_TOL_M = 1e-4
@@ -351,11 +351,10 @@ _POLY_CHECK_PER_SPAN = 40
 
 def _span_knots(breaks_s: np.ndarray, spans: int) -> np.ndarray:
     """A clamped degree-5 knot vector with ``spans`` equal spans in each interval of
-    ``breaks_s`` (the breaks themselves are knots)."""
-    frac = np.arange(spans) / spans
-    inner = (breaks_s[:-1, None] + np.diff(breaks_s)[:, None] * frac[None, :]).ravel()[1:]
-    return np.concatenate((np.full(DEGREE + 1, breaks_s[0]), inner,
-                           np.full(DEGREE + 1, breaks_s[-1])))
+    ``breaks_s`` (the breaks themselves are knots): :func:`_dense_grid`'s points, the
+    ends repeated."""
+    return np.concatenate((np.full(DEGREE, breaks_s[0]), _dense_grid(breaks_s, spans),
+                           np.full(DEGREE, breaks_s[-1])))
 
 
 def _basis(knots: np.ndarray, t: np.ndarray, order: int) -> np.ndarray:
@@ -473,8 +472,8 @@ def evaluate_pieces(breaks_s, coeffs, t_s, order: int = 0) -> np.ndarray:
     return out
 
 
-def fit_pieces(breaks_s: np.ndarray, coeffs: np.ndarray, *, source="<memory>"
-               ) -> tuple[Trajectory, float]:
+def fit_pieces(breaks_s: np.ndarray, coeffs: np.ndarray, *, yaw_rad: float = 0.0,
+               source="<memory>") -> tuple[Trajectory, float]:
     """The degree-5 trajectory nearest (least squares on a dense grid) to a piecewise
     polynomial, meeting its position, velocity and acceleration at both ends exactly;
     knots at every break and ``POLY_FIT_SPANS`` (doubled as needed, to
@@ -491,7 +490,7 @@ def fit_pieces(breaks_s: np.ndarray, coeffs: np.ndarray, *, source="<memory>"
         rows = np.vstack([_basis(knots, ends, k) for k in range(3)])
         rhs = np.vstack([evaluate_pieces(breaks_s, coeffs, ends, k) for k in range(3)])
         cp = _solve_constrained(b.T @ b, -(b.T @ y), rows, rhs, src, "coefficients")
-        traj = Trajectory(knots, cp, source=src)
+        traj = Trajectory(knots, cp, yaw_rad=yaw_rad, source=src)
         check = _dense_grid(breaks_s, spans * _POLY_CHECK_PER_SPAN)
         worst = float(np.abs(traj.evaluate(check) - evaluate_pieces(breaks_s, coeffs,
                                                                     check)).max())
@@ -501,6 +500,7 @@ def fit_pieces(breaks_s: np.ndarray, coeffs: np.ndarray, *, source="<memory>"
 
 
 def _dense_grid(breaks_s: np.ndarray, per_piece: int) -> np.ndarray:
+    """``per_piece`` equal steps in each interval of ``breaks_s``, both ends included."""
     frac = np.arange(per_piece) / per_piece
     inner = (breaks_s[:-1, None] + np.diff(breaks_s)[:, None] * frac[None, :]).ravel()
     return np.append(inner, breaks_s[-1])
