@@ -188,6 +188,10 @@ def test_the_flight_box_and_the_ground_are_checked():
     v = check_feasibility(out, box_m=THESIS_BOX_M).first_violation
     assert v.axis == "x" and v.limit == 4.0 and "leaves the flight box" in str(v)
     assert v.margin < 0 and v.to_dict()["axis"] == "x"
+    with pytest.raises(ValueError, match="below the ground"):  # a box under the floor
+        check_feasibility(circle, box_m=[[0.0, 0.0, -1.0], [4.0, 4.0, 2.0]])
+    with pytest.raises(ValueError, match="each max above its min"):
+        check_feasibility(circle, box_m=[[0.0, 0.0, 0.0], [4.0, 0.0, 2.0]])
 
 
 def load_trajectory_moved(traj, offset):

@@ -117,10 +117,11 @@ def train_ppo(out, steps, resume, overwrite, override, checkpoint_every_s, obser
     if resume and overwrite:
         raise click.BadParameter("--resume continues the run that --overwrite would remove",
                                  param_hint="--overwrite")
-    if not resume and not overwrite and earlier_run(out):
-        raise click.BadParameter(f"{out} holds an earlier training run "
-                                 f"({', '.join(earlier_run(out))}); --resume it, --overwrite "
-                                 "it, or train into another folder", param_hint="--out")
+    left = [] if resume or overwrite else earlier_run(out)
+    if left:
+        raise click.BadParameter(f"{out} holds an earlier training run ({', '.join(left)}); "
+                                 "--resume it, --overwrite it, or train into another folder",
+                                 param_hint="--out")
     if resume and given:
         raise click.BadParameter("a resumed run keeps its configuration; only --steps may "
                                  "change", param_hint="--resume")

@@ -48,13 +48,6 @@ def output_problem(path, *, folder: bool = False) -> str | None:
     return None
 
 
-def writable_output(path, flag: str, *, folder: bool = False) -> None:
-    """:func:`output_problem` as one line naming ``flag`` (click's usage error)."""
-    problem = output_problem(path, folder=folder)
-    if problem is not None:
-        raise click.BadParameter(problem, param_hint=flag)
-
-
 class OutputPath(click.Path):
     """An output file (or ``folder=True`` folder) option, checked writable when the
     command line is parsed: before any work starts."""

@@ -169,9 +169,6 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
         raise click.BadParameter(f"only the {' and '.join(POLICY_TRACKERS)} trackers take a "
                                  "policy; add one to --controllers", param_hint="--policy")
     n = DEFAULT_N if n is None else n
-    if 1 <= n <= figure_run:  # (a bad --n is --n's error)
-        raise click.BadParameter(f"must be a run of the {n}, 0..{n - 1}, got {figure_run}",
-                                 param_hint="--run")
     config = plant_config(mass_scale, drag_scale, firmware, plant_choice(plant_file, domain))
     with report_folder(out, REPORT_FILES) as tmp, \
             LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),

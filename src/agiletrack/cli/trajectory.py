@@ -36,15 +36,13 @@ def _box_option(text: str):
         return THESIS_BOX_M
     if text == "none":
         return np.array([[-np.inf, -np.inf, 0.0], [np.inf, np.inf, np.inf]])
+    from agiletrack.core.errors import ConfigError
+    from agiletrack.reference.feasibility import flight_box
     v = _floats_option(text, 6, "--box", "thesis, none or X0,Y0,Z0,X1,Y1,Z1 [m]")
-    box = np.array(v, dtype=float).reshape(2, 3)
-    if np.any(box[1] <= box[0]):
-        raise click.BadParameter(f"each max must be above its min, got {text!r}",
-                                 param_hint="--box")
-    if box[0, 2] < 0.0:
-        raise click.BadParameter(f"its floor z0 = {box[0, 2]:g} m is below the ground",
-                                 param_hint="--box")
-    return box
+    try:
+        return flight_box(np.array(v, dtype=float).reshape(2, 3))
+    except ConfigError as exc:
+        raise click.BadParameter(str(exc).removeprefix("box: "), param_hint="--box") from None
 
 
 def _wrote(out, traj, rep) -> str:
@@ -111,15 +109,12 @@ def trajectory_check(file, box_text, as_json):
         click.echo(f"{file}: feasible ({traj.duration_s:.2f} s, peak acceleration "
                    f"{100 * rep.peak_accel_ratio:.0f} % of a_max(v))")
     if not rep.feasible:
-        hint = ("" if rep.first_violation.constraint.value == "flight_box"
+        from agiletrack.reference.feasibility import Constraint
+        hint = ("" if rep.first_violation.constraint is Constraint.FLIGHT_BOX
                 else "; `agiletrack trajectory scale` slows it down")
         click.echo(f"{file}: infeasible: {rep.first_violation}{hint}", err=True)
         return 1
     return 0
-
-
-def _read_option_error(exc) -> click.BadParameter:
-    return click.BadParameter(str(exc))
 
 
 @trajectory.command("convert")
@@ -157,9 +152,6 @@ def trajectory_convert(file, out, to, offset_text, time_scale, fit, n_cp, dt_s, 
         raise click.BadParameter(str(exc).split(": ", 1)[-1], param_hint="--out") from None
     if dt_s is not None and fmt.value != "waypoints":
         raise click.BadParameter("only with --to waypoints", param_hint="--dt")
-    if offset is not None:
-        import numpy as np
-        offset = np.array(offset)
     traj, info = read_trajectory(file, fit=fit, n_control_points=n_cp, offset_m=offset)
     if time_scale is not None:
         traj = traj.time_scaled(time_scale)

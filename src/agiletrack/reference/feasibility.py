@@ -139,7 +139,7 @@ def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
         raise ConfigError(f"dt_s must be finite and > 0, got {dt_s!r}")
     if not is_real(margin) or not 0.0 <= margin < 1.0:
         raise ConfigError(f"margin must be in [0, 1), got {margin!r}")
-    box = _box(box_m)
+    box = flight_box(box_m)
     t_all = _sample_times(traj, float(dt_s), window)
     m, g, k = params.mass_kg, params.gravity_m_s2, params.drag_k_kg_m
     keep = 1.0 - float(margin)
@@ -222,13 +222,18 @@ def tightest_limit(rep: FeasibilityReport, params: CrazyflieParams = CRAZYFLIE
     return worst, float(uses[worst])
 
 
-def _box(box_m):
+def flight_box(box_m) -> np.ndarray | None:
+    """``box_m`` checked as a flight box, ``(2, 3)`` [min, max] corners [m] (a side may
+    be infinite): each max above its min, the floor not below the ground (z = 0)."""
     if box_m is None:
         return None
     box = np.asarray(box_m, dtype=float)
     if box.shape != (2, 3) or np.any(np.isnan(box)) or np.any(box[1] <= box[0]):
         raise ConfigError(f"box: must be [[x0, y0, z0], [x1, y1, z1]] with each max above "
-                          f"its min [m] (a side may be infinite), got {box_m!r}")
+                          f"its min [m] (a side may be infinite), got "
+                          f"{box.tolist() if box.size == 6 else box_m!r}")
+    if box[0, 2] < 0.0:
+        raise ConfigError(f"box: its floor z0 = {box[0, 2]:g} m is below the ground")
     return box
 
 
