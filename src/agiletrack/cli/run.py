@@ -86,7 +86,8 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, fir
         if not no_figure:
             from agiletrack.experiments import figures as plots
             plots.tracking_figure({controller: res.recording}, tmp / "tracking.png",
-                                  title=f"{traj_file}: {controller}", span_s=traj.duration_s)
+                                  {controller: doc["rms"]}, title=f"{traj_file}: {controller}",
+                                  span_s=traj.duration_s)
     outp = Path(out)
     if log_file:
         write_log_csv(res.log, log_file, cfg.params, trajectory=traj)

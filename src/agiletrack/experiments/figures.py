@@ -76,15 +76,15 @@ def _arrows(ax, xy: np.ndarray, color: str, n: int = 6) -> None:
                         arrowprops={"arrowstyle": "-|>", "color": color, "lw": 1.2})
 
 
-def tracking_figure(recordings: dict, path, vehicle: int = 0, title: str | None = None,
-                    span_s: float | None = None) -> None:
+def tracking_figure(recordings: dict, path, rms: dict, vehicle: int = 0,
+                    title: str | None = None, span_s: float | None = None) -> None:
     """One row per tracker (``recordings``: name -> recording): the x-y path, reference
     and flown, with its start, end and direction; z against time; the position errors
-    (x, y, z) and velocity errors (vx, vy) against time, each with its RMS over the
-    flight in the legend.  The error panels share one scale down the rows, so trackers
-    compare at a glance; ``title`` names the trajectory or the run.  ``span_s``: the
-    trajectory's duration, where the plot and its RMS end (a batch flies on to its longest
-    trajectory's end, hovering)."""
+    (x, y, z) and velocity errors (vx, vy) against time, each with its RMS in the legend
+    (``rms``: name -> the run's metrics ``rms``, ``x_cm`` .. ``vy_cm_s``).  The error
+    panels share one scale down the rows, so trackers compare at a glance; ``title``
+    names the trajectory or the run.  ``span_s``: the trajectory's duration, where the
+    plot ends (a batch flies on to its longest trajectory's end, hovering)."""
     plt = _plt()
     rows = len(recordings)
     fig, ax = plt.subplots(rows, 4, figsize=(18, 3.6 * rows + 0.6), squeeze=False,
@@ -114,14 +114,13 @@ def tracking_figure(recordings: dict, path, vehicle: int = 0, title: str | None 
         a.set(xlabel="t [s]", ylabel="z [m]", title=f"{name}: altitude")
         a = ax[row, 2]
         for j, axis in enumerate("xyz"):
-            rms = float(np.sqrt(np.mean(ep[:, j] ** 2)))
-            a.plot(t, ep[:, j], lw=1, label=f"{axis} (RMS {rms:.2f} cm)")
+            a.plot(t, ep[:, j], lw=1, label=f"{axis} (RMS {rms[name][f'{axis}_cm']:.2f} cm)")
         a.set(xlabel="t [s]", ylabel="flown - reference [cm]", ylim=(-lim_p, lim_p),
               title=f"{name}: position error")
         a = ax[row, 3]
         for j, axis in enumerate(("vx", "vy")):
-            rms = float(np.sqrt(np.mean(ev[:, j] ** 2)))
-            a.plot(t, ev[:, j], lw=1, label=f"{axis} (RMS {rms:.2f} cm/s)")
+            a.plot(t, ev[:, j], lw=1,
+                   label=f"{axis} (RMS {rms[name][f'{axis}_cm_s']:.2f} cm/s)")
         a.set(xlabel="t [s]", ylabel="flown - reference [cm/s]", ylim=(-lim_v, lim_v),
               title=f"{name}: velocity error")
         for a in ax[row]:

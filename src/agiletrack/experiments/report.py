@@ -190,7 +190,8 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # 
         out.mkdir(parents=True, exist_ok=True)
         # figures first: if one fails, no text file claims a complete report
         plots.tracking_figure({k: r.recording for k, r in results.items()},
-                              out / "tracking.png", vehicle=0,
+                              out / "tracking.png",
+                              {k: r.run_metrics(rep)["rms"] for k, r in results.items()},
                               title=f"run {rep} of {doc['suite']['title']} (seed {seeds[rep]}); "
                                     "error panels share one scale",
                               span_s=trajs[rep].duration_s)
