@@ -160,7 +160,7 @@ def avoid(trials, controller, density, seed, out, show, firmware, plant_file, do
         failed = [r["seed"] for r in recorded if not r["success"]]
         pick = show if show is not None else (failed[0] if failed else seed)
         plots.avoid_figure(recorded[pick - seed], tmp / "avoid.png", cfg)
-        plots.avoid_trials_figure(recorded, tmp / "avoid_trials.png", cfg)
+        plots.avoid_trials_figure(recorded, tmp / "avoid_trials.png")
     if as_json:
         emit_json(doc)
         return

@@ -438,7 +438,7 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
     refs = np.empty((n_max + 1, 3))
     states[0] = obs[0]
     refs[0] = traj0.evaluate(traj0.t_start_s)[0]
-    min_clear = math.inf
+    min_clear, closest = math.inf, 0  # and the step of ``states`` where it was
     for k in range(n_max):
         t = k * dt
         if t >= planner.trajectory.t_end_s + HOLD_S - 1e-9:
@@ -454,7 +454,8 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
         refs[k + 1] = tr.evaluate(t + dt)[0]
         if obstacles.centers_m.size:
             d = np.min(np.linalg.norm(obstacles.centers_m - x[POS_XY], axis=1)) - config.contact_m
-            min_clear = min(min_clear, float(d))
+            if d < min_clear:
+                min_clear, closest = float(d), k + 1
         if sim.status[0] != ExitStatus.FLYING or k == n_max - 1:
             states = states[:k + 2]
             refs = refs[:k + 2]
@@ -489,7 +490,8 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
     if record:
         out["recording"] = {"t_s": np.arange(len(states)) * dt, "state": states, "ref_m": refs,
                             "initial": traj0, "final": planner.trajectory,
-                            "obstacles": obstacles, "known": sorted(planner.known)}
+                            "obstacles": obstacles, "known": sorted(planner.known),
+                            "closest_step": closest}
     return out
 
 

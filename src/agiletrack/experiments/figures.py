@@ -220,21 +220,19 @@ AVOID_CONE_EVERY_S = 0.5  # avoid.png: the sensor's field drawn this often along
 AVOID_CONE_MIN_SPEED_M_S = 0.1  # while the vehicle moves (hovering at the goal, it looks about)
 
 
-def _closest_approach(rec, contact_m: float):
-    """``(k, clearance_m)``: the recorded step nearest an obstacle and its clearance."""
-    obs = rec["obstacles"]
-    if not obs.centers_m.size:
+def _closest_approach(trial: dict):
+    """``(k, clearance_m)``: the recorded step nearest an obstacle and its clearance, as
+    the trial measured them (``None, None`` in an empty field)."""
+    if not trial["recording"]["obstacles"].centers_m.size:
         return None, None
-    d = np.linalg.norm(rec["state"][:, None, X:Y + 1] - obs.centers_m[None], axis=2).min(axis=1)
-    k = int(np.argmin(d))
-    return k, float(d[k] - contact_m)
+    return trial["recording"]["closest_step"], trial["min_clearance_m"]
 
 
 def avoid_figure(trial: dict, path, config=None) -> None:
     """Thesis Fig. 3.11: initial straight line, re-planned reference, flown path, obstacles
-    (seen ones dark); with ``config`` (the :class:`AvoidConfig` flown) also the sensor's
-    field every ``AVOID_CONE_EVERY_S`` (looking at the reference ahead, as the planner's
-    sensor does) and the closest approach, marked as the collision where it was one."""
+    (seen ones dark), the closest approach (marked as the collision where it was one);
+    with ``config`` (the :class:`AvoidConfig` flown) also the sensor's field every
+    ``AVOID_CONE_EVERY_S`` (looking at the reference ahead, as the planner's sensor does)."""
     plt = _plt()
     from matplotlib.patches import Wedge
     rec = trial["recording"]
@@ -263,13 +261,12 @@ def avoid_figure(trial: dict, path, config=None) -> None:
                                label=(f"sensor field ({config.sensor_range_m:g} m, "
                                       f"{config.sensor_fov_deg:g} deg) every "
                                       f"{AVOID_CONE_EVERY_S:g} s") if j == 0 else None))
-    if config is not None:
-        k, clear = _closest_approach(rec, config.contact_m)
-        if k is not None:
-            hit = clear < 0
-            ax.plot(*rec["state"][k, X:Y + 1], "X" if hit else "D", color="k", ms=10, zorder=6,
-                    label=(f"collision (clearance {M_TO_CM * clear:.1f} cm)" if hit else
-                           f"closest approach ({M_TO_CM * clear:.1f} cm clear)"))
+    k, clear = _closest_approach(trial)
+    if k is not None:
+        hit = clear < 0
+        ax.plot(*rec["state"][k, X:Y + 1], "X" if hit else "D", color="k", ms=10, zorder=6,
+                label=(f"collision (clearance {M_TO_CM * clear:.1f} cm)" if hit else
+                       f"closest approach ({M_TO_CM * clear:.1f} cm clear)"))
     t0 = np.linspace(rec["initial"].t_start_s, rec["initial"].t_end_s, 400)
     p0 = rec["initial"].evaluate(t0)
     ax.plot(p0[:, 0], p0[:, 1], color="purple", lw=1.0, label="initial straight line")
@@ -292,7 +289,7 @@ def _outcome(trial: dict) -> str:
         "missed the goal"
 
 
-def avoid_trials_figure(trials: list[dict], path, config, max_panels: int = 30) -> None:
+def avoid_trials_figure(trials: list[dict], path, max_panels: int = 30) -> None:
     """Every trial (up to ``max_panels``) in its own panel: its obstacles, reference and
     flown path, the closest approach, its outcome in the title."""
     plt = _plt()
@@ -311,7 +308,7 @@ def avoid_trials_figure(trials: list[dict], path, config, max_panels: int = 30) 
         a.plot(rec["ref_m"][:, 0], rec["ref_m"][:, 1], "-", color="0.45", lw=0.8)
         color = "tab:green" if trial["success"] else "tab:red"
         a.plot(rec["state"][:, X], rec["state"][:, Y], color=color, lw=1.4, ls="--")
-        k, clear = _closest_approach(rec, config.contact_m)
+        k, clear = _closest_approach(trial)
         if k is not None:
             a.plot(*rec["state"][k, X:Y + 1], "X" if clear < 0 else "D", color="k", ms=6)
         a.set_title(f"seed {trial['seed']}: {_outcome(trial)}", fontsize=9,
