@@ -339,6 +339,27 @@ def test_the_helper_process_changes_nothing_learned_or_recorded(trained, tmp_pat
         assert np.array_equal(ta.control_points_m, tb.control_points_m)
 
 
+def test_update_threads_change_nothing_learned(tmp_path, monkeypatch):
+    """An update on two torch threads (minibatches large enough that torch splits them)
+    learns the one-thread weights bit for bit; rollouts run ``torch_threads``, and so does
+    the process after the run."""
+    cfg = PPOTrainConfig(**{**TINY, "n_envs": 64, "n_steps": 32, "n_minibatches": 1,
+                            "total_steps": 4096, "eval_every_steps": 4096})
+    set_to = []
+    real = torch.set_num_threads
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: (set_to.append(n), real(n))[1])
+    train(cfg, tmp_path / "one", control=RunControl(update_threads=1))
+    assert set(set_to) == {1}
+    set_to.clear()
+    train(cfg, tmp_path / "two", control=RunControl(update_threads=2))
+    assert set_to.count(2) == 2 and set_to[-1] == 1  # each rollout's update; restored
+    assert torch.get_num_threads() == cfg.torch_threads
+    assert _same_weights(tmp_path / "one" / "policy.npz", tmp_path / "two" / "policy.npz")
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="update_threads"):
+            RunControl(update_threads=bad)
+
+
 def test_checkpoints_by_wall_time_between_validations(tmp_path):
     seen = []
 

@@ -130,7 +130,8 @@ class PPOTrainConfig:
     eval_every_steps      1       validation (and checkpoint) interval
     n_validation          1       validation trajectories
     seed                  1       seeds environment, policy init and sampling
-    torch_threads         1       torch intra-op threads
+    torch_threads         1       torch threads of the rollouts, and of an update while
+                                  a validation flies beside it (RunControl.update_threads)
     firmware                      preset the vehicles run, in training and validation
                                   (a name of ``agiletrack.core.presets.PRESET_NAMES``)
     plant                         the plant domain of training and validation (a
@@ -633,7 +634,15 @@ class RunControl:
                                   (the command line's choice).  The helper is a fresh
                                   interpreter (multiprocessing's spawn), so a script
                                   that asks for it must guard its main
+    update_threads        1       torch's threads for an update while no validation
+                                  flies beside it (``None``: the cores this process
+                                  may run on); rollouts, and updates beside a
+                                  validation, run ``PPOTrainConfig.torch_threads``
     ====================  ======  ==================================================
+
+    The thread counts do not change what is learnt: torch splits an update's work by
+    rows, each row the same arithmetic on any thread (the default command's weights
+    bit for bit with one update thread and with two, docs/ppo.md).
     """
 
     progress: Callable | None = None
@@ -641,11 +650,24 @@ class RunControl:
     warn: Callable | None = None
     checkpoint_every_s: float | None = CHECKPOINT_EVERY_S
     helper: bool | None = False
+    update_threads: int | None = None
 
     def __post_init__(self) -> None:
         s = self.checkpoint_every_s
         if s is not None and not (is_real(s) and math.isfinite(s) and s > 0):
             raise ConfigError(f"RunControl.checkpoint_every_s: must be > 0 s, got {s!r}")
+        n = self.update_threads
+        if n is not None and (not isinstance(n, int) or isinstance(n, bool) or n < 1):
+            raise ConfigError(f"RunControl.update_threads: must be an integer >= 1, got {n!r}")
+
+    def threads_for_updates(self) -> int:
+        """The update threads: :attr:`update_threads`, or the cores this process may use."""
+        if self.update_threads is not None:
+            return self.update_threads
+        try:
+            return len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            return os.cpu_count() or 1
 
 
 def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool = False,
@@ -899,8 +921,11 @@ def _train(config, out: Path, resume: bool, total_steps, override, control: RunC
         model._last_obs = obs
         model._last_episode_starts = np.ones(config.n_envs, dtype=bool)
 
+    update_threads = control.threads_for_updates()
+
     class Hooks(BaseCallback):
         def _on_rollout_start(self) -> None:
+            torch.set_num_threads(config.torch_threads)
             steps = self.model.num_timesteps
             next_phase(steps)
             finish_validation(wait=False)
@@ -926,9 +951,17 @@ def _train(config, out: Path, resume: bool, total_steps, override, control: RunC
         def _on_step(self) -> bool:
             return not interrupted[0]
 
+        def _on_rollout_end(self) -> None:
+            # the update that follows takes the other core unless a validation flies there
+            beside = pending and pending[0][0] is not None and not pending[0][0].done()
+            torch.set_num_threads(config.torch_threads if beside else update_threads)
+
     remaining = config.total_steps - model.num_timesteps
     if remaining > 0:
-        model.learn(total_timesteps=remaining, callback=Hooks(), reset_num_timesteps=False)
+        try:
+            model.learn(total_timesteps=remaining, callback=Hooks(), reset_num_timesteps=False)
+        finally:
+            torch.set_num_threads(config.torch_threads)
     if interrupted[0]:
         record["interrupted"] = True
         return record
