@@ -108,7 +108,7 @@ def tracked(files, tmp_path_factory) -> dict:
     d = tmp_path_factory.mktemp("track")
     name = copy_in(files["valid"], d)
     rc, out, err = run("track", "--trajectory", name, "--controller", "pid", "--json",
-                       "--log", "log.csv", "--out", "outdir", cwd=d)
+                       "--log", "log.csv", "--out", "outdir", "--html", "replay.html", cwd=d)
     return {"dir": d, "rc": rc, "out": out, "err": err}
 
 
@@ -217,7 +217,30 @@ def test_track_out_folder(tracked):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics == one_json(tracked["out"])
     assert (out / "tracking.png").read_bytes()[:8] == PNG_MAGIC
+    page = (tracked["dir"] / "replay.html").read_text()  # --html: the replay beside
+    assert "<title>" + tracked_name(tracked) + ": pid</title>" in page
     assert dot_files(tracked["dir"]) == []
+
+
+def tracked_name(tracked) -> str:
+    return json.loads((tracked["dir"] / "outdir" / "metrics.json").read_text())["trajectory"]
+
+
+def test_html_is_checked_before_any_work(files, tmp_path):
+    name = copy_in(files["valid"], tmp_path)
+    rc, out, err = run("track", "--trajectory", name, "--html", "/proc/replay.html",
+                       "--out", "o", cwd=tmp_path)
+    line = assert_clean_error(rc, out, err, "--html", "/proc/replay.html")
+    assert not (tmp_path / "o").exists(), line
+    # without plotly: the extra named, before any flight
+    blocked = ("import sys; sys.modules['plotly'] = None; from agiletrack.cli import main; "
+               "main()")
+    r = subprocess.run([sys.executable, "-c", blocked, "track", "--trajectory", name,
+                        "--html", "r.html", "--out", "o"], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=120, check=False)
+    line = assert_clean_error(r.returncode, r.stdout, r.stderr, "--html",
+                              "pip install \"agiletrack[replay]\"")
+    assert not (tmp_path / "o").exists() and not (tmp_path / "r.html").exists(), line
 
 
 def test_track_table_output(files, tmp_path):
@@ -375,8 +398,9 @@ def test_decreasing_knots_message_plain_numbers(files, tmp_path):
 # ------------------------------------------------------------------ compare
 def test_compare_report(tmp_path):
     rc, out, err = run("compare", "--n", 2, "--controllers", "pid", "--out", "rep", "--json",
-                       cwd=tmp_path)
+                       "--run", 1, "--html", "run1.html", cwd=tmp_path)
     assert rc == 0, err
+    assert "<title>run 1 of 2 runs of the thesis suite" in (tmp_path / "run1.html").read_text()
     assert "Traceback" not in err
     doc = one_json(out)
     pid = doc["controllers"]["pid"]

@@ -161,8 +161,10 @@ def test_nominal_avoid_and_swarm_reports_are_those_of_before(tmp_path):
     from agiletrack.core.sim import SimConfig
     from agiletrack.experiments.avoid import AvoidConfig, run_trials
     from agiletrack.experiments.swarm import fly, make_scenario
-    r = run_cli("avoid", "--trials", "1", "--out", "a", "--json", cwd=tmp_path)
+    r = run_cli("avoid", "--trials", "1", "--out", "a", "--json", "--html", "a.html",
+                cwd=tmp_path)
     assert r.returncode == 0, r.stderr
+    assert "<title>avoid: lqi, seed 0," in (tmp_path / "a.html").read_text()  # its replay
     doc = json.loads(r.stdout)
     before = run_trials(lambda: make_controller("lqi"), 1, AvoidConfig(),
                         sim_config=SimConfig())
@@ -170,8 +172,10 @@ def test_nominal_avoid_and_swarm_reports_are_those_of_before(tmp_path):
     for k in ("success_rate", "peak_speed_m_s", "peak_accel_m_s2", "median_peak_speed_m_s"):
         assert doc[k] == before[k], k
     assert doc["runs"][0]["goal_error_m"] == before["runs"][0]["goal_error_m"]
-    r = run_cli("swarm", "--n", "2", "--out", "s", "--json", cwd=tmp_path)
+    r = run_cli("swarm", "--n", "2", "--out", "s", "--json", "--html", "s.html", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
+    assert "<title>lqi: 2 vehicles through the 20 cm circle</title>" in \
+        (tmp_path / "s.html").read_text()
     doc = json.loads(r.stdout)
     sw = fly(make_controller("lqi"), make_scenario(2), config=SimConfig())
     assert doc["plant"] == {"name": "nominal"}

@@ -112,7 +112,7 @@ def test_fly_through_cflib_matches_track(name, firmware, traj_file, tmp_path):
     try:
         r = run_cli("fly", "--uri", sitl.uri, "--trajectory", path, "--controller", name,
                     *QUICK, "--json", "--out", str(tmp_path / "out"),
-                    "--log", str(tmp_path / "fly.csv"),
+                    "--log", str(tmp_path / "fly.csv"), "--html", str(tmp_path / "fly.html"),
                     *(() if firmware == "current" else fw))
     finally:
         summary = sitl.stop()
@@ -151,6 +151,9 @@ def test_fly_through_cflib_matches_track(name, firmware, traj_file, tmp_path):
     on = [r for r in rows if r["phase"] == "track"]
     err = max(abs(float(r["x"]) - float(r["ref_x"])) for r in on)
     assert 0 < err < 0.5  # the reference beside the state, flown close to it
+    # the trajectory leg's figure, and the whole flight's replay in the geofence
+    assert (tmp_path / "out" / "tracking.png").read_bytes()[:4] == b"\x89PNG"
+    assert f": {name} via {sitl.uri}</title>" in (tmp_path / "fly.html").read_text()
 
 
 # ---------------------------------------------------------------- safety

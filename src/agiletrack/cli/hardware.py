@@ -16,6 +16,7 @@ from agiletrack.cli.options import (
     comma_separated,
     firmware_option,
     general,
+    html_option,
     load_checked,
     option,
     parse_floats,
@@ -203,12 +204,14 @@ def sitl(port, host, n, start_xy, spacing_m, firmware, duration_s, pose_loss_aft
 @click.option("--log", "log_file", type=OutputPath(), default=None,
               help="Write a CSV log (track's columns), one row per control cycle.")
 @click.option("--out", type=OutputPath(folder=True), default="agiletrack-fly",
-              show_default=True, help="Folder for metrics.json.")
+              show_default=True,
+              help="Folder for metrics.json and tracking.png (the trajectory leg).")
+@html_option("the whole flight, in the geofence")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thrust_pwm,
         pose_timeout_s, descent_speed_m_s, trip_tilt_deg, max_yawrate_deg_s, hold_s,
         transit_controller, transit_speed_m_s, velocity_tau_s, firmware, connect_timeout_s,
-        dry_run, allow_infeasible, log_file, out, as_json):
+        dry_run, allow_infeasible, log_file, out, html_file, as_json):
     """Fly a trajectory on a Crazyflie (or the sitl) through cflib: take off, track, land."""
     import signal
     from pathlib import Path
@@ -280,8 +283,31 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
     doc["events"] = res.events
     outp = Path(out)
     write_text(outp / "metrics.json", json.dumps(doc, indent=1))
+    wrote = [outp / "metrics.json"]
+    if doc["rms"]["x_cm"] is not None:  # the trajectory leg started
+        from agiletrack.experiments import figures as plots
+        plots.tracking_figure({controller: fl.flight_recording(res.log, res.legs)},
+                              outp / "tracking.png", {controller: doc["rms"]},
+                              title=f"{traj_file}: {controller} via {uri}"
+                                    + (" (dry run)" if dry_run else ""),
+                              span_s=traj.duration_s)
+        wrote.append(outp / "tracking.png")
     if log_file:
         fl.write_flight_log(res.log, log_file, res.legs, traj.yaw_rad)
+        wrote.append(log_file)
+    if html_file:
+        from agiletrack.experiments.replay import (
+            ReplayScene,
+            scene_from_recordings,
+            write_replay_html,
+        )
+        whole = scene_from_recordings({controller: fl.flight_recording(res.log, res.legs,
+                                                                       None)},
+                                      f"{traj_file}: {controller} via {uri}")
+        write_replay_html(ReplayScene(title=whole.title, paths=whole.paths,
+                                      box_m=[env.geofence.lo_m, env.geofence.hi_m]),
+                          html_file)
+        wrote.append(html_file)
     if as_json:
         emit_json(doc)
     else:
@@ -304,7 +330,7 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
             ["missed frames", str(lp["missed_frames"])]]
         print_table(f"{controller} on {traj_file} via {uri} ({doc['firmware']} firmware)"
                     + (" (dry run)" if dry_run else ""), rows)
-        click.echo(f"wrote {outp / 'metrics.json'}" + (f", {log_file}" if log_file else ""))
+        click.echo("wrote " + ", ".join(str(p) for p in wrote))
     if not res.completed:
         say(f"agiletrack: flight ended early: {res.safety_event}")
         sys.exit(1)

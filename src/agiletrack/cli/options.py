@@ -201,6 +201,29 @@ def policy_option(controller: str, policy) -> dict:
 
 
 # --------------------------------------------------------------- other inputs
+def _replay_ready(ctx, param, value):
+    """Callback: with ``--html``, plotly (the ``replay`` extra) must import, before any
+    work starts."""
+    if value is not None:
+        from agiletrack.core.errors import MissingExtraError
+        from agiletrack.experiments.replay import require_plotly
+        try:
+            require_plotly()
+        except MissingExtraError as exc:
+            raise click.BadParameter(str(exc)) from None
+    return value
+
+
+def html_option(what: str):
+    """``--html FILE``: the interactive 3-D replay of ``what`` (checked writable, and
+    plotly present, when the command line is parsed)."""
+    from agiletrack.cli.output import OutputPath
+    return click.option("--html", "html_file", type=OutputPath(), default=None,
+                        callback=_replay_ready,
+                        help=f"Write an interactive 3-D replay of {what}: one HTML file that "
+                             "opens in a browser with no network (extra 'replay').")
+
+
 def positive_int(ctx, param, value):
     """Callback: a count >= 1 where the library's own check names no field."""
     if value is not None and value < 1:

@@ -14,6 +14,7 @@ from agiletrack.cli.options import (
     LibraryDefault,
     check_seed,
     firmware_option,
+    html_option,
     load_checked,
     option,
     plant_choice,
@@ -44,6 +45,7 @@ TRACK_FILES = ("metrics.json", "tracking.png")  # what a track report folder hol
 @click.option("--out", type=OutputPath(folder=True), default="agiletrack-track",
               show_default=True, help="Folder for metrics.json and tracking.png.")
 @click.option("--no-figure", is_flag=True, help="Skip the PNG.")
+@html_option("the flight")
 @click.option("--allow-infeasible", is_flag=True, help="Fly an infeasible trajectory anyway.")
 @firmware_option()
 @option("--physics-hz", type=int, default=None,
@@ -59,8 +61,8 @@ TRACK_FILES = ("metrics.json", "tracking.png")  # what a track report folder hol
               help="Seed of the plant's draw and of its sensing noise (with --plant or "
                    "--domain; the nominal plant draws nothing).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, firmware,
-          physics_hz, control_hz, policy, plant_file, domain, seed, as_json):
+def track(traj_file, controller, log_file, out, no_figure, html_file, allow_infeasible,
+          firmware, physics_hz, control_hz, policy, plant_file, domain, seed, as_json):
     """Fly one trajectory with one controller: metrics, a tracking figure, a log."""
     from pathlib import Path
 
@@ -91,6 +93,11 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, fir
     outp = Path(out)
     if log_file:
         write_log_csv(res.log, log_file, cfg.params, trajectory=traj)
+    if html_file:
+        from agiletrack.experiments.replay import scene_from_recordings, write_replay_html
+        write_replay_html(scene_from_recordings({controller: res.recording},
+                                                f"{traj_file}: {controller}",
+                                                span_s=traj.duration_s), html_file)
     if as_json:
         emit_json(doc)
         return
@@ -106,7 +113,8 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, fir
                 f"{doc['plant']['name']} plant)", rows)
     click.echo(f"wrote {outp / 'metrics.json'}"
                + ("" if no_figure else f", {outp / 'tracking.png'}")
-               + (f", {log_file}" if log_file else ""))
+               + (f", {log_file}" if log_file else "")
+               + (f", {html_file}" if html_file else ""))
 
 
 @click.command()
@@ -132,6 +140,7 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, fir
              "stop 0.5 mm from a wall (stress).")
 @click.option("--run", "figure_run", type=click.IntRange(min=0), default=0, show_default=True,
               help="The run (0..N-1 of the suite) tracking.png draws.")
+@html_option("that run, every tracker")
 @firmware_option()
 @plant_options
 @option("--yes", is_flag=True, help="Run a comparison above {} runs per tracker (its time "
@@ -140,7 +149,7 @@ def track(traj_file, controller, log_file, out, no_figure, allow_infeasible, fir
                                     lambda v: f"{v:,}"))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, figure_run,
-            firmware, plant_file, domain, yes, as_json):
+            html_file, firmware, plant_file, domain, yes, as_json):
     """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1), or on
     the wall-stop stress suite."""
     from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
@@ -183,7 +192,7 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
         doc = run_comparison(names, n=n, seed=seed, out=tmp, progress=progress, config=config,
                              controller_options={name: policy_option(name, policy)
                                                  for name in takers},
-                             suite=suite, figure_run=figure_run)
+                             suite=suite, figure_run=figure_run, html=html_file)
     if as_json:
         emit_json(doc)
         return
@@ -191,4 +200,4 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
     print_table(f"RMS over {doc['suite']['title']} ({doc['firmware']} firmware, {plant} plant)",
                 doc["table"])
     click.echo(f"report written to {out}/ (summary.md, summary.csv, metrics.json, "
-               "tracking.png, rms_distribution.png)")
+               "tracking.png, rms_distribution.png)" + (f"; {html_file}" if html_file else ""))

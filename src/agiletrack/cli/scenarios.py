@@ -14,6 +14,7 @@ from agiletrack.cli.options import (
     check_seed,
     comma_separated,
     firmware_option,
+    html_option,
     option,
     parse_floats,
     plant_choice,
@@ -57,13 +58,14 @@ def _point(value: str, hint: str):
               help="Flown plant body drag = nominal x this (prediction: nominal).")
 @click.option("--out", type=OutputPath(folder=True), default="agiletrack-swarm",
               show_default=True, help="Folder for report.json and the figures.")
+@html_option("every vehicle's flight")
 @firmware_option(help_text="Firmware preset every vehicle runs, in the flight and in the "
                            "timing prediction.")
 @plant_options(extra="The vehicles fly it; the timing prediction keeps the nominal plant "
                      "(the model the trackers believe in).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_scale, out,
-          firmware, plant_file, domain, as_json):
+          html_file, firmware, plant_file, domain, as_json):
     """Time-synchronised pass of N vehicles through a 20 cm circle (thesis §3.1.3)."""
     from pathlib import Path
 
@@ -81,6 +83,9 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
         plots.swarm_figures(report, tmp / "top_view.png", tmp / "xyz.png")
         doc = {k: v for k, v in report.items() if k != "recording"}
         write_text(tmp / "report.json", json.dumps(doc, indent=1))
+    if html_file:
+        from agiletrack.experiments.replay import scene_from_swarm, write_replay_html
+        write_replay_html(scene_from_swarm(report), html_file)
     if as_json:
         emit_json(doc)
         return
@@ -101,7 +106,8 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
                f"{'-' if sep is None else f'{sep:.2f} m'}; conflicts predicted before / after "
                f"scheduling: {len(doc['conflicts_before'])} / {len(doc['conflicts_after'])}")
     outp = Path(out)
-    click.echo(f"wrote {outp / 'report.json'}, {outp / 'top_view.png'}, {outp / 'xyz.png'}")
+    click.echo(f"wrote {outp / 'report.json'}, {outp / 'top_view.png'}, {outp / 'xyz.png'}"
+               + (f", {html_file}" if html_file else ""))
 
 
 @click.command()
@@ -117,11 +123,12 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
 @click.option("--show", "show", type=int, default=None,
               help="The trial (its seed) avoid.png draws; default: the first that failed, "
                    "else the first.")
+@html_option("that trial")
 @firmware_option()
 @plant_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def avoid(trials, controller, density, seed, out, show, firmware, plant_file, domain,
-          as_json):
+def avoid(trials, controller, density, seed, out, show, html_file, firmware, plant_file,
+          domain, as_json):
     """Collision avoidance through a random obstacle field with a 1 m, 20 deg sensor (§3.2.1)."""
     from pathlib import Path
 
@@ -161,6 +168,9 @@ def avoid(trials, controller, density, seed, out, show, firmware, plant_file, do
         pick = show if show is not None else (failed[0] if failed else seed)
         plots.avoid_figure(recorded[pick - seed], tmp / "avoid.png", cfg)
         plots.avoid_trials_figure(recorded, tmp / "avoid_trials.png")
+    if html_file:
+        from agiletrack.experiments.replay import scene_from_avoid, write_replay_html
+        write_replay_html(scene_from_avoid(recorded[pick - seed], controller), html_file)
     if as_json:
         emit_json(doc)
         return
@@ -180,4 +190,4 @@ def avoid(trials, controller, density, seed, out, show, firmware, plant_file, do
                f"{doc['planner_cpu_ms_all_max']:.2f} ms CPU")
     outp = Path(out)
     click.echo(f"wrote {outp / 'report.json'}, {outp / 'avoid.png'} (seed {pick}), "
-               f"{outp / 'avoid_trials.png'}")
+               f"{outp / 'avoid_trials.png'}" + (f", {html_file}" if html_file else ""))

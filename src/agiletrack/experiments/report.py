@@ -126,20 +126,21 @@ REPORT_FILES = ("tracking.png", "rms_distribution.png", "summary.md", "summary.c
 def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # noqa: PLR0913
                    config: SimConfig | None = None, progress=None,
                    controller_options: dict | None = None, suite: str = "thesis",
-                   figure_run: int = REPRESENTATIVE_RUN) -> dict:
+                   figure_run: int = REPRESENTATIVE_RUN, html=None) -> dict:
     """Fly each controller on runs ``seed .. seed+n-1`` of the thesis suite, or on
     the first ``n`` runs of the wall-stop stress suite from thesis seed ``seed`` on
     (``suite="wall-stop"``, :func:`~agiletrack.reference.trajectory.wall_stop_suite`).
 
     Writes the report folder ``out`` (if given): ``summary.md``, ``summary.csv``,
     ``metrics.json``, ``tracking.png`` (one row per tracker, run ``figure_run`` of the
-    ``n``, default ``REPRESENTATIVE_RUN``), ``rms_distribution.png``.  The document's ``firmware``
-    names the preset the vehicles ran (``config.firmware``), its ``plant`` the plant
-    model's ``name`` and, off nominal, the ``model`` (``config.plant``, drawn per run
-    from ``seed``: every controller flies the same draws).  ``progress(name, done,
-    total)`` is called as runs advance.  ``controller_options`` maps a name to
-    keyword arguments of its factory (``{"ppo": {"policy": path}}``).  Returns
-    the metrics document.
+    ``n``, default ``REPRESENTATIVE_RUN``), ``rms_distribution.png``; with ``html``, that
+    run's interactive replay there (:mod:`agiletrack.experiments.replay`).  The
+    document's ``firmware`` names the preset the vehicles ran (``config.firmware``), its
+    ``plant`` the plant model's ``name`` and, off nominal, the ``model``
+    (``config.plant``, drawn per run from ``seed``: every controller flies the same
+    draws).  ``progress(name, done, total)`` is called as runs advance.
+    ``controller_options`` maps a name to keyword arguments of its factory
+    (``{"ppo": {"policy": path}}``).  Returns the metrics document.
     """
     if not isinstance(n, (int, np.integer)) or n < 1:
         raise ConfigError(f"run_comparison.n: must be a positive integer, got {n!r}")
@@ -180,6 +181,12 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # 
     }
     table = comparison_table(summaries, thesis=suite == "thesis")
     doc["table"] = table
+    figure_title = f"run {rep} of {doc['suite']['title']} (seed {seeds[rep]})"
+    if html is not None:
+        from agiletrack.experiments.replay import scene_from_recordings, write_replay_html
+        write_replay_html(scene_from_recordings({k: r.recording for k, r in results.items()},
+                                                figure_title, span_s=trajs[rep].duration_s),
+                          html)
     if out is not None:
         from pathlib import Path
 
@@ -192,8 +199,7 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # 
         plots.tracking_figure({k: r.recording for k, r in results.items()},
                               out / "tracking.png",
                               {k: r.run_metrics(rep)["rms"] for k, r in results.items()},
-                              title=f"run {rep} of {doc['suite']['title']} (seed {seeds[rep]}); "
-                                    "error panels share one scale",
+                              title=f"{figure_title}; error panels share one scale",
                               span_s=trajs[rep].duration_s)
         plots.rms_distribution_figure(results, out / "rms_distribution.png")
         write_text(out / "summary.md", _markdown(table, doc["suite"]["title"],

@@ -1348,6 +1348,25 @@ def flight_metrics(log: dict, track_leg: Leg, track_index: int, controller: str,
 FLIGHT_LOG_EXTRA = ("leg", "phase")
 
 
+def flight_recording(log: dict, legs, leg: str = "track") -> dict:
+    """The rows of ``log`` in the mission leg named ``leg`` as a recording of one
+    vehicle (``t_s`` from the leg's start, ``state`` ``(T, 1, 12)``, ``ref_pos_m`` and
+    ``ref_vel_m_s`` ``(T, 1, 3)``), as :func:`agiletrack.experiments.figures.tracking_figure`
+    draws; every row with ``leg=None`` (the whole flight, ``t_s`` as logged; no
+    reference outside the mission: NaN)."""
+    if leg is None:
+        sel = np.arange(log["t_s"].shape[0])
+    else:
+        index = list(legs).index(leg) if leg in legs else -1
+        sel = np.flatnonzero((log["leg"] == index) & (log["mode"] == Mode.MISSION))
+    t = log["t_s"][sel]
+    if leg is not None and t.size:
+        t = t - t[0]
+    return {"t_s": t, "state": log["x"][sel][:, None, :],
+            "ref_pos_m": log["ref"][sel, 0][:, None, :],
+            "ref_vel_m_s": log["ref"][sel, 1][:, None, :]}
+
+
 def write_flight_log(log: dict, path, legs=(), yaw_rad: float = 0.0) -> None:
     """The flight log, one row per control cycle: ``track --log``'s columns (``t`` from
     the first setpoint; motor speeds are not measured off board: NaN), the reference
