@@ -112,7 +112,7 @@ def test_bad_scenes_are_refused_naming_the_field(kw, field):
 
 def test_bad_paths_are_refused_naming_the_field():
     t = np.linspace(0, 1, 5)
-    with pytest.raises(ConfigError, match="ReplayPath.flown_m"):
+    with pytest.raises(ConfigError, match=r"ReplayPath\.flown_m"):
         ReplayPath(name="a", t_s=t, flown_m=np.zeros((4, 3)), ref_m=np.zeros((5, 3)))
     with pytest.raises(ConfigError, match="must increase"):
         ReplayPath(name="a", t_s=t[::-1], flown_m=np.zeros((5, 3)), ref_m=np.zeros((5, 3)))
