@@ -17,6 +17,9 @@ def cli_env() -> dict:
     """The environment of a command under test: no display needed for figures."""
     env = dict(os.environ)
     env["MPLBACKEND"] = "Agg"
+    # what a command prints must not depend on the kernel cache's state (a cold cache adds
+    # the compile notes, tested in tests/cli/test_output.py)
+    env["AGILETRACK_COMPILE_NOTE"] = "0"
     return env
 
 

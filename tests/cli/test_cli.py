@@ -237,6 +237,7 @@ def test_html_is_checked_before_any_work(files, tmp_path):
                "main()")
     r = subprocess.run([sys.executable, "-c", blocked, "track", "--trajectory", name,
                         "--html", "r.html", "--out", "o"], cwd=tmp_path, capture_output=True,
+                       env=cli_env(),
                        text=True, timeout=120, check=False)
     line = assert_clean_error(r.returncode, r.stdout, r.stderr, "--html",
                               "pip install \"agiletrack[replay]\"")

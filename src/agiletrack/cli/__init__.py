@@ -63,9 +63,25 @@ def _bad_input(text: str):
     sys.exit(EXIT_BAD_INPUT)
 
 
+def _note(text: str) -> None:
+    click.echo(f"agiletrack: note: {text}", err=True)
+
+
+# decision: AGILETRACK_COMPILE_NOTE=0 silences the compile notes (the tests set it, so that
+# what a command prints does not depend on the state of the kernel cache)
+COMPILE_NOTE_ENV = "AGILETRACK_COMPILE_NOTE"
+
+
 def main(argv=None) -> None:
     """Console entry point: bad input is one line and exit 2; a bug is its traceback
-    and a request to report it, exit 3 (module doc)."""
+    and a request to report it, exit 3 (module doc).  The first kernel compilation of
+    a run is said on stderr, and at a successful end how many compiled in how long
+    (:mod:`agiletrack.core.compiling`)."""
+    import os
+
+    from agiletrack.core import compiling
+    if os.environ.get(COMPILE_NOTE_ENV, "1") != "0":
+        compiling.announce(_note)
     try:
         rv = cli.main(args=argv, prog_name="agiletrack", standalone_mode=False)
     except click.exceptions.Exit as e:
@@ -81,6 +97,10 @@ def main(argv=None) -> None:
         traceback.print_exc()
         click.echo(BUG_REPORT, err=True)
         sys.exit(EXIT_BUG)
+    kernels, seconds = compiling.compiled()
+    if kernels and os.environ.get(COMPILE_NOTE_ENV, "1") != "0":
+        _note(f"compiled {kernels} kernels in {seconds:.1f} s; later runs load them from "
+              "the cache")
     sys.exit(rv if isinstance(rv, int) else 0)
 
 

@@ -19,7 +19,10 @@ import os
 from pathlib import Path
 
 import numba
+import numba.core.event
 from numba import njit
+
+from agiletrack.core import compiling
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 
@@ -44,6 +47,19 @@ def _cache_dir() -> str:
 
 
 numba.config.CACHE_DIR = _cache_dir()
+
+
+class _CompileWatch(numba.core.event.Listener):
+    """numba's real compilations (cache misses) to :mod:`agiletrack.core.compiling`."""
+
+    def on_start(self, event) -> None:
+        compiling.compile_started(numba.config.CACHE_DIR)
+
+    def on_end(self, event) -> None:
+        compiling.compile_ended()
+
+
+numba.core.event.register("numba:compile", _CompileWatch())
 
 
 def _leaf_options() -> dict:
