@@ -293,7 +293,7 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
                               span_s=traj.duration_s)
         wrote.append(outp / "tracking.png")
     if log_file:
-        fl.write_flight_log(res.log, log_file, res.legs, traj.yaw_rad)
+        fl.write_flight_log(res.log, log_file, res.legs)
         wrote.append(log_file)
     if html_file:
         from agiletrack.experiments.replay import (

@@ -59,7 +59,7 @@ from agiletrack.control.attitude_model import (
     push_newest,
     reduced_step,
 )
-from agiletrack.control.base import Controller, Reference
+from agiletrack.control.base import Controller, Reference, yaw_hold
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from agiletrack.core import dynamics as dyn
 from agiletrack.core import firmware as fwm
@@ -568,7 +568,9 @@ class CEMController(Controller):
             self.ref_table[i, :, 2:4] = r[:, 1, 0:2]
             # flatness attitude of the reference (first plan and new knots)
             acc = r[:, 2, 0:2] + drag_c * r[:, 1, 0:2] * np.abs(r[:, 1, 0:2])
-            fwd, left = yaw_frame(tr.yaw_rad, acc[:, 0], acc[:, 1])
+            # the reference's own yaw along it (a yaw spline), else its constant
+            yaw = tr.yaw(tr.t_start_s + k) if tr.turns else tr.yaw_rad
+            fwd, left = yaw_frame(yaw, acc[:, 0], acc[:, 1])
             self.ff_table[i, :, 1] = np.arctan2(fwd, g)
             self.ff_table[i, :, 0] = -np.arctan2(left * np.cos(self.ff_table[i, :, 1]), g)
         self.spacing = H / (c.n_knots - 1)
@@ -705,7 +707,8 @@ class CEMController(Controller):
         est = state.copy()
         est[:, TILT] = self.hist_y[:, :, 0]
         sp = from_attitude_altitude(phi, theta, est, self.hold, ref.pos_m[:, 2],
-                                    ref.vel_m_s[:, 2], ref.acc_m_s2[:, 2])
+                                    ref.vel_m_s[:, 2], ref.acc_m_s2[:, 2],
+                                    yaw_hold(ref, state[:, PSI]))
         if self._full:
             self._shadow.set_state(state)
             self._shadow.step(sp)

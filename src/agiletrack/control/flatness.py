@@ -158,8 +158,11 @@ def reference_ahead(ref, tau_s: float):
         return ref
     t = tau_s
     p, v, a, j, s = ref.pos_m, ref.vel_m_s, ref.acc_m_s2, ref.jerk_m_s3, ref.snap_m_s4
+    yaw = ref.yaw_rad  # a turning vehicle's yaw goes on at its rate
+    if ref.turning is not None:
+        yaw = np.where(ref.turning, yaw + t * ref.yaw_rate_rad_s, yaw)
     return dataclasses.replace(
-        ref, t_s=ref.t_s + t,
+        ref, t_s=ref.t_s + t, yaw_rad=yaw,
         pos_m=p + t * (v + t / 2 * (a + t / 3 * (j + t / 4 * s))),
         vel_m_s=v + t * (a + t / 2 * (j + t / 3 * s)),
         acc_m_s2=a + t * (j + t / 2 * s),

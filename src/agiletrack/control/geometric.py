@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agiletrack.control.base import Controller, Reference
+from agiletrack.control.base import Controller, Reference, yaw_rate_feedforward
 from agiletrack.control.flatness import (
     acceleration_estimate,
     clip_tilt,
@@ -192,4 +192,5 @@ class GeometricController(Controller):
         self.saturated |= thrust > self.max_thrust_n
         self.thrust_prev_n = np.minimum(thrust, self.max_thrust_n)
         yaw_err = wrap_angle(ref.yaw_rad - state[:, PSI])
-        return from_thrust_attitude(thrust, phi, theta, c.yaw_kp_1_s * yaw_err, p, self.firmware)
+        r = yaw_rate_feedforward(ref, c.yaw_kp_1_s * yaw_err)
+        return from_thrust_attitude(thrust, phi, theta, r, p, self.firmware)

@@ -32,7 +32,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from agiletrack.control.base import Controller, Reference
+from agiletrack.control.base import Controller, Reference, yaw_rate_feedforward
 from agiletrack.control.estimation import StateFilter, StateFilterConfig
 from agiletrack.control.flatness import (
     acceleration_estimate,
@@ -256,10 +256,12 @@ class LQRController(Controller):
         return e
 
     def feed_forward(self, ref: Reference) -> np.ndarray:
-        """``u^r`` (Eq. 3.14) with the lead on jerk and snap, ``(N, 4)``."""
+        """``u^r`` (Eq. 3.14) with the lead on jerk and snap, ``(N, 4)``; its yaw rate is
+        the reference's (a yaw spline's; zero for a constant yaw)."""
         u = np.zeros((ref.pos_m.shape[0], 4))
         u[:, 0:3] = ref.acc_m_s2 + self.lead_s * ref.jerk_m_s3 + self.lead2_s2 * ref.snap_m_s4
         u[:, 2] += self.params.gravity_m_s2
+        u[:, 3] = yaw_rate_feedforward(ref, u[:, 3])
         return u
 
     def command(self, state, u) -> np.ndarray:

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agiletrack.control.base import Controller, Reference
+from agiletrack.control.base import Controller, Reference, yaw_hold
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.frames import yaw_frame
 from agiletrack.core.params import ALTITUDE, AltitudeGains
@@ -76,4 +76,4 @@ class PIDController(Controller):
         phi_deg = np.clip(-left, -lim, lim)      # +roll accelerates to the right (-y)
         return from_attitude_altitude(np.radians(phi_deg), np.radians(theta_deg), state,
                                       self.hold, ref.pos_m[:, 2], ref.vel_m_s[:, 2],
-                                      ref.acc_m_s2[:, 2])
+                                      ref.acc_m_s2[:, 2], yaw_hold(ref, state[:, PSI]))

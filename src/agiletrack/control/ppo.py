@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agiletrack.control.base import Controller, Reference
+from agiletrack.control.base import Controller, Reference, yaw_hold
 from agiletrack.control.observation import (
     OBS_SIZE,
     ObservationMode,
@@ -45,6 +45,7 @@ from agiletrack.core._jit import leaf
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.setpoints import AltitudeHold, from_attitude_altitude, from_thrust_attitude
 from agiletrack.core.sim import SimConfig
+from agiletrack.core.state import PSI
 
 POLICY_FORMAT = "agiletrack.ppo-policy/1"
 # thesis preset, trained by the default command: under the realistic domain after a nominal
@@ -311,7 +312,8 @@ class PPOController(Controller):
             a = self.shield.filter(state, a)
             a[bad] = 0.0
         sp = from_attitude_altitude(a[:, 0], a[:, 1], state, self._hold, ref.pos_m[:, 2],
-                                    ref.vel_m_s[:, 2], ref.acc_m_s2[:, 2])
+                                    ref.vel_m_s[:, 2], ref.acc_m_s2[:, 2],
+                                    yaw_hold(ref, state[:, PSI]))
         bad |= ~np.all(np.isfinite(sp), axis=1) | ~np.all(np.isfinite(a), axis=1)
         if bad.any():  # a non-finite state or action: level, never NaN to the motors
             a[bad] = 0.0

@@ -216,6 +216,9 @@ class ClosedLoop:
         #: samples of the longest span, inclusive of its end
         self.n_samples = int(self.last_sample.max()) + 1
         self.yaw_rad = np.array([tr.yaw_rad for tr in trajs], dtype=float)
+        turns = np.array([tr.turns for tr in trajs], dtype=bool)
+        #: the vehicles whose trajectory has a yaw spline, or None when none has
+        self.turning = turns if turns.any() else None
         self._boxes = np.stack([bounds_box(tr) for tr in trajs])  # (N, 2, 3)
 
         sim = self.sim = Simulator(n, config, seed=self.seed, plant_draw=self.plant_draw)
@@ -289,7 +292,14 @@ class ClosedLoop:
             active = self._k < self.last_sample
             if self._rec is not None:
                 active[self._rec["vehicles"]] = True
-        ref = Reference.from_samples(t_s, samples, self.yaw_rad, active)
+        yaw, rate = self.yaw_rad, None
+        if self.turning is not None:  # the yaw splines sampled at t_s, the rest as they are
+            yaw, rate = yaw.copy(), np.zeros(self.n)
+            for i in np.flatnonzero(self.turning):
+                tr = self.trajectories[i]
+                yaw[i] = tr.yaw(tr.t_start_s + t_s)[0]
+                rate[i] = tr.yaw(tr.t_start_s + t_s, 1)[0]
+        ref = Reference.from_samples(t_s, samples, yaw, active, rate, self.turning)
         t0 = time.perf_counter()
         sp = self.controller(self.obs, ref)
         self._ctrl_ms.append((time.perf_counter() - t0) * 1e3 / self.n)
@@ -390,7 +400,7 @@ def write_log_csv(log: dict, path, params=None, vehicle: int = 0, trajectory=Non
     if trajectory is not None:
         t = trajectory.t_start_s + np.asarray(log["t_s"], dtype=float)
         cols += [trajectory.evaluate(t, 0), trajectory.evaluate(t, 1),
-                 np.full((t.size, 1), trajectory.yaw_rad)]
+                 trajectory.yaw(t)[:, None]]
         header = LOG_COLUMNS + REF_LOG_COLUMNS
     table = np.column_stack(cols)
     with atomic_path(path, ".csv") as tmp:

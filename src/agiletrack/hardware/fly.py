@@ -825,6 +825,7 @@ class Cycle:
     pose_recv_s: float  # arrival of the newest pose (the clock of FlightLoop)
     control_s: float  # time spent in the command
     fresh: bool  # a new pose came this cycle
+    ref_yaw_rad: float = math.nan  # the reference yaw flown, NaN without a reference
 
 
 class FlightLoop:
@@ -871,6 +872,7 @@ class FlightLoop:
         self.k = 0  # the cycle number
         self.leg_i = 0  # mission leg ...
         self.leg_j = 0  # ... and its cycle (the descent's cycle in DESCENT)
+        self.ref_yaw_rad = math.nan  # the reference yaw of the leg flown this cycle
         self.descent: Leg | None = None
         self.blind: BlindDescent | None = None
         self.stop_left = self.n_stop
@@ -947,7 +949,8 @@ class FlightLoop:
                       yawrate_deg_s=float(sp[2]), thrust_pwm=thrust, mode=self.mode,
                       leg=self.leg_i if self.mode == Mode.MISSION else -1, ref=ref,
                       state=x.copy(), flags=self.flags, pose_recv_s=self.last_recv_s,
-                      control_s=control_s, fresh=sample is not None)
+                      control_s=control_s, fresh=sample is not None,
+                      ref_yaw_rad=self.ref_yaw_rad if ref is not None else math.nan)
         self.k += 1
         if self.mode == Mode.STOP:
             self.stop_left -= 1
@@ -1064,7 +1067,16 @@ class FlightLoop:
         if leg is None:
             return np.zeros(4), None
         ref = leg.ref[self.leg_j]
-        r = Reference.from_samples(self.leg_j * self.dt_s, ref[None], np.array([leg.traj.yaw_rad]))
+        tr, t_leg = leg.traj, self.leg_j * self.dt_s
+        if tr.turns:  # a yaw spline: its yaw and yaw rate at the leg's time
+            at = tr.t_start_s + t_leg
+            yaw = tr.yaw(at)
+            r = Reference.from_samples(t_leg, ref[None], yaw, None, tr.yaw(at, 1),
+                                       np.array([True]))
+        else:
+            yaw = np.array([tr.yaw_rad])
+            r = Reference.from_samples(t_leg, ref[None], yaw)
+        self.ref_yaw_rad = float(yaw[0])
         sp = np.asarray(leg.controller(x[None, :].copy(), r), dtype=float)[0].copy()
         if leg.name in LANDING_LEGS and self._touched_down(ref, x):
             self.completed = self.mode == Mode.MISSION
@@ -1215,8 +1227,8 @@ class FlightLog:
     """The per-cycle flight log, preallocated for ``capacity`` cycles (nothing is
     allocated in flight); :meth:`as_dict` gives the rows written so far."""
 
-    COLUMNS = ("t_s", "x", "ref", "setpoint", "mode", "leg", "cycle_s", "pose_age_s",
-               "latency_s", "control_s", "flags", "fresh")
+    COLUMNS = ("t_s", "x", "ref", "ref_yaw", "setpoint", "mode", "leg", "cycle_s",
+               "pose_age_s", "latency_s", "control_s", "flags", "fresh")
 
     def __init__(self, capacity: int):
         self.capacity = capacity
@@ -1224,6 +1236,7 @@ class FlightLog:
         self.t_s = np.full(capacity, np.nan)
         self.x = np.full((capacity, N_STATE), np.nan)
         self.ref = np.full((capacity, 2, 3), np.nan)  # reference position and velocity
+        self.ref_yaw = np.full(capacity, np.nan)  # reference yaw [rad] (NaN: none)
         self.setpoint = np.zeros((capacity, N_SETPOINT))  # as sent
         self.mode = np.zeros(capacity, dtype=np.int8)
         self.leg = np.full(capacity, -1, dtype=np.int16)
@@ -1245,6 +1258,7 @@ class FlightLog:
         self.x[n] = c.state
         if c.ref is not None:
             self.ref[n] = c.ref[0:2]
+        self.ref_yaw[n] = c.ref_yaw_rad
         self.setpoint[n] = (c.roll_deg, c.pitch_deg, c.yawrate_deg_s, c.thrust_pwm)
         self.mode[n] = c.mode
         self.leg[n] = c.leg
@@ -1367,10 +1381,11 @@ def flight_recording(log: dict, legs, leg: str = "track") -> dict:
             "ref_vel_m_s": log["ref"][sel, 1][:, None, :]}
 
 
-def write_flight_log(log: dict, path, legs=(), yaw_rad: float = 0.0) -> None:
+def write_flight_log(log: dict, path, legs=()) -> None:
     """The flight log, one row per control cycle: ``track --log``'s columns (``t`` from
     the first setpoint; motor speeds are not measured off board: NaN), the reference
-    flown (position, velocity, ``yaw_rad``; empty outside the mission), then the leg
+    flown (position, velocity, yaw: each leg's own, a yaw spline's along the trajectory;
+    empty outside the mission), then the leg
     index and the phase: the leg's name in ``legs`` during the mission, else the mode
     (``unlock``, ``descent``, ``blind-descent``, ``stop``).  Written atomically."""
     import csv
@@ -1379,7 +1394,7 @@ def write_flight_log(log: dict, path, legs=(), yaw_rad: float = 0.0) -> None:
     n = log["t_s"].shape[0]
     ref = log["ref"].reshape(n, 6)
     table = np.column_stack([log["t_s"], log["x"], np.full((n, 4), np.nan), log["setpoint"],
-                             ref, np.where(np.isnan(ref[:, 0]), np.nan, yaw_rad)])
+                             ref, log["ref_yaw"]])
     with atomic_path(path, ".csv") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(LOG_COLUMNS + REF_LOG_COLUMNS + FLIGHT_LOG_EXTRA)

@@ -26,7 +26,7 @@ from agiletrack.reference.spline import (
 )
 
 _CSV_REQUIRED = ("t", "x", "y", "z")
-_CSV_OPTIONAL = ("vx", "vy", "vz", "ax", "ay", "az")
+_CSV_OPTIONAL = ("vx", "vy", "vz", "ax", "ay", "az", "yaw", "yawrate")
 
 # decision: uav_trajectories files are relative to the take-off point (Crazyswarm flies
 # them with relative=True from where the vehicle hovers); agiletrack puts that point in
@@ -39,7 +39,8 @@ POLY_MAX_COEFFS = 8
 # pieces must join within these (the published files round coefficients to 1e-6)
 POLY_JOIN_TOL_M = 1e-3
 POLY_JOIN_TOL_M_S = 1e-2
-POLY_YAW_TOL_RAD = 1e-6
+POLY_JOIN_TOL_RAD = 1e-3  # a turning yaw's pieces join within this (decision: as position's)
+POLY_YAW_TOL_RAD = 1e-6  # a yaw whose coefficients move less than this is one constant
 WAYPOINTS_DT_S = 0.1  # waypoint CSV written: a row every this many seconds, and the end
 
 
@@ -47,7 +48,7 @@ class FileFormat(enum.Enum):
     """Trajectory file formats."""
 
     BSPLINE = "bspline"  # agiletrack.bspline/1 JSON
-    WAYPOINTS = "waypoints"  # t,x,y,z[,vx,vy,vz][,ax,ay,az] CSV
+    WAYPOINTS = "waypoints"  # t,x,y,z[,vx,vy,vz][,ax,ay,az][,yaw] CSV
     POLY = "poly"  # uav_trajectories piecewise polynomials, CSV
 
 
@@ -129,6 +130,7 @@ def _moved(traj: Trajectory, offset: np.ndarray) -> Trajectory:
     if not np.any(offset):
         return traj
     return Trajectory(traj.knots_s, traj.control_points_m + offset, yaw_rad=traj.yaw_rad,
+                      yaw_control_points_rad=traj.yaw_control_points_rad,
                       source=traj.source)  # a clamped spline moves with its control points
 
 
@@ -182,6 +184,19 @@ def _load_csv(rows: list, src: str, fit: CsvFit, n_control_points,
         raise TrajectoryError(src, "t", f"row {bad[0] + 3}: times must be strictly increasing")
     pos = data[:, [col["x"], col["y"], col["z"]]] + offset
     groups = {}
+    yaw = rate = None
+    if "yawrate" in col and "yaw" not in col:
+        raise TrajectoryError(src, "yawrate", "needs a yaw column")
+    if "yawrate" in col:
+        rate = data[:, col["yawrate"]]  # blank: free there
+    if "yaw" in col:
+        yaw = data[:, col["yaw"]]
+        if np.isnan(yaw).any():
+            raise TrajectoryError(src, "yaw", f"row {int(np.flatnonzero(np.isnan(yaw))[0]) + 2}: "
+                                  "blank; a yaw column gives the yaw at every waypoint")
+        if fit is CsvFit.LSQ:
+            raise TrajectoryError(src, "yaw", "a least-squares fit takes positions only "
+                                  "(interpolate to follow a yaw)")
     for names in (("vx", "vy", "vz"), ("ax", "ay", "az")):
         present = [n for n in names if n in col]
         if present and fit is CsvFit.LSQ:
@@ -203,7 +218,8 @@ def _load_csv(rows: list, src: str, fit: CsvFit, n_control_points,
         return traj, info
     if n_control_points is not None:
         raise ConfigError("n_control_points: only for a least-squares fit (fit='lsq')")
-    traj = interpolate_waypoints(t, pos, groups.get("v"), groups.get("a"), source=src)
+    traj = interpolate_waypoints(t, pos, groups.get("v"), groups.get("a"), yaw_rad=yaw,
+                                 yaw_rate_rad_s=rate, source=src)
     info["max_deviation_m"] = float(np.linalg.norm(traj.evaluate(t) - pos, axis=1).max())
     return traj, info
 
@@ -256,12 +272,17 @@ def _load_poly(rows: list, src: str, offset: np.ndarray) -> tuple[Trajectory, di
                                       f"{what} jumps by {gap:.4g} {unit} (more than {tol:g})")
     turning = ((np.abs(yaw[:, 1:]).max(axis=1, initial=0.0) > POLY_YAW_TOL_RAD)
                | (np.abs(yaw[:, 0] - yaw[0, 0]) > POLY_YAW_TOL_RAD))
-    if turning.any():
-        raise TrajectoryError(src, f"row {int(np.argmax(turning)) + 2}", "yaw changes along "
-                              "the file; an agiletrack trajectory holds one yaw (yaw^0 of every "
-                              "row, the rest zero)")
+    for p in range(len(dur) - 1) if turning.any() else ():  # a yaw that turns: its joins
+        at = breaks[p + 1: p + 2]
+        gap = abs(float(evaluate_pieces(breaks[p:p + 2], yaw[p:p + 1, None], at)[0, 0]
+                        - evaluate_pieces(breaks[p + 1:p + 3], yaw[p + 1:p + 2, None], at)[0, 0]))
+        if gap > POLY_JOIN_TOL_RAD:
+            raise TrajectoryError(src, f"row {p + 3}", f"does not join the piece before: yaw "
+                                  f"jumps by {gap:.4g} rad (more than {POLY_JOIN_TOL_RAD:g})")
     shifted = xyz.copy()
     shifted[:, :, 0] += offset
+    if turning.any():  # the yaw a fourth axis of the fit: a yaw spline
+        shifted = np.concatenate([shifted, yaw[:, None, :]], axis=1)
     traj, worst = fit_pieces(breaks, shifted, yaw_rad=float(yaw[0, 0]), source=src)
     return traj, {"format": FileFormat.POLY.value, "rows": len(dur),
                   "max_deviation_m": worst}
@@ -296,14 +317,17 @@ def trajectory_text(traj: Trajectory, fmt: FileFormat | str, *,
     if fmt is FileFormat.POLY:
         dur, coeffs = to_pieces(traj)
         coeffs = coeffs.copy()
-        coeffs[:, :, 0] -= np.array(POLY_ORIGIN_M)
+        coeffs[:, :3, 0] -= np.array(POLY_ORIGIN_M)
         n = POLY_MAX_COEFFS
         lines = [",".join(_poly_header(n))]
         for d, c in zip(dur, coeffs, strict=True):
             cells = [d]
             for axis in range(3):
                 cells += list(c[axis]) + [0.0] * (n - c.shape[1])
-            cells += [traj.yaw_rad] + [0.0] * (n - 1)
+            if traj.turns:  # the yaw spline's own pieces
+                cells += list(c[3]) + [0.0] * (n - c.shape[1])
+            else:
+                cells += [traj.yaw_rad] + [0.0] * (n - 1)
             lines.append(",".join(repr(float(v)) for v in cells))
         return "\n".join(lines) + "\n"
     if not (math.isfinite(dt_s) and dt_s > 0):
@@ -312,9 +336,12 @@ def trajectory_text(traj: Trajectory, fmt: FileFormat | str, *,
     t = np.append(traj.t_start_s + dt_s * np.arange(n), traj.t_end_s)
     t = t[np.concatenate((np.diff(t) > 1e-9, [True]))]
     ref = traj.reference(t)
-    lines = [",".join(_CSV_REQUIRED + _CSV_OPTIONAL)]
+    columns = _CSV_REQUIRED + _CSV_OPTIONAL  # the yaw column only for a yaw spline
+    yaw = np.column_stack([traj.yaw(t), traj.yaw(t, 1)]) if traj.turns else None
+    lines = [",".join(columns if traj.turns else columns[:-2])]
     for k in range(t.size):
-        vals = (t[k], *ref["pos_m"][k], *ref["vel_m_s"][k], *ref["acc_m_s2"][k])
+        vals = (t[k], *ref["pos_m"][k], *ref["vel_m_s"][k], *ref["acc_m_s2"][k],
+                *(() if yaw is None else yaw[k]))
         lines.append(",".join(repr(float(v)) for v in vals))
     return "\n".join(lines) + "\n"
 

@@ -69,6 +69,12 @@ class Trajectory:
     ``knots_s`` (M,) absolute times [s], ``control_points_m`` (n, 3) [m],
     ``M == n + degree + 1``; first and last knots repeated ``degree + 1``
     times (Eq. 2.23), interior knots strictly increasing (C^4).  Immutable.
+
+    Yaw: one constant ``yaw_rad``, or a yaw spline, ``yaw_control_points_rad`` (n,)
+    [rad] on the same knots and degree (a yaw rate for the trackers to feed forward).
+    A yaw spline whose control points are all equal is that constant: such a
+    trajectory is a constant-yaw one in every respect (:attr:`turns` is false).
+    ``yaw_rad`` is then the yaw at the start.
     """
 
     __slots__ = (
@@ -76,15 +82,17 @@ class Trajectory:
         "_splines",
         "_t0",
         "_t1",
+        "_yaw_splines",
         "control_points_m",
         "degree",
         "knots_s",
         "source",
+        "yaw_control_points_rad",
         "yaw_rad",
     )
 
     def __init__(self, knots_s, control_points_m, *, degree=DEGREE, yaw_rad=0.0,
-                 source="<memory>"):
+                 yaw_control_points_rad=None, source="<memory>"):
         src = str(source)
         if not is_int(degree) or int(degree) != DEGREE:
             raise TrajectoryError(src, "degree", f"must be the integer {DEGREE}, got {degree!r}")
@@ -127,6 +135,18 @@ class Trajectory:
 
         if not is_real(yaw_rad) or not math.isfinite(float(yaw_rad)):
             raise TrajectoryError(src, "yaw", f"must be a finite number, got {yaw_rad!r}")
+        yaw_cp = None
+        if yaw_control_points_rad is not None:
+            yaw_cp = _float_array(yaw_control_points_rad, src, "yaw", "yaw control points")
+            if yaw_cp.shape != (n,) or not np.all(np.isfinite(yaw_cp)):
+                raise TrajectoryError(src, "yaw", f"a yaw spline needs {n} finite control "
+                                      f"points (one per position control point), got shape "
+                                      f"{yaw_cp.shape}")
+            yaw_rad = float(yaw_cp[0])  # clamped: the spline starts at its first point
+            if np.all(yaw_cp == yaw_cp[0]):
+                yaw_cp = None  # a constant: flown exactly as a constant-yaw trajectory
+            else:
+                yaw_cp.setflags(write=False)
 
         knots.setflags(write=False)
         cp.setflags(write=False)
@@ -134,6 +154,8 @@ class Trajectory:
         self.control_points_m = cp
         self.degree = p
         self.yaw_rad = float(yaw_rad)
+        self.yaw_control_points_rad = yaw_cp
+        self._yaw_splines = None if yaw_cp is None else [BSpline(knots, yaw_cp, p), None, None]
         self.source = src
         self._t0, self._t1 = t0, t1
         # Eq. 2.24: derivative k is itself a B-spline of degree p - k (made when first used:
@@ -157,6 +179,28 @@ class Trajectory:
     @property
     def n_control_points(self) -> int:
         return self.control_points_m.shape[0]
+
+    @property
+    def turns(self) -> bool:
+        """Whether the yaw changes along the trajectory (a yaw spline)."""
+        return self.yaw_control_points_rad is not None
+
+    def yaw(self, t_s, order: int = 0) -> np.ndarray:
+        """``psi^(order)(t)`` (T,): yaw [rad], yaw rate [rad/s] or yaw acceleration
+        [rad/s^2].  Outside the span the yaw holds its end value, its derivatives zero;
+        a constant-yaw trajectory gives ``yaw_rad`` and zeros."""
+        if not is_int(order) or not 0 <= order <= 2:
+            raise ConfigError(f"yaw order must be an integer in 0..2, got {order!r}")
+        t = self._times(t_s)
+        if self._yaw_splines is None:
+            return np.full(t.shape, self.yaw_rad) if order == 0 else np.zeros(t.shape)
+        spline = self._yaw_splines[order]
+        if spline is None:
+            spline = self._yaw_splines[order] = self._yaw_splines[0].derivative(order)
+        out = spline(np.clip(t, self._t0, self._t1))
+        if order > 0:
+            out[(t < self._t0) | (t > self._t1)] = 0.0
+        return out
 
     def __repr__(self) -> str:
         return (f"Trajectory(n_control_points={self.n_control_points}, "
@@ -231,20 +275,25 @@ class Trajectory:
             raise ConfigError(f"time-scale factor must be finite and > 0, got {factor!r}")
         knots = self._t0 + (self.knots_s - self._t0) * float(factor)
         return Trajectory(knots, self.control_points_m, degree=self.degree,
-                          yaw_rad=self.yaw_rad, source=self.source)
+                          yaw_rad=self.yaw_rad, yaw_control_points_rad=self.yaw_control_points_rad,
+                          source=self.source)
 
     # ------------------------------------------------------------- file I/O
     def to_dict(self) -> dict:
-        """File document (docs/spec.md §7); floats round-trip bit-exactly through JSON."""
+        """File document (docs/spec.md §7); floats round-trip bit-exactly through JSON.
+        ``yaw``: the constant, or the yaw spline's control points."""
+        yaw = (self.yaw_rad if self.yaw_control_points_rad is None else
+               [float(v) for v in self.yaw_control_points_rad])
         return {"format": FORMAT_TAG, "degree": self.degree,
                 "knots": [float(u) for u in self.knots_s],
                 "control_points": [[float(v) for v in row] for row in self.control_points_m],
-                "yaw": self.yaw_rad}
+                "yaw": yaw}
 
     @classmethod
     def from_dict(cls, d, source="<memory>") -> Trajectory:
-        """Build from a file document (docs/spec.md §7); ``yaw`` is optional (default 0).
-        Unknown keys are ignored."""
+        """Build from a file document (docs/spec.md §7); ``yaw`` is optional (default 0):
+        a number, or a list of yaw control points [rad], one per position control point
+        (a yaw spline on the same knots).  Unknown keys are ignored."""
         src = str(source)
         if not isinstance(d, dict):
             raise TrajectoryError(src, "document", f"must be a JSON object, got {type(d).__name__}")
@@ -268,8 +317,13 @@ class Trajectory:
             raise TrajectoryError(src, "control_points",
                                   f"point {i} has {len(cps[i])} coordinates, expected 3")
         yaw = d.get("yaw", 0.0)
+        if isinstance(yaw, list):
+            if not all(is_real(v) for v in yaw):
+                raise TrajectoryError(src, "yaw", "a yaw spline must be a list of numbers")
+            return cls(knots, cps, degree=degree, yaw_control_points_rad=yaw, source=src)
         if not is_real(yaw):
-            raise TrajectoryError(src, "yaw", f"must be a number, got {yaw!r}")
+            raise TrajectoryError(src, "yaw", f"must be a number or a list of numbers (a yaw "
+                                  f"spline), got {yaw!r}")
         return cls(knots, cps, degree=degree, yaw_rad=yaw, source=src)
 
     def save(self, path) -> None:
@@ -394,8 +448,8 @@ def _solve_constrained(hess: np.ndarray, grad: np.ndarray, rows: np.ndarray,
     return sol[:n]
 
 
-def interpolate_waypoints(t_s, pos_m, vel_m_s=None, acc_m_s2=None, *,
-                          source="<memory>") -> Trajectory:
+def interpolate_waypoints(t_s, pos_m, vel_m_s=None, acc_m_s2=None, *, yaw_rad=None,
+                          yaw_rate_rad_s=None, source="<memory>") -> Trajectory:
     """The minimum-snap degree-5 trajectory through every waypoint.
 
     ``t_s`` (T,) strictly increasing, ``pos_m`` (T, 3); ``vel_m_s`` and ``acc_m_s2``
@@ -404,7 +458,10 @@ def interpolate_waypoints(t_s, pos_m, vel_m_s=None, acc_m_s2=None, *,
     velocity that is given leaves that end's acceleration free unless it is given too.
     Knots: every waypoint, and ``INTERP_SPANS_PER_INTERVAL`` equal spans between two.
     The snap's squared integral is minimised subject to every condition, which the
-    curve meets to rounding."""
+    curve meets to rounding.  ``yaw_rad`` (T,) or None: a yaw at every waypoint, met the
+    same way by a yaw spline, unwrapped first (a turn through +-pi goes the short way);
+    ``yaw_rate_rad_s`` (T,) or None, NaN where free: its yaw rate there.  At each end
+    whose yaw rate is not given the yaw is at rest (rate and acceleration zero)."""
     src = str(source)
     t = _float_array(t_s, src, "t", "times")
     pos = _float_array(pos_m, src, "pos", "positions")
@@ -444,7 +501,27 @@ def interpolate_waypoints(t_s, pos_m, vel_m_s=None, acc_m_s2=None, *,
         use = masks[:, axes[0]]
         cp[:, axes] = _solve_constrained(q, np.zeros((q.shape[0], len(axes))), a_all[use],
                                          b_all[np.ix_(use, axes)], src, "t")
-    return Trajectory(knots, cp, source=src)
+    yaw_cp = None
+    if yaw_rad is not None:
+        yaw = _float_array(yaw_rad, src, "yaw", "yaw")
+        if yaw.shape != (count,) or not np.all(np.isfinite(yaw)):
+            raise TrajectoryError(src, "yaw", f"must be finite, shape ({count},)")
+        rate = (np.full(count, np.nan) if yaw_rate_rad_s is None else
+                _float_array(yaw_rate_rad_s, src, "yawrate", "yaw rate").copy())
+        if rate.shape != (count,) or np.any(np.isinf(rate)):
+            raise TrajectoryError(src, "yawrate", f"must be finite or NaN (free), shape ({count},)")
+        rest = [end for end in (0, count - 1) if np.isnan(rate[end])]
+        rate[rest] = 0.0
+        at = np.flatnonzero(~np.isnan(rate))
+        a_yaw = np.vstack([_basis(knots, t, 0), _basis(knots, t[at], 1),
+                           _basis(knots, t[rest], 2)])
+        b_yaw = np.concatenate([np.unwrap(yaw), rate[at], np.zeros(len(rest))])[:, None]
+        if np.all(yaw == yaw[0]) and np.all(rate[at] == 0.0):  # one yaw: that constant
+            yaw_cp = np.full(cp.shape[0], yaw[0])
+        else:
+            yaw_cp = _solve_constrained(q, np.zeros((q.shape[0], 1)), a_yaw, b_yaw, src,
+                                        "yaw")[:, 0]
+    return Trajectory(knots, cp, yaw_control_points_rad=yaw_cp, source=src)
 
 
 def _groups(masks: np.ndarray) -> list[list[int]]:
@@ -460,12 +537,13 @@ def _groups(masks: np.ndarray) -> list[list[int]]:
 
 
 def evaluate_pieces(breaks_s, coeffs, t_s, order: int = 0) -> np.ndarray:
-    """``(T, 3)``: derivative ``order`` of the piecewise polynomial at ``t_s``."""
+    """``(T, A)``: derivative ``order`` of the piecewise polynomial ``coeffs`` ``(P, A, K)``
+    (ascending powers) at ``t_s``."""
     t = np.clip(np.asarray(t_s, dtype=float), breaks_s[0], breaks_s[-1])
     j = np.clip(np.searchsorted(breaks_s, t, side="right") - 1, 0, coeffs.shape[0] - 1)
     tau = t - breaks_s[j]
     k = coeffs.shape[2]
-    out = np.zeros((t.size, 3))
+    out = np.zeros((t.size, coeffs.shape[1]))
     for p in range(order, k):
         scale = math.perm(p, order)
         out += scale * coeffs[j, :, p] * (tau ** (p - order))[:, None]
@@ -475,7 +553,9 @@ def evaluate_pieces(breaks_s, coeffs, t_s, order: int = 0) -> np.ndarray:
 def fit_pieces(breaks_s: np.ndarray, coeffs: np.ndarray, *, yaw_rad: float = 0.0,
                source="<memory>") -> tuple[Trajectory, float]:
     """The degree-5 trajectory nearest (least squares on a dense grid) to a piecewise
-    polynomial, meeting its position, velocity and acceleration at both ends exactly;
+    polynomial ``coeffs`` ``(P, 3, K)`` (x, y, z), or ``(P, 4, K)`` with the yaw [rad] as
+    a fourth axis (a yaw spline; else the constant ``yaw_rad``), meeting its position,
+    velocity and acceleration at both ends exactly;
     knots at every break and ``POLY_FIT_SPANS`` (doubled as needed, to
     ``POLY_FIT_MAX_SPANS``) equal spans in each piece, until it stays within
     ``POLY_FIT_TOL_M``.  Returns it and its worst deviation [m] on the check grid."""
@@ -490,9 +570,11 @@ def fit_pieces(breaks_s: np.ndarray, coeffs: np.ndarray, *, yaw_rad: float = 0.0
         rows = np.vstack([_basis(knots, ends, k) for k in range(3)])
         rhs = np.vstack([evaluate_pieces(breaks_s, coeffs, ends, k) for k in range(3)])
         cp = _solve_constrained(b.T @ b, -(b.T @ y), rows, rhs, src, "coefficients")
-        traj = Trajectory(knots, cp, yaw_rad=yaw_rad, source=src)
+        traj = Trajectory(knots, cp[:, :3], yaw_rad=yaw_rad,
+                          yaw_control_points_rad=cp[:, 3] if cp.shape[1] == 4 else None,
+                          source=src)
         check = _dense_grid(breaks_s, spans * _POLY_CHECK_PER_SPAN)
-        worst = float(np.abs(traj.evaluate(check) - evaluate_pieces(breaks_s, coeffs,
+        worst = float(np.abs(traj.evaluate(check) - evaluate_pieces(breaks_s, coeffs[:, :3],
                                                                     check)).max())
         if worst <= POLY_FIT_TOL_M or spans >= POLY_FIT_MAX_SPANS:
             return traj, worst
@@ -508,11 +590,14 @@ def _dense_grid(breaks_s: np.ndarray, per_piece: int) -> np.ndarray:
 
 def to_pieces(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     """The trajectory as polynomial pieces, exactly (each knot span of a degree-5 spline
-    is a quintic): ``(durations_s (P,), coeffs (P, 3, 6))`` in ascending powers of the
-    time since each piece's start."""
+    is a quintic): ``(durations_s (P,), coeffs (P, A, 6))`` in ascending powers of the
+    time since each piece's start, A = 3 (x, y, z) or 4 with a yaw spline (its yaw
+    last)."""
     from scipy.interpolate import PPoly
-    pps = [PPoly.from_spline(BSpline(traj.knots_s, traj.control_points_m[:, a], DEGREE))
-           for a in range(3)]
+    axes = [traj.control_points_m[:, a] for a in range(3)]
+    if traj.turns:
+        axes.append(traj.yaw_control_points_rad)
+    pps = [PPoly.from_spline(BSpline(traj.knots_s, c, DEGREE)) for c in axes]
     x = pps[0].x
     keep = np.flatnonzero(np.diff(x) > 0)
     coeffs = np.stack([pp.c[::-1, keep].T for pp in pps], axis=1)  # (P, 3, 6)

@@ -134,6 +134,7 @@ def wall_stop_variant(traj: Trajectory, margin_m: float) -> Trajectory | None:
     moved = cp.copy()
     moved[:, ax] += float(margin_m) - end[ax]
     return Trajectory(traj.knots_s, moved, yaw_rad=traj.yaw_rad,
+                      yaw_control_points_rad=traj.yaw_control_points_rad,
                       source=f"{traj.source}+wall-stop")
 
 
