@@ -57,7 +57,9 @@ def test_every_tracker_flies_thesis_trajectories_turning_as_well_as_without(name
     turning = [_yaw_turn(tr, math.pi / 2) for tr in base]
     res = run_batch(make_controller(name), turning, record=[0, 1, 2])
     flat = run_batch(make_controller(name), base, record=[0, 1, 2])
-    assert not res.crashed.any() and not res.out_of_bounds.any() or name == "pid"
+    # no run lost to the turn (pid loses some of these fast runs to the box either way)
+    assert res.crashed.sum() + res.out_of_bounds.sum() <= \
+        flat.crashed.sum() + flat.out_of_bounds.sum()
     # the turn costs position accuracy little, and the yaw is held as well as a constant one
     assert np.mean(res.pos_rms_cm) < 1.25 * np.mean(flat.pos_rms_cm)
     held = np.degrees(np.abs(flat.recording["state"][:, :, PSI])).max()

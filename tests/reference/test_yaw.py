@@ -124,7 +124,7 @@ def test_a_polynomial_yaw_that_jumps_between_pieces_is_refused_naming_the_row(tm
 
     def row(yaw0, yaw1):
         return f"1.0,{one},{one},{one},{yaw0},{yaw1},0,0,0,0,0,0"
-    header = "duration," + ",".join(f"{a}^{k}" for a in "x y z yaw".split() for k in range(8))
+    header = "duration," + ",".join(f"{a}^{k}" for a in ["x", "y", "z", "yaw"] for k in range(8))
     p = tmp_path / "p.csv"
     p.write_text(header + "\n" + row(0.0, 0.5) + "\n" + row(0.9, 0.0) + "\n")
     with pytest.raises(TrajectoryError, match=r"row 3: does not join the piece before: yaw "
