@@ -160,7 +160,9 @@ def test_polynomials_round_trip_exactly_and_take_the_offset(tmp_path):
      "row 3", "position jumps by 0.5"),
     ("duration,x^0,x^1,y^0,y^1,z^0,z^1,yaw^0,yaw^1\n1,0,1,0,0,0,0,0,0\n1,1,3,0,0,0,0,0,0\n",
      "row 3", "velocity jumps by 2"),
-    ("duration,x^0,x^1,y^0,y^1,z^0,z^1,yaw^0,yaw^1\n1,0,0,0,0,0,0,0,0.5\n", "row 2", "yaw"),
+    # a yaw that jumps between pieces (a yaw that turns smoothly is a yaw spline: test_yaw.py)
+    ("duration,x^0,x^1,y^0,y^1,z^0,z^1,yaw^0,yaw^1\n1,0,0,0,0,0,0,0,0.5\n1,0,0,0,0,0,0,0.9,0\n",
+     "row 3", "yaw jumps by 0.4"),
     ("duration,x^0,y^0,z^0,yaw^0\n1,0,abc,0,0\n", "row 2", "y^0: not a number"),
     ("duration,x^0,y^0,z^0,yaw^0\n", "row 2", "no polynomial piece"),
 ])
