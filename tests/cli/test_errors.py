@@ -62,6 +62,43 @@ def test_unwritable_outputs_are_refused_before_any_work(capsys, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]  # no probe left behind
 
 
+BIG = "99999999999999999999"  # an integer to the parser, past every library's range
+
+
+@pytest.mark.parametrize(("argv", "flag"), [
+    (["swarm", "--n", BIG], "--n"),
+    (["swarm", "--n", "2", "--min-gap", "inf"], "--min-gap"),
+    (["train", "ppo", "--seed", "-1"], "--seed"),
+    (["train", "ppo", "--seed", BIG], "--seed"),
+    (["train", "ppo", "--n-envs", BIG], "--n-envs"),
+    (["train", "ppo", "--nominal-steps", "-1"], "--nominal-steps"),
+    (["train", "ppo", "--checkpoint-every-s", "nan"], "--checkpoint-every-s"),
+    (["fly", "--uri", "udp://127.0.0.1:abc", "--trajectory", "t.json"], "--uri"),
+    (["fly", "--uri", "udp://127.0.0.1:99999", "--trajectory", "t.json"], "--uri"),
+    (["fly", "--uri", "udp://127.0.0.1:1", "--trajectory", "t.json", "--connect-timeout-s",
+      "1e300"], "--connect-timeout-s"),
+    (["sitl", "--spacing-m", "nan"], "--spacing-m"),
+    (["sitl", "--summary", "/proc/x.json"], "--summary"),
+    (["trajectory", "convert", "t.json", "--out", "x.json", "--time-scale", "nan"],
+     "--time-scale"),
+    (["trajectory", "convert", "t.json", "--out", "x.csv", "--to", "waypoints", "--dt", "inf"],
+     "--dt"),
+    (["trajectory", "scale", "t.json", "--out", "y.json", "--margin", "nan"], "--margin"),
+], ids=lambda v: " ".join(v) if isinstance(v, list) else v)
+def test_values_past_a_library_s_range_name_their_flag_before_any_work(argv, flag, capsys,
+                                                                      tmp_path, monkeypatch):
+    """Found by probing every option with 0, -1, NaN, inf, 1e300 and a 20-digit integer:
+    these were tracebacks (exit 3) or lines naming no flag."""
+    from agiletrack.reference.suites import thesis_trajectory
+    monkeypatch.chdir(tmp_path)
+    thesis_trajectory(0).save(tmp_path / "t.json")
+    code, out, err = run_main(capsys, *argv, "--out", "o") if argv[0] in ("swarm", "train") \
+        else run_main(capsys, *argv)
+    line = one_error_line(code, err, EXIT_BAD_INPUT)
+    assert flag in line, line
+    assert not (tmp_path / "o").exists()
+
+
 # ------------------------------------------------------------- error mapping
 @pytest.mark.parametrize("exc", [
     AgiletrackError("t.json: trajectory: infeasible"),
@@ -156,7 +193,10 @@ def _cases():
     from agiletrack.experiments.avoid import AvoidConfig, run_trials
     from agiletrack.experiments.report import run_comparison
     from agiletrack.experiments.swarm import make_scenario, schedule
-    from agiletrack.learning.train import PPOTrainConfig
+    from agiletrack.learning.train import PPOTrainConfig, RunControl
+    from agiletrack.reference.feasibility import scale_to_margin
+    from agiletrack.reference.files import trajectory_text
+    from agiletrack.reference.suites import thesis_trajectory
     return {
         "SimConfig.physics_hz": lambda: SimConfig(physics_hz=7),
         "SimConfig.control_hz": lambda: SimConfig(control_hz=7),
@@ -178,6 +218,12 @@ def _cases():
         "PPOTrainConfig.n_validation": lambda: PPOTrainConfig(n_validation=0),
         "PPOTrainConfig.wall_fraction": lambda: PPOTrainConfig(wall_fraction=2.0),
         "PPOTrainConfig.wall_penalty": lambda: PPOTrainConfig(wall_penalty=float("inf")),
+        "PPOTrainConfig.nominal_steps": lambda: PPOTrainConfig(nominal_steps=-1),
+        "PPOTrainConfig.seed": lambda: PPOTrainConfig(seed=2 ** 32),
+        "RunControl.checkpoint_every_s": lambda: RunControl(checkpoint_every_s=float("nan")),
+        "time-scale factor": lambda: thesis_trajectory(0).time_scaled(float("inf")),
+        "dt": lambda: trajectory_text(thesis_trajectory(0), "waypoints", dt_s=float("nan")),
+        "margin": lambda: scale_to_margin(thesis_trajectory(0), float("nan")),
         "amplitude": lambda: step_response("thesis", "roll", 0.0),
         "duration_s": lambda: step_response("thesis", "roll", 5.0, duration_s=0.0),
     }

@@ -170,7 +170,7 @@ def test_time_scaling_keeps_shape_and_scales_derivatives(factor):
 
 @pytest.mark.parametrize("factor", [0.0, -1.0, math.nan, math.inf])
 def test_time_scaling_rejects_bad_factor(factor):
-    with pytest.raises(ValueError, match="time-scale factor must be finite and > 0"):
+    with pytest.raises(ValueError, match="time-scale factor: must be finite and > 0"):
         random_trajectory(0).time_scaled(factor)
 
 

@@ -52,6 +52,13 @@ FIELD_FLAGS = {
     "PPOTrainConfig.n_validation": "--n-validation",
     "PPOTrainConfig.wall_fraction": "--wall-fraction",
     "PPOTrainConfig.wall_penalty": "--wall-penalty",
+    "PPOTrainConfig.nominal_steps": "--nominal-steps",
+    "PPOTrainConfig.seed": "--seed",
+    "RunControl.checkpoint_every_s": "--checkpoint-every-s",
+    # trajectory convert / scale (the reference layer names its arguments in words)
+    "time-scale factor": "--time-scale",
+    "dt": "--dt",
+    "margin": "--margin",
 }
 
 

@@ -27,6 +27,7 @@ from agiletrack.cli.options import (
 from agiletrack.cli.output import OutputPath, emit_json, print_table
 
 SITL = "agiletrack.hardware.sitl:VirtualCrazyflies"
+MAX_CONNECT_TIMEOUT_S = 3600.0  # decision: an hour; the sockets' clocks overflow near 1e10 s
 ENVELOPE = "agiletrack.hardware.fly:SafetyEnvelope"
 OPTIONS = "agiletrack.hardware.fly:FlightOptions"
 
@@ -76,7 +77,7 @@ def _coordinates(value: str, n: int, what: str, hint: str):
 @option("--pose-offset-m", type=str,
         default=LibraryDefault(f"{SITL}.pose_offset_m", lambda v: comma_separated(v, general)),
         show_default=True, help="dx,dy,dz [m].")
-@click.option("--summary", "summary_file", type=click.Path(dir_okay=False), default=None,
+@click.option("--summary", "summary_file", type=OutputPath(), default=None,
               help="Write the session summary (events, setpoints, timing) as JSON on exit.")
 @click.option("--log", "log_file", type=OutputPath(), default=None,
               help="Write vehicle 0's per-physics-step log (track's CSV format; the last "
@@ -106,6 +107,9 @@ def sitl(port, host, n, start_xy, spacing_m, firmware, duration_s, pose_loss_aft
                     ("--pose-offset-after-s", pose_offset_after_s)):
         if v is not None and not (0 <= v < float("inf")):
             raise click.BadParameter(f"must be a number >= 0, got {v}", param_hint=name)
+    if not (spacing_m > 0 and spacing_m < float("inf")):  # vehicles side by side, apart
+        raise click.BadParameter(f"must be a distance > 0 m, got {spacing_m}",
+                                 param_hint="--spacing-m")
     check_seed(seed)
     config = SimConfig(firmware=firmware, plant=plant_choice(plant_file, domain))
     out = sys.stderr if as_json else sys.stdout
@@ -222,9 +226,10 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
     # the flight options and the link take these unchecked
     if not (hold_s >= 0 and hold_s < float("inf")):
         raise click.BadParameter(f"must be >= 0, got {hold_s}", param_hint="--hold-s")
-    if not (connect_timeout_s > 0 and connect_timeout_s < float("inf")):
-        raise click.BadParameter(f"must be > 0, got {connect_timeout_s}",
-                                 param_hint="--connect-timeout-s")
+    if not (connect_timeout_s > 0 and connect_timeout_s <= MAX_CONNECT_TIMEOUT_S):
+        raise click.BadParameter(f"must be in (0, {MAX_CONNECT_TIMEOUT_S:g}] s, got "
+                                 f"{connect_timeout_s}", param_hint="--connect-timeout-s")
+    fl.check_uri(uri)
     traj, _ = load_checked(traj_file, allow_infeasible)
     env = fl.SafetyEnvelope(geofence=fl.Geofence.parse(geofence), max_tilt_deg=max_tilt_deg,
                             max_thrust_pwm=max_thrust_pwm, pose_timeout_s=pose_timeout_s,

@@ -46,6 +46,7 @@ CIRCLE_RADIUS_M = 0.2  # the virtual circle of §3.1.3
 NOMINAL_MARGIN = 1.25  # nominal paths are this much slower than the fastest feasible
 MIN_SEPARATION_M = 0.3  # the separation the scenario must keep (issue 6)
 SEPARATION_PLAN_M = 0.4  # planned separation: 10 cm of margin for tracking errors
+MAX_VEHICLES = 100  # decision: a pass a second (min gap 1 s): 100 vehicles schedule over 100 s
 
 
 @dataclass(frozen=True)
@@ -96,8 +97,9 @@ def make_scenario(n: int, meeting_point_m=(2.0, 2.0, 1.0), *, radius_min_m: floa
                   radius_max_m: float = 1.6, altitude_spread_m: float = 0.5, seed: int = 0,
                   params: CrazyflieParams = CRAZYFLIE) -> SwarmScenario:
     """``n`` vehicles on paths through the meeting point (module docstring)."""
-    if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
-        raise ConfigError(f"number of vehicles: must be an integer >= 1, got {n!r}")
+    if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or not 1 <= n <= MAX_VEHICLES:
+        raise ConfigError(f"number of vehicles: must be an integer in 1..{MAX_VEHICLES}, "
+                          f"got {n!r}")
     m = _check_meeting_point(meeting_point_m)
     if not 0 < radius_min_m <= radius_max_m:
         raise ConfigError(f"radius: need 0 < radius_min ({radius_min_m}) <= radius_max "
@@ -197,8 +199,8 @@ def schedule(trajectories, meeting_point_m, min_gap_s: float = 1.0,
             raise ConfigError(f"vehicle {i}: its path misses the meeting point by {d:.3f} m")
         dist[i] = np.linalg.norm(tr.evaluate(tr.t_start_s)[0] - m)
     order = np.lexsort((np.arange(n), dist))  # closest first; ties by index
-    if not min_gap_s >= 0:
-        raise ConfigError(f"min_gap_s: must be >= 0, got {min_gap_s}")
+    if not (min_gap_s >= 0 and math.isfinite(min_gap_s)):
+        raise ConfigError(f"min_gap_s: must be finite and >= 0, got {min_gap_s}")
     slot = np.empty(n)
     scale = np.empty(n)
     scheduled: list = [None] * n

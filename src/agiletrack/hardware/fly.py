@@ -1411,9 +1411,25 @@ def parse_mocap(text: str) -> tuple[str, str]:
     return kind.lower(), host
 
 
+def check_uri(uri: str) -> None:
+    """A ``udp://HOST:PORT`` URI with a port in 1..65535 (cflib and the sitl's pose
+    stream take it unchecked); other schemes are cflib's to judge."""
+    u = urlparse(uri)
+    if u.scheme != "udp":
+        return
+    try:
+        port = u.port
+    except ValueError:
+        port = None
+    if not u.hostname or port is None or not 0 < port <= 65535:
+        raise FlyError(f"--uri {uri}: expected udp://HOST:PORT with a port in 1..65535")
+
+
 def sitl_pose_address(uri: str) -> tuple[str, int]:
     """The pose stream of the virtual Crazyflie behind a ``udp://HOST:PORT`` URI."""
     u = urlparse(uri)
+    if u.scheme == "udp":
+        check_uri(uri)
     if u.scheme != "udp" or not u.hostname or not u.port:
         raise FlyError(f"--uri {uri}: the virtual vehicle's pose stream needs a udp://HOST:PORT "
                        "URI; for a radio URI give --mocap TYPE:HOST --body NAME")

@@ -102,6 +102,10 @@ def require_torch():
     return torch, stable_baselines3
 
 
+MAX_SEED = 2 ** 32 - 1  # stable-baselines3 and numpy's legacy seeding take 32 bits
+MAX_N_ENVS = 65_536  # decision: 16x the 4096 batch the simulator is measured at
+
+
 @dataclass(frozen=True, kw_only=True)
 class PPOTrainConfig:
     """Training settings (validated at construction).
@@ -200,6 +204,13 @@ class PPOTrainConfig:
         if not self.net_arch or any(not isinstance(w, int) or w < 1 for w in self.net_arch):
             raise ConfigError(f"PPOTrainConfig.net_arch: widths must be integers >= 1, "
                              f"got {self.net_arch!r}")
+        if not (isinstance(self.seed, int) and not isinstance(self.seed, bool)
+                and 0 <= self.seed <= MAX_SEED):
+            raise ConfigError(f"PPOTrainConfig.seed: must be an integer in 0..{MAX_SEED} "
+                              f"(torch's and numpy's seed range), got {self.seed!r}")
+        if self.n_envs > MAX_N_ENVS:
+            raise ConfigError(f"PPOTrainConfig.n_envs: must be at most {MAX_N_ENVS:,}, got "
+                              f"{self.n_envs:,}")
         parse_enum(ObservationMode, self.observation, "PPOTrainConfig.observation")
         parse_enum(RewardMode, self.reward, "PPOTrainConfig.reward")
         check_wall_options(self.wall_fraction, self.wall_penalty, "PPOTrainConfig.")

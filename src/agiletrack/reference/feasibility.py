@@ -138,7 +138,7 @@ def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
     if not is_real(dt_s) or not math.isfinite(dt_s) or not dt_s > 0:
         raise ConfigError(f"dt_s must be finite and > 0, got {dt_s!r}")
     if not is_real(margin) or not 0.0 <= margin < 1.0:
-        raise ConfigError(f"margin must be in [0, 1), got {margin!r}")
+        raise ConfigError(f"margin: must be in [0, 1), got {margin!r}")
     box = flight_box(box_m)
     t_all = _sample_times(traj, float(dt_s), window)
     m, g, k = params.mass_kg, params.gravity_m_s2, params.drag_k_kg_m
@@ -272,7 +272,7 @@ def scale_to_margin(traj: Trajectory, margin: float, params: CrazyflieParams = C
         return check_feasibility(traj.time_scaled(s), params, margin=margin).feasible
 
     if not is_real(margin) or not 0.0 <= margin < 1.0:  # before max_margin compares it
-        raise ConfigError(f"margin must be in [0, 1), got {margin!r}")
+        raise ConfigError(f"margin: must be in [0, 1), got {margin!r}")
     if margin > max_margin(params):
         raise ConfigError(f"margin {margin:g}: {margin_problem(margin, params)}")
     if ok(1.0):

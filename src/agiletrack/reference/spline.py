@@ -272,7 +272,7 @@ class Trajectory:
         """Stretch time by ``factor``: knots ``t0 + (u - t0) * factor``, same
         control points; velocity scales 1/factor, acceleration 1/factor^2."""
         if not is_real(factor) or not math.isfinite(float(factor)) or not factor > 0:
-            raise ConfigError(f"time-scale factor must be finite and > 0, got {factor!r}")
+            raise ConfigError(f"time-scale factor: must be finite and > 0, got {factor!r}")
         knots = self._t0 + (self.knots_s - self._t0) * float(factor)
         return Trajectory(knots, self.control_points_m, degree=self.degree,
                           yaw_rad=self.yaw_rad, yaw_control_points_rad=self.yaw_control_points_rad,
