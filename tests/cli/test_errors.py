@@ -95,7 +95,7 @@ def test_values_past_a_library_s_range_name_their_flag_before_any_work(argv, fla
     code, out, err = run_main(capsys, *argv, "--out", "o") if argv[0] in ("swarm", "train") \
         else run_main(capsys, *argv)
     line = one_error_line(code, err, EXIT_BAD_INPUT)
-    assert flag in line, line
+    assert flag in line and out == "", line
     assert not (tmp_path / "o").exists()
 
 
