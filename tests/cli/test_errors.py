@@ -62,6 +62,28 @@ def test_unwritable_outputs_are_refused_before_any_work(capsys, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]  # no probe left behind
 
 
+def test_fly_refuses_a_yaw_spline_turning_faster_than_its_envelope_allows(capsys, tmp_path):
+    import numpy as np
+
+    from agiletrack.reference.spline import Trajectory
+    from agiletrack.reference.suites import thesis_trajectory
+    tr = thesis_trajectory(0)
+    n = tr.n_control_points
+    fast = Trajectory(tr.knots_s, tr.control_points_m,
+                      yaw_control_points_rad=np.linspace(0.0, 4.0, n), source="fast.json")
+    fast.save(tmp_path / "fast.json")
+    peak = float(np.degrees(np.abs(fast.yaw(np.linspace(fast.t_start_s, fast.t_end_s, 2001),
+                                            1)).max()))
+    argv = ["fly", "--uri", "udp://127.0.0.1:1", "--trajectory", str(tmp_path / "fast.json"),
+            "--connect-timeout-s", "0.1", "--out", str(tmp_path / "o")]
+    code, out, err = run_main(capsys, *argv, "--max-yawrate-deg-s", f"{peak / 0.75 - 5:.0f}")
+    line = one_error_line(code, err, EXIT_BAD_INPUT)
+    assert "turns at" in line and "--max-yawrate-deg-s" in line and out == "", line
+    # with room for it, the same file passes the check (and fails later, at the connection)
+    code, _, err = run_main(capsys, *argv, "--max-yawrate-deg-s", f"{peak / 0.75 + 5:.0f}")
+    assert "turns at" not in err
+
+
 BIG = "99999999999999999999"  # an integer to the parser, past every library's range
 
 

@@ -243,6 +243,7 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
                             velocity_tau_s=velocity_tau_s, dry_run=dry_run, firmware=firmware)
     fl.PoseEstimator(velocity_tau_s)  # validates the time constant
     fl.check_trajectory_in_fence(traj, env.geofence, SimConfig().control_dt_s)
+    fl.check_trajectory_yaw_rate(traj, env.max_yawrate_deg_s, SimConfig().control_dt_s)
     err = sys.stderr
 
     def say(text):

@@ -649,6 +649,28 @@ def plan_mission(ground_m, traj, controller: str, options: FlightOptions, config
     return legs
 
 
+# decision: a yaw spline may use this share of the envelope's yaw-rate clip; the rest is the
+# trackers' room for their yaw feedback on top of the rate they feed forward
+YAW_RATE_SHARE = 0.75
+
+
+def check_trajectory_yaw_rate(traj, max_yawrate_deg_s: float, dt_s: float) -> None:
+    """A trajectory that turns faster than ``YAW_RATE_SHARE`` of the envelope's yaw-rate
+    clip is refused before the flight (its yaw rate would be clipped in the air)."""
+    if not traj.turns:
+        return
+    t = np.arange(traj.t_start_s, traj.t_end_s + dt_s / 2, dt_s)
+    rate = np.degrees(np.abs(traj.yaw(t, 1)))
+    i = int(np.argmax(rate))
+    allowed = YAW_RATE_SHARE * max_yawrate_deg_s
+    if rate[i] > allowed:
+        raise FlyError(f"{traj.source}: trajectory: turns at {rate[i]:.0f} deg/s at t = "
+                       f"{t[i] - traj.t_start_s:.2f} s, more than {allowed:.0f} deg/s "
+                       f"({100 * YAW_RATE_SHARE:.0f} % of --max-yawrate-deg-s "
+                       f"{max_yawrate_deg_s:g}); slow it (trajectory scale --time-scale) or "
+                       "raise --max-yawrate-deg-s")
+
+
 def check_trajectory_in_fence(traj, fence: Geofence, dt_s: float) -> None:
     t = np.arange(traj.t_start_s, traj.t_end_s + dt_s / 2, dt_s)
     pos = traj.evaluate(t, 0)
