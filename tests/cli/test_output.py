@@ -62,7 +62,7 @@ def test_a_compilation_is_said_once_and_counted():
         assert outer(1) == 4 and outer(2.5) == 7.0  # two signatures: two compilations
     finally:
         compiling.announce(None)
-    assert len(heard) == 1 and heard[0].startswith("compiling the simulator's kernels")
+    assert len(heard) == 1 and heard[0].startswith("compiling agiletrack's numba kernels")
     kernels, seconds = compiling.compiled()
     assert kernels == 2 and seconds > 0  # inner compiles inside outer's: counted with it
     compiling.reset()
@@ -81,7 +81,7 @@ def test_the_command_line_says_a_cold_cache_compiles_and_a_warm_one_is_silent(tm
         return r.stderr.splitlines()
     first = limits()  # a fresh cache: its kernels compile
     assert len(first) == 2, first
-    assert first[0].startswith("agiletrack: note: compiling the simulator's kernels")
+    assert first[0].startswith("agiletrack: note: compiling agiletrack's numba kernels")
     assert str(tmp_path) in first[0]
     assert first[1].startswith("agiletrack: note: compiled ") and "kernels in" in first[1]
     assert limits() == []  # now loaded from the cache: nothing said

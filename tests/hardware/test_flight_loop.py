@@ -579,3 +579,20 @@ def test_a_blind_descent_falling_fast_slows_at_once_even_while_braking():
     thrust = b.setpoints[0, 3]
     level_hover = thrust_to_setpoint(CRAZYFLIE.weight_n, CRAZYFLIE, CURRENT)
     assert thrust > level_hover
+
+
+def test_a_yaw_spline_s_mission_holds_its_first_yaw_before_it_and_its_last_after():
+    from agiletrack.hardware.fly import plan_mission
+    from agiletrack.reference.spline import Trajectory
+    tr = thesis_trajectory(0)
+    turning = Trajectory(tr.knots_s, tr.control_points_m,
+                         yaw_control_points_rad=np.linspace(0.4, 1.9, tr.n_control_points))
+    start = tr.evaluate(tr.t_start_s)[0]
+    ground = (start[0] + 0.5, start[1], 0.0)  # a move leg too
+    legs = plan_mission(ground, turning, "lqi", FlightOptions(firmware="current"),
+                        SimConfig(firmware=CURRENT))
+    assert [leg.name for leg in legs] == ["takeoff", "move", "hold", "track", "land"]
+    for leg in legs[:3]:
+        assert not leg.traj.turns and leg.traj.yaw_rad == 0.4, leg.name
+    assert legs[3].traj is turning
+    assert not legs[4].traj.turns and abs(legs[4].traj.yaw_rad - 1.9) < 1e-12

@@ -347,13 +347,15 @@ def test_update_threads_change_nothing_learned(tmp_path, monkeypatch):
                             "total_steps": 4096, "eval_every_steps": 4096})
     set_to = []
     real = torch.set_num_threads
+    before = torch.get_num_threads()
     monkeypatch.setattr(torch, "set_num_threads", lambda n: (set_to.append(n), real(n))[1])
     train(cfg, tmp_path / "one", control=RunControl(update_threads=1))
-    assert set(set_to) == {1}
+    assert set(set_to) <= {1, before}
     set_to.clear()
     train(cfg, tmp_path / "two", control=RunControl(update_threads=2))
-    assert set_to.count(2) == 2 and set_to[-1] == 1  # each rollout's update; restored
-    assert torch.get_num_threads() == cfg.torch_threads
+    assert set_to.count(2) == 2 + (before == 2)  # each rollout's update (and the restore)
+    assert torch.get_num_threads() == before  # the caller's count back
+    assert RunControl().threads_for_updates() <= 2  # the measured count, at most
     assert _same_weights(tmp_path / "one" / "policy.npz", tmp_path / "two" / "policy.npz")
     for bad in (0, 1.5, True):
         with pytest.raises(ValueError, match="update_threads"):

@@ -94,10 +94,13 @@ def test_a_waypoint_yaw_is_met_at_every_waypoint_the_short_way_at_rest_at_the_en
     p.write_text("t,x,y,z,yaw,yawrate\n0,1,1,1,0,\n2,2,1,1,1.0,0.8\n4,2,2,1,2.0,\n")
     z = _loaded(p)
     assert abs(z.yaw(2.0, 1)[0] - 0.8) < 1e-9 and abs(z.yaw(4.0, 1)[0]) < 1e-9
-    # one yaw throughout: the constant-yaw trajectory
+    # one yaw throughout: the constant-yaw trajectory (pi and -pi are one heading)
     p.write_text("t,x,y,z,yaw\n0,1,1,1,0.5\n2,2,1,1,0.5\n4,2,2,1,0.5\n")
     z = _loaded(p)
     assert not z.turns and z.yaw_rad == 0.5
+    p.write_text(f"t,x,y,z,yaw\n0,1,1,1,{math.pi!r}\n2,2,1,1,{-math.pi!r}\n")
+    z = _loaded(p)
+    assert not z.turns and z.yaw_rad == math.pi
 
 
 @pytest.mark.parametrize(("text", "match"), [
@@ -130,10 +133,15 @@ def test_a_polynomial_yaw_that_jumps_between_pieces_is_refused_naming_the_row(tm
     with pytest.raises(TrajectoryError, match=r"row 3: does not join the piece before: yaw "
                                               r"jumps by 0\.4"):
         load_trajectory(p)
-    # a yaw that joins (0.5 at the end of the first piece) turns
+    # a yaw that joins in value but not in rate (0.5 rad/s, then 0)
     p.write_text(header + "\n" + row(0.0, 0.5) + "\n" + row(0.5, 0.0) + "\n")
+    with pytest.raises(TrajectoryError, match=r"row 3: does not join the piece before: yaw "
+                                              r"rate jumps by 0\.5"):
+        load_trajectory(p)
+    # a yaw that joins (0.5 and 0.5 rad/s at the end of the first piece) turns
+    p.write_text(header + "\n" + row(0.0, 0.5) + "\n" + row(0.5, 0.5) + "\n")
     z = _loaded(p)
-    assert z.turns and np.allclose(z.yaw([z.t_start_s, z.t_end_s]), [0.0, 0.5], atol=1e-6)
+    assert z.turns and np.allclose(z.yaw([z.t_start_s, z.t_end_s]), [0.0, 1.0], atol=1e-6)
 
 
 def test_interpolation_takes_yaw_arrays_of_the_waypoints_shape():

@@ -290,6 +290,9 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
     outp = Path(out)
     write_text(outp / "metrics.json", json.dumps(doc, indent=1))
     wrote = [outp / "metrics.json"]
+    if log_file:  # the flight's record first: a figure that fails must not lose it
+        fl.write_flight_log(res.log, log_file, res.legs)
+        wrote.append(log_file)
     if doc["rms"]["x_cm"] is not None:  # the trajectory leg started
         from agiletrack.experiments import figures as plots
         plots.tracking_figure({controller: fl.flight_recording(res.log, res.legs)},
@@ -298,9 +301,6 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
                                     + (" (dry run)" if dry_run else ""),
                               span_s=traj.duration_s)
         wrote.append(outp / "tracking.png")
-    if log_file:
-        fl.write_flight_log(res.log, log_file, res.legs)
-        wrote.append(log_file)
     if html_file:
         from agiletrack.experiments.replay import (
             ReplayScene,

@@ -42,7 +42,7 @@ def compile_started(cache_dir: str) -> None:
         say = _SAY[0]
         if say is not None and not _STATE["said"]:
             _STATE["said"] = True
-            say("compiling the simulator's kernels (the first run after an install or an "
+            say("compiling agiletrack's numba kernels (the first run after an install or an "
                 f"upgrade: up to about a minute on 2 cores; cached in {cache_dir} for later "
                 "runs)")
     _STATE["depth"] += 1

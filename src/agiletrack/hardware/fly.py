@@ -588,15 +588,17 @@ class Leg:
     controller: object = None
 
 
-def min_jerk(a_m, b_m, peak_speed_m_s: float, t0_s: float = 0.0):
+def min_jerk(a_m, b_m, peak_speed_m_s: float, t0_s: float = 0.0, yaw_rad: float = 0.0):
     """Degree-5 B-spline from ``a`` to ``b`` at rest at both ends, control points
     ``[a, a, a, b, b, b]`` (the minimum-jerk profile), duration
-    ``1.875 |b - a| / peak_speed`` but at least :data:`TRANSIT_MIN_S`."""
+    ``1.875 |b - a| / peak_speed`` but at least :data:`TRANSIT_MIN_S`, holding
+    ``yaw_rad``."""
     a = np.asarray(a_m, dtype=float)
     b = np.asarray(b_m, dtype=float)
     d = float(np.linalg.norm(b - a))
     T = max(TRANSIT_MIN_S, 1.875 * d / peak_speed_m_s)
-    return Trajectory([t0_s] * 6 + [t0_s + T] * 6, [a, a, a, b, b, b], source="<leg>")
+    return Trajectory([t0_s] * 6 + [t0_s + T] * 6, [a, a, a, b, b, b], yaw_rad=yaw_rad,
+                      source="<leg>")
 
 
 def _leg(name, controller_name, traj, extra_s, dt, config) -> Leg:
@@ -635,16 +637,20 @@ def plan_mission(ground_m, traj, controller: str, options: FlightOptions, config
     end = traj.evaluate(traj.t_end_s, 0)[0]
     v = options.transit_speed_m_s
     above = np.array([g[0], g[1], start[2]])
-    legs = [_leg("takeoff", options.transit_controller, min_jerk(g, above, v), 0.0, dt, config)]
+    # the legs before the trajectory hold its first yaw, the landing its last (a yaw
+    # spline ends turned): no yaw step at a leg's start
+    yaw0, yaw1 = (float(y) for y in traj.yaw([traj.t_start_s, traj.t_end_s]))
+    legs = [_leg("takeoff", options.transit_controller, min_jerk(g, above, v, yaw_rad=yaw0),
+                 0.0, dt, config)]
     if np.linalg.norm(start - above) > 0.01:
-        legs.append(_leg("move", options.transit_controller, min_jerk(above, start, v), 0.0, dt,
-                         config))
+        legs.append(_leg("move", options.transit_controller,
+                         min_jerk(above, start, v, yaw_rad=yaw0), 0.0, dt, config))
     if options.hold_s > 0:  # settle, with no integral wound up in the climb
-        legs.append(_leg("hold", controller, hover_trajectory(start, options.hold_s), 0.0, dt,
-                         config))
+        legs.append(_leg("hold", controller, hover_trajectory(start, options.hold_s, yaw0),
+                         0.0, dt, config))
     legs.append(_leg("track", controller, traj, options.hold_s, dt, config))
     land = np.array([end[0], end[1], g[2] - LAND_BELOW_M])
-    legs.append(_leg("land", options.transit_controller, min_jerk(end, land, v),
+    legs.append(_leg("land", options.transit_controller, min_jerk(end, land, v, yaw_rad=yaw1),
                      LAND_SETTLE_S, dt, config))
     return legs
 
@@ -1042,7 +1048,8 @@ class FlightLoop:
         pos = self.estimator.state[POS].copy()
         target = np.array([pos[0], pos[1], self.ground_m[2] - LAND_BELOW_M])
         self.descent = _leg("descent", self.options.transit_controller,
-                            min_jerk(pos, target, self.envelope.descent_speed_m_s),
+                            min_jerk(pos, target, self.envelope.descent_speed_m_s,
+                                     yaw_rad=float(self.estimator.state[PSI])),
                             LAND_SETTLE_S, self.dt_s, self.config)
         self.leg_j, self.mode = 0, Mode.DESCENT
         self._event(t_s, f"{reason}: controlled descent from "
@@ -1128,7 +1135,8 @@ class FlightLoop:
             target = leg.ref[-1, 0]
             leg = self.legs[self.leg_i] = _leg(
                 "land", leg.controller_name,
-                min_jerk(x[POS], target, self.options.transit_speed_m_s), LAND_SETTLE_S,
+                min_jerk(x[POS], target, self.options.transit_speed_m_s,
+                         yaw_rad=leg.traj.yaw_rad), LAND_SETTLE_S,
                 self.dt_s, self.config)
         self._event(t_s, f"{leg.name} ({leg.controller_name})")
         return leg

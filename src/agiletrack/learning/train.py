@@ -102,6 +102,8 @@ def require_torch():
     return torch, stable_baselines3
 
 
+# decision: the thread count whose weights were measured equal to one thread's (docs/ppo.md)
+UPDATE_THREADS_MAX = 2
 MAX_SEED = 2 ** 32 - 1  # stable-baselines3 and numpy's legacy seeding take 32 bits
 MAX_N_ENVS = 65_536  # decision: 16x the 4096 batch the simulator is measured at
 
@@ -647,13 +649,16 @@ class RunControl:
                                   that asks for it must guard its main
     update_threads        1       torch's threads for an update while no validation
                                   flies beside it (``None``: the cores this process
-                                  may run on); rollouts, and updates beside a
-                                  validation, run ``PPOTrainConfig.torch_threads``
+                                  may run on, at most ``UPDATE_THREADS_MAX``);
+                                  rollouts, and updates beside a validation, run
+                                  ``PPOTrainConfig.torch_threads``
     ====================  ======  ==================================================
 
-    The thread counts do not change what is learnt: torch splits an update's work by
-    rows, each row the same arithmetic on any thread (the default command's weights
-    bit for bit with one update thread and with two, docs/ppo.md).
+    Two update threads learn what one does, bit for bit, on the machines measured: torch
+    splits an update's element-wise layers and products by output rows, and MKL did not
+    split the products' sums over the batch (the weight gradients) at two threads (the
+    default command's weights, docs/ppo.md).  More threads are not measured, so the
+    default stops at two.
     """
 
     progress: Callable | None = None
@@ -672,13 +677,15 @@ class RunControl:
             raise ConfigError(f"RunControl.update_threads: must be an integer >= 1, got {n!r}")
 
     def threads_for_updates(self) -> int:
-        """The update threads: :attr:`update_threads`, or the cores this process may use."""
+        """The update threads: :attr:`update_threads`, or the cores this process may use,
+        at most ``UPDATE_THREADS_MAX``."""
         if self.update_threads is not None:
             return self.update_threads
         try:
-            return len(os.sched_getaffinity(0))
+            cores = len(os.sched_getaffinity(0))
         except AttributeError:  # not on Linux
-            return os.cpu_count() or 1
+            cores = os.cpu_count() or 1
+        return min(cores, UPDATE_THREADS_MAX)
 
 
 def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool = False,
@@ -729,11 +736,13 @@ def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool 
         out.mkdir(parents=True, exist_ok=True)
         _remove_orphans(out)
         threads = numba.get_num_threads()
+        torch_threads = require_torch()[0].get_num_threads()
         numba.set_num_threads(1)  # validation flights: no spinning worker threads beside torch
         try:
             return _train(config, out, resume, total_steps, tuple(override), control)
-        finally:
+        finally:  # the caller's thread counts back
             numba.set_num_threads(threads)
+            require_torch()[0].set_num_threads(torch_threads)
 
 
 # ------------------------------------------------------------------ the helper process

@@ -39,7 +39,8 @@ POLY_MAX_COEFFS = 8
 # pieces must join within these (the published files round coefficients to 1e-6)
 POLY_JOIN_TOL_M = 1e-3
 POLY_JOIN_TOL_M_S = 1e-2
-POLY_JOIN_TOL_RAD = 1e-3  # a turning yaw's pieces join within this (decision: as position's)
+POLY_JOIN_TOL_RAD = 1e-3  # a turning yaw's pieces join within these (decision: the same
+POLY_JOIN_TOL_RAD_S = 1e-2  # numbers as position's and velocity's)
 POLY_YAW_TOL_RAD = 1e-6  # a yaw whose coefficients move less than this is one constant
 WAYPOINTS_DT_S = 0.1  # waypoint CSV written: a row every this many seconds, and the end
 
@@ -274,11 +275,14 @@ def _load_poly(rows: list, src: str, offset: np.ndarray) -> tuple[Trajectory, di
                | (np.abs(yaw[:, 0] - yaw[0, 0]) > POLY_YAW_TOL_RAD))
     for p in range(len(dur) - 1) if turning.any() else ():  # a yaw that turns: its joins
         at = breaks[p + 1: p + 2]
-        gap = abs(float(evaluate_pieces(breaks[p:p + 2], yaw[p:p + 1, None], at)[0, 0]
-                        - evaluate_pieces(breaks[p + 1:p + 3], yaw[p + 1:p + 2, None], at)[0, 0]))
-        if gap > POLY_JOIN_TOL_RAD:
-            raise TrajectoryError(src, f"row {p + 3}", f"does not join the piece before: yaw "
-                                  f"jumps by {gap:.4g} rad (more than {POLY_JOIN_TOL_RAD:g})")
+        for order, tol, what in ((0, POLY_JOIN_TOL_RAD, "yaw jumps by {:.4g} rad"),
+                                 (1, POLY_JOIN_TOL_RAD_S, "yaw rate jumps by {:.4g} rad/s")):
+            end = evaluate_pieces(breaks[p:p + 2], yaw[p:p + 1, None], at, order)[0, 0]
+            start = evaluate_pieces(breaks[p + 1:p + 3], yaw[p + 1:p + 2, None], at, order)[0, 0]
+            gap = abs(float(end - start))
+            if gap > tol:
+                raise TrajectoryError(src, f"row {p + 3}", "does not join the piece before: "
+                                      f"{what.format(gap)} (more than {tol:g})")
     shifted = xyz.copy()
     shifted[:, :, 0] += offset
     if turning.any():  # the yaw a fourth axis of the fit: a yaw spline

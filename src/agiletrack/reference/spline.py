@@ -515,7 +515,8 @@ def interpolate_waypoints(t_s, pos_m, vel_m_s=None, acc_m_s2=None, *, yaw_rad=No
         at = np.flatnonzero(~np.isnan(rate))
         a_yaw = np.vstack([_basis(knots, t, 0), _basis(knots, t[at], 1),
                            _basis(knots, t[rest], 2)])
-        b_yaw = np.concatenate([np.unwrap(yaw), rate[at], np.zeros(len(rest))])[:, None]
+        yaw = np.unwrap(yaw)
+        b_yaw = np.concatenate([yaw, rate[at], np.zeros(len(rest))])[:, None]
         if np.all(yaw == yaw[0]) and np.all(rate[at] == 0.0):  # one yaw: that constant
             yaw_cp = np.full(cp.shape[0], yaw[0])
         else:
