@@ -28,7 +28,8 @@ def _save(fig, path) -> None:
 def trajectory_figure(traj, params, path, dt_s: float = 0.01, waypoints_m=None,
                       title: str | None = None) -> None:
     """Top view of the path (with the file's ``waypoints_m`` ``(T, 3)`` where it had
-    them), and speed / horizontal acceleration against the limits."""
+    them), and speed / horizontal acceleration against the limits; for a yaw spline also
+    the heading along the path and a panel of yaw and yaw rate against time."""
     plt = _plt()
     t = np.arange(traj.t_start_s, traj.t_end_s + 0.5 * dt_s, dt_s)
     pos = traj.evaluate(t, 0)
@@ -36,8 +37,13 @@ def trajectory_figure(traj, params, path, dt_s: float = 0.01, waypoints_m=None,
     acc = traj.evaluate(t, 2)
     vh = np.linalg.norm(vel[:, :2], axis=1)
     ah = np.linalg.norm(acc[:, :2], axis=1)
-    fig, ax = plt.subplots(1, 3, figsize=(14, 4.2))
+    fig, ax = plt.subplots(1, 4 if traj.turns else 3, figsize=(18.5 if traj.turns else 14, 4.2))
     ax[0].plot(pos[:, 0], pos[:, 1], "b-")
+    if traj.turns:  # the heading at a dozen points along the path
+        k = np.linspace(0, t.size - 1, YAW_HEADINGS).round().astype(int)
+        yaw = traj.yaw(t[k])
+        ax[0].quiver(pos[k, 0], pos[k, 1], np.cos(yaw), np.sin(yaw), color="tab:green",
+                     angles="xy", scale=YAW_HEADINGS, width=0.006, label="heading (yaw)")
     ax[0].plot(traj.control_points_m[:, 0], traj.control_points_m[:, 1], "k.--", lw=0.6,
                label="control points")
     if waypoints_m is not None:
@@ -58,11 +64,22 @@ def trajectory_figure(traj, params, path, dt_s: float = 0.01, waypoints_m=None,
     ax[2].plot(t, params.a_max_m_s2(vh), "r--", label="a_max(v)")
     ax[2].set(xlabel="t [s]", ylabel="[m/s^2]", title="acceleration")
     ax[2].legend(fontsize=8)
+    if traj.turns:
+        ax[3].plot(t, np.degrees(traj.yaw(t)), "tab:green", label="yaw")
+        ax[3].set(xlabel="t [s]", ylabel="yaw [deg]", title="yaw and yaw rate")
+        rate = ax[3].twinx()
+        rate.plot(t, np.degrees(traj.yaw(t, 1)), "tab:purple", ls="--", label="yaw rate")
+        rate.set_ylabel("yaw rate [deg/s]")
+        lines = ax[3].get_lines() + rate.get_lines()
+        ax[3].legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="best")
     if title:
         fig.suptitle(title)
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)
+
+
+YAW_HEADINGS = 12  # trajectory_figure: heading arrows along a yaw spline's path
 
 
 def _arrows(ax, xy: np.ndarray, color: str, n: int = 6) -> None:
