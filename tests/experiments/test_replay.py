@@ -1,6 +1,7 @@
 """The interactive 3-D replay (agiletrack.experiments.replay): what the figure holds, the
 self-contained file, bad scenes, the missing extra, and the page in a real browser."""
 
+import math
 import os
 import re
 import shutil
@@ -168,3 +169,20 @@ def test_the_replay_renders_in_headless_chromium_without_a_script_error(tmp_path
     assert 'class="gl-container"' in dom and "<canvas" in dom
     assert 'class="no-webgl"' not in dom
     assert dom.count('class="scatterlayer') >= 1 and "x error" in dom
+
+
+def test_each_vehicle_s_heading_moves_with_the_slider():
+    p = _path("a")
+    yaw = np.linspace(0.0, math.pi, p.t_s.shape[0])
+    p = ReplayPath(name="a", t_s=p.t_s, flown_m=p.flown_m, ref_m=p.ref_m, yaw_rad=yaw)
+    fig = replay.replay_figure(ReplayScene(title="t", paths=(p,)), frames=5)
+    times = np.linspace(0.0, 4.0, 5)
+    for k in (0, 2, 4):
+        marker, heading = fig.frames[k].data
+        j = min(int(np.searchsorted(p.t_s, times[k])), p.t_s.shape[0] - 1)
+        assert (marker.x[0], marker.y[0]) == (p.flown_m[j, 0], p.flown_m[j, 1])
+        d = np.array([heading.x[1] - heading.x[0], heading.y[1] - heading.y[0]])
+        assert np.allclose(d, replay.HEADING_LENGTH_M * np.array([np.cos(yaw[j]),
+                                                                  np.sin(yaw[j])]))
+    with pytest.raises(ConfigError, match=r"ReplayPath\.yaw_rad"):
+        ReplayPath(name="a", t_s=p.t_s, flown_m=p.flown_m, ref_m=p.ref_m, yaw_rad=yaw[1:])

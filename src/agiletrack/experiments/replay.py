@@ -20,7 +20,7 @@ import numpy as np
 from agiletrack.core._io import atomic_path
 from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.errors import ConfigError, MissingExtraError
-from agiletrack.core.state import POS
+from agiletrack.core.state import POS, PSI
 from agiletrack.experiments.runner import M_TO_CM
 
 # decision: a slider of 150 positions moves smoothly and keeps a 20 s flight's frames small
@@ -28,6 +28,7 @@ REPLAY_FRAMES = 150
 # decision: paths are drawn from at most this many samples each (a 100 Hz, 20 s flight is
 # 2 000); the file stays a few hundred kB of data beside plotly's ~4.7 MB of JavaScript
 REPLAY_MAX_POINTS = 1500
+HEADING_LENGTH_M = 0.4  # the heading drawn from each vehicle's marker (body x), in black
 PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b",
            "#e377c2", "#7f7f7f", "#bcbd22")  # one colour per vehicle or tracker, cycled
 
@@ -52,6 +53,8 @@ class ReplayPath:
     flown_m   m         ``(T, 3)`` flown position
     ref_m     m         ``(T, 3)`` reference position (NaN rows: none, as
                         outside a flight's trajectory legs)
+    yaw_rad   rad       ``(T,)`` flown yaw (the heading drawn at the slider's
+                        time), or ``None``
     ========  ========  ===================================================
     """
 
@@ -59,10 +62,16 @@ class ReplayPath:
     t_s: np.ndarray
     flown_m: np.ndarray
     ref_m: np.ndarray
+    yaw_rad: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         for f in ("t_s", "flown_m", "ref_m"):
             object.__setattr__(self, f, np.asarray(getattr(self, f), dtype=np.float64))
+        if self.yaw_rad is not None:
+            object.__setattr__(self, "yaw_rad", np.asarray(self.yaw_rad, dtype=np.float64))
+            if self.yaw_rad.shape != self.t_s.shape:
+                raise ConfigError(f"ReplayPath.yaw_rad ({self.name}): must be "
+                                  f"{self.t_s.shape}, got {self.yaw_rad.shape}")
         n = self.t_s.shape[0]
         if self.t_s.ndim != 1 or n < 1:
             raise ConfigError(f"ReplayPath.t_s ({self.name}): must be (T,) with T >= 1, got "
@@ -143,6 +152,7 @@ def scene_from_recordings(recordings: dict, title: str, vehicle: int = 0,
         keep = slice(None) if span_s is None else rec["t_s"] <= span_s + 1e-9
         paths.append(ReplayPath(name=name, t_s=rec["t_s"][keep],
                                 flown_m=rec["state"][keep, vehicle][:, POS],
+                                yaw_rad=rec["state"][keep, vehicle][:, PSI],
                                 ref_m=rec["ref_pos_m"][keep, vehicle]))
     return ReplayScene(title=title, paths=tuple(paths))
 
@@ -154,7 +164,8 @@ def scene_from_swarm(report: dict) -> ReplayScene:
     n = rec["state"].shape[1]
     m = tuple(float(v) for v in report["meeting_point_m"])
     paths = tuple(ReplayPath(name=f"vehicle {i}", t_s=rec["t_s"],
-                             flown_m=rec["state"][:, i][:, POS], ref_m=rec["ref_pos_m"][:, i])
+                             flown_m=rec["state"][:, i][:, POS], ref_m=rec["ref_pos_m"][:, i],
+                             yaw_rad=rec["state"][:, i][:, PSI])
                   for i in range(n))
     r = float(report["circle_radius_m"])
     return ReplayScene(
@@ -183,6 +194,7 @@ def scene_from_avoid(trial: dict, controller: str = "") -> ReplayScene:
     return ReplayScene(
         title=f"avoid: {who}seed {trial['seed']}, {outcome}",
         paths=(ReplayPath(name=controller or "flown", t_s=rec["t_s"], flown_m=flown,
+                          yaw_rad=rec["state"][:, PSI],
                           ref_m=rec["ref_m"][:, :3]),),
         obstacles_xy_m=obs.centers_m, obstacle_radius_m=float(obs.radius_m),
         obstacle_seen=tuple(i in known for i in range(obs.centers_m.shape[0])),
@@ -312,6 +324,15 @@ def replay_figure(scene: ReplayScene, frames: int = REPLAY_FRAMES,
                                    showlegend=False,
                                    marker={"color": PALETTE[n % len(PALETTE)], "size": 7}),
                       row=1, col=1)
+    for n, p in enumerate(scene.paths):  # each vehicle's heading, where the yaw is known
+        if p.yaw_rad is not None:
+            x, y = p.flown_m[0], p.yaw_rad[0]
+            h = x + HEADING_LENGTH_M * np.array([np.cos(y), np.sin(y), 0.0])
+            fig.add_trace(go.Scatter3d(x=[x[0], h[0]], y=[x[1], h[1]], z=[x[2], h[2]],
+                                       mode="lines", name=f"{p.name} heading",
+                                       legendgroup=p.name, showlegend=False,
+                                       line={"color": "black", "width": 7}),
+                          row=1, col=1)
     markers = list(range(first_marker, len(fig.data)))
 
     def cursor(t):
@@ -322,11 +343,16 @@ def replay_figure(scene: ReplayScene, frames: int = REPLAY_FRAMES,
 
     anim = []
     for k, t in enumerate(times):
-        data = []
+        data, headings = [], []
         for p in scene.paths:
             j = min(int(np.searchsorted(p.t_s, t)), p.t_s.shape[0] - 1)
             x = p.flown_m[j]
             data.append(go.Scatter3d(x=[x[0]], y=[x[1]], z=[x[2]]))
+            if p.yaw_rad is not None:
+                h = x + HEADING_LENGTH_M * np.array([np.cos(p.yaw_rad[j]), np.sin(p.yaw_rad[j]),
+                                                     0.0])
+                headings.append(go.Scatter3d(x=[x[0], h[0]], y=[x[1], h[1]], z=[x[2], h[2]]))
+        data += headings
         anim.append(go.Frame(name=str(k), data=data, traces=markers,
                              layout={"shapes": cursor(float(t))}))
     fig.frames = anim
