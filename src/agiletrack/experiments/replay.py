@@ -324,7 +324,7 @@ def replay_figure(scene: ReplayScene, frames: int = REPLAY_FRAMES,
                                    showlegend=False,
                                    marker={"color": PALETTE[n % len(PALETTE)], "size": 7}),
                       row=1, col=1)
-    for n, p in enumerate(scene.paths):  # each vehicle's heading, where the yaw is known
+    for p in scene.paths:  # each vehicle's heading, where the yaw is known
         if p.yaw_rad is not None:
             x, y = p.flown_m[0], p.yaw_rad[0]
             h = x + HEADING_LENGTH_M * np.array([np.cos(y), np.sin(y), 0.0])
