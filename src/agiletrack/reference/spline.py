@@ -63,6 +63,19 @@ def _float_array(value, source, field, what):
     return arr
 
 
+def _held(splines: list, order: int, t: np.ndarray, t0: float, t1: float) -> np.ndarray:
+    """Derivative ``order`` of ``splines[0]`` at ``t``, the derivative splines made when
+    first used (cached in ``splines``), held outside ``[t0, t1]``: the value clamped to
+    the nearer end, every derivative zero."""
+    spline = splines[order]
+    if spline is None:
+        spline = splines[order] = splines[0].derivative(order)
+    out = spline(np.clip(t, t0, t1))
+    if order > 0:
+        out[(t < t0) | (t > t1)] = 0.0
+    return out
+
+
 class Trajectory:
     """Clamped degree-5 B-spline trajectory, Eq. 2.19-2.24.
 
@@ -194,13 +207,7 @@ class Trajectory:
         t = self._times(t_s)
         if self._yaw_splines is None:
             return np.full(t.shape, self.yaw_rad) if order == 0 else np.zeros(t.shape)
-        spline = self._yaw_splines[order]
-        if spline is None:
-            spline = self._yaw_splines[order] = self._yaw_splines[0].derivative(order)
-        out = spline(np.clip(t, self._t0, self._t1))
-        if order > 0:
-            out[(t < self._t0) | (t > self._t1)] = 0.0
-        return out
+        return _held(self._yaw_splines, order, t, self._t0, self._t1)
 
     def __repr__(self) -> str:
         return (f"Trajectory(n_control_points={self.n_control_points}, "
@@ -221,13 +228,7 @@ class Trajectory:
         """Outside the span the reference holds its end point: position clamped,
         every derivative zero (a clamped spline's jerk and snap are not zero at
         its ends, and a tracker that feeds them forward must not keep them)."""
-        spline = self._splines[order]
-        if spline is None:
-            spline = self._splines[order] = self._splines[0].derivative(order)
-        out = spline(np.clip(t, self._t0, self._t1))
-        if order > 0:
-            out[(t < self._t0) | (t > self._t1)] = 0.0
-        return out
+        return _held(self._splines, order, t, self._t0, self._t1)
 
     def evaluate(self, t_s, order: int = 0) -> np.ndarray:
         """``P^(order)(t)`` (Eq. 2.19, 2.24), (T, 3).  Outside the span the
