@@ -257,7 +257,7 @@ def test_report_to_dict_is_json():
     assert set(back) == {"feasible", "first_violation", "peak_horizontal_speed_m_s",
                          "peak_climb_rate_m_s", "peak_horizontal_accel_m_s2",
                          "peak_accel_ratio", "peak_speed_m_s", "peak_accel_m_s2",
-                         "peak_thrust_n"}
+                         "peak_thrust_n", "peak_yaw_rate_rad_s"}
     assert isinstance(rep, FeasibilityReport)
 
 

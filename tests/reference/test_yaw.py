@@ -105,6 +105,7 @@ def test_a_waypoint_yaw_is_met_at_every_waypoint_the_short_way_at_rest_at_the_en
 
 @pytest.mark.parametrize(("text", "match"), [
     ("t,x,y,z,yaw\n0,1,1,1,0\n2,2,1,1,\n", "yaw: row 3: blank"),
+    ("t,x,y,z,yaw\n0,1,1,1,0\n2,2,1,1,45\n", "yaw: row 3: 45 is more than 2 pi"),
     ("t,x,y,z,yawrate\n0,1,1,1,0\n2,2,1,1,0\n", "yawrate: needs a yaw column"),
 ])
 def test_bad_waypoint_yaws_name_the_field_and_row(tmp_path, text, match):
@@ -112,6 +113,17 @@ def test_bad_waypoint_yaws_name_the_field_and_row(tmp_path, text, match):
     p.write_text(text)
     with pytest.raises(TrajectoryError, match=match):
         load_trajectory(p)
+
+
+def test_a_constant_yaw_other_than_zero_survives_the_waypoint_format(tmp_path):
+    tr = thesis_trajectory(6)
+    c = Trajectory(tr.knots_s, tr.control_points_m, yaw_rad=1.0)
+    save_trajectory(c, tmp_path / "c.csv", "waypoints")
+    assert (tmp_path / "c.csv").read_text().splitlines()[0].endswith(",az,yaw")
+    z = _loaded(tmp_path / "c.csv")
+    assert not z.turns and z.yaw_rad == 1.0
+    save_trajectory(thesis_trajectory(6), tmp_path / "z.csv", "waypoints")  # yaw 0: no column
+    assert (tmp_path / "z.csv").read_text().splitlines()[0].endswith(",az")
 
 
 def test_a_least_squares_fit_refuses_a_yaw(tmp_path):
@@ -142,6 +154,11 @@ def test_a_polynomial_yaw_that_jumps_between_pieces_is_refused_naming_the_row(tm
     p.write_text(header + "\n" + row(0.0, 0.5) + "\n" + row(0.5, 0.5) + "\n")
     z = _loaded(p)
     assert z.turns and np.allclose(z.yaw([z.t_start_s, z.t_end_s]), [0.0, 1.0], atol=1e-6)
+    # a file that wraps its yaw by a whole turn between pieces continues it
+    p.write_text(header + "\n" + row(0.0, 0.5) + "\n" + row(0.5 - 2 * math.pi, 0.5) + "\n")
+    w = _loaded(p)
+    assert w.turns and np.allclose(w.yaw(np.linspace(0, 2, 50)), z.yaw(np.linspace(0, 2, 50)),
+                                   atol=1e-6)
 
 
 def test_interpolation_takes_yaw_arrays_of_the_waypoints_shape():
@@ -149,3 +166,21 @@ def test_interpolation_takes_yaw_arrays_of_the_waypoints_shape():
     pos = np.array([[1.0, 1, 1], [1.5, 1, 1], [2, 1, 1]])
     with pytest.raises(TrajectoryError, match="yaw: must be finite, shape"):
         interpolate_waypoints(t, pos, yaw_rad=[0.0, 1.0])
+
+
+def test_a_yaw_spline_that_turns_too_fast_is_infeasible_and_scaling_slows_it():
+    from agiletrack.reference.feasibility import (
+        MAX_YAW_RATE_RAD_S,
+        Constraint,
+        check_feasibility,
+        scale_to_margin,
+    )
+    fast = _turning(2, turn_rad=math.radians(2000.0))  # degrees taken for radians, say
+    rep = check_feasibility(fast)
+    assert not rep.feasible and rep.first_violation.constraint is Constraint.YAW_RATE
+    assert rep.peak_yaw_rate_rad_s > MAX_YAW_RATE_RAD_S
+    slow, _ = scale_to_margin(fast, 0.1)
+    rep = check_feasibility(slow)
+    assert rep.feasible and rep.peak_yaw_rate_rad_s <= 0.9 * MAX_YAW_RATE_RAD_S + 1e-9
+    flat = check_feasibility(thesis_trajectory(2))
+    assert flat.peak_yaw_rate_rad_s == 0.0 and "peak_yaw_rate_rad_s" in flat.to_dict()

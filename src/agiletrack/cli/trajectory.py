@@ -14,8 +14,8 @@ from agiletrack.cli.output import OutputPath, emit_json
 @click.group()
 def trajectory():
     """Make, check, convert, time-scale and plot trajectory files: agiletrack.bspline/1
-    JSON, waypoint CSV (t,x,y,z[,vx,vy,vz][,ax,ay,az]) or uav_trajectories / Crazyswarm
-    polynomial CSV (duration,x^0..yaw^7)."""
+    JSON, waypoint CSV (t,x,y,z[,vx,vy,vz][,ax,ay,az][,yaw[,yawrate]]) or
+    uav_trajectories / Crazyswarm polynomial CSV (duration,x^0..yaw^7)."""
 
 
 def _floats_option(text, n: int, flag: str, what: str):
@@ -124,7 +124,8 @@ def trajectory_check(file, box_text, as_json):
                    "(.json: agiletrack.bspline/1, .csv: polynomial pieces).")
 @click.option("--to", "to", type=click.Choice(["bspline", "poly", "waypoints"]), default=None,
               help="Output format: bspline (JSON), poly (uav_trajectories CSV, relative to "
-                   "the take-off point), waypoints (CSV of t,x..az every --dt).")
+                   "the take-off point), waypoints (CSV of t,x..az and yaw,yawrate, every "
+                   "--dt).")
 @click.option("--offset", "offset_text", default=None, metavar="X,Y,Z",
               help="Move the trajectory by this [m] (a polynomial file read: its take-off "
                    "point lands at (2, 2, 1) m plus this).")

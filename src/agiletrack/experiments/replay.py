@@ -29,8 +29,10 @@ REPLAY_FRAMES = 150
 # 2 000); the file stays a few hundred kB of data beside plotly's ~4.7 MB of JavaScript
 REPLAY_MAX_POINTS = 1500
 HEADING_LENGTH_M = 0.4  # the heading drawn from each vehicle's marker (body x), in black
-PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b",
-           "#e377c2", "#7f7f7f", "#bcbd22")  # one colour per vehicle or tracker, cycled
+# one colour per vehicle or tracker, cycled: matplotlib's default cycle ("tab10"), so a
+# vehicle has the colour of the PNG figures
+PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+           "#7f7f7f", "#bcbd22", "#17becf")
 
 
 def require_plotly():

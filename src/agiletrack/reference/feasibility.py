@@ -35,12 +35,18 @@ class Constraint(enum.Enum):
     CLIMB_RATE = "climb_rate"
     HORIZONTAL_ACCEL = "horizontal_accel"
     THRUST = "thrust"
+    YAW_RATE = "yaw_rate"  # a yaw spline's (a constant yaw's is zero)
     FLIGHT_BOX = "flight_box"  # checked where a box is given (the ground: its floor)
 
 
+# decision: a yaw spline turns at most 150 deg/s: three quarters of fly's yaw-rate clip
+# (SafetyEnvelope.max_yawrate_deg_s, 200 deg/s; the rest is the trackers' feedback room,
+# hardware.fly.YAW_RATE_SHARE), well inside the firmware step's 720 deg/s
+MAX_YAW_RATE_RAD_S = math.radians(150.0)
+
 _UNITS = {Constraint.HORIZONTAL_SPEED: "m/s", Constraint.CLIMB_RATE: "m/s",
           Constraint.HORIZONTAL_ACCEL: "m/s^2", Constraint.THRUST: "N",
-          Constraint.FLIGHT_BOX: "m"}
+          Constraint.YAW_RATE: "rad/s", Constraint.FLIGHT_BOX: "m"}
 _CONSTRAINTS = tuple(Constraint)
 _AXES = "xyz"
 
@@ -96,6 +102,7 @@ class FeasibilityReport:
     peak_speed_m_s: float
     peak_accel_m_s2: float
     peak_thrust_n: float
+    peak_yaw_rate_rad_s: float = 0.0
 
     def to_dict(self) -> dict:
         """JSON-able dict (Enum as its value, non-finite floats as ``None``)."""
@@ -133,7 +140,8 @@ def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
     - climb rate ``v_z <= v_climb`` (Eq. 2.28a; descent unconstrained);
     - horizontal acceleration ``|a_xy| <= a_max(|v_xy|)`` (Eq. 2.27);
     - thrust ``|m (a + g e_z) + k v|v|| <= T_max`` (Eq. 2.25, drag
-      ``k v_i |v_i|`` per inertial axis: an approximation of body-axis drag).
+      ``k v_i |v_i|`` per inertial axis: an approximation of body-axis drag);
+    - a yaw spline's yaw rate ``|psi_dot| <= MAX_YAW_RATE_RAD_S``.
     """
     if not is_real(dt_s) or not math.isfinite(dt_s) or not dt_s > 0:
         raise ConfigError(f"dt_s must be finite and > 0, got {dt_s!r}")
@@ -144,8 +152,8 @@ def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
     m, g, k = params.mass_kg, params.gravity_m_s2, params.drag_k_kg_m
     keep = 1.0 - float(margin)
     limits = (keep * params.max_forward_speed_m_s, keep * params.max_climb_rate_m_s, None,
-              keep * params.max_thrust_n)
-    peaks = np.full(7, -np.inf)
+              keep * params.max_thrust_n, keep * MAX_YAW_RATE_RAD_S)
+    peaks = np.full(8, -np.inf)
     first = None
     for lo in range(0, t_all.size, _CHUNK_SAMPLES):
         t = t_all[lo: lo + _CHUNK_SAMPLES]
@@ -159,15 +167,16 @@ def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
         force = m * a + k * v * np.abs(v)
         force[:, 2] += m * g
         thrust = np.linalg.norm(force, axis=1)
+        yaw_rate = np.abs(traj.yaw(t, 1))  # zeros for a constant yaw
         chunk_peaks = (v_h.max(), v[:, 2].max(), a_h.max(), ratio.max(),
                        np.linalg.norm(v, axis=1).max(), np.linalg.norm(a, axis=1).max(),
-                       thrust.max())
+                       thrust.max(), yaw_rate.max())
         peaks = np.maximum(peaks, chunk_peaks)
         if first is None:
-            values = (v_h, v[:, 2], a_h, thrust)
+            values = (v_h, v[:, 2], a_h, thrust, yaw_rate)
             lims = [np.full(t.size, limits[0]), np.full(t.size, limits[1]), a_lim,
-                    np.full(t.size, limits[3])]
-            bad = np.stack([val > lim for val, lim in zip(values, lims, strict=True)])  # (4, T)
+                    np.full(t.size, limits[3]), np.full(t.size, limits[4])]
+            bad = np.stack([val > lim for val, lim in zip(values, lims, strict=True)])  # (5, T)
             any_bad = bad.any(axis=0)
             out_at = None
             if box is not None:
@@ -193,7 +202,7 @@ def check_feasibility(traj: Trajectory, params: CrazyflieParams = CRAZYFLIE,
         peak_horizontal_speed_m_s=float(peaks[0]), peak_climb_rate_m_s=float(peaks[1]),
         peak_horizontal_accel_m_s2=float(peaks[2]), peak_accel_ratio=float(peaks[3]),
         peak_speed_m_s=float(peaks[4]), peak_accel_m_s2=float(peaks[5]),
-        peak_thrust_n=float(peaks[6]))
+        peak_thrust_n=float(peaks[6]), peak_yaw_rate_rad_s=float(peaks[7]))
 
 
 def max_margin(params: CrazyflieParams = CRAZYFLIE) -> float:
@@ -217,7 +226,8 @@ def tightest_limit(rep: FeasibilityReport, params: CrazyflieParams = CRAZYFLIE
             / params.max_forward_speed_m_s,
             Constraint.CLIMB_RATE: rep.peak_climb_rate_m_s / params.max_climb_rate_m_s,
             Constraint.HORIZONTAL_ACCEL: rep.peak_accel_ratio,
-            Constraint.THRUST: rep.peak_thrust_n / params.max_thrust_n}
+            Constraint.THRUST: rep.peak_thrust_n / params.max_thrust_n,
+            Constraint.YAW_RATE: rep.peak_yaw_rate_rad_s / MAX_YAW_RATE_RAD_S}
     worst = max(uses, key=uses.get)
     return worst, float(uses[worst])
 

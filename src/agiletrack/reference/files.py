@@ -195,6 +195,11 @@ def _load_csv(rows: list, src: str, fit: CsvFit, n_control_points,
         if np.isnan(yaw).any():
             raise TrajectoryError(src, "yaw", f"row {int(np.flatnonzero(np.isnan(yaw))[0]) + 2}: "
                                   "blank; a yaw column gives the yaw at every waypoint")
+        big = np.flatnonzero(np.abs(yaw) > 2 * math.pi)
+        if big.size:  # degrees, most likely: unwrapped they would turn some other way
+            raise TrajectoryError(src, "yaw", f"row {int(big[0]) + 2}: {yaw[big[0]]:g} is more "
+                                  "than 2 pi; the yaw column is in radians (a turn of several "
+                                  "revolutions is given wrapped: it is unwrapped)")
         if fit is CsvFit.LSQ:
             raise TrajectoryError(src, "yaw", "a least-squares fit takes positions only "
                                   "(interpolate to follow a yaw)")
@@ -275,6 +280,12 @@ def _load_poly(rows: list, src: str, offset: np.ndarray) -> tuple[Trajectory, di
                | (np.abs(yaw[:, 0] - yaw[0, 0]) > POLY_YAW_TOL_RAD))
     for p in range(len(dur) - 1) if turning.any() else ():  # a yaw that turns: its joins
         at = breaks[p + 1: p + 2]
+        # a piece that starts a whole turn away continues the yaw (a file that wraps it)
+        step = (evaluate_pieces(breaks[p:p + 2], yaw[p:p + 1, None], at)[0, 0]
+                - evaluate_pieces(breaks[p + 1:p + 3], yaw[p + 1:p + 2, None], at)[0, 0])
+        turns = round(float(step) / (2 * math.pi))
+        if turns:
+            yaw[p + 1:, 0] += 2 * math.pi * turns
         for order, tol, what in ((0, POLY_JOIN_TOL_RAD, "yaw jumps by {:.4g} rad"),
                                  (1, POLY_JOIN_TOL_RAD_S, "yaw rate jumps by {:.4g} rad/s")):
             end = evaluate_pieces(breaks[p:p + 2], yaw[p:p + 1, None], at, order)[0, 0]
@@ -341,8 +352,14 @@ def trajectory_text(traj: Trajectory, fmt: FileFormat | str, *,
     t = t[np.concatenate((np.diff(t) > 1e-9, [True]))]
     ref = traj.reference(t)
     columns = _CSV_REQUIRED + _CSV_OPTIONAL  # the yaw column only for a yaw spline
-    yaw = np.column_stack([traj.yaw(t), traj.yaw(t, 1)]) if traj.turns else None
-    lines = [",".join(columns if traj.turns else columns[:-2])]
+    # the yaw and its rate for a yaw spline; a constant yaw other than 0 as a yaw column
+    if traj.turns:
+        yaw = np.column_stack([traj.yaw(t), traj.yaw(t, 1)])
+    elif traj.yaw_rad != 0.0:
+        yaw, columns = traj.yaw(t)[:, None], columns[:-1]
+    else:
+        yaw, columns = None, columns[:-2]
+    lines = [",".join(columns)]
     for k in range(t.size):
         vals = (t[k], *ref["pos_m"][k], *ref["vel_m_s"][k], *ref["acc_m_s2"][k],
                 *(() if yaw is None else yaw[k]))
