@@ -196,7 +196,7 @@ def swarm_figures(report: dict, top_path, xyz_path) -> None:
     ref = rec["ref_pos_m"]
     m = np.asarray(report["meeting_point_m"])
     n = pos.shape[1]
-    fig, ax = plt.subplots(figsize=(6.5, 6))
+    fig, ax = plt.subplots(figsize=(9.0, 6), layout="constrained")
     for i in range(n):  # the flown path light and wide, the reference dark and thin on top
         line, = ax.plot(pos[:, i, 0], pos[:, i, 1], "-", lw=3.0, alpha=0.45,
                         label=f"vehicle {i} flown")
@@ -210,8 +210,7 @@ def swarm_figures(report: dict, top_path, xyz_path) -> None:
     ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal",
            title=f"{report['controller']}: {n} vehicles through the "
            f"{100 * report['circle_radius_m']:.0f} cm circle")
-    ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
+    fig.legend(fontsize=7, loc="outside right upper")  # beside the axes: it hides no path
     _save(fig, top_path)
     plt.close(fig)
     fig, axes = plt.subplots(3, 1, figsize=(10, 8.0), sharex=True)
@@ -333,8 +332,10 @@ def avoid_trials_figure(trials: list[dict], path, max_panels: int = 30) -> None:
         a.set_aspect("equal")
         a.tick_params(labelsize=7)
     more = f" (the first {len(shown)} of {len(trials)})" if len(trials) > len(shown) else ""
-    fig.suptitle(f"every trial{more}: grey reference, dashed flight (green: success, red: "
-                 "failed), black: closest approach (X: collision)", fontsize=10)
+    import textwrap  # the title wrapped to the figure's width (two panels are 6.4 in wide)
+    fig.suptitle(textwrap.fill(f"every trial{more}: grey reference, dashed flight (green: "
+                               "success, red: failed), black: closest approach (X: collision)",
+                               width=max(40, 22 * cols)), fontsize=10)
     _save(fig, path)
     plt.close(fig)
 
