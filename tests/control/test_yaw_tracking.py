@@ -44,6 +44,10 @@ def test_every_tracker_turns_with_a_yaw_spline_while_hovering(name):
     err = _yaw_error_deg(res, [tr])
     # a quarter turn in the trajectory's ~4.5 s (peak 30 deg/s), followed within 2 deg
     assert err.max() < 2.0, err.max()
+    # the run's metrics measure the same yaw error
+    assert abs(res.max_yaw_error_deg[0] - err.max()) < 1e-9
+    assert abs(res.yaw_rms_deg[0] - np.sqrt(np.mean(err ** 2))) < 1e-9
+    assert res.run_metrics(0)["max_yaw_error_deg"] == res.max_yaw_error_deg[0]
     assert not res.crashed.any() and not res.out_of_bounds.any()
     assert res.pos_rms_cm[0] < 3.0  # and the vehicle stays where it hovers
 

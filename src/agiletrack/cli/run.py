@@ -104,6 +104,7 @@ def track(traj_file, controller, log_file, out, no_figure, html_file, allow_infe
     r = doc["rms"]
     rows = [["metric", "value"]] + [[k, f"{v:.3f}"] for k, v in r.items()] + [
         ["max_pos_error_cm", f"{doc['max_pos_error_cm']:.3f}"],
+        ["yaw RMS / max [deg]", f"{doc['yaw_rms_deg']:.2f} / {doc['max_yaw_error_deg']:.2f}"],
         ["crashed", str(doc["crashed"])], ["out_of_bounds", str(doc["out_of_bounds"])],
         ["ref_peak_accel_m_s2", f"{doc['ref_peak_accel_m_s2']:.3f}"],
         ["ref_peak_speed_m_s", f"{doc['ref_peak_speed_m_s']:.3f}"],

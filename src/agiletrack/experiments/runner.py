@@ -33,8 +33,8 @@ from agiletrack.control.base import Controller, Reference
 from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
-from agiletrack.core.state import MOTOR_PWM, N_STATE, POS, VEL, Z
-from agiletrack.core.units import motor_rpm
+from agiletrack.core.state import MOTOR_PWM, N_STATE, POS, PSI, VEL, Z
+from agiletrack.core.units import motor_rpm, wrap_angle
 
 BOUNDS_MARGIN_M = 0.5  # decision: margin around a non-thesis trajectory's bounding box
 REF_CHUNK_STEPS = 100  # control steps of reference sampled per batch evaluation
@@ -76,6 +76,8 @@ class BatchResult:
     control_ms: np.ndarray  # per call, per vehicle
     recording: dict | None = None
     log: dict | None = None
+    yaw_rms_deg: np.ndarray | None = None  # flown yaw - reference yaw (a yaw spline's)
+    max_yaw_error_deg: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -94,6 +96,9 @@ class BatchResult:
             "ref_peak_accel_m_s2": float(self.ref_peak_accel_m_s2[i]),
             "ref_peak_speed_m_s": float(self.ref_peak_speed_m_s[i]),
             "control_ms": self.control_ms_summary(),
+            **({} if self.yaw_rms_deg is None else {
+                "yaw_rms_deg": float(self.yaw_rms_deg[i]),
+                "max_yaw_error_deg": float(self.max_yaw_error_deg[i])}),
         }
 
     def control_ms_summary(self) -> dict:
@@ -237,6 +242,8 @@ class ClosedLoop:
         self._crashed = np.zeros(n, dtype=bool)
         self._peak_acc = np.zeros(n)
         self._peak_speed = np.zeros(n)
+        self._yaw_sq = np.zeros(n)
+        self._yaw_max = np.zeros(n)
         self._ctrl_ms: list[float] = []
         self._k = -1  # the last sample measured
         self._stepped = True  # whether the controller was called on it
@@ -251,6 +258,19 @@ class ClosedLoop:
         self._logs_sp: list[np.ndarray] = []
         self.obs = sim.observe()
         return self.obs
+
+    def _yaw_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray | None]:
+        """Each vehicle's reference yaw ``(N,)`` at ``t_s`` into its trajectory, and the
+        yaw rate ``(N,)`` (``None`` when no trajectory turns): the yaw splines sampled,
+        the constant yaws as they are."""
+        if self.turning is None:
+            return self.yaw_rad, None
+        yaw, rate = self.yaw_rad.copy(), np.zeros(self.n)
+        for i in np.flatnonzero(self.turning):
+            tr = self.trajectories[i]
+            yaw[i] = tr.yaw(tr.t_start_s + t_s)[0]
+            rate[i] = tr.yaw(tr.t_start_s + t_s, 1)[0]
+        return yaw, rate
 
     def measure(self, k: int, samples: np.ndarray) -> None:
         """Accumulate the metrics of sample ``k`` (the reference ``samples``
@@ -275,6 +295,9 @@ class ClosedLoop:
         self._peak_speed = np.where(active, np.maximum(self._peak_speed,
                                                        np.linalg.norm(r[:, 1], axis=1)),
                                     self._peak_speed)
+        yaw_err = np.abs(wrap_angle(x[:, PSI] - self._yaw_at(k * self.dt_s)[0]))
+        self._yaw_sq += np.where(active, yaw_err ** 2, 0.0)
+        self._yaw_max = np.where(active, np.maximum(self._yaw_max, yaw_err), self._yaw_max)
         rec = self._rec
         if rec is not None:
             ri = rec["vehicles"]
@@ -292,13 +315,7 @@ class ClosedLoop:
             active = self._k < self.last_sample
             if self._rec is not None:
                 active[self._rec["vehicles"]] = True
-        yaw, rate = self.yaw_rad, None
-        if self.turning is not None:  # the yaw splines sampled at t_s, the rest as they are
-            yaw, rate = yaw.copy(), np.zeros(self.n)
-            for i in np.flatnonzero(self.turning):
-                tr = self.trajectories[i]
-                yaw[i] = tr.yaw(tr.t_start_s + t_s)[0]
-                rate[i] = tr.yaw(tr.t_start_s + t_s, 1)[0]
+        yaw, rate = self._yaw_at(t_s)
         ref = Reference.from_samples(t_s, samples, yaw, active, rate, self.turning)
         t0 = time.perf_counter()
         sp = self.controller(self.obs, ref)
@@ -334,7 +351,10 @@ class ClosedLoop:
                            out_of_bounds=self._oob, ref_peak_accel_m_s2=self._peak_acc,
                            ref_peak_speed_m_s=self._peak_speed,
                            control_ms=np.array(self._ctrl_ms, dtype=float),
-                           recording=rec, log=logd)
+                           recording=rec, log=logd,
+                           yaw_rms_deg=np.degrees(np.sqrt(self._yaw_sq
+                                                          / np.maximum(self._count, 1))),
+                           max_yaw_error_deg=np.degrees(self._yaw_max))
 
 
 def run_batch(controller: Controller, trajectories, config: SimConfig | None = None, *,  # noqa: PLR0913  (keyword-only options)
