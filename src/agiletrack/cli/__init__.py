@@ -80,7 +80,8 @@ def main(argv=None) -> None:
     import os
 
     from agiletrack.core import compiling
-    if os.environ.get(COMPILE_NOTE_ENV, "1") != "0":
+    notes = os.environ.get(COMPILE_NOTE_ENV, "1") != "0"
+    if notes:
         compiling.announce(_note)
     try:
         rv = cli.main(args=argv, prog_name="agiletrack", standalone_mode=False)
@@ -98,7 +99,7 @@ def main(argv=None) -> None:
         click.echo(BUG_REPORT, err=True)
         sys.exit(EXIT_BUG)
     kernels, seconds = compiling.compiled()
-    if kernels and os.environ.get(COMPILE_NOTE_ENV, "1") != "0":
+    if kernels and notes:
         _note(f"compiled {kernels} kernels in {seconds:.1f} s; later runs load them from "
               "the cache")
     sys.exit(rv if isinstance(rv, int) else 0)

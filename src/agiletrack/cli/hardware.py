@@ -293,12 +293,11 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
     if log_file:  # the flight's record first: a figure that fails must not lose it
         fl.write_flight_log(res.log, log_file, res.legs)
         wrote.append(log_file)
+    title = f"{traj_file}: {controller} via {uri}" + (" (dry run)" if dry_run else "")
     if doc["rms"]["x_cm"] is not None:  # the trajectory leg started
         from agiletrack.experiments import figures as plots
         plots.tracking_figure({controller: fl.flight_recording(res.log, res.legs)},
-                              outp / "tracking.png", {controller: doc["rms"]},
-                              title=f"{traj_file}: {controller} via {uri}"
-                                    + (" (dry run)" if dry_run else ""),
+                              outp / "tracking.png", {controller: doc["rms"]}, title=title,
                               span_s=traj.duration_s)
         wrote.append(outp / "tracking.png")
     if html_file:
@@ -308,8 +307,7 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
             write_replay_html,
         )
         whole = scene_from_recordings({controller: fl.flight_recording(res.log, res.legs,
-                                                                       None)},
-                                      f"{traj_file}: {controller} via {uri}")
+                                                                       None)}, title)
         write_replay_html(ReplayScene(title=whole.title, paths=whole.paths,
                                       box_m=[env.geofence.lo_m, env.geofence.hi_m]),
                           html_file)

@@ -74,10 +74,10 @@ class BatchResult:
     ref_peak_accel_m_s2: np.ndarray
     ref_peak_speed_m_s: np.ndarray
     control_ms: np.ndarray  # per call, per vehicle
+    yaw_rms_deg: np.ndarray  # flown yaw - reference yaw (a yaw spline's, or the constant)
+    max_yaw_error_deg: np.ndarray
     recording: dict | None = None
     log: dict | None = None
-    yaw_rms_deg: np.ndarray | None = None  # flown yaw - reference yaw (a yaw spline's)
-    max_yaw_error_deg: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -96,9 +96,8 @@ class BatchResult:
             "ref_peak_accel_m_s2": float(self.ref_peak_accel_m_s2[i]),
             "ref_peak_speed_m_s": float(self.ref_peak_speed_m_s[i]),
             "control_ms": self.control_ms_summary(),
-            **({} if self.yaw_rms_deg is None else {
-                "yaw_rms_deg": float(self.yaw_rms_deg[i]),
-                "max_yaw_error_deg": float(self.max_yaw_error_deg[i])}),
+            "yaw_rms_deg": float(self.yaw_rms_deg[i]),
+            "max_yaw_error_deg": float(self.max_yaw_error_deg[i]),
         }
 
     def control_ms_summary(self) -> dict:
@@ -244,6 +243,7 @@ class ClosedLoop:
         self._peak_speed = np.zeros(n)
         self._yaw_sq = np.zeros(n)
         self._yaw_max = np.zeros(n)
+        self._yaw_memo = (None, None, None)  # (t_s, yaw, rate) last sampled
         self._ctrl_ms: list[float] = []
         self._k = -1  # the last sample measured
         self._stepped = True  # whether the controller was called on it
@@ -265,11 +265,14 @@ class ClosedLoop:
         the constant yaws as they are."""
         if self.turning is None:
             return self.yaw_rad, None
+        if self._yaw_memo[0] == t_s:  # a sample's measure and its step ask for the same t
+            return self._yaw_memo[1:]
         yaw, rate = self.yaw_rad.copy(), np.zeros(self.n)
         for i in np.flatnonzero(self.turning):
             tr = self.trajectories[i]
             yaw[i] = tr.yaw(tr.t_start_s + t_s)[0]
             rate[i] = tr.yaw(tr.t_start_s + t_s, 1)[0]
+        self._yaw_memo = (t_s, yaw, rate)
         return yaw, rate
 
     def measure(self, k: int, samples: np.ndarray) -> None:
@@ -351,10 +354,10 @@ class ClosedLoop:
                            out_of_bounds=self._oob, ref_peak_accel_m_s2=self._peak_acc,
                            ref_peak_speed_m_s=self._peak_speed,
                            control_ms=np.array(self._ctrl_ms, dtype=float),
-                           recording=rec, log=logd,
                            yaw_rms_deg=np.degrees(np.sqrt(self._yaw_sq
                                                           / np.maximum(self._count, 1))),
-                           max_yaw_error_deg=np.degrees(self._yaw_max))
+                           max_yaw_error_deg=np.degrees(self._yaw_max),
+                           recording=rec, log=logd)
 
 
 def run_batch(controller: Controller, trajectories, config: SimConfig | None = None, *,  # noqa: PLR0913  (keyword-only options)

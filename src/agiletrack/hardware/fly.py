@@ -665,7 +665,7 @@ def check_trajectory_yaw_rate(traj, max_yawrate_deg_s: float, dt_s: float) -> No
     clip is refused before the flight (its yaw rate would be clipped in the air)."""
     if not traj.turns:
         return
-    t = np.arange(traj.t_start_s, traj.t_end_s + dt_s / 2, dt_s)
+    t = _flight_grid(traj, dt_s)
     rate = np.degrees(np.abs(traj.yaw(t, 1)))
     i = int(np.argmax(rate))
     allowed = YAW_RATE_SHARE * max_yawrate_deg_s
@@ -677,8 +677,13 @@ def check_trajectory_yaw_rate(traj, max_yawrate_deg_s: float, dt_s: float) -> No
                        "raise --max-yawrate-deg-s")
 
 
+def _flight_grid(traj, dt_s: float) -> np.ndarray:
+    """The control steps of the trajectory's span, its end included."""
+    return np.arange(traj.t_start_s, traj.t_end_s + dt_s / 2, dt_s)
+
+
 def check_trajectory_in_fence(traj, fence: Geofence, dt_s: float) -> None:
-    t = np.arange(traj.t_start_s, traj.t_end_s + dt_s / 2, dt_s)
+    t = _flight_grid(traj, dt_s)
     pos = traj.evaluate(t, 0)
     i = fence.first_outside(pos)
     if i is not None:
@@ -1097,14 +1102,9 @@ class FlightLoop:
             return np.zeros(4), None
         ref = leg.ref[self.leg_j]
         tr, t_leg = leg.traj, self.leg_j * self.dt_s
-        if tr.turns:  # a yaw spline: its yaw and yaw rate at the leg's time
-            at = tr.t_start_s + t_leg
-            yaw = tr.yaw(at)
-            r = Reference.from_samples(t_leg, ref[None], yaw, None, tr.yaw(at, 1),
-                                       np.array([True]))
-        else:
-            yaw = np.array([tr.yaw_rad])
-            r = Reference.from_samples(t_leg, ref[None], yaw)
+        yaw = tr.yaw(tr.t_start_s + t_leg)
+        turning = (tr.yaw(tr.t_start_s + t_leg, 1), np.array([True])) if tr.turns else ()
+        r = Reference.from_samples(t_leg, ref[None], yaw, None, *turning)
         self.ref_yaw_rad = float(yaw[0])
         sp = np.asarray(leg.controller(x[None, :].copy(), r), dtype=float)[0].copy()
         if leg.name in LANDING_LEGS and self._touched_down(ref, x):
@@ -1458,9 +1458,8 @@ def check_uri(uri: str) -> None:
 def sitl_pose_address(uri: str) -> tuple[str, int]:
     """The pose stream of the virtual Crazyflie behind a ``udp://HOST:PORT`` URI."""
     u = urlparse(uri)
-    if u.scheme == "udp":
-        check_uri(uri)
-    if u.scheme != "udp" or not u.hostname or not u.port:
+    if u.scheme != "udp":
         raise FlyError(f"--uri {uri}: the virtual vehicle's pose stream needs a udp://HOST:PORT "
                        "URI; for a radio URI give --mocap TYPE:HOST --body NAME")
+    check_uri(uri)
     return u.hostname, u.port + POSE_PORT_OFFSET

@@ -49,7 +49,7 @@ class FileFormat(enum.Enum):
     """Trajectory file formats."""
 
     BSPLINE = "bspline"  # agiletrack.bspline/1 JSON
-    WAYPOINTS = "waypoints"  # t,x,y,z[,vx,vy,vz][,ax,ay,az][,yaw] CSV
+    WAYPOINTS = "waypoints"  # t,x,y,z[,vx,vy,vz][,ax,ay,az][,yaw[,yawrate]] CSV
     POLY = "poly"  # uav_trajectories piecewise polynomials, CSV
 
 
@@ -235,6 +235,26 @@ def _poly_header(n_coeffs: int) -> list[str]:
     return ["duration"] + [f"{a}^{k}" for a in ("x", "y", "z", "yaw") for k in range(n_coeffs)]
 
 
+def _join_gap(breaks: np.ndarray, coeffs: np.ndarray, p: int, order: int) -> np.ndarray:
+    """``(A,)``: derivative ``order`` at the end of piece ``p`` minus at the start of
+    piece ``p + 1`` (``coeffs`` ``(P, A, K)``)."""
+    at = breaks[p + 1: p + 2]
+    end = evaluate_pieces(breaks[p:p + 2], coeffs[p:p + 1], at, order)[0]
+    start = evaluate_pieces(breaks[p + 1:p + 3], coeffs[p + 1:p + 2], at, order)[0]
+    return end - start
+
+
+def _check_joins(src: str, breaks: np.ndarray, coeffs: np.ndarray, checks) -> None:
+    """Every piece joins the one before: ``checks`` ``((order, tol, what, unit), ...)``;
+    the first gap past its ``tol`` is refused naming the row."""
+    for p in range(coeffs.shape[0] - 1):
+        for order, tol, what, unit in checks:
+            gap = float(np.abs(_join_gap(breaks, coeffs, p, order)).max())
+            if gap > tol:
+                raise TrajectoryError(src, f"row {p + 3}", f"does not join the piece before: "
+                                      f"{what} jumps by {gap:.4g} {unit} (more than {tol:g})")
+
+
 def _load_poly(rows: list, src: str, offset: np.ndarray) -> tuple[Trajectory, dict]:
     header = [c.strip().lower() for c in rows[0]]
     header[0] = header[0].lstrip("#").strip()
@@ -266,34 +286,19 @@ def _load_poly(rows: list, src: str, offset: np.ndarray) -> tuple[Trajectory, di
     coeffs = data[:, 1:].reshape(-1, 4, n_coeffs)  # (P, x/y/z/yaw, K)
     xyz, yaw = coeffs[:, :3, :], coeffs[:, 3, :]
     breaks = np.concatenate(([0.0], np.cumsum(dur)))
-    for p in range(len(dur) - 1):  # joins: position and velocity
-        at = breaks[p + 1: p + 2]
-        for order, tol, unit in ((0, POLY_JOIN_TOL_M, "m"), (1, POLY_JOIN_TOL_M_S, "m/s")):
-            end = evaluate_pieces(breaks[p:p + 2], xyz[p:p + 1], at, order)[0]
-            start = evaluate_pieces(breaks[p + 1:p + 3], xyz[p + 1:p + 2], at, order)[0]
-            gap = float(np.abs(end - start).max())
-            if gap > tol:
-                what = "position" if order == 0 else "velocity"
-                raise TrajectoryError(src, f"row {p + 3}", f"does not join the piece before: "
-                                      f"{what} jumps by {gap:.4g} {unit} (more than {tol:g})")
+    _check_joins(src, breaks, xyz, ((0, POLY_JOIN_TOL_M, "position", "m"),
+                                    (1, POLY_JOIN_TOL_M_S, "velocity", "m/s")))
     turning = ((np.abs(yaw[:, 1:]).max(axis=1, initial=0.0) > POLY_YAW_TOL_RAD)
                | (np.abs(yaw[:, 0] - yaw[0, 0]) > POLY_YAW_TOL_RAD))
-    for p in range(len(dur) - 1) if turning.any() else ():  # a yaw that turns: its joins
-        at = breaks[p + 1: p + 2]
-        # a piece that starts a whole turn away continues the yaw (a file that wraps it)
-        step = (evaluate_pieces(breaks[p:p + 2], yaw[p:p + 1, None], at)[0, 0]
-                - evaluate_pieces(breaks[p + 1:p + 3], yaw[p + 1:p + 2, None], at)[0, 0])
-        turns = round(float(step) / (2 * math.pi))
-        if turns:
-            yaw[p + 1:, 0] += 2 * math.pi * turns
-        for order, tol, what in ((0, POLY_JOIN_TOL_RAD, "yaw jumps by {:.4g} rad"),
-                                 (1, POLY_JOIN_TOL_RAD_S, "yaw rate jumps by {:.4g} rad/s")):
-            end = evaluate_pieces(breaks[p:p + 2], yaw[p:p + 1, None], at, order)[0, 0]
-            start = evaluate_pieces(breaks[p + 1:p + 3], yaw[p + 1:p + 2, None], at, order)[0, 0]
-            gap = abs(float(end - start))
-            if gap > tol:
-                raise TrajectoryError(src, f"row {p + 3}", "does not join the piece before: "
-                                      f"{what.format(gap)} (more than {tol:g})")
+    if turning.any():  # a yaw that turns: its joins
+        yaw3 = yaw[:, None, :]  # (P, 1, K), a view: the shifts below show in it
+        for p in range(len(dur) - 1):
+            # a piece that starts a whole turn away continues the yaw (a file that wraps it)
+            turns = round(float(_join_gap(breaks, yaw3, p, 0)[0]) / (2 * math.pi))
+            if turns:
+                yaw[p + 1:, 0] += 2 * math.pi * turns
+        _check_joins(src, breaks, yaw3, ((0, POLY_JOIN_TOL_RAD, "yaw", "rad"),
+                                         (1, POLY_JOIN_TOL_RAD_S, "yaw rate", "rad/s")))
     shifted = xyz.copy()
     shifted[:, :, 0] += offset
     if turning.any():  # the yaw a fourth axis of the fit: a yaw spline
@@ -337,11 +342,9 @@ def trajectory_text(traj: Trajectory, fmt: FileFormat | str, *,
         lines = [",".join(_poly_header(n))]
         for d, c in zip(dur, coeffs, strict=True):
             cells = [d]
-            for axis in range(3):
+            for axis in range(c.shape[0]):  # x, y, z, and a yaw spline's own pieces
                 cells += list(c[axis]) + [0.0] * (n - c.shape[1])
-            if traj.turns:  # the yaw spline's own pieces
-                cells += list(c[3]) + [0.0] * (n - c.shape[1])
-            else:
+            if not traj.turns:
                 cells += [traj.yaw_rad] + [0.0] * (n - 1)
             lines.append(",".join(repr(float(v)) for v in cells))
         return "\n".join(lines) + "\n"
@@ -351,7 +354,7 @@ def trajectory_text(traj: Trajectory, fmt: FileFormat | str, *,
     t = np.append(traj.t_start_s + dt_s * np.arange(n), traj.t_end_s)
     t = t[np.concatenate((np.diff(t) > 1e-9, [True]))]
     ref = traj.reference(t)
-    columns = _CSV_REQUIRED + _CSV_OPTIONAL  # the yaw column only for a yaw spline
+    columns = _CSV_REQUIRED + _CSV_OPTIONAL
     # the yaw and its rate for a yaw spline; a constant yaw other than 0 as a yaw column
     if traj.turns:
         yaw = np.column_stack([traj.yaw(t), traj.yaw(t, 1)])

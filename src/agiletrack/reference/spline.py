@@ -514,13 +514,13 @@ def interpolate_waypoints(t_s, pos_m, vel_m_s=None, acc_m_s2=None, *, yaw_rad=No
         rest = [end for end in (0, count - 1) if np.isnan(rate[end])]
         rate[rest] = 0.0
         at = np.flatnonzero(~np.isnan(rate))
-        a_yaw = np.vstack([_basis(knots, t, 0), _basis(knots, t[at], 1),
-                           _basis(knots, t[rest], 2)])
         yaw = np.unwrap(yaw)
-        b_yaw = np.concatenate([yaw, rate[at], np.zeros(len(rest))])[:, None]
         if np.all(yaw == yaw[0]) and np.all(rate[at] == 0.0):  # one yaw: that constant
             yaw_cp = np.full(cp.shape[0], yaw[0])
         else:
+            a_yaw = np.vstack([_basis(knots, t, 0), _basis(knots, t[at], 1),
+                               _basis(knots, t[rest], 2)])
+            b_yaw = np.concatenate([yaw, rate[at], np.zeros(len(rest))])[:, None]
             yaw_cp = _solve_constrained(q, np.zeros((q.shape[0], 1)), a_yaw, b_yaw, src,
                                         "yaw")[:, 0]
     return Trajectory(knots, cp, yaw_control_points_rad=yaw_cp, source=src)
