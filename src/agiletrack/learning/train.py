@@ -712,7 +712,7 @@ def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool 
     checkpoints or outputs (:func:`earlier_run`), unless ``overwrite``, which removes
     them first; temporary files a killed run left are removed.
     """
-    require_torch()
+    torch, _ = require_torch()
     control = control if control is not None else RunControl()
     if progress is not None:
         control = dataclasses.replace(control, progress=progress)
@@ -736,13 +736,13 @@ def train(config: PPOTrainConfig | None = None, out="runs/ppo", *, resume: bool 
         out.mkdir(parents=True, exist_ok=True)
         _remove_orphans(out)
         threads = numba.get_num_threads()
-        torch_threads = require_torch()[0].get_num_threads()
+        torch_threads = torch.get_num_threads()
         numba.set_num_threads(1)  # validation flights: no spinning worker threads beside torch
         try:
             return _train(config, out, resume, total_steps, tuple(override), control)
         finally:  # the caller's thread counts back
             numba.set_num_threads(threads)
-            require_torch()[0].set_num_threads(torch_threads)
+            torch.set_num_threads(torch_threads)
 
 
 # ------------------------------------------------------------------ the helper process
