@@ -248,6 +248,7 @@ def _cases():
         "margin": lambda: scale_to_margin(thesis_trajectory(0), float("nan")),
         "amplitude": lambda: step_response("thesis", "roll", 0.0),
         "duration_s": lambda: step_response("thesis", "roll", 5.0, duration_s=0.0),
+        "firmware": lambda: PPOTrainConfig(vehicle="cf21-brushless", firmware="thesis"),
     }
 
 

@@ -20,7 +20,7 @@ from agiletrack.core.presets import PRESET_NAMES, PRESETS, describe_preset
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SIMULATING = (("track",), ("compare",), ("swarm",), ("avoid",))
-STEP_KEYS = {"firmware", "tag", "axis", "amplitude", "unit", "duration_s", "t63_s", "t90_s",
+STEP_KEYS = {"firmware", "vehicle", "tag", "axis", "amplitude", "unit", "duration_s", "t63_s", "t90_s",
              "peak", "overshoot_pct", "value_at_end", "figure"}
 
 
@@ -65,10 +65,18 @@ def in_tmp(tmp_path, monkeypatch):
 
 # ------------------------------------------------------------------- the flag
 @pytest.mark.parametrize("path", SIMULATING, ids=" ".join)
-def test_firmware_flag_defaults_to_thesis(path):
-    p = param(command(*path), "firmware")
-    assert p.get_default(click.Context(command(*path))) == "thesis"
+def test_firmware_flag_defaults_to_the_vehicle_s_own(path):
+    from agiletrack.core.params import CRAZYFLIE, CRAZYFLIE_BRUSHLESS
+    from agiletrack.core.presets import CURRENT_CF21BL, THESIS
+    from agiletrack.core.sim import SimConfig
+    cmd = command(*path)
+    p = param(cmd, "firmware")
+    assert p.get_default(click.Context(cmd)) is None  # unset: the vehicle's default
     assert tuple(p.type.choices) == PRESET_NAMES
+    assert "(default thesis; current for cf21-brushless)" in " ".join(
+        cmd.get_help(click.Context(cmd, info_name=path[-1])).split())
+    assert SimConfig(params=CRAZYFLIE).firmware is THESIS
+    assert SimConfig(params=CRAZYFLIE_BRUSHLESS).firmware is CURRENT_CF21BL
 
 
 def test_train_firmware_flag_leaves_the_default_to_the_training_config():
@@ -78,7 +86,9 @@ def test_train_firmware_flag_leaves_the_default_to_the_training_config():
     assert p.get_default(click.Context(cmd)) is None  # unset: the config's own default
     assert tuple(p.type.choices) == PRESET_NAMES
     assert PPOTrainConfig().firmware == "thesis"
-    assert "(default thesis)" in cmd.get_help(click.Context(cmd))
+    assert "(default thesis; current for cf21-brushless)" in " ".join(
+        cmd.get_help(click.Context(cmd)).split())
+    assert PPOTrainConfig(vehicle="cf21-brushless").firmware == "current"
 
 
 @pytest.mark.parametrize("path", [*SIMULATING, ("train", "ppo"), ("firmware", "show"),
@@ -132,8 +142,9 @@ def test_show_json_lists_every_constant_with_unit_and_source(name, capsys):
     doc = one_json(out)
     preset = PRESETS[name]
     assert doc["firmware"] == name and doc["tag"] == preset.tag
-    fields = [f.name for f in dataclasses.fields(preset) if f.name not in ("name", "tag",
-                                                                             "sources")]
+    assert doc["vehicle"] == "cf21"
+    fields = [f.name for f in dataclasses.fields(preset)
+              if f.name not in ("name", "tag", "vehicle", "sources")]
     assert list(doc["constants"]) == fields
     for field, value, unit, source in describe_preset(preset):
         c = doc["constants"][field]

@@ -145,7 +145,7 @@ def test_nominal_track_is_the_library_flight_of_before(tmp_path, traj):
     _in(tmp_path, traj)
     before = run_batch(make_controller("lqi"), [load_trajectory(traj)], SimConfig(),
                        record=[0]).run_metrics(0)
-    before |= {"trajectory": "t.json", "firmware": "thesis"}
+    before |= {"trajectory": "t.json", "vehicle": "cf21", "firmware": "thesis"}
     plain = _track(tmp_path)
     assert plain["plant"] == {"name": "nominal"}
     assert _same_flight(plain, before)

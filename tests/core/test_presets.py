@@ -34,6 +34,7 @@ from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE
 from agiletrack.core.presets import (
     CURRENT,
+    CURRENT_CF21BL,
     LEGACY_2015,
     PRESET_NAMES,
     PRESETS,
@@ -694,14 +695,15 @@ def test_every_field_has_a_unit_and_every_real_value_a_cited_line():
         assert "unit" in f.metadata, f.name
         if f.type in numeric:
             assert f.metadata["unit"].strip(), f.name
-    for preset in PRESETS.values():
+    for preset in [*PRESETS.values(), CURRENT_CF21BL]:
         rows = describe_preset(preset)
         assert {r[0] for r in rows} == {f.name for f in dataclasses.fields(FirmwarePreset)} \
-            - {"name", "tag", "sources"}
+            - {"name", "tag", "vehicle", "sources"}
         for field, _value, _unit, source in rows:
             assert source.strip(), (preset.name, field)
             assert preset.source(field) == source
-    for preset, tag in ((LEGACY_2015, "2015.08.1"), (CURRENT, "2026.08")):
+    for preset, tag in ((LEGACY_2015, "2015.08.1"), (CURRENT, "2026.08"),
+                        (CURRENT_CF21BL, "2026.08")):
         assert preset.tag.startswith(tag)
         for field, source in preset.sources:
             if source.startswith(_NA):
@@ -769,6 +771,7 @@ def test_cited_lines_exist_in_the_firmware_and_defines_match():
                ("legacy-2015", "motor_pwm_bits"): lambda d: 16.0 if d == 8 else math.nan,
                ("current", "motor_pwm_bits"): lambda d: 16.0 if d == 8 else math.nan}
     cases = [(LEGACY_2015, "2015.08.1", None), (CURRENT, "2026.08", None),
+             (CURRENT_CF21BL, "2026.08", None),
              # the timer as the firmware has it, where a test models it
              (with_8_bit_timer(LEGACY_2015), "2015.08.1", {"motor_pwm_bits"}),
              (with_8_bit_timer(CURRENT), "2026.08", {"motor_pwm_bits"})]

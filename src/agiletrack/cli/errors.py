@@ -59,6 +59,8 @@ FIELD_FLAGS = {
     "time-scale factor": "--time-scale",
     "dt": "--dt",
     "margin": "--margin",
+    # train ppo: a preset the vehicle has no build of
+    "firmware": "--firmware",
 }
 
 

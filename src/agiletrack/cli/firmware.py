@@ -7,7 +7,14 @@ import enum
 
 import click
 
-from agiletrack.cli.options import LibraryChoice, LibraryDefault, firmware_option, option
+from agiletrack.cli.options import (
+    LibraryChoice,
+    LibraryDefault,
+    check_vehicle_firmware,
+    firmware_option,
+    option,
+    vehicle_option,
+)
 from agiletrack.cli.output import OutputPath, emit_json, print_table
 
 STEP = "agiletrack.core.response"
@@ -38,15 +45,18 @@ def _shown(value) -> str:
 
 
 @firmware.command("show")
+@vehicle_option(help_text="The vehicle whose build of the preset is listed: cf21 or "
+                          "cf21-brushless.")
 @firmware_option(help_text="Preset to list.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def firmware_show(firmware, as_json):
+def firmware_show(vehicle, firmware, as_json):
     """Every constant of a firmware preset with its unit and source (the file and line
     in the firmware's tag, the thesis equation, or the decision taken)."""
-    from agiletrack.core.presets import describe_preset, firmware_preset
-    preset = firmware_preset(firmware)
+    from agiletrack.core.presets import default_firmware, describe_preset, firmware_preset
+    check_vehicle_firmware(vehicle, firmware)
+    preset = default_firmware(vehicle) if firmware is None else firmware_preset(firmware, vehicle)
     rows = describe_preset(preset)
-    doc = {"firmware": preset.name.value, "tag": preset.tag,
+    doc = {"firmware": preset.name.value, "vehicle": vehicle, "tag": preset.tag,
            "constants": {name: {"value": _plain(v), "unit": unit, "source": source}
                          for name, v, unit, source in rows}}
     if as_json:
@@ -71,8 +81,10 @@ def _fmt(v, spec: str) -> str:
 
 
 @firmware.command("step")
+@vehicle_option(help_text="The vehicle (its nominal model, its build of the preset): cf21 or "
+                          "cf21-brushless.")
 @firmware_option(help_text="Preset whose response is measured (the figure shows every "
-                           "preset, this one highlighted).")
+                           "preset of the vehicle, this one highlighted).")
 @click.option("--axis", type=LibraryChoice(f"{STEP}:StepAxis"), required=True,
               help="Setpoint field that steps: roll or pitch angle [deg], or yaw rate "
                    "[deg/s].")
@@ -85,32 +97,36 @@ def _fmt(v, spec: str) -> str:
               show_default=True, help="Folder for the figure step-AXIS-FIRMWARE.png.")
 @click.option("--no-figure", is_flag=True, help="Skip the PNG (and the other presets' runs).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def firmware_step(firmware, axis, amplitude, duration, out, no_figure, as_json):
+def firmware_step(vehicle, firmware, axis, amplitude, duration, out, no_figure, as_json):
     """Closed-loop step response of a firmware preset from hover: t63, t90, peak,
     overshoot and final value; a figure comparing every preset on the same step."""
     from pathlib import Path
 
-    from agiletrack.core.presets import PRESET_NAMES, firmware_preset
+    from agiletrack.core.params import VehicleName
+    from agiletrack.core.presets import VEHICLE_PRESETS, default_firmware, firmware_preset
     from agiletrack.core.response import step_response
-    preset = firmware_preset(firmware)
+    check_vehicle_firmware(vehicle, firmware)
+    preset = default_firmware(vehicle) if firmware is None else firmware_preset(firmware, vehicle)
     resp = step_response(preset, axis, amplitude, duration_s=duration)  # checks its inputs first
     metrics = resp.metrics()
-    doc = {"firmware": preset.name.value, "tag": preset.tag, "axis": resp.axis.value,
+    doc = {"firmware": preset.name.value, "vehicle": vehicle, "tag": preset.tag,
+           "axis": resp.axis.value,
            "amplitude": resp.amplitude, "unit": resp.unit, "duration_s": duration, **metrics,
            "figure": None}
     if not no_figure:
         from agiletrack.experiments import figures as plots
         responses = {name: resp if name == doc["firmware"] else
-                     step_response(name, axis, amplitude, duration_s=duration)
-                     for name in PRESET_NAMES}
-        path = Path(out) / f"step-{doc['axis']}-{doc['firmware']}.png"
+                     step_response(other, axis, amplitude, duration_s=duration)
+                     for name, other in VEHICLE_PRESETS[VehicleName(vehicle)].items()}
+        tail = "" if vehicle == "cf21" else f"-{vehicle}"  # the cf21's names as before
+        path = Path(out) / f"step-{doc['axis']}-{doc['firmware']}{tail}.png"
         plots.step_response_figure(responses, path, highlight=doc["firmware"])
         doc["figure"] = str(path)
     if as_json:
         emit_json(doc)
         return
     unit = doc["unit"]
-    print_table(f"{doc['firmware']}: {doc['axis']} step of {amplitude:g} {unit}, held "
+    print_table(f"{doc['firmware']} ({vehicle}): {doc['axis']} step of {amplitude:g} {unit}, held "
                 f"{duration:g} s", [
                     ["metric", "value", "unit"],
                     ["t63 (63 % of the step)", _fmt(metrics["t63_s"], ".4f"), "s"],

@@ -13,6 +13,7 @@ from agiletrack.cli.options import (
     TRACKER,
     LibraryDefault,
     check_seed,
+    check_vehicle_firmware,
     comma_separated,
     firmware_option,
     general,
@@ -23,6 +24,8 @@ from agiletrack.cli.options import (
     plant_choice,
     plant_options,
     positive_int,
+    vehicle_config,
+    vehicle_option,
 )
 from agiletrack.cli.output import OutputPath, emit_json, print_table
 
@@ -64,6 +67,8 @@ def _coordinates(value: str, n: int, what: str, hint: str):
         help="x,y [m] of vehicle 0 on the ground; vehicle i is SPACING further along +y.")
 @option("--spacing-m", type=float, default=LibraryDefault(f"{SITL}.spacing_m"),
         show_default=True)
+@vehicle_option(help_text="The virtual vehicles: cf21 or cf21-brushless (that one needs "
+                          "arming: fly arms it). Pass the same --vehicle to fly.")
 @firmware_option(help_text="Firmware preset the virtual vehicles run: their attitude stack and "
                            "their commander's thrust lock, thrust limits and watchdog "
                            "(current: locked until restart after the 2 s shutdown). Pass the "
@@ -88,14 +93,13 @@ def _coordinates(value: str, n: int, what: str, hint: str):
         help="Seed of the plant's draw per vehicle and of its sensing noise (with --plant "
              "or --domain).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON document.")
-def sitl(port, host, n, start_xy, spacing_m, firmware, duration_s, pose_loss_after_s,
+def sitl(port, host, n, start_xy, spacing_m, vehicle, firmware, duration_s, pose_loss_after_s,
          pose_offset_after_s, pose_offset_m, summary_file, log_file, plant_file, domain, seed,
          as_json):
     """Virtual Crazyflies that cflib connects to over UDP (udp://HOST:PORT), in real time."""
     import signal
 
     from agiletrack.core._io import write_text
-    from agiletrack.core.sim import SimConfig
     from agiletrack.hardware.sitl import POSE_PORT_OFFSET, VirtualCrazyflies
     # the start and the fault times go unchecked into the virtual vehicles
     start = _coordinates(start_xy, 2, "x,y", "--start")
@@ -111,7 +115,7 @@ def sitl(port, host, n, start_xy, spacing_m, firmware, duration_s, pose_loss_aft
         raise click.BadParameter(f"must be a distance > 0 m, got {spacing_m}",
                                  param_hint="--spacing-m")
     check_seed(seed)
-    config = SimConfig(firmware=firmware, plant=plant_choice(plant_file, domain))
+    config = vehicle_config(vehicle, firmware, plant=plant_choice(plant_file, domain))
     out = sys.stderr if as_json else sys.stdout
 
     def say(text):
@@ -198,6 +202,10 @@ def sitl(port, host, n, start_xy, spacing_m, firmware, duration_s, pose_loss_aft
         help="Peak speed of the take-off, move and landing legs.")
 @option("--velocity-tau-s", type=float, default=LibraryDefault(f"{OPTIONS}.velocity_tau_s"),
         show_default=True, help="Time constant of the velocity low-pass filter.")
+@vehicle_option(help_text="The Crazyflie flown: cf21 (the Crazyflie 2.1) or cf21-brushless (the "
+                          "Crazyflie 2.1 Brushless: armed after connecting, disarmed at the "
+                          "end); the trackers believe in its model and the thrust field is "
+                          "its firmware build's unit.")
 @firmware_option(default_ref=f"{OPTIONS}.firmware",
                  help_text="Firmware preset the vehicle runs (what a Crazyflie flashed with a "
                            "release today runs: current); the trackers design for it and the "
@@ -214,7 +222,8 @@ def sitl(port, host, n, start_xy, spacing_m, firmware, duration_s, pose_loss_aft
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thrust_pwm,
         pose_timeout_s, descent_speed_m_s, trip_tilt_deg, max_yawrate_deg_s, hold_s,
-        transit_controller, transit_speed_m_s, velocity_tau_s, firmware, connect_timeout_s,
+        transit_controller, transit_speed_m_s, velocity_tau_s, vehicle, firmware,
+        connect_timeout_s,
         dry_run, allow_infeasible, log_file, out, html_file, as_json):
     """Fly a trajectory on a Crazyflie (or the sitl) through cflib: take off, track, land."""
     import signal
@@ -230,7 +239,9 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
         raise click.BadParameter(f"must be in (0, {MAX_CONNECT_TIMEOUT_S:g}] s, got "
                                  f"{connect_timeout_s}", param_hint="--connect-timeout-s")
     fl.check_uri(uri)
-    traj, _ = load_checked(traj_file, allow_infeasible)
+    check_vehicle_firmware(vehicle, firmware)
+    from agiletrack.core.params import vehicle_params
+    traj, _ = load_checked(traj_file, allow_infeasible, vehicle_params(vehicle))
     env = fl.SafetyEnvelope(geofence=fl.Geofence.parse(geofence), max_tilt_deg=max_tilt_deg,
                             max_thrust_pwm=max_thrust_pwm, pose_timeout_s=pose_timeout_s,
                             descent_speed_m_s=descent_speed_m_s, trip_tilt_deg=trip_tilt_deg,
@@ -240,7 +251,9 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
                                  f"{transit_speed_m_s}", param_hint="--transit-speed-m-s")
     opts = fl.FlightOptions(hold_s=hold_s, transit_controller=transit_controller,
                             transit_speed_m_s=transit_speed_m_s,
-                            velocity_tau_s=velocity_tau_s, dry_run=dry_run, firmware=firmware)
+                            velocity_tau_s=velocity_tau_s, dry_run=dry_run,
+                            firmware="current" if firmware is None else firmware,
+                            vehicle=vehicle)
     fl.PoseEstimator(velocity_tau_s)  # validates the time constant
     fl.check_trajectory_in_fence(traj, env.geofence, SimConfig().control_dt_s)
     fl.check_trajectory_yaw_rate(traj, env.max_yawrate_deg_s, SimConfig().control_dt_s)
@@ -261,7 +274,7 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
             first = source.open(connect_timeout_s)
         else:
             source = fl.SitlPoseSource(*fl.sitl_pose_address(uri))
-        link = fl.CflibLink(uri)
+        link = fl.CflibLink(uri, arm=opts.requires_arming)
         link.open(connect_timeout_s)
         # after the set-up's checks (bad input stays one line), before anything is sent
         say(f"firmware: {firmware_line(opts.firmware)}; pass --firmware to change")

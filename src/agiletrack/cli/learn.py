@@ -15,6 +15,7 @@ from agiletrack.cli.options import (
     option,
     plant_choice,
     plant_options,
+    vehicle_option,
 )
 from agiletrack.cli.output import LazyProgress, OutputPath, emit_json, print_table
 
@@ -79,6 +80,8 @@ def train():
              "(default {}).", help_default=_documented("nominal_steps", grouped))
 @option("--seed", type=int, default=None, help="Seed (default {}).",
         help_default=_documented("seed"))
+@vehicle_option(unset=True, help_text="The vehicle trained on (cf21 or cf21-brushless); the "
+                                       "policy's manifest records it")
 @firmware_option(default_ref=f"{TRAIN_CONFIG}.firmware", documented=True,
                  help_text="Firmware preset the vehicles run in training and validation; "
                            "the policy's manifest records it")
@@ -90,7 +93,8 @@ def train():
 def train_ppo(out, steps, resume, overwrite, override, checkpoint_every_s, observation, reward,
               n_envs,
               eval_every, pool_size, n_validation, no_advantage_norm, wall_fraction,
-              wall_penalty, nominal_steps, seed, firmware, plant_file, domain, as_json):
+              wall_penalty, nominal_steps, seed, vehicle, firmware, plant_file, domain,
+              as_json):
     """PPO on the thesis trajectory distribution (thesis §4), with validation curve and
     checkpoints; writes best_policy.npz, policy.npz, curve.csv and curve.png."""
     import dataclasses
@@ -112,7 +116,8 @@ def train_ppo(out, steps, resume, overwrite, override, checkpoint_every_s, obser
                                ("normalize_advantage", False if no_advantage_norm else None),
                                ("wall_fraction", wall_fraction), ("wall_penalty", wall_penalty),
                                ("nominal_steps", nominal_steps), ("seed", seed),
-                               ("firmware", firmware), ("plant", plant))
+                               ("vehicle", vehicle), ("firmware", firmware),
+                               ("plant", plant))
              if v is not None}
     if resume and overwrite:
         raise click.BadParameter("--resume continues the run that --overwrite would remove",
@@ -144,7 +149,8 @@ def train_ppo(out, steps, resume, overwrite, override, checkpoint_every_s, obser
     else:
         cfg = PPOTrainConfig(**given, **({} if steps is None else {"total_steps": steps}))
         from agiletrack.core.sim import SimConfig
-        SimConfig(firmware=cfg.firmware, plant=cfg.plant)  # the plant's latency ticks, now
+        SimConfig(params=cfg.sim_config.params, firmware=cfg.firmware,
+                  plant=cfg.plant)  # the plant's latency ticks, now
     require_torch()
     if cfg is not None:  # stable-baselines3 learns in whole rollouts: say what it rounds to
         rollout = cfg.n_envs * cfg.n_steps
@@ -208,7 +214,8 @@ def train_ppo(out, steps, resume, overwrite, override, checkpoint_every_s, obser
         emit_json(record)
         return
     best = record["best"]
-    print_table(f"ppo: {record['steps']:,} steps in {record['wall_s']:.0f} s ({done.firmware} "
+    print_table(f"ppo: {record['steps']:,} steps in {record['wall_s']:.0f} s ({done.vehicle}, "
+                f"{done.firmware} "
                 f"firmware, {done.plant.name} plant)", [
         ["validation (mean RMS)", "x [cm]", "y [cm]", "vx [cm/s]", "vy [cm/s]", "crash/OOB",
          "wall-stop failures"],

@@ -123,12 +123,16 @@ PRESETS = "agiletrack.core.presets"
 SIM_CONFIG = "agiletrack.core.sim:SimConfig"
 FIRMWARE_HELP = ("Firmware preset the simulated vehicles run: thesis (the thesis's model, "
                  "the reproduction's), legacy-2015 (tag 2015.08.1 as it runs) or current "
-                 "(tag 2026.08, what a Crazyflie flashed with a release since 2025.09 runs); "
+                 "(tag 2026.08, what a Crazyflie flashed with a release since 2025.09 runs; "
+                 "the only one of cf21-brushless, its own build); "
                  "'agiletrack firmware show --firmware NAME' lists its constants.")
 
 
 def preset_name(preset) -> str:
-    """A :class:`~agiletrack.core.presets.FirmwarePreset` as its name (``"thesis"``)."""
+    """A :class:`~agiletrack.core.presets.FirmwarePreset` as its name (``"thesis"``);
+    ``None`` (the vehicle's own default) in words."""
+    if preset is None:
+        return "thesis; current for cf21-brushless"
     return preset.name.value
 
 
@@ -140,7 +144,7 @@ def firmware_option(*, default_ref: str = f"{SIM_CONFIG}.firmware", documented: 
     that the library then applies itself."""
     choice = LibraryChoice(f"{PRESETS}:PRESET_NAMES")
     default = LibraryDefault(default_ref, lambda v: v if isinstance(v, str) else preset_name(v))
-    if documented:
+    if documented or default_ref == f"{SIM_CONFIG}.firmware":  # the vehicle's own default
         return option("--firmware", type=choice, default=None,
                       help=help_text + " (default {})", help_default=default)
     return option("--firmware", type=choice, default=default, show_default=True,
@@ -247,25 +251,79 @@ def parse_floats(text: str, n: int) -> list[float] | None:
     return v if len(v) == n else None
 
 
-def plant_config(mass_scale: float, drag_scale: float, firmware="thesis", plant=None):
-    """SimConfig whose plant differs from the nominal vehicle by the given factors
+def plant_config(mass_scale: float, drag_scale: float, firmware=None, plant=None,
+                 vehicle: str = "cf21"):
+    """SimConfig whose plant differs from the nominal ``vehicle`` by the given factors
     (the vehicle's parameters check the scaled mass and area), its vehicles running
-    the ``firmware`` preset at that preset's main-loop rate, under the plant model
-    ``plant`` (:func:`plant_choice`; default nominal)."""
-    from agiletrack.core.params import CRAZYFLIE
+    the ``firmware`` preset (``None``: the vehicle's default) at that preset's main-loop
+    rate, under the plant model ``plant`` (:func:`plant_choice`; default nominal)."""
+    from agiletrack.core.params import vehicle_params
     from agiletrack.core.sim import SimConfig
-    params = dataclasses.replace(CRAZYFLIE, mass_kg=CRAZYFLIE.mass_kg * mass_scale,
-                                 effective_area_m2=CRAZYFLIE.effective_area_m2 * drag_scale)
+    check_vehicle_firmware(vehicle, firmware)
+    nominal = vehicle_params(vehicle)
+    params = dataclasses.replace(nominal, mass_kg=nominal.mass_kg * mass_scale,
+                                 effective_area_m2=nominal.effective_area_m2 * drag_scale)
     if plant is None:
         return SimConfig(params=params, firmware=firmware)
     return SimConfig(params=params, firmware=firmware, plant=plant)
 
 
-def load_checked(path: str, allow_infeasible: bool):
-    """Load a trajectory file; refuse it if infeasible unless allowed."""
+# -------------------------------------------------------------------- vehicle
+VEHICLE_HELP = ("The vehicle flown: cf21 (the Crazyflie 2.1 of the thesis) or cf21-brushless "
+                "(the Crazyflie 2.1 Brushless, on its own build of the current firmware); the "
+                "trackers believe in its nominal model. 'agiletrack limits --vehicle NAME' "
+                "lists its limits; docs/model.md.")
+
+
+def vehicle_option(f=None, *, help_text: str = VEHICLE_HELP, unset: bool = False):
+    """``--vehicle NAME``, NAME one of ``agiletrack.core.params.VEHICLE_NAMES``
+    (default ``cf21``; with ``unset`` the option stays ``None`` unless given)."""
+    def add(f):
+        choice = LibraryChoice("agiletrack.core.params:VEHICLE_NAMES")
+        # the default vehicle: the one CrazyflieParams() describes
+        default = LibraryDefault("agiletrack.core.params:CRAZYFLIE.vehicle", lambda v: v.value)
+        if unset:
+            return option("--vehicle", type=choice, default=None,
+                          help=help_text + " (default {})", help_default=default)(f)
+        return option("--vehicle", type=choice, default=default, show_default=True,
+                      help=help_text)(f)
+    return add if f is None else add(f)
+
+
+def check_vehicle_firmware(vehicle: str, firmware) -> None:
+    """A ``--firmware`` the ``--vehicle`` has no build of, refused naming the flag."""
+    if firmware is None:
+        return
+    from agiletrack.core.params import VehicleName
+    from agiletrack.core.presets import VEHICLE_PRESETS, FirmwareName
+    own = VEHICLE_PRESETS[VehicleName(vehicle)]
+    name = firmware if isinstance(firmware, str) else firmware.name.value
+    if FirmwareName(name).value not in own:
+        raise click.BadParameter(f"the {vehicle} has no {name!r} preset (its firmware: "
+                                 f"{', '.join(own)})", param_hint="--firmware")
+
+
+def vehicle_config(vehicle: str, firmware=None, **kwargs):
+    """The ``SimConfig`` of the nominal ``vehicle`` running ``firmware`` (``None``: its
+    default); ``kwargs`` are the config's other fields."""
+    from agiletrack.core.params import vehicle_params
+    from agiletrack.core.sim import SimConfig
+    check_vehicle_firmware(vehicle, firmware)
+    return SimConfig(params=vehicle_params(vehicle), firmware=firmware, **kwargs)
+
+
+def vehicle_model(vehicle: str):
+    """The nominal parameters of ``vehicle``: the model its trackers believe in."""
+    from agiletrack.core.params import vehicle_params
+    return vehicle_params(vehicle)
+
+
+def load_checked(path: str, allow_infeasible: bool, params=None):
+    """Load a trajectory file; refuse it if infeasible (for the vehicle ``params``,
+    default the ``cf21``) unless allowed."""
     from agiletrack.reference.trajectory import TrajectoryError, check_feasibility, load_trajectory
     traj = load_trajectory(path)
-    rep = check_feasibility(traj)
+    rep = check_feasibility(traj) if params is None else check_feasibility(traj, params)
     if not rep.feasible and not allow_infeasible:
         raise TrajectoryError(path, "trajectory",
                               f"infeasible: {rep.first_violation} "

@@ -9,9 +9,11 @@ from agiletrack.cli.options import (
     TRACKERS,
     LibraryDefault,
     check_seed,
+    check_vehicle_firmware,
     firmware_option,
     option,
     positive_int,
+    vehicle_option,
 )
 from agiletrack.cli.output import LazyProgress, OutputPath, emit_json, print_table
 
@@ -47,6 +49,7 @@ class PerturbationNames(click.ParamType):
         show_default=True, callback=positive_int, help="Runs of the thesis suite per cell.")
 @option("--seed", type=int, default=LibraryDefault(f"{ROBUSTNESS}:run_robustness.seed"),
         show_default=True, help="First seed of the suite; the plants are drawn from it.")
+@vehicle_option
 @firmware_option()
 @option("--perturbations", type=PerturbationNames(), default=None,
         help="Comma-separated names of the standard set (default: all: {}).",
@@ -55,7 +58,8 @@ class PerturbationNames(click.ParamType):
               show_default=True, help="Report folder.")
 @click.option("--no-figure", is_flag=True, help="Skip robustness.png.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def robustness(controllers, n, seed, firmware, perturbations, out, no_figure, as_json):
+def robustness(controllers, n, seed, vehicle, firmware, perturbations, out, no_figure,
+               as_json):
     """Trackers against the standard plant perturbations, each at several magnitudes,
     and the realistic domain: RMS, crashed and out-of-bounds runs, the first magnitude
     that leaves the box."""
@@ -72,6 +76,7 @@ def robustness(controllers, n, seed, firmware, perturbations, out, no_figure, as
         write_report,
     )
     check_seed(seed)
+    check_vehicle_firmware(vehicle, firmware)
     names = list(DEFAULT_TRACKERS) if controllers is None else controllers
     if not names:
         raise click.BadParameter("no tracker named", param_hint="--controllers")
@@ -85,13 +90,15 @@ def robustness(controllers, n, seed, firmware, perturbations, out, no_figure, as
                 tasks[name] = bars.bar.add_task(f"{name} x {n} runs", total=total)
             bars.bar.update(tasks[name], completed=done)
         result = run_robustness(names, n_runs=n, seed=seed, firmware=firmware,
-                                progress=progress, perturbations=perturbations)
+                                progress=progress, perturbations=perturbations,
+                                vehicle=vehicle)
         write_report(result, tmp, figure=not no_figure)
     if as_json:
         emit_json(result.as_dict())
         return
     tab = tables(result)
-    title = f"3-D RMS [cm] over {n} runs ({result.firmware} firmware), [crashed/out of bounds]"
+    title = (f"3-D RMS [cm] over {n} runs ({result.vehicle}, {result.firmware} firmware), "
+             "[crashed/out of bounds]")
     print_table(f"realistic domain: {title}", tab[REALISTIC_ROW])
     print_table("first magnitude at which any run crashes or leaves the box",
                 tab["first_leaving"])

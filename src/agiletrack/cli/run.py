@@ -22,6 +22,9 @@ from agiletrack.cli.options import (
     plant_options,
     plant_record,
     policy_option,
+    vehicle_config,
+    vehicle_model,
+    vehicle_option,
 )
 from agiletrack.cli.output import LazyProgress, OutputPath, emit_json, print_table
 
@@ -47,6 +50,7 @@ TRACK_FILES = ("metrics.json", "tracking.png")  # what a track report folder hol
 @click.option("--no-figure", is_flag=True, help="Skip the PNG.")
 @html_option("the flight")
 @click.option("--allow-infeasible", is_flag=True, help="Fly an infeasible trajectory anyway.")
+@vehicle_option
 @firmware_option()
 @option("--physics-hz", type=int, default=None,
         help="Physics (RK4) rate [Hz], a multiple of the firmware's main loop (default: "
@@ -62,24 +66,25 @@ TRACK_FILES = ("metrics.json", "tracking.png")  # what a track report folder hol
                    "--domain; the nominal plant draws nothing).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def track(traj_file, controller, log_file, out, no_figure, html_file, allow_infeasible,
-          firmware, physics_hz, control_hz, policy, plant_file, domain, seed, as_json):
+          vehicle, firmware, physics_hz, control_hz, policy, plant_file, domain, seed, as_json):
     """Fly one trajectory with one controller: metrics, a tracking figure, a log."""
     from pathlib import Path
 
     from agiletrack.control import make_controller
     from agiletrack.core._io import report_folder, write_text
-    from agiletrack.core.sim import SimConfig
     from agiletrack.experiments.runner import run_batch, write_log_csv
     check_seed(seed)
     plant = plant_choice(plant_file, domain)
-    ctrl = make_controller(controller, **policy_option(controller, policy))
-    cfg = SimConfig(firmware=firmware, physics_hz=physics_hz, control_hz=control_hz,
-                    plant=plant)
-    traj, _ = load_checked(traj_file, allow_infeasible)
+    cfg = vehicle_config(vehicle, firmware, physics_hz=physics_hz, control_hz=control_hz,
+                         plant=plant)
+    ctrl = make_controller(controller, model_params=vehicle_model(vehicle),
+                           **policy_option(controller, policy))
+    traj, _ = load_checked(traj_file, allow_infeasible, cfg.params)
     with report_folder(out, TRACK_FILES) as tmp:
         res = run_batch(ctrl, [traj], cfg, seed=seed, record=[0], log=log_file is not None)
         doc = res.run_metrics(0)
         doc["trajectory"] = traj_file
+        doc["vehicle"] = vehicle
         doc["firmware"] = cfg.firmware.name.value
         doc["plant"] = plant_record(cfg.plant, seed)
         if hasattr(ctrl, "fallback_steps"):  # ppo: steps flown level for a non-finite action
@@ -110,7 +115,7 @@ def track(traj_file, controller, log_file, out, no_figure, html_file, allow_infe
         ["ref_peak_speed_m_s", f"{doc['ref_peak_speed_m_s']:.3f}"],
         ["control_ms mean / p99",
          f"{doc['control_ms']['mean']:.4f} / {doc['control_ms']['p99']:.4f}"]]
-    print_table(f"{controller} on {traj_file} ({doc['firmware']} firmware, "
+    print_table(f"{controller} on {traj_file} ({vehicle}, {doc['firmware']} firmware, "
                 f"{doc['plant']['name']} plant)", rows)
     click.echo(f"wrote {outp / 'metrics.json'}"
                + ("" if no_figure else f", {outp / 'tracking.png'}")
@@ -142,6 +147,7 @@ def track(traj_file, controller, log_file, out, no_figure, html_file, allow_infe
 @click.option("--run", "figure_run", type=click.IntRange(min=0), default=0, show_default=True,
               help="The run (0..N-1 of the suite) tracking.png draws.")
 @html_option("that run, every tracker")
+@vehicle_option
 @firmware_option()
 @plant_options
 @option("--yes", is_flag=True, help="Run a comparison above {} runs per tracker (its time "
@@ -150,7 +156,7 @@ def track(traj_file, controller, log_file, out, no_figure, html_file, allow_infe
                                     lambda v: f"{v:,}"))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, figure_run,
-            html_file, firmware, plant_file, domain, yes, as_json):
+            html_file, vehicle, firmware, plant_file, domain, yes, as_json):
     """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1), or on
     the wall-stop stress suite."""
     from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
@@ -180,7 +186,8 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
         raise click.BadParameter(f"only the {' and '.join(POLICY_TRACKERS)} trackers take a "
                                  "policy; add one to --controllers", param_hint="--policy")
     n = DEFAULT_N if n is None else n
-    config = plant_config(mass_scale, drag_scale, firmware, plant_choice(plant_file, domain))
+    config = plant_config(mass_scale, drag_scale, firmware, plant_choice(plant_file, domain),
+                          vehicle)
     with report_folder(out, REPORT_FILES) as tmp, \
             LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
                          console=console(), transient=True) as bars:
@@ -198,7 +205,7 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
         emit_json(doc)
         return
     plant = doc["plant"].get("name", "nominal")
-    print_table(f"RMS over {doc['suite']['title']} ({doc['firmware']} firmware, {plant} plant)",
-                doc["table"])
+    print_table(f"RMS over {doc['suite']['title']} ({doc['vehicle']}, {doc['firmware']} "
+                f"firmware, {plant} plant)", doc["table"])
     click.echo(f"report written to {out}/ (summary.md, summary.csv, metrics.json, "
                "tracking.png, rms_distribution.png)" + (f"; {html_file}" if html_file else ""))

@@ -20,6 +20,9 @@ from agiletrack.cli.options import (
     plant_choice,
     plant_config,
     plant_options,
+    vehicle_config,
+    vehicle_model,
+    vehicle_option,
 )
 from agiletrack.cli.output import LazyProgress, OutputPath, emit_json, print_table
 
@@ -59,13 +62,14 @@ def _point(value: str, hint: str):
 @click.option("--out", type=OutputPath(folder=True), default="agiletrack-swarm",
               show_default=True, help="Folder for report.json and the figures.")
 @html_option("every vehicle's flight")
+@vehicle_option
 @firmware_option(help_text="Firmware preset every vehicle runs, in the flight and in the "
                            "timing prediction.")
 @plant_options(extra="The vehicles fly it; the timing prediction keeps the nominal plant "
                      "(the model the trackers believe in).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_scale, out,
-          html_file, firmware, plant_file, domain, as_json):
+          html_file, vehicle, firmware, plant_file, domain, as_json):
     """Time-synchronised pass of N vehicles through a 20 cm circle (thesis §3.1.3)."""
     from pathlib import Path
 
@@ -75,8 +79,8 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
     from agiletrack.experiments.swarm import fly, make_scenario
     check_seed(seed)
     model = plant_choice(plant_file, domain)
-    ctrl = make_controller(controller)
-    plant = plant_config(mass_scale, drag_scale, firmware, model)
+    plant = plant_config(mass_scale, drag_scale, firmware, model, vehicle)
+    ctrl = make_controller(controller, model_params=vehicle_model(vehicle))
     scenario = make_scenario(n, _point(meeting_point, "--meeting-point"), seed=seed)
     with report_folder(out, SWARM_FILES) as tmp:
         report = fly(ctrl, scenario, min_gap_s=min_gap, timing=timing, config=plant, seed=seed)
@@ -97,8 +101,8 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
               f"{100 * v['pass_distance_m']:.1f}", "yes" if v["inside_circle"] else "NO",
               f"{v['knot_scale']:.2f}"] for v in doc["vehicles"]]
     print_table(f"{controller}: {n} vehicles through {doc['meeting_point_m']} "
-                f"({timing} timing, {doc['firmware']} firmware, {doc['plant']['name']} plant)",
-                rows)
+                f"({timing} timing, {vehicle}, {doc['firmware']} firmware, "
+                f"{doc['plant']['name']} plant)", rows)
     sep = doc["min_separation_m"]
     click.echo(f"mean timing error {doc['mean_timing_error_s']:.3f} s (max "
                f"{doc['max_timing_error_s']:.3f} s); every pass in the circle: "
@@ -124,11 +128,12 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
               help="The trial (its seed) avoid.png draws; default: the first that failed, "
                    "else the first.")
 @html_option("that trial")
+@vehicle_option
 @firmware_option()
 @plant_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def avoid(trials, controller, density, seed, out, show, html_file, firmware, plant_file,
-          domain, as_json):
+def avoid(trials, controller, density, seed, out, show, html_file, vehicle, firmware,
+          plant_file, domain, as_json):
     """Collision avoidance through a random obstacle field with a 1 m, 20 deg sensor (§3.2.1)."""
     from pathlib import Path
 
@@ -137,7 +142,6 @@ def avoid(trials, controller, density, seed, out, show, html_file, firmware, pla
     from agiletrack.cli.output import console
     from agiletrack.control import make_controller
     from agiletrack.core._io import report_folder, write_text
-    from agiletrack.core.sim import SimConfig
     from agiletrack.experiments import figures as plots
     from agiletrack.experiments.avoid import AvoidConfig, run_trials
     check_seed(seed)
@@ -146,7 +150,8 @@ def avoid(trials, controller, density, seed, out, show, html_file, firmware, pla
                                  f"{show}", param_hint="--show")
     model = plant_choice(plant_file, domain)
     cfg = AvoidConfig(density_per_m2=density)
-    sim_config = SimConfig(firmware=firmware, plant=model)
+    sim_config = vehicle_config(vehicle, firmware, plant=model)
+    belief = vehicle_model(vehicle)
     with report_folder(out, AVOID_FILES) as tmp:
         with LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
                           console=console(), transient=True) as bars:
@@ -156,7 +161,8 @@ def avoid(trials, controller, density, seed, out, show, html_file, firmware, pla
                 if not tasks:
                     tasks.append(bars.bar.add_task(f"avoid x {trials} trials", total=trials))
                 bars.bar.update(tasks[0], completed=done)
-            doc = run_trials(lambda: make_controller(controller), trials, cfg,
+            doc = run_trials(lambda: make_controller(controller, model_params=belief), trials,
+                             cfg,
                              first_seed=seed, progress=progress, sim_config=sim_config,
                              record=True)
         doc["controller"] = controller
@@ -176,7 +182,8 @@ def avoid(trials, controller, density, seed, out, show, html_file, firmware, pla
         return
     ok_v, ok_a = doc["success_peak_speed_m_s"], doc["success_peak_accel_m_s2"]
     ok = "-" if ok_v is None else f"{ok_v:.2f} m/s, {ok_a:.1f} m/s^2"
-    click.echo(f"{controller} ({doc['firmware']} firmware, {doc['plant']['name']} plant): "
+    click.echo(f"{controller} ({vehicle}, {doc['firmware']} firmware, {doc['plant']['name']} "
+               f"plant): "
                f"success "
                f"{100 * doc['success_rate']:.0f} % of {trials} "
                f"({doc['collisions']} collisions, {doc['crashes']} crashes); peak speed "

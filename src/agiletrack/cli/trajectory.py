@@ -7,7 +7,13 @@ import os
 
 import click
 
-from agiletrack.cli.options import LibraryChoice, check_seed, parse_floats
+from agiletrack.cli.options import (
+    LibraryChoice,
+    check_seed,
+    parse_floats,
+    vehicle_model,
+    vehicle_option,
+)
 from agiletrack.cli.output import OutputPath, emit_json
 
 
@@ -57,15 +63,18 @@ def _wrote(out, traj, rep) -> str:
               help="Seed of the thesis distribution.")
 @click.option("--out", "out", type=OutputPath(), default=None,
               help="Write the trajectory here (JSON); default: trajectory-SEED.json")
+@vehicle_option(help_text="The vehicle whose limits the draw is time-scaled to: cf21 (the "
+                          "suite's) or cf21-brushless.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def trajectory_random(seed, out, as_json):
+def trajectory_random(seed, out, vehicle, as_json):
     """A random trajectory from the thesis distribution (docs/spec.md §3)."""
     from agiletrack.reference.trajectory import check_feasibility, thesis_trajectory
     check_seed(seed)
-    traj = thesis_trajectory(seed)
+    params = vehicle_model(vehicle)
+    traj = thesis_trajectory(seed, params)
     out = out or f"trajectory-{seed}.json"
     traj.save(out)
-    rep = check_feasibility(traj)
+    rep = check_feasibility(traj, params)
     doc = {"file": out, "seed": seed, "duration_s": traj.duration_s, **rep.to_dict()}
     if as_json:
         emit_json(doc)
@@ -77,13 +86,16 @@ def trajectory_random(seed, out, as_json):
 @click.argument("name", type=LibraryChoice("agiletrack.reference.trajectory:SHAPES"))
 @click.option("--out", "out", type=OutputPath(), default=None,
               help="Write the trajectory here (JSON); default: NAME.json")
-def trajectory_shape(name, out):
+@vehicle_option(help_text="The vehicle whose limits the shape is timed to: cf21 or "
+                          "cf21-brushless.")
+def trajectory_shape(name, out, vehicle):
     """A shape outside the thesis distribution (generalisation tests)."""
     from agiletrack.reference.trajectory import check_feasibility, shape_trajectory
-    traj = shape_trajectory(name)
+    params = vehicle_model(vehicle)
+    traj = shape_trajectory(name, params)
     out = out or f"{name}.json"
     traj.save(out)
-    rep = check_feasibility(traj)
+    rep = check_feasibility(traj, params)
     click.echo(_wrote(out, traj, rep))
 
 
@@ -92,15 +104,16 @@ def trajectory_shape(name, out):
 @click.option("--box", "box_text", default="thesis", show_default=True,
               help="The flight box the path must stay in: thesis (0..4 x 0..4 x 0..2 m), "
                    "none (the ground only) or X0,Y0,Z0,X1,Y1,Z1 [m].")
+@vehicle_option(help_text="The vehicle whose limits apply: cf21 or cf21-brushless.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def trajectory_check(file, box_text, as_json):
+def trajectory_check(file, box_text, vehicle, as_json):
     """Check a trajectory's feasibility (speed, climb, acceleration, thrust) and that it
     stays in the flight box and above the ground; exit 1 naming the first violation."""
     from agiletrack.reference.trajectory import check_feasibility, load_trajectory
     box = _box_option(box_text)
     traj = load_trajectory(file)
-    rep = check_feasibility(traj, box_m=box)
-    doc = {"file": file, "duration_s": traj.duration_s,
+    rep = check_feasibility(traj, vehicle_model(vehicle), box_m=box)
+    doc = {"file": file, "vehicle": vehicle, "duration_s": traj.duration_s,
            "box_m": [[v if math.isfinite(v) else None for v in row] for row in box.tolist()],
            **rep.to_dict()}
     if as_json:
@@ -183,8 +196,9 @@ def trajectory_convert(file, out, to, offset_text, time_scale, fit, n_cp, dt_s, 
 @click.option("--margin", type=click.FloatRange(min=0, max=1, max_open=True), default=0.1,
               show_default=True, help="Keep every limit's use at most 1 - margin "
               "(0.1: 90 % of the speed, climb, acceleration and thrust limits).")
+@vehicle_option(help_text="The vehicle whose limits apply: cf21 or cf21-brushless.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def trajectory_scale(file, out, margin, as_json):
+def trajectory_scale(file, out, margin, vehicle, as_json):
     """Time-scale a trajectory to a feasibility margin: slower if it is too fast, faster
     if it has room to spare."""
     from agiletrack.reference.feasibility import (
@@ -194,8 +208,9 @@ def trajectory_scale(file, out, margin, as_json):
         scale_to_margin,
         tightest_limit,
     )
-    if margin > max_margin():
-        raise click.BadParameter(margin_problem(margin), param_hint="--margin")
+    params = vehicle_model(vehicle)
+    if margin > max_margin(params):
+        raise click.BadParameter(margin_problem(margin, params), param_hint="--margin")
     from agiletrack.reference.files import save_trajectory
     from agiletrack.reference.files import trajectory_file_format as file_format
     from agiletrack.reference.trajectory import load_trajectory
@@ -204,10 +219,10 @@ def trajectory_scale(file, out, margin, as_json):
     except ValueError as exc:
         raise click.BadParameter(str(exc).split(": ", 1)[-1], param_hint="--out") from None
     traj = load_trajectory(file)
-    scaled, factor = scale_to_margin(traj, margin)
+    scaled, factor = scale_to_margin(traj, margin, params)
     save_trajectory(scaled, out, fmt)
-    rep = check_feasibility(scaled)
-    which, use = tightest_limit(rep)
+    rep = check_feasibility(scaled, params)
+    which, use = tightest_limit(rep, params)
     doc = {"file": file, "out": out, "margin": margin, "factor": factor,
            "duration_s": scaled.duration_s, "tightest": which.value, "tightest_use": use,
            **rep.to_dict()}
@@ -223,13 +238,13 @@ def trajectory_scale(file, out, margin, as_json):
 @click.argument("file", type=str)
 @click.option("--out", type=OutputPath(), default=None,
               help="PNG to write; default: FILE with .png")
-def trajectory_show(file, out):
+@vehicle_option(help_text="The vehicle whose limits apply: cf21 or cf21-brushless.")
+def trajectory_show(file, out, vehicle):
     """Plot a trajectory: top view, speed and acceleration against the limits (PNG)."""
-    from agiletrack.core.params import CRAZYFLIE
     from agiletrack.experiments import figures as plots
     from agiletrack.reference.files import read_trajectory
     traj, info = read_trajectory(file)
     out = out or os.path.splitext(file)[0] + ".png"
-    plots.trajectory_figure(traj, CRAZYFLIE, out, waypoints_m=info.get("waypoints_m"),
+    plots.trajectory_figure(traj, vehicle_model(vehicle), out, waypoints_m=info.get("waypoints_m"),
                             title=f"{file} ({info['format']}, {traj.duration_s:.2f} s)")
     click.echo(f"wrote {out}")

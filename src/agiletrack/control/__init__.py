@@ -40,14 +40,18 @@ CONTROLLERS = {
 POLICY_TRACKERS = ("ppo", "ppo-raw")
 
 
-def make_controller(name: str, **kwargs) -> Controller:
-    """A new controller by name; unknown names raise ``ValueError`` listing the choices."""
+def make_controller(name: str, *, model_params=None, **kwargs) -> Controller:
+    """A new controller by name; unknown names raise ``ValueError`` listing the choices.
+    ``model_params``: the vehicle it believes in (a
+    :class:`~agiletrack.core.params.CrazyflieParams`; default the class's, the ``cf21``)."""
     factory = CONTROLLERS.get(name)
     if factory is None:
         choices = ", ".join(sorted(CONTROLLERS))
         raise ConfigError(f"unknown controller {name!r}; choose from: {choices}")
     ctrl = factory(**kwargs)
     ctrl.name = name
+    if model_params is not None:
+        ctrl.model_params = model_params
     return ctrl
 
 

@@ -28,7 +28,7 @@ from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before a
 from agiletrack.core._jit import leaf
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.frames import yaw_frame
-from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.core.params import CRAZYFLIE, CrazyflieParams, VehicleName
 from agiletrack.core.presets import THESIS, FirmwarePreset
 from agiletrack.core.response import step_response
 from agiletrack.core.state import PHI, POS, PSI, THETA, VEL
@@ -141,10 +141,12 @@ def preset_lead(lead_s: float, lead2_s2: float, firmware: FirmwarePreset,
     The lead inverts the attitude loop's lag, so it scales with that loop's time
     constant (:func:`inner_loop_t63_s`): ``tau_1`` by the ratio ``r`` of the preset's
     to the thesis's, ``tau_2`` by ``r^2``.  On ``thesis`` ``r`` is exactly 1, so the
-    tuned figures stay bit for bit."""
+    tuned figures stay bit for bit.  Another vehicle's ratio is to the thesis on the
+    ``cf21`` (where the leads were tuned; it has no ``thesis`` preset of its own)."""
     if firmware == THESIS:
         return lead_s, lead2_s2
-    r = inner_loop_t63_s(firmware, params) / inner_loop_t63_s(THESIS, params)
+    tuned_on = params if params.vehicle is VehicleName.CF21 else CRAZYFLIE
+    r = inner_loop_t63_s(firmware, params) / inner_loop_t63_s(THESIS, tuned_on)
     return lead_s * r, lead2_s2 * r * r
 
 

@@ -58,6 +58,9 @@ NOMINAL_POLICY = "ppo_tracking_nominal.npz"  # thesis preset, trained on the nom
 SHIPPED_POLICIES = {"thesis": SHIPPED_POLICY, "legacy-2015": "ppo_tracking_legacy-2015.npz",
                     "current": "ppo_tracking_current.npz"}
 NOMINAL_POLICIES = {**SHIPPED_POLICIES, "thesis": NOMINAL_POLICY}
+# another vehicle's policies by (vehicle, firmware): ppo and ppo-nominal fly the same one,
+# trained by ``agiletrack train ppo --vehicle cf21-brushless`` (docs/ppo.md)
+VEHICLE_POLICIES = {("cf21-brushless", "current"): "ppo_tracking_cf21-brushless.npz"}
 DEFAULT_SHIELD = WallShieldConfig()
 ACTIVATIONS = ("tanh",)
 # Bounds a policy file is checked against at load (decision: far above any trained policy's,
@@ -98,11 +101,18 @@ class PolicyError(ConfigError):
         super().__init__(f"{source}: {field}: {problem}")
 
 
-def shipped_policy_path(firmware: str = "thesis", nominal: bool = False) -> Path:
+def shipped_policy_path(firmware: str = "thesis", nominal: bool = False,
+                        vehicle: str = "cf21") -> Path:
     """The policy shipped for the firmware preset named ``firmware`` (``nominal``: the
-    one trained on the nominal plant, ``ppo-nominal``)."""
-    files = NOMINAL_POLICIES if nominal else SHIPPED_POLICIES
-    return Path(str(resources.files("agiletrack") / "policies" / files[firmware]))
+    one trained on the nominal plant, ``ppo-nominal``) of the vehicle ``vehicle``."""
+    if vehicle != "cf21":
+        if (vehicle, firmware) not in VEHICLE_POLICIES:
+            raise ConfigError(f"ppo: no policy is shipped for the {vehicle} on {firmware}; "
+                              "train one (agiletrack train ppo --vehicle) and pass --policy")
+        name = VEHICLE_POLICIES[vehicle, firmware]
+    else:
+        name = (NOMINAL_POLICIES if nominal else SHIPPED_POLICIES)[firmware]
+    return Path(str(resources.files("agiletrack") / "policies" / name))
 
 
 class MLPPolicy:
@@ -260,7 +270,7 @@ class PPOController(Controller):
         else:
             self.policy = MLPPolicy.load(policy if policy is not None
                                          else shipped_policy_path(nominal=self._nominal))
-        self._policy_firmware = "thesis"
+        self._policy_firmware = ("thesis", "cf21")
         self._scale_rad = math.radians(self.policy.action_scale_deg)
         if shield is not None and not isinstance(shield, WallShieldConfig):
             raise TypeError(f"ppo: shield must be a WallShieldConfig or None, got {shield!r}")
@@ -274,9 +284,10 @@ class PPOController(Controller):
         trajectories = list(trajectories)
         if len(trajectories) != n:
             raise ConfigError(f"ppo: {len(trajectories)} trajectories for {n} vehicles")
-        fw_name = config.firmware.name.value
+        fw_name = (config.firmware.name.value, config.params.vehicle.value)
         if self._shipped and fw_name != self._policy_firmware:
-            self.policy = MLPPolicy.load(shipped_policy_path(fw_name, self._nominal))
+            self.policy = MLPPolicy.load(shipped_policy_path(fw_name[0], self._nominal,
+                                                             fw_name[1]))
             self._policy_firmware = fw_name
             self._scale_rad = math.radians(self.policy.action_scale_deg)
         tabs = [episode_table(tr, self._dt) for tr in trajectories]
@@ -295,6 +306,7 @@ class PPOController(Controller):
             np.full(n, self.model_params.weight_n), np.zeros(n), np.zeros(n), 0.0,
             self.model_params, config.firmware)
         if self.shield is not None:
+            self.shield.model_params = self.model_params  # set after construction
             self.shield.reset(n, config.control_hz, self._scale_rad, trajectories,
                               config.firmware)
 

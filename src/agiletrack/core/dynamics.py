@@ -18,7 +18,10 @@ motor whose actual PWM is below ``motor_off_pwm`` is stopped.  Thrust per motor 
 ``C_T RPM^2``; the yaw torque ``C_D RPM^2``.  Eq. 2.11's PWM is the 2015 firmware's
 motor command, measured through its battery compensation (docs/firmware.md#decisions):
 a firmware that drives the motors with a duty ratio (``current``) reaches Eq. 2.11
-through :func:`eq211_command_of_volts`.
+through :func:`eq211_command_of_volts`.  A vehicle whose ``motor_command`` is
+``duty`` (the brushless one) has the duty itself as its motor state, its speed
+affine in the motor voltage (``rpm_per_pwm`` is the rpm per volt at the battery's
+full duty, per 65535).
 
 Motor layout (X frame, seen from above, x forward)::
 
@@ -45,7 +48,7 @@ import numpy as np
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from agiletrack.core import state as sx
 from agiletrack.core._jit import leaf
-from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.core.params import CRAZYFLIE, CrazyflieParams, MotorCommand
 from agiletrack.core.state import (  # noqa: F401  (re-exported)
     N_EXTENDED,
     N_STATE,
@@ -77,7 +80,10 @@ M1 = sx.MOTOR_PWM.start  # the first motor's actual PWM in the extended row
 P_KT1 = 27
 P_POLE1 = 31
 P_PWM_CAP, P_COMX, P_COMY, P_WX, P_WY, P_WZ, P_GE_R = range(35, 42)
-N_PARAMS = 42
+# what a motor's state measures (CrazyflieParams.motor_command): MOTOR_EQ211 or MOTOR_DUTY
+P_MOTOR_CMD = 42
+N_PARAMS = 43
+MOTOR_EQ211, MOTOR_DUTY = 0.0, 1.0
 
 
 def pack_params(params: CrazyflieParams = CRAZYFLIE, disturbance_force_n=(0.0, 0.0, 0.0)
@@ -118,6 +124,7 @@ def pack_params(params: CrazyflieParams = CRAZYFLIE, disturbance_force_n=(0.0, 0
     p[P_POLE1:P_POLE1 + N_MOTOR] = params.motor_pole_rad_s
     p[P_PWM_CAP] = params.pwm_max
     p[P_COMX:P_GE_R + 1] = 0.0
+    p[P_MOTOR_CMD] = MOTOR_DUTY if params.motor_command is MotorCommand.DUTY else MOTOR_EQ211
     return p
 
 

@@ -91,9 +91,11 @@ import numpy as np
 from agiletrack.core import _jit  # noqa: F401  (kernel cache location; before any @njit)
 from agiletrack.core._jit import leaf
 from agiletrack.core.dynamics import (
+    MOTOR_DUTY,
     P_EQ_A1,
     P_EQ_A2,
     P_EQ_FS,
+    P_MOTOR_CMD,
     P_PWM_MAX,
     P_VBAT,
     eq211_command_of_volts,
@@ -373,7 +375,10 @@ def _cap_angle(a):
 def _motor_out(ratio, G, prm):
     """A 16-bit PWM ratio through the motor timer to the motor: the motor voltage is
     that duty of the battery, which Eq. 2.11 reaches as the command the 2015
-    compensation gives that voltage (the motor state's unit; docs/firmware.md)."""
+    compensation gives that voltage (the motor state's unit; docs/firmware.md).  A
+    duty motor (the brushless vehicle's ESC) takes the duty itself."""
+    if prm[P_MOTOR_CMD] == MOTOR_DUTY:
+        return min(_timer(ratio, G), prm[P_PWM_MAX])
     volts = _timer(ratio, G) / UINT16_MAX * prm[P_VBAT]
     # above 3.03 V the motor runs past the command range Eq. 2.11 was measured on: held there
     return min(eq211_command_of_volts(volts, prm[P_EQ_FS], prm[P_EQ_A1], prm[P_EQ_A2]),

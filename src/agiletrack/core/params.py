@@ -1,37 +1,77 @@
-"""Every physical constant of the Crazyflie 2.1 model, in one place.
+"""Every physical constant of the vehicle models, in one place.
 
 Parameters are frozen, keyword-only dataclasses.  Each field carries its unit and
 its source in the field metadata (``unit``, ``source``); vary them with
 :func:`dataclasses.replace`.  Derived figures (hover RPM, speed limits, ...) are
 computed properties, never typed in.
 
-Sources: thesis Table 2.1 (rigid body, propellers), Table 2.2 (performance),
-Eq. 2.11-2.12 (motors).  The firmware's constants are the presets of
+Two vehicles (:class:`VehicleName`):
+
+- ``cf21``, the Crazyflie 2.1 of the thesis (:data:`CRAZYFLIE`): Table 2.1 (rigid body,
+  propellers), Table 2.2 (performance), Eq. 2.11-2.12 (motors);
+- ``cf21-brushless``, the Crazyflie 2.1 Brushless (:data:`CRAZYFLIE_BRUSHLESS`): the
+  firmware's platform file (crazyflie-firmware 2026.08
+  ``src/platform/interface/platform_defaults_cf21bl.h``) and the identified model of
+  utiasDSL/drone-models (``drone_models/data/params.toml``, ``[cf21B_500]``), with the
+  decisions named in each field's source (docs/model.md#the-crazyflie-21-brushless).
+
+A vehicle's own sources are its ``sources`` (:meth:`CrazyflieParams.source`); the
+field metadata's are the ``cf21``'s.  The firmware's constants are the presets of
 :mod:`agiletrack.core.presets`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from agiletrack.core.checks import parse_enum
 from agiletrack.core.errors import ConfigError
+
+
+class VehicleName(enum.Enum):
+    """The vehicles modelled: the plant's parameters and the firmware build they fly."""
+
+    CF21 = "cf21"                       # Crazyflie 2.1, brushed motors (the thesis's)
+    CF21_BRUSHLESS = "cf21-brushless"   # Crazyflie 2.1 Brushless
+
+
+class MotorCommand(enum.Enum):
+    """What a motor's state (the lagged command of Eq. 2.12) measures, which
+    ``rpm = rpm_per_pwm x state + rpm_offset`` turns into a speed."""
+
+    # Eq. 2.11's PWM: the 2015 firmware's command, which a duty ratio reaches through
+    # that firmware's compensation curve (the eq211_* fields; docs/firmware.md#decisions)
+    EQ211 = "eq211"
+    # the 16-bit duty ratio itself: the speed is affine in the motor voltage, duty x the
+    # battery voltage (an ESC's throttle; the brushless vehicle)
+    DUTY = "duty"
 
 
 def _p(default: float, unit: str, source: str):
     return field(default=default, metadata={"unit": unit, "source": source})
 
 
+_NOT_NUMBERS = ("vehicle", "motor_command", "sources")
+
+
 @dataclass(frozen=True, kw_only=True)
 class CrazyflieParams:
-    """Physical model of the Crazyflie 2.1 (thesis §2.1).
+    """Physical model of a Crazyflie (thesis §2.1; the defaults are the ``cf21``'s).
 
-    Every field has a ``unit`` and ``source`` in its metadata; see
-    :func:`describe`.
+    Every field has a ``unit`` and ``source`` in its metadata; ``sources`` overrides
+    the source of the fields it names (another vehicle's); see :func:`describe`.
     """
+
+    vehicle: VehicleName = field(default=VehicleName.CF21, metadata={
+        "unit": "choice", "source": "the vehicle these parameters model (the firmware build it "
+                              "flies: core.presets)"})
+    motor_command: MotorCommand = field(default=MotorCommand.EQ211, metadata={
+        "unit": "choice", "source": "Eq. 2.11 (the command its fit was measured through)"})
 
     mass_kg: float = _p(0.034, "kg", "Table 2.1")
     arm_length_m: float = _p(39.7e-3, "m", "Table 2.1")
@@ -70,8 +110,21 @@ class CrazyflieParams:
     eq211_volts_per_g2: float = _p(
         -0.0006239, "V/g^2", "crazyflie-firmware 2015.08.1 drivers/src/motors.c:218")
 
+    sources: tuple[tuple[str, str], ...] = field(default=(), metadata={
+        "unit": "", "source": "where this vehicle's values come from, per field"})
+
     def __post_init__(self) -> None:
+        object.__setattr__(self, "vehicle", parse_enum(VehicleName, self.vehicle,
+                                                       "CrazyflieParams.vehicle"))
+        object.__setattr__(self, "motor_command", parse_enum(
+            MotorCommand, self.motor_command, "CrazyflieParams.motor_command"))
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(dict(self.sources)) - names)
+        if unknown:
+            raise ConfigError(f"CrazyflieParams.sources: unknown fields {unknown}")
         for f in dataclasses.fields(self):
+            if f.name in _NOT_NUMBERS:
+                continue
             v = getattr(self, f.name)
             if not math.isfinite(v):
                 raise ConfigError(f"CrazyflieParams.{f.name}: must be finite, got {v}")
@@ -81,6 +134,19 @@ class CrazyflieParams:
             raise ConfigError("CrazyflieParams.eq211_volts_per_g2: must be < 0 (a concave curve)")
         if self.max_thrust_n <= self.weight_n:
             raise ConfigError("CrazyflieParams.max_thrust_n: must exceed the weight m*g")
+
+    def source(self, field_name: str) -> str:
+        """Where this vehicle's value of ``field_name`` comes from."""
+        own = dict(self.sources)
+        if field_name in own:
+            return own[field_name]
+        return next(f for f in dataclasses.fields(self) if f.name == field_name
+                    ).metadata.get("source", "")
+
+    @property
+    def title(self) -> str:
+        """The vehicle's name in words (a table's title)."""
+        return VEHICLE_TITLES[self.vehicle]
 
     # ------------------------------------------------------------------ derived
     @property
@@ -159,10 +225,139 @@ class AltitudeGains:
 
 
 def describe(obj) -> list[tuple[str, float, str, str]]:
-    """(name, value, unit, source) for each field of a parameter dataclass."""
+    """(name, value, unit, source) for each field of a parameter dataclass (a
+    vehicle's own sources where it has them; its ``sources`` field left out)."""
+    own = dict(getattr(obj, "sources", ()) or ())
     return [(f.name, getattr(obj, f.name), f.metadata.get("unit", ""),
-             f.metadata.get("source", "")) for f in dataclasses.fields(obj)]
+             own.get(f.name, f.metadata.get("source", "")))
+            for f in dataclasses.fields(obj) if f.name != "sources"]
 
 
 CRAZYFLIE = CrazyflieParams()
 ALTITUDE = AltitudeGains()
+
+VEHICLE_TITLES = {VehicleName.CF21: "Crazyflie 2.1",
+                  VehicleName.CF21_BRUSHLESS: "Crazyflie 2.1 Brushless"}
+
+# ------------------------------------------------------ the Crazyflie 2.1 Brushless
+_BL = "crazyflie-firmware 2026.08 src/platform/interface/platform_defaults_cf21bl.h"
+_DM = ("utiasDSL/drone-models (commit 35982d3f) drone_models/data/params.toml "
+       "[cf21B_500]")
+# the firmware's thrust of one motor at motor voltage V [N]: c0 + c1 V + c2 V^2 + c3 V^3,
+# measured on this vehicle (VMOTOR2THRUST0..3; the same four in drone-models' vmotor2thrust)
+BRUSHLESS_VMOTOR2THRUST = (-0.014058926705279723, 0.04265273261724981,
+                           0.0018327760144017432, 0.0020576974784587178)  # :68-71
+BRUSHLESS_THRUST_MIN_N = 0.02136263065537499   # :61, per motor
+BRUSHLESS_THRUST_MAX_N = 0.2                   # :65, per motor (the default build)
+BRUSHLESS_THRUST2TORQUE_M = 0.00569278844371417  # :72
+# drone-models' identified speed of a motor at voltage V: rpm = a0 + a1 V (vmotor2rpm)
+BRUSHLESS_VMOTOR2RPM = (2938.3995608848436, 6001.834195381014)
+# drone-models' identified horizontal rotor drag [N/(m/s)] of this vehicle and of the
+# Crazyflie 2.x with the propellers of Table 2.1 ([cf2x_L250]; drag_matrix[0][0]): their
+# ratio scales Table 2.2's drag area (decision: no quadratic drag is published for it)
+BRUSHLESS_DRAG_XY = 0.02149163
+CF2X_L250_DRAG_XY = 0.01471782
+# the voltage range the thrust coefficient is fitted over: the compensation's own range
+_FIT_SAMPLES = 201
+
+
+def _cubic(v, c):
+    return c[0] + v * (c[1] + v * (c[2] + v * c[3]))
+
+
+def _cubic_root(thrust_n, c) -> float:
+    """The motor voltage where the cubic gives ``thrust_n`` (bisection: it rises
+    over 0..10 V)."""
+    lo, hi = 0.0, 10.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if _cubic(mid, c) < thrust_n:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def brushless_thrust_coef_n_rpm2() -> float:
+    """``C_T`` of the brushless vehicle: the least-squares fit of ``C_T rpm(V)^2``
+    (drone-models' ``rpm(V)``) to the firmware's thrust-of-voltage cubic, sampled
+    uniformly in voltage from ``THRUST_MIN`` to ``THRUST_MAX``; so that on the nominal
+    plant the firmware's compensation gives the thrust it believes."""
+    v = np.linspace(_cubic_root(BRUSHLESS_THRUST_MIN_N, BRUSHLESS_VMOTOR2THRUST),
+                    _cubic_root(BRUSHLESS_THRUST_MAX_N, BRUSHLESS_VMOTOR2THRUST),
+                    _FIT_SAMPLES)
+    rpm2 = (BRUSHLESS_VMOTOR2RPM[0] + BRUSHLESS_VMOTOR2RPM[1] * v) ** 2
+    return float(np.sum(_cubic(v, BRUSHLESS_VMOTOR2THRUST) * rpm2) / np.sum(rpm2 * rpm2))
+
+
+_BL_CT = brushless_thrust_coef_n_rpm2()
+_UINT16_MAX = 65535.0  # the duty's full scale, CRAZYFLIE.pwm_max
+
+CRAZYFLIE_BRUSHLESS = CrazyflieParams(
+    vehicle=VehicleName.CF21_BRUSHLESS,
+    motor_command=MotorCommand.DUTY,
+    mass_kg=0.0393,
+    arm_length_m=0.050,
+    ixx_kg_m2=25e-6, iyy_kg_m2=28e-6, izz_kg_m2=49e-6,
+    thrust_coef_n_rpm2=_BL_CT,
+    torque_coef_nm_rpm2=BRUSHLESS_THRUST2TORQUE_M * _BL_CT,
+    effective_area_m2=CRAZYFLIE.effective_area_m2 * BRUSHLESS_DRAG_XY / CF2X_L250_DRAG_XY,
+    max_thrust_n=4.0 * BRUSHLESS_THRUST_MAX_N,
+    rpm_per_pwm=BRUSHLESS_VMOTOR2RPM[1] * CRAZYFLIE.battery_voltage_v / _UINT16_MAX,
+    rpm_offset=BRUSHLESS_VMOTOR2RPM[0],
+    motor_pole_rad_s=15.416891997523813,
+    sources=(
+        ("vehicle", "the Crazyflie 2.1 Brushless"),
+        ("motor_command", "decision: an ESC's throttle, the duty ratio (DShot, crazyflie-"
+                          "firmware 2026.08 configs/cf21bl_defconfig:4); the speed affine in "
+                          "the motor voltage (drone-models' vmotor2rpm)"),
+        ("mass_kg", f"{_BL}:52 (CF_MASS: with propeller guards, the 350 mAh battery and a "
+                    f"Lighthouse deck; drone-models' flown one weighs 43.38 g)"),
+        ("arm_length_m", f"{_BL}:46 (ARM_LENGTH; drone-models' L = 0.035355 is it over "
+                         f"sqrt 2)"),
+        ("ixx_kg_m2", f"{_DM} J[0][0]"),
+        ("iyy_kg_m2", f"{_DM} J[1][1]"),
+        ("izz_kg_m2", f"{_DM} J[2][2]"),
+        ("thrust_coef_n_rpm2", "least-squares fit of C_T rpm(V)^2 to the firmware's thrust "
+                               f"cubic ({_BL}:68-71) over THRUST_MIN..THRUST_MAX (:61, :65), "
+                               f"rpm(V) from {_DM} vmotor2rpm "
+                               "(brushless_thrust_coef_n_rpm2)"),
+        ("torque_coef_nm_rpm2", f"THRUST2TORQUE ({_BL}:72) times C_T"),
+        ("gravity_m_s2", "Table 2.2"),
+        ("air_density_kg_m3", "Table 2.2"),
+        ("body_drag_coef", "Table 2.2 (body C_D; the drag area carries the difference)"),
+        ("effective_area_m2", "decision: Table 2.2's area times the ratio of drone-models' "
+                              "identified horizontal drag, [cf21B_500] over [cf2x_L250] "
+                              "(0.02149 / 0.01472)"),
+        ("max_thrust_n", f"4 x THRUST_MAX ({_BL}:65): the most the firmware's compensation "
+                         "asks of a motor (feasibility)"),
+        ("rpm_per_pwm", f"{_DM} vmotor2rpm[1] (6001.8 rpm/V) at full duty of the "
+                        "battery_voltage_v battery, per 65535"),
+        ("rpm_offset", f"{_DM} vmotor2rpm[0]"),
+        ("motor_pole_rad_s", f"{_DM} rotor_dyn_coef_simple"),
+        ("pwm_max", "16-bit duty (the ESC's throttle)"),
+        ("motor_off_pwm", "decision: as the cf21's (the firmware's THRUST_MIN stops the "
+                          "motors before it)"),
+        ("crash_speed_m_s", "decision: as the cf21's"),
+        ("battery_voltage_v", "decision: a 1S LiPo at mid-charge, as the cf21's"),
+        ("eq211_full_scale_g", "not used by a duty motor (motor_command duty)"),
+        ("eq211_volts_per_g", "not used by a duty motor (motor_command duty)"),
+        ("eq211_volts_per_g2", "not used by a duty motor (motor_command duty)"),
+    ))
+
+VEHICLES = {VehicleName.CF21: CRAZYFLIE, VehicleName.CF21_BRUSHLESS: CRAZYFLIE_BRUSHLESS}
+VEHICLE_NAMES = tuple(v.value for v in VehicleName)
+
+
+def nominal_params(params: CrazyflieParams) -> CrazyflieParams:
+    """The nominal model of the vehicle ``params`` describe (a plant scaled for a
+    robustness study keeps its ``vehicle``): what its trackers believe in."""
+    return VEHICLES[params.vehicle]
+
+
+def vehicle_params(name) -> CrazyflieParams:
+    """The nominal parameters of the vehicle ``name`` (``"cf21"``, ``"cf21-brushless"``
+    or a :class:`VehicleName`); :class:`CrazyflieParams` are returned as they are."""
+    if isinstance(name, CrazyflieParams):
+        return name
+    return VEHICLES[parse_enum(VehicleName, name, "vehicle")]

@@ -14,6 +14,12 @@
                    flashed with a release today runs; the default of ``fly``.
 =================  ==========================================================
 
+The Crazyflie 2.1 Brushless (``--vehicle cf21-brushless``) flies ``current`` as its
+own build of 2026.08 (``PLATFORM_CF21BL``, :data:`CURRENT_CF21BL`): that platform's
+rate gains, its thrust cubic and DShot's 11-bit throttle.  ``thesis`` and
+``legacy-2015`` are the brushed Crazyflie's (2015.08.1 predates the platform);
+:func:`firmware_preset` names the presets a vehicle has.
+
 A preset is a frozen, keyword-only :class:`FirmwarePreset`; every numeric field
 has a unit (field metadata) and, per preset, a source (``sources``: the file and
 line in that firmware tag, or the thesis equation, or "decision: ...").  Vary one
@@ -34,6 +40,12 @@ from dataclasses import dataclass, field
 
 from agiletrack.core.checks import is_int, is_real, parse_enum
 from agiletrack.core.errors import ConfigError
+from agiletrack.core.params import (
+    BRUSHLESS_THRUST_MAX_N,
+    BRUSHLESS_THRUST_MIN_N,
+    BRUSHLESS_VMOTOR2THRUST,
+    VehicleName,
+)
 
 
 class FirmwareName(enum.Enum):
@@ -85,6 +97,7 @@ class FirmwarePreset:
 
     name: FirmwareName = field(metadata={"unit": ""})
     tag: str = _f("")
+    vehicle: VehicleName = field(default=VehicleName.CF21, metadata={"unit": ""})
     main_loop_hz: int = _f("Hz")
     attitude_hz: int = _f("Hz")
     rate_hz: int = _f("Hz")
@@ -136,6 +149,8 @@ class FirmwarePreset:
     def __post_init__(self) -> None:
         object.__setattr__(self, "name", parse_enum(FirmwareName, self.name,
                                                     "FirmwarePreset.name"))
+        object.__setattr__(self, "vehicle", parse_enum(VehicleName, self.vehicle,
+                                                       "FirmwarePreset.vehicle"))
         for fname, cls in (("yaw_control", YawControl), ("mixer_half", MixerHalf),
                            ("motor_saturation", MotorSaturation),
                            ("battery_compensation", BatteryCompensation)):
@@ -145,7 +160,7 @@ class FirmwarePreset:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             where = f"FirmwarePreset({self.name.value}).{f.name}"
-            if f.name in ("name", "tag", "sources"):
+            if f.name in ("name", "tag", "vehicle", "sources"):
                 continue
             if f.name not in src or not str(src[f.name]).strip():
                 raise ConfigError(f"{where}: no source given")
@@ -454,20 +469,70 @@ CURRENT = FirmwarePreset(
                                    "(\"Locked, reboot required\")"),
     ))
 
+_BL = _C + "src/platform/interface/platform_defaults_cf21bl.h"
+CURRENT_CF21BL = dataclasses.replace(
+    CURRENT, vehicle=VehicleName.CF21_BRUSHLESS,
+    tag="2026.08 (commit 54f31e24), the Crazyflie 2.1 Brushless build (cf21bl_defconfig)",
+    rate_kp_pwm_per_deg_s=200.0, rate_ki_pwm_per_deg=400.0,
+    motor_pwm_bits=11,
+    cubic_coef_n=BRUSHLESS_VMOTOR2THRUST,
+    cubic_thrust_max_n=BRUSHLESS_THRUST_MAX_N, cubic_thrust_min_n=BRUSHLESS_THRUST_MIN_N,
+    sources=tuple((k, {
+        "attitude_kp": f"{_BL}:95", "attitude_ki": f"{_BL}:96", "attitude_kd": f"{_BL}:97",
+        "attitude_i_limit_deg_s": f"{_BL}:99",
+        "rate_kp_pwm_per_deg_s": f"{_BL}:77", "rate_ki_pwm_per_deg": f"{_BL}:78",
+        "rate_kd_pwm_per_deg_s2": f"{_BL}:79 (D on the measurement, src/utils/src/pid.c:82-99)",
+        "rate_i_limit_deg": f"{_BL}:81",
+        "yaw_rate_kp_pwm_per_deg_s": f"{_BL}:89", "yaw_rate_ki_pwm_per_deg": f"{_BL}:90",
+        "yaw_rate_i_limit_deg": f"{_BL}:93",
+        "yaw_kp_1_s": f"{_BL}:107", "yaw_ki_1_s2": f"{_BL}:108", "yaw_kd": f"{_BL}:109",
+        "yaw_i_limit_deg_s": f"{_BL}:111",
+        "motor_pwm_bits": _C + "src/drivers/src/motors.c:617-618 (DShot, configs/"
+                               "cf21bl_defconfig:4: the 16-bit ratio >> 5 to DShot's 11 "
+                               "bits; below 47 it is 0, :620-623, under THRUST_MIN's duty)",
+        "battery_compensation": _C + "Kconfig:86-89 (default y for PLATFORM_CF21BL), "
+                                     "src/drivers/src/motors.c:180-222",
+        "cubic_coef_n": f"{_BL}:68-71",
+        "cubic_thrust_max_n": f"{_BL}:65 (CONFIG_THRUST_BAT_COMPENSATION_MAX_THRUST's "
+                              "default 200 mN, Kconfig:115-119)",
+        "cubic_thrust_min_n": f"{_BL}:61 (below it the PWM is 0: motors.c:199-202)",
+    }.get(k, v)) for k, v in CURRENT.sources))
+
 PRESETS = {p.name.value: p for p in (THESIS, LEGACY_2015, CURRENT)}
 PRESET_NAMES = tuple(PRESETS)
+# each vehicle's presets by name; a vehicle's first one is its default in simulation
+VEHICLE_PRESETS = {
+    VehicleName.CF21: PRESETS,
+    VehicleName.CF21_BRUSHLESS: {CURRENT_CF21BL.name.value: CURRENT_CF21BL},
+}
 
 
-def firmware_preset(name) -> FirmwarePreset:
+def firmware_preset(name, vehicle=VehicleName.CF21) -> FirmwarePreset:
     """The preset called ``name`` (``"thesis"``, ``"legacy-2015"``, ``"current"``, or a
-    :class:`FirmwareName`; a :class:`FirmwarePreset` is returned as it is)."""
+    :class:`FirmwareName`) as the vehicle ``vehicle`` (a
+    :class:`~agiletrack.core.params.VehicleName` or its value) runs it; a
+    :class:`FirmwarePreset` is returned as it is.  A preset the vehicle does not have
+    is a :class:`ConfigError` naming the ones it has."""
     if isinstance(name, FirmwarePreset):
         return name
-    return PRESETS[parse_enum(FirmwareName, name, "firmware").value]
+    fname = parse_enum(FirmwareName, name, "firmware").value
+    v = parse_enum(VehicleName, vehicle, "vehicle")
+    own = VEHICLE_PRESETS[v]
+    if fname not in own:
+        raise ConfigError(f"firmware: the {v.value} has no {fname!r} preset; choose from: "
+                          f"{', '.join(own)}")
+    return own[fname]
+
+
+def default_firmware(vehicle=VehicleName.CF21) -> FirmwarePreset:
+    """The preset a simulation of ``vehicle`` runs unless told: ``thesis`` for the
+    ``cf21`` (the reproduction's), ``current`` for the brushless."""
+    return next(iter(VEHICLE_PRESETS[parse_enum(VehicleName, vehicle, "vehicle")].values()))
 
 
 def describe_preset(preset: FirmwarePreset) -> list[tuple[str, object, str, str]]:
     """(field, value, unit, source) for each constant of ``preset``."""
     src = dict(preset.sources)
     return [(f.name, getattr(preset, f.name), f.metadata.get("unit", ""), src.get(f.name, ""))
-            for f in dataclasses.fields(preset) if f.name not in ("name", "tag", "sources")]
+            for f in dataclasses.fields(preset)
+            if f.name not in ("name", "tag", "vehicle", "sources")]

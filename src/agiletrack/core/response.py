@@ -20,7 +20,7 @@ import numpy as np
 
 from agiletrack.core.checks import is_real, parse_enum
 from agiletrack.core.errors import ConfigError
-from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.core.params import CrazyflieParams, vehicle_params
 from agiletrack.core.presets import FirmwarePreset, firmware_preset
 from agiletrack.core.sim import SimConfig, Simulator
 from agiletrack.core.state import PHI, THETA, R
@@ -88,11 +88,13 @@ class StepResponse:
 
 
 def step_response(firmware, axis, amplitude: float, *, duration_s: float = 2.0,
-                  params: CrazyflieParams = CRAZYFLIE) -> StepResponse:
+                  params: CrazyflieParams | None = None) -> StepResponse:
     """The closed-loop response of ``firmware`` (a preset or its name) to a step of
     ``amplitude`` on ``axis`` (``"roll"``, ``"pitch"`` [deg] or ``"yawrate"``
-    [deg/s]) held for ``duration_s`` from hover, on the plant ``params``."""
+    [deg/s]) held for ``duration_s`` from hover, on the plant ``params`` (default: the
+    nominal vehicle the preset is built for)."""
     preset = firmware_preset(firmware)
+    params = vehicle_params(preset.vehicle) if params is None else params
     ax = parse_enum(StepAxis, axis, "axis")
     field, index, sign, unit, limit = _AXES[ax]
     if not is_real(amplitude) or not math.isfinite(amplitude) or amplitude == 0 \

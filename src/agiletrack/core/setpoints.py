@@ -35,7 +35,13 @@ from agiletrack.core import firmware as fwm
 from agiletrack.core._jit import leaf
 from agiletrack.core.dynamics import eq211_command_of_volts, eq211_volts_of_command
 from agiletrack.core.errors import ConfigError
-from agiletrack.core.params import ALTITUDE, CRAZYFLIE, AltitudeGains, CrazyflieParams
+from agiletrack.core.params import (
+    ALTITUDE,
+    CRAZYFLIE,
+    AltitudeGains,
+    CrazyflieParams,
+    MotorCommand,
+)
 from agiletrack.core.presets import THESIS, BatteryCompensation, FirmwarePreset
 from agiletrack.core.state import PHI, THETA, VZ, Z
 from agiletrack.core.units import pwm_of_rpm, rpm_of_pwm, rpm_of_thrust, thrust_of_rpm
@@ -43,8 +49,8 @@ from agiletrack.core.units import pwm_of_rpm, rpm_of_pwm, rpm_of_thrust, thrust_
 # the packed thrust map (pack_thrust_map): the tracker's vehicle model and the preset's
 # compensation
 (TM_COMP, TM_CT4, TM_RPM_A, TM_RPM_B, TM_PWM_MAX, TM_MOTOR_OFF, TM_EQ_FS, TM_EQ_A1, TM_EQ_A2,
- TM_C0, TM_C1, TM_C2, TM_C3, TM_TMAX) = range(14)
-N_TM = 14
+ TM_C0, TM_C1, TM_C2, TM_C3, TM_TMAX, TM_DUTY, TM_VBAT) = range(16)
+N_TM = 16
 
 # ------------------------------------------------------------ compiled kernels
 # One copy of each formula; the numpy functions below call these over the batch, and
@@ -88,8 +94,10 @@ def setpoint_of_thrust(thrust_n, TM):
     pwm = base_pwm_of_thrust(thrust_n, TM[TM_CT4], TM[TM_RPM_A], TM[TM_RPM_B], TM[TM_PWM_MAX])
     if TM[TM_COMP] != fwm.COMP_CUBIC:
         return pwm
-    # the command within Eq. 2.11's range (the plant holds a motor at its top, 65535)
-    volts = eq211_volts_of_command(pwm, TM[TM_EQ_FS], TM[TM_EQ_A1], TM[TM_EQ_A2])
+    if TM[TM_DUTY] != 0.0:  # a duty motor: its voltage is the duty of the battery
+        volts = pwm / fwm.UINT16_MAX * TM[TM_VBAT]
+    else:  # the command within Eq. 2.11's range (the plant holds a motor at its top, 65535)
+        volts = eq211_volts_of_command(pwm, TM[TM_EQ_FS], TM[TM_EQ_A1], TM[TM_EQ_A2])
     units = fwm.cubic_thrust(volts, TM[TM_C0], TM[TM_C1], TM[TM_C2], TM[TM_C3]) \
         / TM[TM_TMAX] * fwm.UINT16_MAX
     return min(max(units, 0.0), fwm.UINT16_MAX)
@@ -102,8 +110,11 @@ def thrust_of_setpoint(cmd, TM):
     if TM[TM_COMP] == fwm.COMP_CUBIC:
         volts = fwm.cubic_volts(cmd / fwm.UINT16_MAX * TM[TM_TMAX], TM[TM_C0], TM[TM_C1],
                                 TM[TM_C2], TM[TM_C3])
-        cmd = min(eq211_command_of_volts(volts, TM[TM_EQ_FS], TM[TM_EQ_A1], TM[TM_EQ_A2]),
-                  TM[TM_PWM_MAX])
+        if TM[TM_DUTY] != 0.0:
+            cmd = min(volts / TM[TM_VBAT] * fwm.UINT16_MAX, TM[TM_PWM_MAX])
+        else:
+            cmd = min(eq211_command_of_volts(volts, TM[TM_EQ_FS], TM[TM_EQ_A1],
+                                             TM[TM_EQ_A2]), TM[TM_PWM_MAX])
     return thrust_of_base_pwm(cmd, TM[TM_CT4], TM[TM_RPM_A], TM[TM_RPM_B], TM[TM_MOTOR_OFF])
 
 
@@ -171,6 +182,8 @@ def pack_thrust_map(params: CrazyflieParams = CRAZYFLIE,
     if firmware.battery_compensation is BatteryCompensation.CUBIC:
         tm[TM_C0:TM_C3 + 1] = firmware.cubic_coef_n
         tm[TM_TMAX] = firmware.cubic_thrust_max_n
+    tm[TM_DUTY] = 1.0 if params.motor_command is MotorCommand.DUTY else 0.0
+    tm[TM_VBAT] = params.battery_voltage_v
     return tm
 
 

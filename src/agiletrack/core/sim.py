@@ -32,7 +32,7 @@ from agiletrack.core._jit import leaf, row_kernel
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
 from agiletrack.core.plant import NOMINAL, PlantDraw, PlantModel, plant_model
-from agiletrack.core.presets import THESIS, FirmwarePreset, firmware_preset
+from agiletrack.core.presets import THESIS, FirmwarePreset, default_firmware, firmware_preset
 from agiletrack.core.state import ATT, MOTOR_PWM, N_STATE, POS, PSI, RATES, VEL, Z
 from agiletrack.core.units import motor_rpm
 
@@ -221,9 +221,13 @@ class SimConfig:
     """Loop rates and robustness hooks, validated at construction.
 
     ========================  =====  ==============================================
+    params                    -      the flown vehicle's parameters (default the
+                                     ``cf21``'s, :data:`CRAZYFLIE`)
     firmware                  -      the attitude stack the vehicles run: a
                                      :class:`~agiletrack.core.presets.FirmwarePreset`
-                                     or its name (default ``thesis``)
+                                     or its name, the vehicle's build of it (default
+                                     ``None``: the vehicle's default, ``thesis`` for
+                                     the ``cf21``, ``current`` for the brushless)
     physics_hz                Hz     fixed RK4 step rate, a multiple of the
                                      firmware's main loop (``None``, the default:
                                      that rate, 500 Hz, 1000 Hz for ``current``);
@@ -246,7 +250,7 @@ class SimConfig:
     physics_hz: int | None = None
     control_hz: int = 100
     params: CrazyflieParams = field(default=CRAZYFLIE)
-    firmware: FirmwarePreset = field(default=THESIS)
+    firmware: FirmwarePreset | None = None
     position_noise_m: float = 0.0
     velocity_noise_m_s: float = 0.0
     attitude_noise_rad: float = 0.0
@@ -262,9 +266,16 @@ class SimConfig:
         if f.shape != (3,) or not np.all(np.isfinite(f)):
             raise ConfigError(f"SimConfig.disturbance_force_n: must be 3 finite numbers, "
                              f"got {self.disturbance_force_n!r}")
-        if not isinstance(self.firmware, FirmwarePreset):
-            object.__setattr__(self, "firmware", firmware_preset(self.firmware))
+        vehicle = self.params.vehicle
+        if self.firmware is None:
+            object.__setattr__(self, "firmware", default_firmware(vehicle))
+        elif not isinstance(self.firmware, FirmwarePreset):
+            object.__setattr__(self, "firmware", firmware_preset(self.firmware, vehicle))
         g = self.firmware
+        if g.vehicle is not vehicle:
+            raise ConfigError(f"SimConfig.firmware: this {g.name.value} preset is the "
+                              f"{g.vehicle.value}'s build; the vehicle is {vehicle.value} "
+                              f"(core.presets.firmware_preset(name, vehicle))")
         if self.physics_hz is None:
             object.__setattr__(self, "physics_hz", g.main_loop_hz)
         for name in ("physics_hz", "control_hz", "latency_steps"):

@@ -519,6 +519,7 @@ def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfi
     sim_config = sim_config if sim_config is not None else SimConfig()
     plant = sim_config.plant
     return {"trials": trials, "first_seed": first_seed,
+            "vehicle": sim_config.params.vehicle.value,
             "firmware": sim_config.firmware.name.value,
             "plant": plant_record(plant),
             "success_rate": float(np.mean(succ)),

@@ -11,7 +11,7 @@ import numpy as np
 from agiletrack.control import make_controller
 from agiletrack.core._io import write_text
 from agiletrack.core.errors import ConfigError
-from agiletrack.core.params import CRAZYFLIE
+from agiletrack.core.params import nominal_params
 from agiletrack.core.plant import plant_record
 from agiletrack.core.sim import SimConfig
 from agiletrack.experiments.runner import run_batch
@@ -151,7 +151,10 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # 
         raise ConfigError(f"run_comparison.suite: must be one of {', '.join(SUITES)}, "
                           f"got {suite!r}")
     opts = controller_options or {}
-    ctrls = [make_controller(name, **opts.get(name, {})) for name in names]  # fail before work
+    cfg = config if config is not None else SimConfig()
+    nominal = nominal_params(cfg.params)  # what the trackers believe in
+    ctrls = [make_controller(name, model_params=nominal, **opts.get(name, {}))
+             for name in names]  # fail before work
     if suite == "thesis":
         trajs, seeds = thesis_suite(n, first_seed=seed), list(range(seed, seed + n))
     else:
@@ -165,10 +168,9 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # 
         cb = None if progress is None else (lambda d, t, name=name: progress(name, d, t))
         results[name] = run_batch(ctrl, trajs, config, seed=seed, record=[rep], progress=cb)
     summaries = {name: r.summary() for name, r in results.items()}
-    cfg = config if config is not None else SimConfig()
-    nominal = CRAZYFLIE
     doc = {
         "suite": {"name": suite, "n": n, "first_seed": seed, "title": suite_title(suite, n, seeds)},
+        "vehicle": cfg.params.vehicle.value,
         "firmware": cfg.firmware.name.value,
         "plant": {"mass_scale": cfg.params.mass_kg / nominal.mass_kg,
                   "drag_scale": cfg.params.drag_k_kg_m / nominal.drag_k_kg_m,

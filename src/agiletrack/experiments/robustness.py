@@ -41,6 +41,7 @@ import numpy as np
 
 from agiletrack.control import make_controller
 from agiletrack.core.errors import ConfigError
+from agiletrack.core.params import vehicle_params
 from agiletrack.core.plant import _SHARED_SETTINGS, NOMINAL, REALISTIC, PlantDraw, PlantModel
 from agiletrack.core.sim import SimConfig
 from agiletrack.experiments.report import markdown_table
@@ -133,6 +134,7 @@ class RobustnessResult:
     n_runs: int
     seed: int
     firmware: str
+    vehicle: str
     cells: dict
     nominal: dict
     realistic: dict
@@ -149,6 +151,7 @@ class RobustnessResult:
             "format": "agiletrack.robustness/1",
             "suite": {"name": "thesis", "n": self.n_runs, "first_seed": self.seed},
             "seed": self.seed,
+            "vehicle": self.vehicle,
             "firmware": self.firmware,
             "trackers": list(self.trackers),
             "perturbations": [{"name": p.name, "description": p.description, "unit": p.unit,
@@ -195,13 +198,16 @@ def check_perturbations(names) -> list[Perturbation]:
 
 
 def run_robustness(trackers=DEFAULT_TRACKERS, n_runs: int = DEFAULT_N, seed: int = 0,
-                   firmware="thesis", progress=None, perturbations=None,
-                   trajectories=None) -> RobustnessResult:
+                   firmware=None, progress=None, perturbations=None,
+                   trajectories=None, vehicle="cf21") -> RobustnessResult:
     """Fly each tracker on runs ``seed .. seed + n_runs - 1`` of the thesis suite under
     every magnitude of every perturbation (``perturbations``: :class:`Perturbation`
     objects or names; default :data:`STANDARD_SET`) and under the realistic domain
     (:data:`~agiletrack.core.plant.REALISTIC`), the vehicles running the
-    ``firmware`` preset.  Plants are drawn from ``seed`` (module doc).
+    ``firmware`` preset (``None``: the vehicle's default, ``thesis`` for the ``cf21``),
+    the vehicle ``vehicle`` (a name of :data:`~agiletrack.core.params.VEHICLE_NAMES`;
+    the trackers believe in its nominal model).  Plants are drawn from ``seed``
+    (module doc).
 
     ``progress(tracker, done, total)``, if given, is called as the work advances
     (units: vehicle control steps of that tracker).  ``trajectories`` replaces the
@@ -217,8 +223,9 @@ def run_robustness(trackers=DEFAULT_TRACKERS, n_runs: int = DEFAULT_N, seed: int
         raise ConfigError("run_robustness.trackers: no tracker given")
     perts = (list(STANDARD_SET) if perturbations is None
              else check_perturbations(perturbations))
-    base = SimConfig(firmware=firmware)
-    ctrls = {name: make_controller(name) for name in names}  # unknown names fail here
+    base = SimConfig(params=vehicle_params(vehicle), firmware=firmware)
+    ctrls = {name: make_controller(name, model_params=base.params)
+             for name in names}  # unknown names fail here
     if trajectories is None:
         trajs = thesis_suite(n_runs, first_seed=seed)
     else:
@@ -286,7 +293,7 @@ def run_robustness(trackers=DEFAULT_TRACKERS, n_runs: int = DEFAULT_N, seed: int
         for p in perts} for name in names}
     return RobustnessResult(
         trackers=names, perturbations=perts, n_runs=n_runs, seed=seed,
-        firmware=base.firmware.name.value, cells=cells,
+        firmware=base.firmware.name.value, vehicle=base.params.vehicle.value, cells=cells,
         nominal={n: per_run[n]["nominal"] for n in names},
         realistic={n: per_run[n][REALISTIC_ROW] for n in names}, wall_s=wall)
 
@@ -335,7 +342,8 @@ def summary_markdown(result: RobustnessResult) -> str:
     tab = tables(result)
     out = [f"# agiletrack robustness: {result.n_runs} runs of the thesis suite, seeds "
            f"{result.seed}..{result.seed + result.n_runs - 1}\n",
-           f"Firmware preset: `{result.firmware}`. Cells: mean over runs of the 3-D position "
+           f"Vehicle: `{result.vehicle}`. Firmware preset: `{result.firmware}`. Cells: mean "
+           "over runs of the 3-D position "
            "RMS [cm]; `[c/o]`: crashed / out-of-bounds runs where any. Plants drawn from seed "
            f"{result.seed}; the latency sweep declares its latency to the tracker.\n",
            "## Realistic domain\n", markdown_table(tab[REALISTIC_ROW]),
@@ -420,7 +428,7 @@ def robustness_figure(result: RobustnessResult, path) -> None:
                [*handles, "runs crashed / out of bounds (count)"],
                loc="lower center", ncol=len(handles) + 1, fontsize=9, frameon=False)
     fig.suptitle(f"robustness: 3-D position RMS, mean of {result.n_runs} runs of the thesis "
-                 f"suite, {result.firmware} firmware", fontsize=11)
+                 f"suite, {result.vehicle}, {result.firmware} firmware", fontsize=11)
     fig.tight_layout(rect=(0, 0.05, 1, 0.97))
     _save(fig, path)
     plt.close(fig)

@@ -35,7 +35,7 @@ import numpy as np
 
 from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.errors import ConfigError
-from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.core.params import CRAZYFLIE, CrazyflieParams, nominal_params
 from agiletrack.core.plant import plant_record
 from agiletrack.core.sim import SimConfig
 from agiletrack.core.state import POS
@@ -309,7 +309,8 @@ def fly(controller, scenario: SwarmScenario, *, min_gap_s: float = 1.0,
         raise ConfigError(f"timing: must be one of {', '.join(TIMINGS)}, got {timing!r}")
     sched = schedule(scenario.trajectories, scenario.meeting_point_m, min_gap_s)
     if predict_config is None and config is not None:
-        predict_config = SimConfig(firmware=config.firmware)
+        predict_config = SimConfig(params=nominal_params(config.params),
+                                   firmware=config.firmware)
     if timing == "tracker":
         sched = compensate_lag(controller, sched, scenario.meeting_point_m,
                                config=predict_config)
@@ -361,6 +362,7 @@ def fly_schedule(controller, scenario: SwarmScenario, sched: Schedule, *,
     cfg = config if config is not None else SimConfig()
     return {
         "controller": controller.name, "n_vehicles": n,
+        "vehicle": cfg.params.vehicle.value,
         "firmware": cfg.firmware.name.value,
         "plant": plant_record(cfg.plant, seed),
         "meeting_point_m": m.tolist(),

@@ -104,9 +104,10 @@ import numpy as np
 from agiletrack.control import make_controller
 from agiletrack.control.base import Reference
 from agiletrack.control.flatness import f_p, f_p_inverse, inner_loop_t63_s
+from agiletrack.core.checks import parse_enum
 from agiletrack.core.errors import ConfigError, MissingExtraError
 from agiletrack.core.firmware import N_SETPOINT, SETPOINT_NAMES
-from agiletrack.core.params import CRAZYFLIE, CrazyflieParams
+from agiletrack.core.params import CRAZYFLIE, CrazyflieParams, VehicleName, vehicle_params
 from agiletrack.core.plant import VELOCITY_TAU_S
 from agiletrack.core.plant_runtime import backward_difference_weights
 from agiletrack.core.presets import CURRENT, FirmwarePreset, firmware_preset
@@ -271,7 +272,11 @@ class FlightOptions:
     """The mission's schedule and the firmware the vehicle runs: ``firmware`` (a
     :class:`~agiletrack.core.presets.FirmwarePreset` or its name; default
     ``current``, what a Crazyflie flashed with a release today runs) sets the
-    setpoint's thrust unit and what the trackers design for."""
+    setpoint's thrust unit and what the trackers design for; ``vehicle`` (a
+    :class:`~agiletrack.core.params.VehicleName` or its value, default ``cf21``) is the
+    Crazyflie flown: its model is the trackers', its build of ``firmware`` the preset
+    (a preset of another vehicle's build becomes this one's of the same name), and a
+    vehicle whose firmware requires arming (the brushless) is armed after connecting."""
 
     hold_s: float = 2.0
     transit_speed_m_s: float = 0.75  # peak speed of take-off, move and landing legs
@@ -279,9 +284,21 @@ class FlightOptions:
     velocity_tau_s: float = VELOCITY_TAU_S
     dry_run: bool = False
     firmware: FirmwarePreset = CURRENT
+    vehicle: VehicleName = VehicleName.CF21
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "firmware", firmware_preset(self.firmware))
+        v = parse_enum(VehicleName, self.vehicle, "FlightOptions.vehicle")
+        object.__setattr__(self, "vehicle", v)
+        f = self.firmware
+        if isinstance(f, FirmwarePreset) and f.vehicle is not v:
+            f = f.name.value
+        object.__setattr__(self, "firmware", firmware_preset(f, v))
+
+    @property
+    def requires_arming(self) -> bool:
+        """The vehicle's firmware keeps the motors off until armed (the brushless build:
+        CONFIG_MOTORS_REQUIRE_ARMING, crazyflie-firmware 2026.08 Kconfig:68)."""
+        return self.vehicle is VehicleName.CF21_BRUSHLESS
 
 
 # ---------------------------------------------------------------- pose
@@ -514,8 +531,9 @@ class CflibLink:
     """cflib's ``Crazyflie`` on one URI: connect with a time-out, send setpoints,
     notice a lost link."""
 
-    def __init__(self, uri: str):
+    def __init__(self, uri: str, arm: bool = False):
         self.uri = uri
+        self.arm = bool(arm)  # send cflib's arming request after connecting, disarm at close
         self.lost = threading.Event()
         self.lost_reason = ""
         self.cf = None
@@ -562,6 +580,8 @@ class CflibLink:
                 reason = "nothing answers there (connection refused)"
             raise FlyError(f"--uri {self.uri}: cannot connect: {reason}")
         self.cf = cf
+        if self.arm:
+            cf.supervisor.send_arming_request(True)
 
     def send(self, roll_deg: float, pitch_deg: float, yawrate_deg_s: float,
              thrust_pwm: int) -> None:
@@ -574,6 +594,8 @@ class CflibLink:
             cf, self.cf = self.cf, None
             if not self.lost.is_set():
                 cf.commander.send_stop_setpoint()
+                if self.arm:
+                    cf.supervisor.send_arming_request(False)
             cf.close_link()
 
 
@@ -604,7 +626,7 @@ def min_jerk(a_m, b_m, peak_speed_m_s: float, t0_s: float = 0.0, yaw_rad: float 
 def _leg(name, controller_name, traj, extra_s, dt, config) -> Leg:
     n = math.floor(traj.duration_s / dt + 1e-9) + 1 + round(extra_s / dt)
     ref = traj.evaluate_all(traj.t_start_s + np.arange(n) * dt)
-    ctrl = make_controller(controller_name)
+    ctrl = make_controller(controller_name, model_params=config.params)
     ctrl.reset(1, config, [traj])
     return Leg(name, controller_name, traj, n, ref, ctrl)
 
@@ -880,9 +902,10 @@ class FlightLoop:
         self.envelope = env = envelope if envelope is not None else SafetyEnvelope()
         self.options = opt = options if options is not None else FlightOptions()
         self.firmware = opt.firmware
-        self.config = SimConfig(firmware=self.firmware)  # what the trackers design for
+        # what the trackers design for: the vehicle's nominal model, its firmware build
+        self.config = SimConfig(params=vehicle_params(opt.vehicle), firmware=self.firmware)
         self.dt_s = dt = self.config.control_dt_s
-        self.params = CRAZYFLIE
+        self.params = self.config.params
         self.controller_name = controller
         self._clock = clock
         self._on_event = on_event

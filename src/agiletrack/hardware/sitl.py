@@ -144,6 +144,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agiletrack.core.errors import ConfigError
+from agiletrack.core.params import VehicleName
 from agiletrack.core.plant import plant_record
 from agiletrack.core.presets import CURRENT, THESIS, FirmwareName, FirmwarePreset, firmware_preset
 from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
@@ -170,6 +171,9 @@ from agiletrack.hardware.protocol import (  # noqa: F401  (re-exported: the sitl
 # CRTP (cflib.crtp.crtpstack.CRTPPort) and the services' command bytes
 PORT_PARAM, PORT_COMMANDER, PORT_MEM, PORT_LOG = 0x02, 0x03, 0x04, 0x05
 PORT_COMMANDER_GENERIC, PORT_PLATFORM, PORT_LINKCTRL = 0x07, 0x0D, 0x0F
+# arming: the supervisor port's command (2026.08 src/modules/interface/crtp.h:50,
+# crtp_supervisor.c) and the platform port's legacy one (cflib, for protocol < 12)
+PORT_SUPERVISOR, CMD_ARM_SYSTEM, PLATFORM_REQUEST_ARMING = 0x09, 0x01, 0x01
 NULL_HEADER = 0xFF
 PROTOCOL_VERSION = 10
 LINK_SOURCE_TEXT = b"Bitcraze Crazyflie"
@@ -260,6 +264,11 @@ class Commander:
         self.thrust_locked = True
         self.priority_disabled = True  # thesis: the lock closes again on the next packet
         self.locked_until_restart = False  # current: the supervisor's Locked state
+        # the brushless build's supervisor (CONFIG_MOTORS_REQUIRE_ARMING, crazyflie-firmware
+        # 2026.08 Kconfig:68, src/modules/src/supervisor.c:61-65): no thrust until an
+        # arming request (the motors' spin-up check after it is not modelled)
+        self.requires_arming = f.vehicle is VehicleName.CF21_BRUSHLESS
+        self.armed = False
         self.t_motors_s = -math.inf  # current: the last time thrust was in force
         self.n_setpoints = 0
         self.max_thrust_received = 0
@@ -283,13 +292,20 @@ class Commander:
             self.thrust_locked = True
         if thrust == 0 and not self.locked_until_restart:
             self.thrust_locked = False
-        applied = 0.0 if self.thrust_locked else self._thrust(thrust)  # locked until restart too
+        unarmed = self.requires_arming and not self.armed
+        applied = 0.0 if self.thrust_locked or unarmed else self._thrust(thrust)
         self.sp[:] = (roll_deg, -pitch_wire_deg, yawrate_deg_s, applied)
         self.t_last_s = now_s
         self.priority_disabled = False
         self.n_setpoints += 1
         self.max_thrust_received = max(self.max_thrust_received, int(thrust))
         self.max_thrust_applied = max(self.max_thrust_applied, applied)
+
+    def on_arming(self, arm: bool) -> None:
+        """An arming request (cflib's ``supervisor.send_arming_request``): arms or disarms a
+        vehicle that needs it; the others ignore it, as their auto-arming firmware does."""
+        if self.requires_arming:
+            self.armed = bool(arm)
 
     def on_stop(self, now_s: float) -> None:
         """Commander-generic ``STOP``: the zero setpoint now (no such port in legacy-2015)."""
@@ -411,6 +427,11 @@ def handle_crtp(v: VehicleLink, data: bytes, now_s: float) -> list[bytes]:
             return [data]
         if ch == 1:
             return [bytes([_header(PORT_LINKCTRL, 1)]) + LINK_SOURCE_TEXT]
+        return []
+    if (port == PORT_SUPERVISOR and ch == 1 and len(pl) >= 2 and pl[0] == CMD_ARM_SYSTEM) or (
+            port == PORT_PLATFORM and ch == 0 and len(pl) >= 2
+            and pl[0] == PLATFORM_REQUEST_ARMING):
+        v.commander.on_arming(bool(pl[1]))
         return []
     if port == PORT_PLATFORM and ch == 1 and pl:
         if pl[0] == 0:

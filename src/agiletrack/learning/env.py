@@ -106,6 +106,7 @@ from agiletrack.core._jit import leaf, row_kernel
 from agiletrack.core.arena import THESIS_BOX_M
 from agiletrack.core.checks import is_real, parse_enum
 from agiletrack.core.errors import ConfigError
+from agiletrack.core.params import nominal_params
 from agiletrack.core.setpoints import AltitudeHold, altitude_thrust, pack_thrust_map, radio_setpoint
 from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
 from agiletrack.core.state import ATT, PHI, POS, RATES, THETA, VEL, VX, VY, VZ, X, Y, Z
@@ -370,7 +371,8 @@ class _Core:
         self.randomised = not config.plant.nominal
         self.sim = Simulator(n, config, parallel=parallel, seed=PLANT_SEED)
         self.plant_id = np.zeros(n, dtype=np.int64)
-        self.hold = AltitudeHold(n, dt_s=config.control_dt_s, firmware=config.firmware)
+        self.hold = AltitudeHold(n, dt_s=config.control_dt_s, firmware=config.firmware,
+                                 params=nominal_params(config.params))  # the trackers' model
         h, g, p = self.hold, self.hold.gains, self.hold.params
         self._pid = (h.dt_s, g.kp_1_s2, g.kd_1_s, g.ki_1_s3, g.i_limit_m_s, h.min_cos, p.mass_kg,
                      p.gravity_m_s2, pack_thrust_map(p, config.firmware))

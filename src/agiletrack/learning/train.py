@@ -57,6 +57,7 @@ from agiletrack.control.ppo import POLICY_FORMAT, MLPPolicy, PPOController
 from agiletrack.core._io import atomic_path, run_lock
 from agiletrack.core.checks import is_real, parse_enum
 from agiletrack.core.errors import ConfigError, MissingExtraError
+from agiletrack.core.params import VehicleName, nominal_params, vehicle_params
 from agiletrack.core.plant import (
     NOMINAL,
     REALISTIC,
@@ -65,7 +66,7 @@ from agiletrack.core.plant import (
     plant_from_data,
     plant_model,
 )
-from agiletrack.core.presets import FirmwareName
+from agiletrack.core.presets import FirmwareName, default_firmware, firmware_preset
 from agiletrack.core.sim import SimConfig
 from agiletrack.experiments.runner import run_batch
 from agiletrack.learning.env import (
@@ -178,7 +179,8 @@ class PPOTrainConfig:
     n_validation: int = 64
     seed: int = 0
     torch_threads: int = 1  # decision: 2 threads thrash when the other core is busy
-    firmware: str = "thesis"
+    firmware: str | None = None  # None: the vehicle's default (thesis; brushless: current)
+    vehicle: str = "cf21"
     # the shipped policy's domain and curriculum (docs/ppo.md#robustness): 4 M nominal steps
     # then 2 M under the domain; on 500 runs, nominal x / y 1.34 / 1.41 cm, realistic 3-D
     # 2.61 cm (1.23x).  3 M + 3 M: 1.59 / 1.40, 2.59 (the domain costs nominal accuracy)
@@ -216,8 +218,13 @@ class PPOTrainConfig:
         parse_enum(ObservationMode, self.observation, "PPOTrainConfig.observation")
         parse_enum(RewardMode, self.reward, "PPOTrainConfig.reward")
         check_wall_options(self.wall_fraction, self.wall_penalty, "PPOTrainConfig.")
+        object.__setattr__(self, "vehicle", parse_enum(VehicleName, self.vehicle,
+                                                       "PPOTrainConfig.vehicle").value)
+        if self.firmware is None:
+            object.__setattr__(self, "firmware", default_firmware(self.vehicle).name.value)
         object.__setattr__(self, "firmware", parse_enum(FirmwareName, self.firmware,
                                                         "PPOTrainConfig.firmware").value)
+        firmware_preset(self.firmware, self.vehicle)  # the vehicle has that preset
 
     @property
     def batch_size(self) -> int:
@@ -233,19 +240,21 @@ class PPOTrainConfig:
     def sim_config(self) -> SimConfig:
         """The simulator configuration of training and validation: its firmware preset
         and plant domain."""
-        return SimConfig(firmware=self.firmware, plant=self.plant)
+        return SimConfig(params=vehicle_params(self.vehicle), firmware=self.firmware,
+                         plant=self.plant)
 
     def training_sim_config(self, steps: int) -> SimConfig:
         """The simulator configuration training flies at ``steps`` (the curriculum:
         the nominal plant before ``nominal_steps``, :attr:`sim_config` from there)."""
         if steps < self.nominal_steps:
-            return SimConfig(firmware=self.firmware, plant=NOMINAL)
+            return SimConfig(params=vehicle_params(self.vehicle), firmware=self.firmware,
+                             plant=NOMINAL)
         return self.sim_config
 
     @classmethod
     def from_dict(cls, d: dict) -> PPOTrainConfig:
         # records before these fields (before ``plant``: trained on the nominal plant)
-        d = {"wall_fraction": 0.0, "wall_penalty": 0.0, "firmware": "thesis",
+        d = {"wall_fraction": 0.0, "wall_penalty": 0.0, "firmware": "thesis", "vehicle": "cf21",
              "plant": plant_as_data(NOMINAL), "nominal_steps": 0, **d}
         d["net_arch"] = tuple(d["net_arch"])
         if isinstance(d["plant"], dict):
@@ -321,6 +330,7 @@ def export_policy(model, config: PPOTrainConfig, extra: dict | None = None) -> M
                 "normalisation": "fixed divisors agiletrack.control.observation.FF_SCALE "
                                  "(feedforward) or none (thesis); no running statistics",
                 "firmware": config.firmware,
+                "vehicle": config.vehicle,
                 # the plant it trained on last (nominal for a run that ended in the curriculum)
                 "plant": config.training_sim_config(max(model.num_timesteps - 1, 0)).plant.name,
                 "training": config.to_dict()}
@@ -340,16 +350,19 @@ def validate(policy: MLPPolicy, trajectories, wall_trajectories=(), *,
     ``trajectories``; crashes and OOB runs on ``wall_trajectories`` (``wall_failures``);
     flown with ``sim_config`` (default :class:`SimConfig`)."""
     sim_config = sim_config if sim_config is not None else SimConfig()
+
+    def tracker():  # the policy's altitude hold believes in the vehicle's nominal model
+        ctrl = PPOController(policy, shield=None)
+        ctrl.model_params = nominal_params(sim_config.params)
+        return ctrl
     # plants and noise drawn from the validation seed (nothing drawn on a nominal plant)
-    res = run_batch(PPOController(policy, shield=None), trajectories, sim_config,
-                    seed=VALIDATION_SEED0)
+    res = run_batch(tracker(), trajectories, sim_config, seed=VALIDATION_SEED0)
     s = res.summary()
     row = {"x_cm": s["rms"]["x_cm"], "y_cm": s["rms"]["y_cm"], "vx_cm_s": s["rms"]["vx_cm_s"],
            "vy_cm_s": s["rms"]["vy_cm_s"], "crashed": s["crashed"],
            "out_of_bounds": s["out_of_bounds"]}
     if len(wall_trajectories):
-        w = run_batch(PPOController(policy, shield=None), wall_trajectories, sim_config,
-                      seed=VALIDATION_WALL_SEED0)
+        w = run_batch(tracker(), wall_trajectories, sim_config, seed=VALIDATION_WALL_SEED0)
         row["wall_failures"] = int(np.sum(w.out_of_bounds | w.crashed))
     return row
 
