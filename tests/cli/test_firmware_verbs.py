@@ -20,8 +20,8 @@ from agiletrack.core.presets import PRESET_NAMES, PRESETS, describe_preset
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SIMULATING = (("track",), ("compare",), ("swarm",), ("avoid",))
-STEP_KEYS = {"firmware", "vehicle", "tag", "axis", "amplitude", "unit", "duration_s", "t63_s", "t90_s",
-             "peak", "overshoot_pct", "value_at_end", "figure"}
+STEP_KEYS = {"firmware", "vehicle", "tag", "axis", "amplitude", "unit", "duration_s", "t63_s",
+             "t90_s", "peak", "overshoot_pct", "value_at_end", "figure"}
 
 
 def command(*path):

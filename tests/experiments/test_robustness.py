@@ -105,8 +105,8 @@ def test_first_leaving_is_the_first_magnitude_with_a_failed_run():
     cells = {"t": {"p": [{"magnitude": m, "crashed": c, "out_of_bounds": o}
                          for m, c, o in ((0.0, 0, 0), (0.5, 0, 2), (1.0, 1, 0))]}}
     res = R.RobustnessResult(trackers=["t"], perturbations=[], n_runs=1, seed=0,
-                             firmware="thesis", vehicle="cf21", cells=cells, nominal={}, realistic={},
-                             wall_s={})
+                             firmware="thesis", vehicle="cf21", cells=cells, nominal={},
+                             realistic={}, wall_s={})
     assert res.first_leaving("t", "p") == 0.5
 
 

@@ -156,6 +156,32 @@ def test_fly_through_cflib_matches_track(name, firmware, traj_file, tmp_path):
     assert f": {name} via {sitl.uri}</title>" in (tmp_path / "fly.html").read_text()
 
 
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_fly_the_brushless_through_cflib_arms_it_and_matches_track(traj_file, tmp_path):
+    """The brushless sitl gives no thrust until armed: fly --vehicle cf21-brushless arms it
+    after connecting and flies its own firmware build and model, as track does."""
+    from agiletrack.core.params import CRAZYFLIE_BRUSHLESS
+    tr, path = traj_file
+    veh = ("--vehicle", "cf21-brushless")
+    sitl = Sitl(tmp_path, *veh, "--start", _start_xy(tr))
+    try:
+        r = run_cli("fly", "--uri", sitl.uri, "--trajectory", path, "--controller", "lqi",
+                    *QUICK, *veh, "--json", "--out", str(tmp_path / "out"))
+    finally:
+        summary = sitl.stop()
+    assert r.returncode == 0, r.stderr
+    assert "Warning" not in r.stderr and "warn" not in r.stderr  # cflib's arming fallback
+    doc = json.loads(r.stdout)
+    assert doc["vehicle"] == summary["vehicle"] == "cf21-brushless"
+    assert doc["firmware"] == summary["firmware"] == "current"
+    assert doc["completed"] and not doc["crashed"] and not doc["out_of_bounds"]
+    v = summary["vehicles"][0]
+    assert not v["crashed"] and not v["motors_on"] and v["position_m"][2] < 0.01
+    ref = run_batch(make_controller("lqi", model_params=CRAZYFLIE_BRUSHLESS), [tr],
+                    SimConfig(params=CRAZYFLIE_BRUSHLESS)).run_metrics(0)
+    assert doc["rms"]["pos_cm"] <= RMS_FACTOR * ref["rms"]["pos_cm"]
+
+
 # ---------------------------------------------------------------- safety
 def test_pose_loss_descends_and_stops_within_the_documented_time(traj_file, tmp_path):
     tr, path = traj_file

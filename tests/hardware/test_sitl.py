@@ -347,3 +347,36 @@ def test_a_host_that_is_not_loopback_is_warned_about():
     assert "--host 0.0.0.0 is not a loopback address" in r.stderr
     r = run_cli("sitl", "--port", str(free_port_block(1)), "--duration-s", "0.2")
     assert r.returncode == 0 and "warning" not in r.stderr
+
+
+# cflib warns that the sitl's protocol 10 takes the legacy arming request (which it sends)
+@pytest.mark.filterwarnings("ignore:The supervisor subsystem:UserWarning")
+def test_the_brushless_needs_arming_before_any_thrust(server):
+    """The brushless build's supervisor (CONFIG_MOTORS_REQUIRE_ARMING): thrust stays 0 until
+    cflib's arming request, and again after the disarm; the cf21 needs none."""
+    from agiletrack.core.params import CRAZYFLIE_BRUSHLESS
+    from agiletrack.core.sim import SimConfig
+    srv = server(config=SimConfig(params=CRAZYFLIE_BRUSHLESS))
+    c = srv.vehicles[0].commander
+    assert c.requires_arming and not c.armed
+    with _connect(srv.uris()[0]) as scf:
+        cmd = scf.cf.commander
+        cmd.send_setpoint(0, 0, 0, 0)  # the thrust lock opens ...
+        cmd.send_setpoint(0, 0, 0, 40000)
+        time.sleep(0.05)
+        assert c.sp[3] == 0.0  # ... but an unarmed vehicle gets no thrust
+        scf.cf.supervisor.send_arming_request(True)
+        time.sleep(0.05)
+        cmd.send_setpoint(0, 0, 0, 40000)
+        time.sleep(0.05)
+        assert c.armed and c.sp[3] == 40000.0
+        scf.cf.supervisor.send_arming_request(False)
+        time.sleep(0.05)
+        cmd.send_setpoint(0, 0, 0, 40000)
+        time.sleep(0.05)
+        assert not c.armed and c.sp[3] == 0.0
+    plain = Commander("current")
+    plain.on_arming(False)  # ignored: the cf21's firmware arms itself
+    plain.on_rpyt(0, 0, 0, 0, 0.0)
+    plain.on_rpyt(0, 0, 0, 40000, 0.01)
+    assert not plain.requires_arming and plain.sp[3] == 40000.0

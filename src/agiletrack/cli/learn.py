@@ -77,7 +77,9 @@ def train():
               help="Reward lost per step at an x/y wall, fading out 1 cm from it (docs/ppo.md).")
 @option("--nominal-steps", type=int, default=None,
         help="A curriculum: train this many steps on the nominal plant before the domain "
-             "(default {}).", help_default=_documented("nominal_steps", grouped))
+             "(default {}).",
+        help_default=LibraryDefault("agiletrack.learning.train:NOMINAL_STEPS",
+                                    lambda d: f"{grouped(d['cf21'])}; 0 for cf21-brushless"))
 @option("--seed", type=int, default=None, help="Seed (default {}).",
         help_default=_documented("seed"))
 @vehicle_option(unset=True, help_text="The vehicle trained on (cf21 or cf21-brushless); the "

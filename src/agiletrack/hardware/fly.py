@@ -96,6 +96,7 @@ import select
 import socket
 import threading
 import time
+import warnings
 from dataclasses import dataclass, field
 from urllib.parse import urlparse
 
@@ -581,7 +582,17 @@ class CflibLink:
             raise FlyError(f"--uri {self.uri}: cannot connect: {reason}")
         self.cf = cf
         if self.arm:
-            cf.supervisor.send_arming_request(True)
+            self._arming(cf, True)
+
+    @staticmethod
+    def _arming(cf, arm: bool) -> None:
+        """cflib's arming request; on a firmware before CRTP protocol 12 cflib sends the
+        platform port's legacy request instead, and warns (a Python warning on stderr, in the
+        middle of fly's lines): that fallback arms the vehicle as well, so the warning is not
+        shown."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            cf.supervisor.send_arming_request(arm)
 
     def send(self, roll_deg: float, pitch_deg: float, yawrate_deg_s: float,
              thrust_pwm: int) -> None:
@@ -595,7 +606,7 @@ class CflibLink:
             if not self.lost.is_set():
                 cf.commander.send_stop_setpoint()
                 if self.arm:
-                    cf.supervisor.send_arming_request(False)
+                    self._arming(cf, False)
             cf.close_link()
 
 
@@ -1232,6 +1243,7 @@ class FlightLoop:
             "crashed": bool(self.crashed), "out_of_bounds": bool(self.fence_breach),
             "completed": bool(self.succeeded), "safety_event": self.safety_event,
             "dry_run": bool(self.options.dry_run), "setpoints_sent": int(setpoints_sent),
+            "vehicle": self.options.vehicle.value,
             "firmware": self.firmware.name.value,
             "loop": {"rate_hz": self.config.control_hz, "cycles": int(log["t_s"].shape[0]),
                      "period_ms": _stats_ms(np.diff(log["cycle_s"])),

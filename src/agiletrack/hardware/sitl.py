@@ -780,7 +780,8 @@ class VirtualCrazyflies:
                                             "n": int(rtt.size)} if rtt.size else None),
             })
         plant = self.config.plant
-        return {"t_s": round(self.t_s, 4), "firmware": self.config.firmware.name.value,
+        return {"t_s": round(self.t_s, 4), "vehicle": self.config.params.vehicle.value,
+                "firmware": self.config.firmware.name.value,
                 "plant": plant_record(plant, self.seed),
                 "overruns": self.overruns, "vehicles": out}
 

@@ -109,6 +109,14 @@ MAX_SEED = 2 ** 32 - 1  # stable-baselines3 and numpy's legacy seeding take 32 b
 MAX_N_ENVS = 65_536  # decision: 16x the 4096 batch the simulator is measured at
 
 
+# each vehicle's curriculum (PPOTrainConfig.nominal_steps): the cf21's 4 M nominal steps
+# before the domain gave the shipped policy; on the brushless that curriculum overfits the
+# nominal plant (validation under realistic at 1.5 M steps: 1.65 / 1.78 cm, then crashes from
+# 2 M on, 8 crashed of 64 at 6 M), while the domain from the first step trains to 1.10 /
+# 1.20 cm with none (docs/ppo.md#the-brushless-policy)
+NOMINAL_STEPS = {"cf21": 4_000_000, "cf21-brushless": 0}
+
+
 @dataclass(frozen=True, kw_only=True)
 class PPOTrainConfig:
     """Training settings (validated at construction).
@@ -140,13 +148,16 @@ class PPOTrainConfig:
     torch_threads         1       torch threads of the rollouts, and of an update while
                                   a validation flies beside it (RunControl.update_threads)
     firmware                      preset the vehicles run, in training and validation
-                                  (a name of ``agiletrack.core.presets.PRESET_NAMES``)
+                                  (a name of ``agiletrack.core.presets.PRESET_NAMES``;
+                                  ``None``: the vehicle's default)
+    vehicle                       the vehicle trained on (``cf21``, ``cf21-brushless``)
     plant                         the plant domain of training and validation (a
                                   :class:`~agiletrack.core.plant.PlantModel`, a domain
                                   name or a file), drawn afresh for every episode
     nominal_steps         1       a curriculum: the first this many steps train on the
                                   nominal plant, the rest on ``plant`` (validation
-                                  always flies ``plant``); 0: ``plant`` throughout
+                                  always flies ``plant``); 0: ``plant`` throughout;
+                                  ``None``: the vehicle's, NOMINAL_STEPS
     ====================  ======  ==================================================
     """
 
@@ -185,10 +196,12 @@ class PPOTrainConfig:
     # then 2 M under the domain; on 500 runs, nominal x / y 1.34 / 1.41 cm, realistic 3-D
     # 2.61 cm (1.23x).  3 M + 3 M: 1.59 / 1.40, 2.59 (the domain costs nominal accuracy)
     plant: PlantModel = REALISTIC
-    nominal_steps: int = 4_000_000
+    nominal_steps: int | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "plant", plant_model(self.plant))
+        if self.nominal_steps is None and self.vehicle in NOMINAL_STEPS:
+            object.__setattr__(self, "nominal_steps", NOMINAL_STEPS[self.vehicle])
         for name in ("total_steps", "n_envs", "n_steps", "n_minibatches", "n_epochs", "pool_size",
                      "eval_every_steps", "n_validation", "torch_threads", "nominal_steps"):
             least = 0 if name == "nominal_steps" else 1  # a curriculum may be empty
