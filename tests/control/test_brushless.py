@@ -21,7 +21,7 @@ LEAVE_THE_BOX = {"pid", "lqr-thesis", "lqi-thesis"}
 
 @pytest.fixture(scope="module")
 def trajectories():
-    return thesis_suite(5) + [shape_trajectory("figure8")]
+    return [*thesis_suite(5), shape_trajectory("figure8")]
 
 
 # every tracker on the nominal plant, one of each kind under the realistic domain (the full
