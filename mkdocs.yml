@@ -37,6 +37,7 @@ nav:
   - Architecture: architecture.md
   - Model and decisions: model.md
   - Firmware presets: firmware.md
+  - Vehicles: vehicles.md
   - Trackers: trackers.md
   - Results: results.md
   - Robustness: robustness.md

@@ -25,7 +25,7 @@ def trajectories():
 
 
 # every tracker on the nominal plant, one of each kind under the realistic domain (the full
-# 500-run figures: docs/results.md#the-crazyflie-21-brushless)
+# 500-run figures: docs/vehicles.md#results)
 CASES = [(name, "nominal") for name in sorted(CONTROLLERS)] + [
     (name, "realistic") for name in ("cem", "geometric", "lqi", "ppo")]
 

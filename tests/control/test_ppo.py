@@ -199,7 +199,32 @@ def test_the_shipped_policy_is_the_default_training_run_under_the_realistic_doma
     pol = MLPPolicy.load(shipped_policy_path())
     assert pol.manifest["plant"] == "realistic"
     assert pol.manifest["training"]["plant"]["name"] == "realistic"
-    # every field of its record is the default configuration's (the command reproduces it)
-    assert pol.manifest["training"] == json.loads(json.dumps(PPOTrainConfig().to_dict()))
+    # every field of its record is the default configuration's (the command reproduces it);
+    # it was trained before the vehicle field, which reads back as the cf21
+    default = json.loads(json.dumps(PPOTrainConfig().to_dict()))
+    assert pol.manifest["training"] == {k: v for k, v in default.items() if k != "vehicle"}
+    assert PPOTrainConfig.from_dict(pol.manifest["training"]) == PPOTrainConfig()
     nominal = MLPPolicy.load(shipped_policy_path(nominal=True))
     assert nominal.weights[0][0].tobytes() != pol.weights[0][0].tobytes()
+
+
+def test_the_brushless_policy_is_its_default_training_run():
+    from agiletrack.control.ppo import PPOController, shipped_policy_path
+    from agiletrack.core.errors import ConfigError
+    from agiletrack.learning.train import PPOTrainConfig
+    path = shipped_policy_path("current", vehicle="cf21-brushless")
+    pol = MLPPolicy.load(path)
+    assert pol.manifest["vehicle"] == "cf21-brushless" and pol.manifest["firmware"] == "current"
+    assert pol.manifest["plant"] == "realistic"
+    # `agiletrack train ppo --vehicle cf21-brushless`: the domain from the first step
+    assert PPOTrainConfig.from_dict(pol.manifest["training"]) == \
+        PPOTrainConfig(vehicle="cf21-brushless")
+    with pytest.raises(ConfigError, match="no policy is shipped for the cf21-brushless on thesis"):
+        shipped_policy_path("thesis", vehicle="cf21-brushless")
+    from agiletrack.core.params import CRAZYFLIE_BRUSHLESS
+    from agiletrack.core.sim import SimConfig
+    from agiletrack.reference.suites import thesis_trajectory
+    ctrl = PPOController()
+    ctrl.model_params = CRAZYFLIE_BRUSHLESS
+    ctrl.reset(1, SimConfig(params=CRAZYFLIE_BRUSHLESS), [thesis_trajectory(0)])
+    assert ctrl.policy.manifest == pol.manifest  # the shipped one of the vehicle flown

@@ -272,7 +272,7 @@ def plant_config(mass_scale: float, drag_scale: float, firmware=None, plant=None
 VEHICLE_HELP = ("The vehicle flown: cf21 (the Crazyflie 2.1 of the thesis) or cf21-brushless "
                 "(the Crazyflie 2.1 Brushless, on its own build of the current firmware); the "
                 "trackers believe in its nominal model. 'agiletrack limits --vehicle NAME' "
-                "lists its limits; docs/model.md.")
+                "lists its limits; docs/vehicles.md.")
 
 
 def vehicle_option(f=None, *, help_text: str = VEHICLE_HELP, unset: bool = False):

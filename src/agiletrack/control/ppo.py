@@ -59,7 +59,7 @@ SHIPPED_POLICIES = {"thesis": SHIPPED_POLICY, "legacy-2015": "ppo_tracking_legac
                     "current": "ppo_tracking_current.npz"}
 NOMINAL_POLICIES = {**SHIPPED_POLICIES, "thesis": NOMINAL_POLICY}
 # another vehicle's policies by (vehicle, firmware): ppo and ppo-nominal fly the same one,
-# trained by ``agiletrack train ppo --vehicle cf21-brushless`` (docs/ppo.md)
+# trained by ``agiletrack train ppo --vehicle cf21-brushless`` (docs/vehicles.md)
 VEHICLE_POLICIES = {("cf21-brushless", "current"): "ppo_tracking_cf21-brushless.npz"}
 DEFAULT_SHIELD = WallShieldConfig()
 ACTIVATIONS = ("tanh",)

@@ -13,7 +13,7 @@ Two vehicles (:class:`VehicleName`):
   firmware's platform file (crazyflie-firmware 2026.08
   ``src/platform/interface/platform_defaults_cf21bl.h``) and the identified model of
   utiasDSL/drone-models (``drone_models/data/params.toml``, ``[cf21B_500]``), with the
-  decisions named in each field's source (docs/model.md#the-crazyflie-21-brushless).
+  decisions named in each field's source (docs/vehicles.md).
 
 A vehicle's own sources are its ``sources`` (:meth:`CrazyflieParams.source`); the
 field metadata's are the ``cf21``'s.  The firmware's constants are the presets of

@@ -88,9 +88,11 @@ def markdown_table(rows) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _markdown(rows, title, thesis: bool, firmware=None) -> str:
+def _markdown(rows, title, thesis: bool, firmware=None, vehicle=None) -> str:
     out = io.StringIO()
     out.write(f"# agiletrack comparison: {title}\n\n")
+    if vehicle is not None:
+        out.write(f"Vehicle: `{vehicle.vehicle.value}` ({vehicle.title}). ")
     if firmware is not None:
         out.write(f"Firmware preset: `{firmware.name.value}` ({firmware.tag}).\n\n")
     out.write(markdown_table(rows))
@@ -206,7 +208,7 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # 
         plots.rms_distribution_figure(results, out / "rms_distribution.png")
         write_text(out / "summary.md", _markdown(table, doc["suite"]["title"],
                                                  thesis=suite == "thesis",
-                                                 firmware=cfg.firmware))
+                                                 firmware=cfg.firmware, vehicle=nominal))
         write_text(out / "summary.csv", _csv(summaries))
         write_text(out / "metrics.json", json.dumps(doc, indent=1))
     for r in results.values():

@@ -113,7 +113,7 @@ MAX_N_ENVS = 65_536  # decision: 16x the 4096 batch the simulator is measured at
 # before the domain gave the shipped policy; on the brushless that curriculum overfits the
 # nominal plant (validation under realistic at 1.5 M steps: 1.65 / 1.78 cm, then crashes from
 # 2 M on, 8 crashed of 64 at 6 M), while the domain from the first step trains to 1.10 /
-# 1.20 cm with none (docs/ppo.md#the-brushless-policy)
+# 1.20 cm with none (docs/vehicles.md#the-brushless-policy)
 NOMINAL_STEPS = {"cf21": 4_000_000, "cf21-brushless": 0}
 
 
