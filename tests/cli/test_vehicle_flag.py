@@ -89,3 +89,13 @@ def test_track_on_the_brushless_is_the_library_flight(tmp_path):
     shown = json.loads(r.stdout)
     assert shown["firmware"] == "current" and "cf21bl" in shown["tag"]
     assert shown["constants"]["rate_kp_pwm_per_deg_s"]["value"] == 200.0
+
+
+def test_firmware_step_on_the_brushless_draws_it_against_the_cf21(tmp_path):
+    r = run_cli("firmware", "step", "--vehicle", "cf21-brushless", "--axis", "roll",
+                "--amplitude", 5, "--duration", 0.5, "--out", tmp_path / "fs", "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["vehicle"] == "cf21-brushless" and doc["firmware"] == "current"
+    png = tmp_path / "fs" / "step-roll-current-cf21-brushless.png"
+    assert doc["figure"] == str(png) and png.read_bytes()[:4] == b"\x89PNG"

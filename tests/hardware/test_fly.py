@@ -77,8 +77,8 @@ def test_fly_help_names_current_as_the_default_firmware():
     assert r.returncode == 0, r.stderr
     text = " ".join(r.stdout.split())
     assert "--firmware [thesis|legacy-2015|current]" in text and "[default: current]" in text
-    r = run_cli("sitl", "--help")
-    assert "[default: thesis]" in " ".join(r.stdout.split())
+    r = run_cli("sitl", "--help")  # the simulator's default: the vehicle's own
+    assert "(default thesis; current for cf21-brushless)" in " ".join(r.stdout.split())
 
 
 def test_geofence_parse_and_min_jerk_leg():

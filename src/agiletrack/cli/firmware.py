@@ -115,12 +115,21 @@ def firmware_step(vehicle, firmware, axis, amplitude, duration, out, no_figure, 
            "figure": None}
     if not no_figure:
         from agiletrack.experiments import figures as plots
-        responses = {name: resp if name == doc["firmware"] else
-                     step_response(other, axis, amplitude, duration_s=duration)
-                     for name, other in VEHICLE_PRESETS[VehicleName(vehicle)].items()}
         tail = "" if vehicle == "cf21" else f"-{vehicle}"  # the cf21's names as before
         path = Path(out) / f"step-{doc['axis']}-{doc['firmware']}{tail}.png"
-        plots.step_response_figure(responses, path, highlight=doc["firmware"])
+        if vehicle == "cf21":
+            responses = {name: resp if name == doc["firmware"] else
+                         step_response(other, axis, amplitude, duration_s=duration)
+                         for name, other in VEHICLE_PRESETS[VehicleName(vehicle)].items()}
+            plots.step_response_figure(responses, path, highlight=doc["firmware"])
+        else:  # its own preset against the cf21's of the same name (and the cf21's others)
+            own = f"{doc['firmware']}, {vehicle}"
+            responses = {own: resp, **{
+                f"{name}, cf21": step_response(other, axis, amplitude, duration_s=duration)
+                for name, other in VEHICLE_PRESETS[VehicleName.CF21].items()
+                if name == doc["firmware"]}}
+            plots.step_response_figure(responses, path, highlight=own,
+                                       what=f"the {vehicle} against the cf21")
         doc["figure"] = str(path)
     if as_json:
         emit_json(doc)

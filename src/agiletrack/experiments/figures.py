@@ -391,13 +391,14 @@ _STEP_QUANTITY = {"roll": "roll angle", "pitch": "pitch angle",
                   "yawrate": "yaw rate (clockwise positive, as sent)"}
 
 
-def step_response_figure(responses: dict, path, highlight: str | None = None) -> None:
+def step_response_figure(responses: dict, path, highlight: str | None = None,
+                         what: str = "the firmware presets' responses") -> None:
     """The step responses of several firmware presets to the same step, on one axes
     (``agiletrack firmware step``).  ``responses``: preset name ->
     :class:`~agiletrack.core.response.StepResponse` (one axis and amplitude); the
     held setpoint dashed, the 63 % and 90 % levels dotted, each response's crossings
     of them marked; ``highlight`` (a name of ``responses``) drawn bold, its crossing
-    times dropped to the time axis."""
+    times dropped to the time axis; ``what`` ends the title."""
     plt = _plt()
     first = next(iter(responses.values()))
     amp, unit, axis = first.amplitude, first.unit, first.axis.value
@@ -429,7 +430,7 @@ def step_response_figure(responses: dict, path, highlight: str | None = None) ->
                         ls="-.", zorder=1)
     ax.set(xlim=(-0.02 * t_end, t_end), xlabel="t since the step [s]",
            ylabel=f"{_STEP_QUANTITY.get(axis, axis)} [{unit}]",
-           title=f"{axis} step of {amp:g} {unit} from hover: the firmware presets' responses")
+           title=f"{axis} step of {amp:g} {unit} from hover: {what}")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right" if amp > 0 else "upper right")
     fig.tight_layout()
