@@ -43,6 +43,7 @@ def test_limits_lists_the_brushless_limits_and_parameters():
     p = CRAZYFLIE_BRUSHLESS
     assert doc["vehicle"] == "cf21-brushless"
     assert doc["hover_rpm"] == p.hover_rpm and doc["max_thrust_n"] == p.max_thrust_n
+    assert doc["mass_kg"] == 0.0393 and doc["thrust_to_weight"] == p.max_thrust_n / p.weight_n
     assert doc["a_max_at_rest_m_s2"] == p.a_max_m_s2(0.0)
     assert "max_climb_rate_thesis_printed_m_s" not in doc  # the thesis's figure is the cf21's
     for name, value, unit, source in describe(p):

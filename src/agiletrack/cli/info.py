@@ -22,9 +22,10 @@ def limits(vehicle, show_params, as_json):
     params = {name: {"value": v.value if hasattr(v, "value") else v, "unit": unit,
                      "source": source} for name, v, unit, source in describe(p)}
     doc = {
-        "vehicle": vehicle,
+        "vehicle": vehicle, "mass_kg": p.mass_kg,
         "hover_rpm": p.hover_rpm, "hover_pwm": p.hover_pwm,
         "weight_n": p.weight_n, "max_thrust_n": p.max_thrust_n,
+        "thrust_to_weight": p.max_thrust_n / p.weight_n,
         "motor_max_thrust_n": p.motor_max_thrust_n,
         "max_forward_speed_m_s": p.max_forward_speed_m_s,
         "max_climb_rate_m_s": p.max_climb_rate_m_s,
@@ -38,9 +39,11 @@ def limits(vehicle, show_params, as_json):
     rows = [["limit", "value", "unit"],
             ["hover RPM (per motor)", f"{doc['hover_rpm']:.0f}", "rpm"],
             [f"hover {duty} (per motor)", f"{doc['hover_pwm']:.0f}", "pwm"],
+            ["mass", f"{1000 * doc['mass_kg']:.1f}", "g"],
             ["weight", f"{doc['weight_n']:.4f}", "N"],
             ["T_max (Table 2.2, feasibility)" if cf21 else "T_max (4 x THRUST_MAX, feasibility)",
              f"{doc['max_thrust_n']:.5f}", "N"],
+            ["T_max / weight", f"{doc['thrust_to_weight']:.2f}", "1"],
             [f"motor thrust at full {duty}", f"{doc['motor_max_thrust_n']:.4f}", "N"],
             ["max forward speed (Eq. 2.28b)", f"{doc['max_forward_speed_m_s']:.2f}", "m/s"],
             ["max climb rate (Eq. 2.28a)" + ("*" if cf21 else ""),
