@@ -190,7 +190,13 @@ def test_ppo_nominal_flies_the_policy_trained_on_the_nominal_plant():
     # the nominal policy's record predates the plant field: trained on the nominal plant
     assert "plant" not in nominal.policy.manifest["training"]
     assert shipped_policy_path(nominal=True).name == "ppo_tracking_nominal.npz"
-    assert shipped_policy_path("current", nominal=True) == shipped_policy_path("current")
+    # current: ppo flies the policy trained under the domain, ppo-nominal the nominal one
+    assert shipped_policy_path("current", nominal=True).name == "ppo_tracking_current.npz"
+    assert shipped_policy_path("current").name == "ppo_tracking_current_realistic.npz"
+    cur = MLPPolicy.load(shipped_policy_path("current"))
+    assert cur.manifest["plant"] == "realistic" and cur.manifest["training"]["nominal_steps"] == 0
+    assert "plant" not in MLPPolicy.load(shipped_policy_path("current", nominal=True)
+                                         ).manifest["training"]
 
 
 def test_the_shipped_policy_is_the_default_training_run_under_the_realistic_domain():

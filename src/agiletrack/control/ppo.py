@@ -54,10 +54,14 @@ SHIPPED_POLICY = "ppo_tracking.npz"
 NOMINAL_POLICY = "ppo_tracking_nominal.npz"  # thesis preset, trained on the nominal plant
 # the shipped policy of each firmware preset (each trained on its preset, ``train
 # --firmware``; docs/ppo.md): ``ppo`` flies SHIPPED_POLICIES, ``ppo-nominal`` the policies
-# trained on the nominal plant (legacy-2015 and current have only those)
+# trained on the nominal plant (legacy-2015 has only that one). current's ``ppo`` trained
+# under the realistic domain from the first step (``train ppo --firmware current
+# --nominal-steps 0``): its nominal policy crashes 404 of 500 runs under the domain
+# (docs/ppo.md#a-policy-per-firmware-preset)
 SHIPPED_POLICIES = {"thesis": SHIPPED_POLICY, "legacy-2015": "ppo_tracking_legacy-2015.npz",
+                    "current": "ppo_tracking_current_realistic.npz"}
+NOMINAL_POLICIES = {**SHIPPED_POLICIES, "thesis": NOMINAL_POLICY,
                     "current": "ppo_tracking_current.npz"}
-NOMINAL_POLICIES = {**SHIPPED_POLICIES, "thesis": NOMINAL_POLICY}
 # another vehicle's policies by (vehicle, firmware): ppo and ppo-nominal fly the same one,
 # trained by ``agiletrack train ppo --vehicle cf21-brushless`` (docs/vehicles.md)
 VEHICLE_POLICIES = {("cf21-brushless", "current"): "ppo_tracking_cf21-brushless.npz"}
