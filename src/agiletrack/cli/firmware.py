@@ -10,10 +10,10 @@ import click
 from agiletrack.cli.options import (
     LibraryChoice,
     LibraryDefault,
-    check_vehicle_firmware,
     firmware_option,
     option,
     vehicle_option,
+    vehicle_preset,
 )
 from agiletrack.cli.output import OutputPath, emit_json, print_table
 
@@ -52,9 +52,8 @@ def _shown(value) -> str:
 def firmware_show(vehicle, firmware, as_json):
     """Every constant of a firmware preset with its unit and source (the file and line
     in the firmware's tag, the thesis equation, or the decision taken)."""
-    from agiletrack.core.presets import default_firmware, describe_preset, firmware_preset
-    check_vehicle_firmware(vehicle, firmware)
-    preset = default_firmware(vehicle) if firmware is None else firmware_preset(firmware, vehicle)
+    from agiletrack.core.presets import describe_preset
+    preset = vehicle_preset(vehicle, firmware)
     rows = describe_preset(preset)
     doc = {"firmware": preset.name.value, "vehicle": vehicle, "tag": preset.tag,
            "constants": {name: {"value": _plain(v), "unit": unit, "source": source}
@@ -102,11 +101,9 @@ def firmware_step(vehicle, firmware, axis, amplitude, duration, out, no_figure, 
     overshoot and final value; a figure comparing every preset on the same step."""
     from pathlib import Path
 
-    from agiletrack.core.params import VehicleName
-    from agiletrack.core.presets import VEHICLE_PRESETS, default_firmware, firmware_preset
+    from agiletrack.core.presets import PRESETS
     from agiletrack.core.response import step_response
-    check_vehicle_firmware(vehicle, firmware)
-    preset = default_firmware(vehicle) if firmware is None else firmware_preset(firmware, vehicle)
+    preset = vehicle_preset(vehicle, firmware)
     resp = step_response(preset, axis, amplitude, duration_s=duration)  # checks its inputs first
     metrics = resp.metrics()
     doc = {"firmware": preset.name.value, "vehicle": vehicle, "tag": preset.tag,
@@ -117,17 +114,15 @@ def firmware_step(vehicle, firmware, axis, amplitude, duration, out, no_figure, 
         from agiletrack.experiments import figures as plots
         tail = "" if vehicle == "cf21" else f"-{vehicle}"  # the cf21's names as before
         path = Path(out) / f"step-{doc['axis']}-{doc['firmware']}{tail}.png"
-        if vehicle == "cf21":
+        if vehicle == "cf21":  # every preset, this one highlighted
             responses = {name: resp if name == doc["firmware"] else
                          step_response(other, axis, amplitude, duration_s=duration)
-                         for name, other in VEHICLE_PRESETS[VehicleName(vehicle)].items()}
+                         for name, other in PRESETS.items()}
             plots.step_response_figure(responses, path, highlight=doc["firmware"])
-        else:  # its own preset against the cf21's of the same name (and the cf21's others)
+        else:  # its own build against the cf21's preset of the same name
             own = f"{doc['firmware']}, {vehicle}"
-            responses = {own: resp, **{
-                f"{name}, cf21": step_response(other, axis, amplitude, duration_s=duration)
-                for name, other in VEHICLE_PRESETS[VehicleName.CF21].items()
-                if name == doc["firmware"]}}
+            responses = {own: resp, f"{doc['firmware']}, cf21": step_response(
+                PRESETS[doc["firmware"]], axis, amplitude, duration_s=duration)}
             plots.step_response_figure(responses, path, highlight=own,
                                        what=f"the {vehicle} against the cf21")
         doc["figure"] = str(path)

@@ -25,6 +25,7 @@ from agiletrack.cli.options import (
     plant_options,
     positive_int,
     vehicle_config,
+    vehicle_model,
     vehicle_option,
 )
 from agiletrack.cli.output import OutputPath, emit_json, print_table
@@ -206,7 +207,7 @@ def sitl(port, host, n, start_xy, spacing_m, vehicle, firmware, duration_s, pose
                           "Crazyflie 2.1 Brushless: armed after connecting, disarmed at the "
                           "end); the trackers believe in its model and the thrust field is "
                           "its firmware build's unit.")
-@firmware_option(default_ref=f"{OPTIONS}.firmware",
+@firmware_option(default_ref=f"{OPTIONS}.firmware", documented=False,
                  help_text="Firmware preset the vehicle runs (what a Crazyflie flashed with a "
                            "release today runs: current); the trackers design for it and the "
                            "thrust field is its unit. Against the sitl, give the sitl the same.")
@@ -240,8 +241,7 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
                                  f"{connect_timeout_s}", param_hint="--connect-timeout-s")
     fl.check_uri(uri)
     check_vehicle_firmware(vehicle, firmware)
-    from agiletrack.core.params import vehicle_params
-    traj, _ = load_checked(traj_file, allow_infeasible, vehicle_params(vehicle))
+    traj, _ = load_checked(traj_file, allow_infeasible, vehicle_model(vehicle))
     env = fl.SafetyEnvelope(geofence=fl.Geofence.parse(geofence), max_tilt_deg=max_tilt_deg,
                             max_thrust_pwm=max_thrust_pwm, pose_timeout_s=pose_timeout_s,
                             descent_speed_m_s=descent_speed_m_s, trip_tilt_deg=trip_tilt_deg,
@@ -251,8 +251,7 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
                                  f"{transit_speed_m_s}", param_hint="--transit-speed-m-s")
     opts = fl.FlightOptions(hold_s=hold_s, transit_controller=transit_controller,
                             transit_speed_m_s=transit_speed_m_s,
-                            velocity_tau_s=velocity_tau_s, dry_run=dry_run,
-                            firmware="current" if firmware is None else firmware,
+                            velocity_tau_s=velocity_tau_s, dry_run=dry_run, firmware=firmware,
                             vehicle=vehicle)
     fl.PoseEstimator(velocity_tau_s)  # validates the time constant
     fl.check_trajectory_in_fence(traj, env.geofence, SimConfig().control_dt_s)

@@ -150,9 +150,7 @@ def train_ppo(out, steps, resume, overwrite, override, checkpoint_every_s, obser
         resumable_checkpoint(out)  # none intact: one line before anything starts
     else:
         cfg = PPOTrainConfig(**given, **({} if steps is None else {"total_steps": steps}))
-        from agiletrack.core.sim import SimConfig
-        SimConfig(params=cfg.sim_config.params, firmware=cfg.firmware,
-                  plant=cfg.plant)  # the plant's latency ticks, now
+        cfg.sim_config  # noqa: B018  (its SimConfig checks the plant's latency ticks, now)
     require_torch()
     if cfg is not None:  # stable-baselines3 learns in whole rollouts: say what it rounds to
         rollout = cfg.n_envs * cfg.n_steps

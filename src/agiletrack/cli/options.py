@@ -136,15 +136,15 @@ def preset_name(preset) -> str:
     return preset.name.value
 
 
-def firmware_option(*, default_ref: str = f"{SIM_CONFIG}.firmware", documented: bool = False,
+def firmware_option(*, default_ref: str = f"{SIM_CONFIG}.firmware", documented: bool = True,
                     help_text: str = FIRMWARE_HELP):
     """``--firmware NAME``, NAME one of ``agiletrack.core.presets.PRESET_NAMES``; its
-    default is the preset at ``default_ref`` (the simulator's, ``thesis``).  With
-    ``documented`` the option stays unset (``None``) and the help names the default
-    that the library then applies itself."""
+    default is the preset at ``default_ref`` (the simulator's: the vehicle's own).
+    ``documented`` (the default): the option stays unset (``None``) and the help names
+    the default that the library then applies itself; else it is that default."""
     choice = LibraryChoice(f"{PRESETS}:PRESET_NAMES")
     default = LibraryDefault(default_ref, lambda v: v if isinstance(v, str) else preset_name(v))
-    if documented or default_ref == f"{SIM_CONFIG}.firmware":  # the vehicle's own default
+    if documented:
         return option("--firmware", type=choice, default=None,
                       help=help_text + " (default {})", help_default=default)
     return option("--firmware", type=choice, default=default, show_default=True,
@@ -290,17 +290,22 @@ def vehicle_option(f=None, *, help_text: str = VEHICLE_HELP, unset: bool = False
     return add if f is None else add(f)
 
 
+def vehicle_preset(vehicle: str, firmware):
+    """The ``--vehicle``'s build of the ``--firmware`` preset (``None``: its default); a
+    preset it has no build of is refused naming the flag."""
+    from agiletrack.core.errors import ConfigError
+    from agiletrack.core.presets import default_firmware, firmware_preset
+    if firmware is None:
+        return default_firmware(vehicle)
+    try:
+        return firmware_preset(firmware, vehicle)
+    except ConfigError as exc:  # "firmware: the cf21-brushless has no ..."
+        raise click.BadParameter(str(exc).partition(": ")[2], param_hint="--firmware") from None
+
+
 def check_vehicle_firmware(vehicle: str, firmware) -> None:
     """A ``--firmware`` the ``--vehicle`` has no build of, refused naming the flag."""
-    if firmware is None:
-        return
-    from agiletrack.core.params import VehicleName
-    from agiletrack.core.presets import VEHICLE_PRESETS, FirmwareName
-    own = VEHICLE_PRESETS[VehicleName(vehicle)]
-    name = firmware if isinstance(firmware, str) else firmware.name.value
-    if FirmwareName(name).value not in own:
-        raise click.BadParameter(f"the {vehicle} has no {name!r} preset (its firmware: "
-                                 f"{', '.join(own)})", param_hint="--firmware")
+    vehicle_preset(vehicle, firmware)
 
 
 def vehicle_config(vehicle: str, firmware=None, **kwargs):

@@ -274,7 +274,7 @@ class PPOController(Controller):
         else:
             self.policy = MLPPolicy.load(policy if policy is not None
                                          else shipped_policy_path(nominal=self._nominal))
-        self._policy_firmware = ("thesis", "cf21")
+        self._policy_key = ("thesis", "cf21")  # (firmware, vehicle) of the shipped one
         self._scale_rad = math.radians(self.policy.action_scale_deg)
         if shield is not None and not isinstance(shield, WallShieldConfig):
             raise TypeError(f"ppo: shield must be a WallShieldConfig or None, got {shield!r}")
@@ -288,11 +288,10 @@ class PPOController(Controller):
         trajectories = list(trajectories)
         if len(trajectories) != n:
             raise ConfigError(f"ppo: {len(trajectories)} trajectories for {n} vehicles")
-        fw_name = (config.firmware.name.value, config.params.vehicle.value)
-        if self._shipped and fw_name != self._policy_firmware:
-            self.policy = MLPPolicy.load(shipped_policy_path(fw_name[0], self._nominal,
-                                                             fw_name[1]))
-            self._policy_firmware = fw_name
+        key = (config.firmware.name.value, config.params.vehicle.value)
+        if self._shipped and key != self._policy_key:
+            self.policy = MLPPolicy.load(shipped_policy_path(key[0], self._nominal, key[1]))
+            self._policy_key = key
             self._scale_rad = math.radians(self.policy.action_scale_deg)
         tabs = [episode_table(tr, self._dt) for tr in trajectories]
         t_max = max(t.shape[0] for t in tabs)

@@ -227,6 +227,13 @@ class FirmwarePreset:
         return dict(self.sources)[field_name]
 
     @property
+    def requires_arming(self) -> bool:
+        """The build keeps the motors off until an arming request: the brushless's
+        (``PLATFORM_CF21BL`` selects ``CONFIG_MOTORS_REQUIRE_ARMING``, crazyflie-firmware
+        2026.08 Kconfig:68, src/modules/src/supervisor.c:61-65); the cf21's arm themselves."""
+        return self.vehicle is VehicleName.CF21_BRUSHLESS
+
+    @property
     def attitude_integral_dt_s(self) -> float:
         """The ``dt`` the attitude PIDs integrate with (``1 / attitude_integral_hz``);
         the legacy firmware's is half its loop period."""

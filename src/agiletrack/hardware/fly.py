@@ -297,9 +297,9 @@ class FlightOptions:
 
     @property
     def requires_arming(self) -> bool:
-        """The vehicle's firmware keeps the motors off until armed (the brushless build:
-        CONFIG_MOTORS_REQUIRE_ARMING, crazyflie-firmware 2026.08 Kconfig:68)."""
-        return self.vehicle is VehicleName.CF21_BRUSHLESS
+        """The vehicle's firmware keeps the motors off until armed
+        (:attr:`~agiletrack.core.presets.FirmwarePreset.requires_arming`)."""
+        return self.firmware.requires_arming
 
 
 # ---------------------------------------------------------------- pose

@@ -144,7 +144,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agiletrack.core.errors import ConfigError
-from agiletrack.core.params import VehicleName
 from agiletrack.core.plant import plant_record
 from agiletrack.core.presets import CURRENT, THESIS, FirmwareName, FirmwarePreset, firmware_preset
 from agiletrack.core.sim import ExitStatus, SimConfig, Simulator
@@ -264,10 +263,9 @@ class Commander:
         self.thrust_locked = True
         self.priority_disabled = True  # thesis: the lock closes again on the next packet
         self.locked_until_restart = False  # current: the supervisor's Locked state
-        # the brushless build's supervisor (CONFIG_MOTORS_REQUIRE_ARMING, crazyflie-firmware
-        # 2026.08 Kconfig:68, src/modules/src/supervisor.c:61-65): no thrust until an
-        # arming request (the motors' spin-up check after it is not modelled)
-        self.requires_arming = f.vehicle is VehicleName.CF21_BRUSHLESS
+        # no thrust until an arming request where the build needs one (the motors'
+        # spin-up check after it is not modelled)
+        self.requires_arming = f.requires_arming
         self.armed = False
         self.t_motors_s = -math.inf  # current: the last time thrust was in force
         self.n_setpoints = 0

@@ -200,7 +200,9 @@ class PPOTrainConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "plant", plant_model(self.plant))
-        if self.nominal_steps is None and self.vehicle in NOMINAL_STEPS:
+        object.__setattr__(self, "vehicle", parse_enum(VehicleName, self.vehicle,
+                                                       "PPOTrainConfig.vehicle").value)
+        if self.nominal_steps is None:
             object.__setattr__(self, "nominal_steps", NOMINAL_STEPS[self.vehicle])
         for name in ("total_steps", "n_envs", "n_steps", "n_minibatches", "n_epochs", "pool_size",
                      "eval_every_steps", "n_validation", "torch_threads", "nominal_steps"):
@@ -231,8 +233,6 @@ class PPOTrainConfig:
         parse_enum(ObservationMode, self.observation, "PPOTrainConfig.observation")
         parse_enum(RewardMode, self.reward, "PPOTrainConfig.reward")
         check_wall_options(self.wall_fraction, self.wall_penalty, "PPOTrainConfig.")
-        object.__setattr__(self, "vehicle", parse_enum(VehicleName, self.vehicle,
-                                                       "PPOTrainConfig.vehicle").value)
         if self.firmware is None:
             object.__setattr__(self, "firmware", default_firmware(self.vehicle).name.value)
         object.__setattr__(self, "firmware", parse_enum(FirmwareName, self.firmware,
