@@ -70,9 +70,10 @@ def test_every_cell_is_its_plant_flown_alone(result):
     assert cells["latency"][1]["pos_cm"] != cells["latency"][0]["pos_cm"]
     assert cells["motor_lag"][1]["pos_cm"] != cells["motor_lag"][0]["pos_cm"]
     # progress: one tracker, rising to its total
-    assert {c[0] for c in calls} == {"lqi"}
-    done = [c[1] for c in calls]
-    assert done == sorted(done) and done[-1] == calls[-1][2]
+    # runs over every block: the nominal plant and each perturbation's other magnitude
+    # (3), and the realistic domain, 2 runs each
+    done = [c[0] for c in calls]
+    assert done == sorted(done) and done[-1] == calls[-1][1] == 2 * 5
 
 
 def test_report_folder_and_document(result, tmp_path):

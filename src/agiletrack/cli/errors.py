@@ -59,6 +59,10 @@ FIELD_FLAGS = {
     "time-scale factor": "--time-scale",
     "dt": "--dt",
     "margin": "--margin",
+    # --backend ray (experiments.cluster)
+    "ClusterConfig.address": "--address",
+    "ClusterConfig.shard_runs": "--shard-runs",
+    "resume": "--resume",
     # train ppo: a preset the vehicle has no build of
     "firmware": "--firmware",
 }

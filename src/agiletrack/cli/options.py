@@ -401,3 +401,38 @@ def plant_record(model, seed=None) -> dict:
     """:func:`agiletrack.core.plant.plant_record` (imported on use)."""
     from agiletrack.core.plant import plant_record as record
     return record(model, seed)
+
+
+# ------------------------------------------------------------- where the work runs
+CLUSTER = "agiletrack.experiments.cluster"
+
+
+def cluster_options(f):
+    """``--backend``, ``--address``, ``--shard-runs``, ``--resume`` (docs/cluster.md):
+    the command's ``backend, address, shard_runs, resume`` arguments."""
+    f = click.option("--resume", is_flag=True,
+                     help="Keep the finished shards of the same job (the report folder's "
+                          "shards/) and run only the missing ones.")(f)
+    f = option("--shard-runs", type=click.IntRange(min=1), default=None,
+               help="Runs per shard, one batched simulator call each (default: a whole "
+                    "batch on local, {} on ray).",
+               help_default=LibraryDefault(f"{CLUSTER}:DEFAULT_RAY_SHARD_RUNS"))(f)
+    f = click.option("--address", default=None, metavar="HOST:PORT",
+                     help="A running Ray head to join (ray start --head); default: Ray "
+                          "starts on this machine and stops afterwards.")(f)
+    f = option("--backend", type=LibraryChoice(f"{CLUSTER}:BACKEND_NAMES"), default="local",
+               show_default=True,
+               help="local: this process; ray: shards as Ray tasks "
+                    '(pip install "agiletrack[cluster]").')(f)
+    return f
+
+
+def cluster_config(backend: str, address, shard_runs):
+    """The :class:`~agiletrack.experiments.cluster.ClusterConfig` of the flags; Ray's
+    presence checked before any work (the missing extra named)."""
+    from agiletrack.experiments.cluster import ClusterConfig, require_ray
+    if address is not None and backend != "ray":
+        raise click.BadParameter("only with --backend ray", param_hint="--address")
+    if backend == "ray":
+        require_ray()
+    return ClusterConfig(backend=backend, address=address, shard_runs=shard_runs)

@@ -121,6 +121,32 @@ def print_table(title, rows, out=None) -> None:
 PROGRESS_LINE_S = 15.0  # seconds between a task's progress lines off a terminal
 
 
+def runs_bar(bars, description: str):
+    """One bar over a sharded job on ``bars`` (a :class:`LazyProgress` made with
+    :data:`RUN_COLUMNS`): the ``progress(done_runs, total_runs)`` callback that drives it."""
+    task = []
+
+    def progress(done, total):
+        if not task:
+            task.append(bars.bar.add_task(description, total=total))
+        bars.bar.update(task[0], completed=done)
+    return progress
+
+
+def run_columns():
+    """The columns of a sharded job's bar: done / total runs, runs per second, ETA."""
+    from rich.progress import BarColumn, ProgressColumn, TextColumn, TimeRemainingColumn
+    from rich.text import Text
+
+    class Rate(ProgressColumn):
+        def render(self, task):
+            return Text("" if task.speed is None else f"{task.speed:,.1f} runs/s")
+
+    return (TextColumn("{task.description}"), BarColumn(),
+            TextColumn("{task.completed:,.0f}/{task.total:,.0f} runs"), Rate(),
+            TimeRemainingColumn())
+
+
 def _clock(seconds) -> str:
     s = int(seconds)
     if s >= 3600:

@@ -10,6 +10,8 @@ from agiletrack.cli.options import (
     LibraryDefault,
     check_seed,
     check_vehicle_firmware,
+    cluster_config,
+    cluster_options,
     firmware_option,
     option,
     positive_int,
@@ -57,20 +59,22 @@ class PerturbationNames(click.ParamType):
 @click.option("--out", type=OutputPath(folder=True), default="agiletrack-robustness",
               show_default=True, help="Report folder.")
 @click.option("--no-figure", is_flag=True, help="Skip robustness.png.")
+@cluster_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def robustness(controllers, n, seed, vehicle, firmware, perturbations, out, no_figure,
-               as_json):
+               backend, address, shard_runs, resume, as_json):
     """Trackers against the standard plant perturbations, each at several magnitudes,
     and the realistic domain: RMS, crashed and out-of-bounds runs, the first magnitude
     that leaves the box."""
-    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from pathlib import Path
 
-    from agiletrack.cli.output import console
+    from agiletrack.cli.output import console, run_columns, runs_bar
     from agiletrack.core._io import report_folder
     from agiletrack.experiments.robustness import (
         DEFAULT_TRACKERS,
         REALISTIC_ROW,
         REPORT_FILES,
+        SHARD_FOLDER,
         run_robustness,
         tables,
         write_report,
@@ -80,18 +84,14 @@ def robustness(controllers, n, seed, vehicle, firmware, perturbations, out, no_f
     names = list(DEFAULT_TRACKERS) if controllers is None else controllers
     if not names:
         raise click.BadParameter("no tracker named", param_hint="--controllers")
-    with report_folder(out, REPORT_FILES) as tmp, \
-            LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn(),
-                         TimeRemainingColumn(), console=console(), transient=True) as bars:
-        tasks = {}
-
-        def progress(name, done, total):
-            if name not in tasks:
-                tasks[name] = bars.bar.add_task(f"{name} x {n} runs", total=total)
-            bars.bar.update(tasks[name], completed=done)
+    cluster = cluster_config(backend, address, shard_runs)
+    with report_folder(out, REPORT_FILES, keep=(SHARD_FOLDER,)) as tmp, \
+            LazyProgress(*run_columns(), console=console(), transient=True) as bars:
+        progress = runs_bar(bars, f"robustness: {len(names)} trackers")
         result = run_robustness(names, n_runs=n, seed=seed, firmware=firmware,
                                 progress=progress, perturbations=perturbations,
-                                vehicle=vehicle)
+                                vehicle=vehicle, cluster=cluster,
+                                store=Path(out) / SHARD_FOLDER, resume=resume)
         write_report(result, tmp, figure=not no_figure)
     if as_json:
         emit_json(result.as_dict())
@@ -104,5 +104,5 @@ def robustness(controllers, n, seed, vehicle, firmware, perturbations, out, no_f
                 tab["first_leaving"])
     for p in result.perturbations:
         print_table(f"{p.name}: {p.description}", tab[p.name])
-    click.echo(f"report written to {out}/ (summary.md, robustness.json"
+    click.echo(f"report written to {out}/ (summary.md, robustness.json, shards/"
                + ("" if no_figure else ", robustness.png") + ")")

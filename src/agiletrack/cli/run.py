@@ -13,6 +13,8 @@ from agiletrack.cli.options import (
     LibraryChoice,
     LibraryDefault,
     check_seed,
+    cluster_config,
+    cluster_options,
     firmware_option,
     html_option,
     load_checked,
@@ -26,7 +28,14 @@ from agiletrack.cli.options import (
     vehicle_model,
     vehicle_option,
 )
-from agiletrack.cli.output import LazyProgress, OutputPath, emit_json, print_table
+from agiletrack.cli.output import (
+    LazyProgress,
+    OutputPath,
+    emit_json,
+    print_table,
+    run_columns,
+    runs_bar,
+)
 
 SIM_CONFIG = "agiletrack.core.sim:SimConfig"
 PRESETS = "agiletrack.core.presets:PRESETS"
@@ -150,16 +159,18 @@ def track(traj_file, controller, log_file, out, no_figure, html_file, allow_infe
 @vehicle_option
 @firmware_option()
 @plant_options
+@cluster_options
 @option("--yes", is_flag=True, help="Run a comparison above {} runs per tracker (its time "
         "and memory are printed, and it is refused without this).",
         help_default=LibraryDefault("agiletrack.experiments.report:LARGE_COMPARISON_N",
                                     lambda v: f"{v:,}"))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, figure_run,
-            html_file, vehicle, firmware, plant_file, domain, yes, as_json):
+            html_file, vehicle, firmware, plant_file, domain, backend, address, shard_runs,
+            resume, yes, as_json):
     """Monte Carlo comparison of trackers on the thesis suite (Tables 4.2 / 5.1), or on
-    the wall-stop stress suite."""
-    from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
+    the wall-stop stress suite; on this machine or a Ray cluster (--backend ray)."""
+    from pathlib import Path
 
     from agiletrack.cli.output import console
     from agiletrack.control import CONTROLLERS, POLICY_TRACKERS
@@ -168,6 +179,7 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
         DEFAULT_N,
         LARGE_COMPARISON_N,
         REPORT_FILES,
+        SHARD_FOLDER,
         comparison_estimate,
         run_comparison,
     )
@@ -188,24 +200,20 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
     n = DEFAULT_N if n is None else n
     config = plant_config(mass_scale, drag_scale, firmware, plant_choice(plant_file, domain),
                           vehicle)
-    with report_folder(out, REPORT_FILES) as tmp, \
-            LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
-                         console=console(), transient=True) as bars:
-        tasks = {}
-
-        def progress(name, done, total):
-            if name not in tasks:
-                tasks[name] = bars.bar.add_task(f"{name} x {n} runs", total=total)
-            bars.bar.update(tasks[name], completed=done)
+    cluster = cluster_config(backend, address, shard_runs)
+    with report_folder(out, REPORT_FILES, keep=(SHARD_FOLDER,)) as tmp, \
+            LazyProgress(*run_columns(), console=console(), transient=True) as bars:
+        progress = runs_bar(bars, f"{len(names)} trackers x {n} runs")
         doc = run_comparison(names, n=n, seed=seed, out=tmp, progress=progress, config=config,
                              controller_options={name: policy_option(name, policy)
                                                  for name in takers},
-                             suite=suite, figure_run=figure_run, html=html_file)
+                             suite=suite, figure_run=figure_run, html=html_file,
+                             cluster=cluster, store=Path(out) / SHARD_FOLDER, resume=resume)
     if as_json:
         emit_json(doc)
         return
     plant = doc["plant"].get("name", "nominal")
     print_table(f"RMS over {doc['suite']['title']} ({doc['vehicle']}, {doc['firmware']} "
                 f"firmware, {plant} plant)", doc["table"])
-    click.echo(f"report written to {out}/ (summary.md, summary.csv, metrics.json, "
+    click.echo(f"report written to {out}/ (summary.md, summary.csv, metrics.json, shards/, "
                "tracking.png, rms_distribution.png)" + (f"; {html_file}" if html_file else ""))

@@ -12,6 +12,8 @@ from agiletrack.cli.options import (
     LibraryChoice,
     LibraryDefault,
     check_seed,
+    cluster_config,
+    cluster_options,
     comma_separated,
     firmware_option,
     html_option,
@@ -131,9 +133,10 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
 @vehicle_option
 @firmware_option()
 @plant_options
+@cluster_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def avoid(trials, controller, density, seed, out, show, html_file, vehicle, firmware,
-          plant_file, domain, as_json):
+          plant_file, domain, backend, address, shard_runs, resume, as_json):
     """Collision avoidance through a random obstacle field with a 1 m, 20 deg sensor (§3.2.1)."""
     from pathlib import Path
 
@@ -143,7 +146,7 @@ def avoid(trials, controller, density, seed, out, show, html_file, vehicle, firm
     from agiletrack.control import make_controller
     from agiletrack.core._io import report_folder, write_text
     from agiletrack.experiments import figures as plots
-    from agiletrack.experiments.avoid import AvoidConfig, run_trials
+    from agiletrack.experiments.avoid import SHARD_FOLDER, AvoidConfig, run_trials
     check_seed(seed)
     if show is not None and not seed <= show < seed + trials:
         raise click.BadParameter(f"must be a trial's seed, {seed}..{seed + trials - 1}, got "
@@ -152,7 +155,8 @@ def avoid(trials, controller, density, seed, out, show, html_file, vehicle, firm
     cfg = AvoidConfig(density_per_m2=density)
     sim_config = vehicle_config(vehicle, firmware, plant=model)
     belief = vehicle_model(vehicle)
-    with report_folder(out, AVOID_FILES) as tmp:
+    cluster = cluster_config(backend, address, shard_runs)
+    with report_folder(out, AVOID_FILES, keep=(SHARD_FOLDER,)) as tmp:
         with LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
                           console=console(), transient=True) as bars:
             tasks = []
@@ -164,7 +168,8 @@ def avoid(trials, controller, density, seed, out, show, html_file, vehicle, firm
             doc = run_trials(lambda: make_controller(controller, model_params=belief), trials,
                              cfg,
                              first_seed=seed, progress=progress, sim_config=sim_config,
-                             record=True)
+                             record=True, cluster=cluster, store=Path(out) / SHARD_FOLDER,
+                             resume=resume)
         doc["controller"] = controller
         recorded = [dict(r) for r in doc["runs"]]
         for r in doc["runs"]:

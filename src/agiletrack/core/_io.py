@@ -104,15 +104,19 @@ def run_lock(target):
 
 
 @contextmanager
-def report_folder(target, names):
+def report_folder(target, names, keep=()):
     """Write a report folder as one run or none: hold ``target``'s :func:`run_lock` for
     the block, yield a fresh temporary folder beside ``target`` to write into, and on
     success swap it in whole; on any failure (a kill included) ``target`` keeps what it
     held.  An existing ``target`` is replaced only if it holds nothing but files named
     in ``names`` (what this kind of report writes): :class:`ConfigError` otherwise,
-    before any work starts, so that ``--out .`` can never replace a user's folder."""
+    before any work starts, so that ``--out .`` can never replace a user's folder.
+    ``keep``: sub-folders the run writes into ``target`` itself as it goes (finished
+    shards, :mod:`agiletrack.experiments.cluster`): allowed there, and carried into the
+    new report when it is swapped in."""
     target = Path(target).resolve()
     names = frozenset(names)
+    keep = frozenset(keep)
     cwd = Path.cwd().resolve()
     if cwd == target or target in cwd.parents:
         raise ConfigError(f"{target}: is the working folder or holds it; a report folder is "
@@ -134,6 +138,8 @@ def report_folder(target, names):
             shutil.rmtree(orphan, ignore_errors=True)  # a killed run's (we hold the lock)
         if target.is_dir():
             for p in sorted(target.iterdir()):
+                if p.name in keep and p.is_dir() and not p.is_symlink():
+                    continue
                 if p.name not in names or p.is_symlink() or not p.is_file():
                     raise ConfigError(
                         f"{target}: holds {p.name!r}, which this report does not write "
@@ -145,6 +151,9 @@ def report_folder(target, names):
         try:
             yield tmp
             os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes 0700; give the usual mode
+            for name in sorted(keep):
+                if (target / name).is_dir() and not (tmp / name).exists():
+                    os.replace(target / name, tmp / name)
             if target.is_dir():
                 old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
                 os.replace(target, old / target.name)

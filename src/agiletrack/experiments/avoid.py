@@ -495,22 +495,62 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
     return out
 
 
-def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfig(),
+def _trials_shard(payload, progress=None) -> dict:
+    """Trials of seeds ``seeds`` (one shard of :func:`run_trials`)."""
+    factory, config, seeds, sim_config, record = payload
+    runs = []
+    for j, s in enumerate(seeds):
+        runs.append(run_trial(factory(), config, s, sim_config=sim_config, record=record))
+        if progress is not None:
+            progress((j + 1) / len(seeds))
+    return {"runs": runs}
+
+
+SHARD_FOLDER = "shards"  # a report folder's finished shards (run_trials's ``store``)
+
+
+def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfig(),  # noqa: PLR0913
                first_seed: int = 0, progress=None, sim_config: SimConfig | None = None,
-               record: bool = False) -> dict:
+               record: bool = False, cluster=None, store=None, resume: bool = False) -> dict:
     """``trials`` seeded fields; per-trial reports and the success rate.  Every trial
     flies ``sim_config`` (default :class:`SimConfig`); ``firmware`` names its preset,
     ``plant`` its plant model's ``name`` and, off nominal, the ``model`` (trial ``i``'s
     vehicle drawn from its seed, ``first_seed + i``).  ``record``: every run keeps its
-    ``recording`` (:func:`run_trial`; not JSON, for figures)."""
+    ``recording`` (:func:`run_trial`; not JSON, for figures).
+
+    ``cluster``, ``store``, ``resume``: where the trials run, cut into shards of
+    consecutive seeds, and where finished shards are kept
+    (:func:`agiletrack.experiments.report.run_comparison`); each trial is its own
+    flight, so nothing but the planner's timings depends on the cut.
+    ``progress(done, trials)`` counts trials."""
+    import pickle
+
+    from agiletrack.experiments.cluster import (
+        LOCAL,
+        ShardStore,
+        ShardTask,
+        job_fingerprint,
+        run_shards,
+        split_runs,
+    )
     if not isinstance(trials, (int, np.integer)) or trials < 1:
         raise ConfigError(f"run_trials.trials: must be a positive integer, got {trials!r}")
-    runs = []
-    for i in range(trials):
-        runs.append(run_trial(controller_factory(), config, first_seed + i,
-                              sim_config=sim_config, record=record))
-        if progress:
-            progress(i + 1, trials)
+    cluster = cluster if cluster is not None else LOCAL
+    cfg = sim_config if sim_config is not None else SimConfig()
+    cuts = split_runs(int(trials), cluster.shard_size(int(trials)))
+    tasks = [ShardTask(f"trials.{j:04d}", _trials_shard,
+                       (controller_factory, config, [first_seed + i for i in s], sim_config,
+                        record), len(s)) for j, s in enumerate(cuts)]
+    shard_store = None
+    if store is not None:
+        what = {"job": "avoid", "trials": int(trials), "first_seed": first_seed,
+                "vehicle": cfg.params.vehicle.value, "firmware": cfg.firmware.name.value,
+                "record": bool(record), "shard_runs": len(cuts[0])}
+        shard_store = ShardStore(store, what, job_fingerprint(
+            what, repr(config).encode(), repr(cfg).encode(),
+            pickle.dumps(controller_factory())))
+    ran = run_shards(tasks, cluster, store=shard_store, resume=resume, progress=progress)
+    runs = [r for res in ran.results for r in res["runs"]]
     succ = [r["success"] for r in runs]
     calls_p99 = max(r["planner_ms_p99"] for r in runs)
     # every call of every trial, pooled (and dropped from the per-trial reports)
@@ -543,4 +583,5 @@ def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfi
                                            default=None),
             "median_peak_speed_m_s": float(np.median([r["peak_speed_m_s"] for r in runs])),
             "median_peak_accel_m_s2": float(np.median([r["peak_accel_m_s2"] for r in runs])),
+            "cluster": ran.as_dict(),
             "runs": runs}

@@ -14,7 +14,16 @@ from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import nominal_params
 from agiletrack.core.plant import plant_record
 from agiletrack.core.sim import SimConfig
-from agiletrack.experiments.runner import run_batch
+from agiletrack.experiments.cluster import (
+    LOCAL,
+    ClusterConfig,
+    ShardStore,
+    ShardTask,
+    job_fingerprint,
+    run_shards,
+    split_runs,
+)
+from agiletrack.experiments.runner import BatchResult, run_batch
 from agiletrack.reference.trajectory import WALL_STOP_MARGIN_M, thesis_suite, wall_stop_suite
 
 # Thesis Tables 4.2 and 5.1 (simulation RMS); velocities converted from m/s to cm/s.
@@ -125,10 +134,27 @@ REPORT_FILES = ("tracking.png", "rms_distribution.png", "summary.md", "summary.c
                 "metrics.json")
 
 
+def _compare_shard(payload, progress=None) -> dict:
+    """One shard of a comparison: a controller on runs ``first .. first+len(trajs)-1``
+    (its plant draws ``draw``, the recorded run ``record`` if it is one of them)."""
+    ctrl, trajs, config, seed, draw, first, record = payload
+    cb = None if progress is None else (lambda d, t: progress(d / t))
+    rec = None if record is None else [record - first]
+    r = run_batch(ctrl, trajs, config, seed=seed, record=rec, plant_draw=draw, progress=cb)
+    if r.recording is not None:
+        r.recording["vehicles"] = r.recording["vehicles"] + first  # the suite's run index
+    return r.to_data()
+
+
+SHARD_FOLDER = "shards"  # a report folder's finished shards (run_comparison's ``store``)
+
+
 def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # noqa: PLR0913
                    config: SimConfig | None = None, progress=None,
                    controller_options: dict | None = None, suite: str = "thesis",
-                   figure_run: int = REPRESENTATIVE_RUN, html=None) -> dict:
+                   figure_run: int = REPRESENTATIVE_RUN, html=None,
+                   cluster: ClusterConfig | None = None, store=None,
+                   resume: bool = False) -> dict:
     """Fly each controller on runs ``seed .. seed+n-1`` of the thesis suite, or on
     the first ``n`` runs of the wall-stop stress suite from thesis seed ``seed`` on
     (``suite="wall-stop"``, :func:`~agiletrack.reference.trajectory.wall_stop_suite`).
@@ -143,6 +169,13 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # 
     draws).  ``progress(name, done, total)`` is called as runs advance.
     ``controller_options`` maps a name to keyword arguments of its factory
     (``{"ppo": {"policy": path}}``).  Returns the metrics document.
+
+    Where it runs (:mod:`agiletrack.experiments.cluster`): ``cluster`` (default: this
+    process, one shard per tracker) cuts each tracker's runs into shards; every figure
+    but the timings is the same whatever the cut.  ``store``: a folder where finished
+    shards are written as they complete; ``resume`` keeps those of the same job there.
+    ``progress(done_runs, total_runs)`` counts runs over every tracker.  The document's
+    ``cluster`` says how the shards ran.
     """
     if not isinstance(n, (int, np.integer)) or n < 1:
         raise ConfigError(f"run_comparison.n: must be a positive integer, got {n!r}")
@@ -165,10 +198,31 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # 
         raise ConfigError(f"run_comparison.figure_run: must be a run of the {n}, 0..{n - 1}, "
                           f"got {figure_run!r}")
     rep = int(figure_run)
-    results = {}
+    cluster = cluster if cluster is not None else LOCAL
+    draw = None if cfg.plant.nominal else cfg.plant.draw(n, seed)
+    cuts = split_runs(n, cluster.shard_size(n))
+    tasks = []
     for name, ctrl in zip(names, ctrls, strict=True):
-        cb = None if progress is None else (lambda d, t, name=name: progress(name, d, t))
-        results[name] = run_batch(ctrl, trajs, config, seed=seed, record=[rep], progress=cb)
+        for j, s in enumerate(cuts):
+            payload = (ctrl, trajs[s.start:s.stop], cfg, seed,
+                       None if draw is None else draw.take(s), s.start,
+                       rep if rep in s else None)
+            tasks.append(ShardTask(f"{name}.{j:04d}", _compare_shard, payload, len(s)))
+    shard_store = None
+    if store is not None:
+        import pickle
+        what = {"job": "compare", "controllers": names, "n": n, "seed": seed, "suite": suite,
+                "vehicle": cfg.params.vehicle.value, "firmware": cfg.firmware.name.value,
+                "plant": plant_record(cfg.plant, seed), "shard_runs": len(cuts[0]),
+                "figure_run": rep}
+        shard_store = ShardStore(store, what, job_fingerprint(
+            what, repr(cfg).encode(), *[pickle.dumps(c) for c in ctrls]))
+    ran = run_shards(tasks, cluster, store=shard_store, resume=resume, progress=progress)
+    results, k = {}, 0
+    for name in names:
+        results[name] = BatchResult.concat(BatchResult.from_data(d)
+                                           for d in ran.results[k:k + len(cuts)])
+        k += len(cuts)
     summaries = {name: r.summary() for name, r in results.items()}
     doc = {
         "suite": {"name": suite, "n": n, "first_seed": seed, "title": suite_title(suite, n, seeds)},
@@ -178,6 +232,7 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # 
                   "drag_scale": cfg.params.drag_k_kg_m / nominal.drag_k_kg_m,
                   **plant_record(cfg.plant, seed)},
         "thesis_rms": THESIS_RMS,
+        "cluster": ran.as_dict(),
         "controllers": {
             name: {**summaries[name],
                    "runs": [results[name].run_metrics(i) | {"seed": seeds[i]} for i in range(n)]}

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -44,6 +43,15 @@ from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import vehicle_params
 from agiletrack.core.plant import _SHARED_SETTINGS, NOMINAL, REALISTIC, PlantDraw, PlantModel
 from agiletrack.core.sim import SimConfig
+from agiletrack.experiments.cluster import (
+    LOCAL,
+    ClusterConfig,
+    ShardStore,
+    ShardTask,
+    job_fingerprint,
+    run_shards,
+    split_runs,
+)
 from agiletrack.experiments.report import markdown_table
 from agiletrack.experiments.runner import run_batch
 from agiletrack.reference.suites import thesis_suite
@@ -54,6 +62,7 @@ DEFAULT_TRACKERS = ("pid", "lqr", "lqi", "geometric", "cem", "ppo")
 DEFAULT_N = 100
 SPAN_GROUPS = 2  # batches per plant group, by trajectory duration (see module doc)
 REALISTIC_ROW = "realistic"
+SHARD_FOLDER = "shards"  # a report folder's finished shards (run_robustness's ``store``)
 METRIC_KEYS = ("pos_cm", "x_cm", "y_cm", "z_cm")
 
 
@@ -127,7 +136,9 @@ class RobustnessResult:
     dict per magnitude with ``magnitude``, ``pos_cm``, ``x_cm``, ``y_cm``, ``z_cm``
     (means over runs of the per-run RMS), ``crashed``, ``out_of_bounds``), the
     realistic domain and the nominal plant per tracker (``realistic[tracker]``,
-    ``nominal[tracker]``: the same metrics), and each tracker's wall time [s]."""
+    ``nominal[tracker]``: the same metrics), each tracker's compute time [s] (the sum of
+    its shards' times: the wall time on one process), and how the shards ran
+    (``cluster``, :meth:`agiletrack.experiments.cluster.ShardRun.as_dict`)."""
 
     trackers: list[str]
     perturbations: list[Perturbation]
@@ -139,6 +150,7 @@ class RobustnessResult:
     nominal: dict
     realistic: dict
     wall_s: dict
+    cluster: dict = field(default_factory=dict)
 
     def first_leaving(self, tracker: str, perturbation: str) -> float | None:
         rows = self.cells[tracker][perturbation]
@@ -165,6 +177,7 @@ class RobustnessResult:
                         for p in self.perturbations},
                     "wall_s": self.wall_s[t]}
                 for t in self.trackers},
+            "cluster": self.cluster,
         }
 
 
@@ -197,9 +210,22 @@ def check_perturbations(names) -> list[Perturbation]:
     return out
 
 
-def run_robustness(trackers=DEFAULT_TRACKERS, n_runs: int = DEFAULT_N, seed: int = 0,
+def _shard(payload, progress=None) -> dict:
+    """One shard of the study: a tracker on a batch's vehicles (their plants ``draw``)."""
+    ctrl, trajs, config, seed, draw = payload
+    cb = None if progress is None else (lambda d, t: progress(d / t))
+    # no metric reads a vehicle past its span: cem skips those solves
+    r = run_batch(ctrl, trajs, config, seed=seed, plant_draw=draw, progress=cb,
+                  skip_finished=True)
+    return {"pos": r.pos_rms_cm, "xyz": np.stack([r.rms["x_cm"], r.rms["y_cm"],
+                                                  r.rms["z_cm"]], axis=1),
+            "crashed": r.crashed, "oob": r.out_of_bounds}
+
+
+def run_robustness(trackers=DEFAULT_TRACKERS, n_runs: int = DEFAULT_N, seed: int = 0,  # noqa: PLR0913
                    firmware=None, progress=None, perturbations=None,
-                   trajectories=None, vehicle="cf21") -> RobustnessResult:
+                   trajectories=None, vehicle="cf21", cluster: ClusterConfig | None = None,
+                   store=None, resume: bool = False) -> RobustnessResult:
     """Fly each tracker on runs ``seed .. seed + n_runs - 1`` of the thesis suite under
     every magnitude of every perturbation (``perturbations``: :class:`Perturbation`
     objects or names; default :data:`STANDARD_SET`) and under the realistic domain
@@ -209,10 +235,14 @@ def run_robustness(trackers=DEFAULT_TRACKERS, n_runs: int = DEFAULT_N, seed: int
     the trackers believe in its nominal model).  Plants are drawn from ``seed``
     (module doc).
 
-    ``progress(tracker, done, total)``, if given, is called as the work advances
-    (units: vehicle control steps of that tracker).  ``trajectories`` replaces the
-    suite (a list of ``n_runs`` trajectories; tests).  Bad input raises
+    ``progress(done_runs, total_runs)``, if given, is called as the work advances (a
+    run is one vehicle's flight, over every tracker and block).  ``trajectories``
+    replaces the suite (a list of ``n_runs`` trajectories; tests).  Bad input raises
     :class:`~agiletrack.core.errors.ConfigError` before any flight.
+
+    ``cluster``, ``store``, ``resume``: where the shards run and where finished ones are
+    kept (:func:`agiletrack.experiments.report.run_comparison`); a shard is a slice of
+    one batch below (default: the whole batch), and the result does not depend on it.
     """
     if not isinstance(n_runs, (int, np.integer)) or isinstance(n_runs, bool) or n_runs < 1:
         raise ConfigError(f"run_robustness.n_runs: must be a positive integer, got {n_runs!r}")
@@ -248,45 +278,49 @@ def run_robustness(trackers=DEFAULT_TRACKERS, n_runs: int = DEFAULT_N, seed: int
     durations = np.array([tr.duration_s for tr in trajs])
     order = np.argsort(durations, kind="stable")
     spans = [s for s in np.array_split(order, min(SPAN_GROUPS, n_runs)) if s.size]
-    dt = base.control_dt_s
-    steps = {id(s): math.floor(durations[s].max() / dt + 1e-9) for s in spans}
-    total = sum(len(keys) * s.size * steps[id(s)] for keys in groups.values() for s in spans)
+    cluster = cluster if cluster is not None else LOCAL
 
-    per_run = {}
-    wall = {}
+    # the batches (a group of blocks over a span of runs), each cut into shards
+    batches = []  # (tracker, keys, span, slice of the batch's vehicles)
+    tasks = []
     for name, ctrl in ctrls.items():
-        t0 = time.perf_counter()
-        done = 0
-        out = {key: {"pos": np.empty(n_runs), "xyz": np.empty((n_runs, 3)),
-                     "crashed": np.empty(n_runs, bool), "oob": np.empty(n_runs, bool)}
-               for key in blocks}
-        for keys in groups.values():
+        for g, keys in enumerate(groups.values()):
             config = dataclasses.replace(base, plant=blocks[keys[0]], physics_hz=None)
-            for s in spans:
+            for j, s in enumerate(spans):
                 draw = PlantDraw.concat([draws[k].take(s) for k in keys])
                 batch = [trajs[i] for i in s] * len(keys)
-                width = s.size * len(keys)
-                cb = None
-                if progress is not None:
-                    def cb(k, _n, done=done, width=width, name=name):
-                        progress(name, done + k * width, total)
-                # no metric reads a vehicle past its span: cem skips those solves
-                r = run_batch(ctrl, batch, config, seed=seed, plant_draw=draw, progress=cb,
-                              skip_finished=True)
-                done += width * steps[id(s)]
-                if progress is not None:
-                    progress(name, done, total)
-                for b, key in enumerate(keys):
-                    sl = slice(b * s.size, (b + 1) * s.size)
-                    o = out[key]
-                    o["pos"][s] = r.pos_rms_cm[sl]
-                    o["xyz"][s] = np.stack([r.rms["x_cm"][sl], r.rms["y_cm"][sl],
-                                            r.rms["z_cm"][sl]], axis=1)
-                    o["crashed"][s] = r.crashed[sl]
-                    o["oob"][s] = r.out_of_bounds[sl]
-        wall[name] = time.perf_counter() - t0
-        per_run[name] = {k: _metrics(o["pos"], o["xyz"], o["crashed"], o["oob"])
-                         for k, o in out.items()}
+                for c, cut in enumerate(split_runs(len(batch), cluster.shard_size(len(batch)))):
+                    batches.append((name, keys, s, cut))
+                    payload = (ctrl, batch[cut.start:cut.stop], config, seed, draw.take(cut))
+                    tasks.append(ShardTask(f"{name}.{g:02d}.{j:02d}.{c:04d}", _shard, payload,
+                                           len(cut)))
+    shard_store = None
+    if store is not None:
+        import pickle
+        what = {"job": "robustness", "trackers": names, "n_runs": n_runs, "seed": seed,
+                "vehicle": base.params.vehicle.value, "firmware": base.firmware.name.value,
+                "blocks": list(blocks), "shards": len(tasks)}
+        shard_store = ShardStore(store, what, job_fingerprint(
+            what, repr(base).encode(), repr(blocks).encode(), pickle.dumps(trajs),
+            *[pickle.dumps(c) for c in ctrls.values()]))
+    ran = run_shards(tasks, cluster, store=shard_store, resume=resume, progress=progress)
+
+    out = {name: {key: {"pos": np.empty(n_runs), "xyz": np.empty((n_runs, 3)),
+                        "crashed": np.empty(n_runs, bool), "oob": np.empty(n_runs, bool)}
+                  for key in blocks} for name in names}
+    wall = dict.fromkeys(names, 0.0)
+    for (name, keys, s, cut), res, sec in zip(batches, ran.results, ran.seconds, strict=True):
+        wall[name] += 0.0 if sec is None else sec
+        for b, key in enumerate(keys):  # vehicle v of the batch: block v // |s|, run s[v % |s|]
+            v = np.arange(b * s.size, (b + 1) * s.size)
+            mine = (v >= cut.start) & (v < cut.stop)
+            if not mine.any():
+                continue
+            runs, local = s[v[mine] - b * s.size], v[mine] - cut.start
+            for field_name in ("pos", "xyz", "crashed", "oob"):
+                out[name][key][field_name][runs] = np.asarray(res[field_name])[local]
+    per_run = {name: {k: _metrics(o["pos"], o["xyz"], o["crashed"], o["oob"])
+                      for k, o in out[name].items()} for name in names}
 
     cells = {name: {p.name: [{"magnitude": m, **per_run[name][
         "nominal" if j == 0 else f"{p.name}={m!r}"]} for j, m in enumerate(p.magnitudes)]
@@ -295,7 +329,8 @@ def run_robustness(trackers=DEFAULT_TRACKERS, n_runs: int = DEFAULT_N, seed: int
         trackers=names, perturbations=perts, n_runs=n_runs, seed=seed,
         firmware=base.firmware.name.value, vehicle=base.params.vehicle.value, cells=cells,
         nominal={n: per_run[n]["nominal"] for n in names},
-        realistic={n: per_run[n][REALISTIC_ROW] for n in names}, wall_s=wall)
+        realistic={n: per_run[n][REALISTIC_ROW] for n in names}, wall_s=wall,
+        cluster=ran.as_dict())
 
 
 # ----------------------------------------------------------------- the report

@@ -100,6 +100,37 @@ class BatchResult:
             "max_yaw_error_deg": float(self.max_yaw_error_deg[i]),
         }
 
+    #: the per-vehicle arrays (besides ``rms``, a dict of them): what a shard returns
+    ARRAYS = ("pos_rms_cm", "max_pos_error_cm", "crashed", "out_of_bounds",
+              "ref_peak_accel_m_s2", "ref_peak_speed_m_s", "yaw_rms_deg", "max_yaw_error_deg")
+
+    def to_data(self) -> dict:
+        """Every array (per vehicle, the timings, a recording), for a shard's result
+        (:mod:`agiletrack.experiments.cluster`); :meth:`from_data` reads it back."""
+        return {"controller": self.controller, "rms": dict(self.rms),
+                **{k: getattr(self, k) for k in self.ARRAYS}, "control_ms": self.control_ms,
+                "recording": self.recording}
+
+    @classmethod
+    def from_data(cls, d: dict) -> BatchResult:
+        return cls(controller=d["controller"], rms=dict(d["rms"]),
+                   **{k: np.asarray(d[k]) for k in cls.ARRAYS},
+                   control_ms=np.asarray(d["control_ms"]), recording=d.get("recording"))
+
+    @classmethod
+    def concat(cls, parts) -> BatchResult:
+        """One result of consecutive batches (shards) of one controller: the per-vehicle
+        arrays and the timings joined in order, the one recording among them kept."""
+        parts = list(parts)
+        recs = [p.recording for p in parts if p.recording is not None]
+        if len(recs) > 1:
+            raise ConfigError("BatchResult.concat: more than one part holds a recording")
+        return cls(controller=parts[0].controller,
+                   rms={k: np.concatenate([p.rms[k] for p in parts]) for k in parts[0].rms},
+                   **{k: np.concatenate([getattr(p, k) for p in parts]) for k in cls.ARRAYS},
+                   control_ms=np.concatenate([p.control_ms for p in parts]),
+                   recording=recs[0] if recs else None)
+
     def control_ms_summary(self) -> dict:
         c = self.control_ms
         return {"mean": float(c.mean()) if c.size else 0.0,
