@@ -91,17 +91,39 @@ def train():
                      "randomisation); the policy's manifest records it.",
                default_help="the training configuration's, {}",
                help_default=_documented("plant", lambda m: m.name))
+@click.option("--sweep", "sweep_file", type=click.Path(dir_okay=False), default=None,
+              help="A sweep file (TOML: a grid or an Optuna search over the configuration's "
+                   "fields; docs/cluster.md): every trial a run folder under --out/trials, "
+                   "run on Ray (the 'cluster' extra).")
+@click.option("--address", default=None, metavar="HOST:PORT",
+              help="With --sweep: a running Ray head to join; default: Ray starts on this "
+                   "machine.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document at the end.")
 def train_ppo(out, steps, resume, overwrite, override, checkpoint_every_s, observation, reward,
               n_envs,
               eval_every, pool_size, n_validation, no_advantage_norm, wall_fraction,
               wall_penalty, nominal_steps, seed, vehicle, firmware, plant_file, domain,
-              as_json):
+              sweep_file, address, as_json):
     """PPO on the thesis trajectory distribution (thesis §4), with validation curve and
-    checkpoints; writes best_policy.npz, policy.npz, curve.csv and curve.png."""
+    checkpoints; writes best_policy.npz, policy.npz, curve.csv and curve.png.  With
+    --sweep, a search over training runs on Ray."""
     import dataclasses
     import signal
     from pathlib import Path
+
+    if sweep_file is not None:
+        ctx = click.get_current_context()
+        given = [f"--{p.name.replace('_', '-')}" for p in ctx.command.params
+                 if p.name not in ("out", "sweep_file", "address", "as_json")
+                 and ctx.get_parameter_source(p.name).name != "DEFAULT"]
+        if given:
+            raise click.BadParameter(f"a sweep takes its configuration from the file; put "
+                                     f"{', '.join(given)} under its [fixed] table",
+                                     param_hint="--sweep")
+        _sweep(sweep_file, out, address, as_json)
+        return
+    if address is not None:
+        raise click.BadParameter("only with --sweep", param_hint="--address")
 
     from agiletrack.learning.train import (
         PPOTrainConfig,
@@ -228,3 +250,28 @@ def train_ppo(out, steps, resume, overwrite, override, checkpoint_every_s, obser
         + [f"{best['crashed']}/{best['out_of_bounds']}", str(best.get('wall_failures', '-'))]])
     click.echo(f"wrote {outp / 'best_policy.npz'}, {outp / 'policy.npz'}, {outp / 'curve.csv'}, "
                f"{outp / 'curve.png'}, {outp / 'checkpoints'}/")
+
+
+def _sweep(sweep_file, out, address, as_json) -> None:
+    """``train ppo --sweep``: check the file, Ray and torch, then run every trial."""
+    from agiletrack.cli.options import cluster_config
+    from agiletrack.learning.sweep import check_out, load_sweep, run_sweep
+    from agiletrack.learning.train import require_torch
+    sweep = load_sweep(sweep_file)
+    check_out(out)
+    require_torch()
+    cluster = cluster_config("ray", address, None)
+    click.echo(f"agiletrack: sweep: {sweep.search}, {sweep.n_trials} trials on Ray, one CPU "
+               "each", err=True)
+    doc = run_sweep(sweep, out, cluster)
+    if as_json:
+        emit_json(doc)
+        return
+    names = list(doc["space"])
+    print_table(f"training sweep ({doc['search']}): best validation per trial", [
+        ["trial", *names, "score", "x [cm]", "y [cm]", "crash/OOB"],
+        *[[r["trial"][:3] + (" *" if r["trial"] == doc["best"] else ""),
+           *[str(r[n]) for n in names], f"{r['score']:.2f}", f"{r['x_cm']:.2f}",
+           f"{r['y_cm']:.2f}", f"{r['crashed']}/{r['out_of_bounds']}"] for r in doc["trials"]]])
+    click.echo(f"best trial {doc['best']}: its policy is {doc['best_policy']} (fly it with "
+               f"--policy); wrote sweep.json, summary.md, trials/ in {out}")

@@ -430,9 +430,12 @@ def cluster_options(f):
 def cluster_config(backend: str, address, shard_runs):
     """The :class:`~agiletrack.experiments.cluster.ClusterConfig` of the flags; Ray's
     presence checked before any work (the missing extra named)."""
-    from agiletrack.experiments.cluster import ClusterConfig, require_ray
+    from agiletrack.experiments.cluster import ClusterConfig, check_reachable, require_ray
     if address is not None and backend != "ray":
         raise click.BadParameter("only with --backend ray", param_hint="--address")
+    cluster = ClusterConfig(backend=backend, address=address, shard_runs=shard_runs)
     if backend == "ray":
         require_ray()
-    return ClusterConfig(backend=backend, address=address, shard_runs=shard_runs)
+        if address is not None:
+            check_reachable(address)
+    return cluster

@@ -31,6 +31,7 @@ import enum
 import hashlib
 import json
 import os
+import re
 import shutil
 import socket
 import time
@@ -133,6 +134,18 @@ def parse_address(address: str) -> tuple[str, int]:
         raise ConfigError(f"ClusterConfig.address: must be HOST:PORT with a port in "
                           f"1..65535, got {address!r}")
     return host.strip("[]"), int(port)
+
+
+def check_reachable(address: str) -> None:
+    """:class:`ClusterError` unless something answers a TCP connect at ``address``
+    within :data:`CONNECT_TIMEOUT_S` (a Ray head's port)."""
+    host, port = parse_address(address)
+    try:
+        socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as e:
+        raise ClusterError(f"--address {address}: no Ray head answers there "
+                           f"({e.strerror or e}); start one with `ray start --head "
+                           f"--port {port}`") from None
 
 
 def split_runs(n: int, size: int) -> list[range]:
@@ -300,8 +313,11 @@ def _run_one(fn, payload, progress=None) -> dict:
 def _ray_task(fn, payload) -> dict:
     """A Ray worker's shard: its kernels on one thread (each task holds one CPU)."""
     import numba
+    import ray
     numba.set_num_threads(1)
-    return _run_one(fn, payload)
+    answer = _run_one(fn, payload)
+    answer["host"] += f"/{ray.get_runtime_context().get_node_id()[:8]}"  # nodes may share a host
+    return answer
 
 
 def _probe() -> dict:
@@ -405,12 +421,7 @@ class ray_session:
                 "logging_level": "ERROR", "configure_logging": True}
         if c.address is not None:
             host, port = parse_address(c.address)
-            try:
-                socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S).close()
-            except OSError as e:
-                raise ClusterError(f"--address {c.address}: no Ray head answers there "
-                                   f"({e.strerror or e}); start one with `ray start --head "
-                                   f"--port {port}`") from None
+            check_reachable(c.address)
             opts.pop("include_dashboard")
             try:
                 ray.init(address=f"{host}:{port}", **opts)
@@ -451,11 +462,11 @@ def _check_nodes(ray) -> None:
             answer = ray.get(ref, timeout=PROBE_TIMEOUT_S)
         except Exception as e:  # noqa: BLE001  (Ray wraps the worker's error in its own types)
             text = str(e)
-            if "No module named" in text:
-                missing = text[text.index("No module named"):].splitlines()[0].strip()
-                raise ClusterError(f"{where}: cannot import agiletrack ({missing}); install "
-                                   f"agiletrack[cluster] {agiletrack.__version__} on every "
-                                   "node") from None
+            missing = re.findall(r"No module named '([\w.]+)'", text)
+            if missing:
+                raise ClusterError(f"{where}: cannot import agiletrack (no module named "
+                                   f"{missing[-1]!r} there); install agiletrack[cluster] "
+                                   f"{agiletrack.__version__} on every node") from None
             raise ClusterError(f"{where}: did not answer ({text.splitlines()[0]})") from None
         if answer["version"] != agiletrack.__version__:
             raise ClusterError(f"{where} ({answer['host']}): runs agiletrack "
