@@ -20,6 +20,7 @@ import numpy as np
 
 from agiletrack.control.base import Reference
 from agiletrack.control.lqr import LQI_TUNED, LQR_THESIS, LQRController
+from agiletrack.core.rowmath import rows_times
 from agiletrack.core.sim import SimConfig
 
 
@@ -41,5 +42,5 @@ class LQIController(LQRController):
         self.integral_m_s = np.where(
             grow, np.clip(self.integral_m_s + e[:, 0:3] * self.dt_s, -lim, lim), self.integral_m_s)
         x = np.concatenate([e, self.integral_m_s], axis=1)
-        u = self.feed_forward(ref) - x @ self.K.T
+        u = self.feed_forward(ref) - rows_times(x, self.K)  # the same bits in any batch
         return self.command(state, u)

@@ -48,6 +48,7 @@ from agiletrack.control.flatness import (
 from agiletrack.control.shield import WallShieldConfig, check_shield_field, tracker_shield
 from agiletrack.core.errors import ConfigError
 from agiletrack.core.params import CRAZYFLIE
+from agiletrack.core.rowmath import rows_times
 from agiletrack.core.setpoints import from_thrust_attitude, max_collective_thrust_n
 from agiletrack.core.sim import SimConfig
 from agiletrack.core.state import POS, PSI, VEL
@@ -285,7 +286,7 @@ class LQRController(Controller):
     def __call__(self, state, ref: Reference) -> np.ndarray:
         state, ref = self.ahead(state, ref)
         e = self.error_state(state, ref)
-        u = self.feed_forward(ref) - e @ self.K.T
+        u = self.feed_forward(ref) - rows_times(e, self.K)  # the same bits in any batch
         c = self.config
         if c.ki_z_1_s3 > 0:
             grow = ~self.saturated & (np.abs(e[:, 2]) < c.integral_zone_m)

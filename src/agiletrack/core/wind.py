@@ -35,6 +35,7 @@ from agiletrack.core import (
 )
 from agiletrack.core._jit import leaf, row
 from agiletrack.core.rng import block_key, normal_in_block, stream_key, uniform_at
+from agiletrack.core.rowmath import rows_times
 
 _S_TURB = 21  # counter streams
 _S_TURB0 = 22
@@ -87,7 +88,7 @@ class DrydenFilter:
         """Stationary initial states: ``(N,)`` longitudinal, ``(N, 2, 2)`` lateral."""
         z = rng.normals(keys, _S_TURB0, np.zeros(keys.shape[0], dtype=np.int64), 5)
         lon = z[:, 0]
-        lat = np.stack([z[:, 1:3] @ self.ls.T, z[:, 3:5] @ self.ls.T], axis=1)
+        lat = np.stack([rows_times(z[:, 1:3], self.ls), rows_times(z[:, 3:5], self.ls)], axis=1)
         return lon, lat
 
     def output(self, lon, lat) -> np.ndarray:

@@ -184,6 +184,8 @@ class ShardRun:
         return {"backend": self.backend, "shards": len(self.results), "ran": self.ran,
                 "reused": self.reused, "nodes": dict(sorted(self.nodes.items())),
                 "shard_s_median": float(np.median(ran)) if ran else None,
+                "shard_s_max": float(np.max(ran)) if ran else None,
+                "shard_s_total": float(np.sum(ran)),
                 "wall_s": self.wall_s}
 
 
@@ -406,17 +408,32 @@ def require_ray():
 
 class ray_session:
     """A context: Ray connected (or started embedded) and checked; on exit disconnected,
-    and an embedded Ray stopped (no Ray process left behind)."""
+    and an embedded Ray stopped (no Ray process left behind).
+
+    Decision: while it is open, this process's ``sys.stdout`` is its ``sys.stderr``.
+    Ray's driver prints the cluster's events (a worker that died, its shard retried) to
+    ``sys.stdout`` from a thread of its own, and a ``--json`` document must be the only
+    text on stdout; agiletrack itself writes nothing while a job runs."""
 
     def __init__(self, cluster: ClusterConfig):
         self.cluster = cluster
         self.ray = None
+        self._stdout = None
 
     def __enter__(self):
+        import sys
         ray = require_ray()
         c = self.cluster
         if ray.is_initialized():
             raise ClusterError("a Ray session is already open in this process")
+        self._stdout, sys.stdout = sys.stdout, sys.stderr
+        try:
+            return self._start(ray, c)
+        except BaseException:
+            sys.stdout = self._stdout
+            raise
+
+    def _start(self, ray, c):
         opts = {"include_dashboard": False, "log_to_driver": False,
                 "logging_level": "ERROR", "configure_logging": True}
         if c.address is not None:
@@ -439,7 +456,11 @@ class ray_session:
         return ray
 
     def __exit__(self, *exc):
-        self.ray.shutdown()
+        import sys
+        try:
+            self.ray.shutdown()
+        finally:
+            sys.stdout = self._stdout
         return False
 
 
