@@ -41,6 +41,7 @@ nav:
   - Trackers: trackers.md
   - Results: results.md
   - Robustness: robustness.md
+  - Ray cluster: cluster.md
   - "Cross-entropy tracker (cem)": cem.md
   - "PPO tracker (ppo)": ppo.md
   - Swarm and avoidance: swarm-avoid.md

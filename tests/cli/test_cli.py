@@ -412,7 +412,8 @@ def test_compare_report(tmp_path):
         assert r.keys() >= METRICS_KEYS and r["n_runs"] == 1
     rep = tmp_path / "rep"
     assert sorted(p.name for p in rep.iterdir()) == sorted(
-        ["summary.md", "summary.csv", "metrics.json", "tracking.png", "rms_distribution.png"])
+        ["summary.md", "summary.csv", "metrics.json", "tracking.png", "rms_distribution.png",
+         "shards"])  # the finished shards, for --resume (docs/cluster.md)
     metrics = json.loads((rep / "metrics.json").read_text())
     assert metrics["controllers"]["pid"]["rms"] == pid["rms"]
     assert metrics == doc
@@ -436,7 +437,8 @@ def test_compare_reports_are_one_run_or_none(tmp_path):
     rc, _, err = run("compare", "--n", 1, "--controllers", "pid", "--out", "rep", cwd=tmp_path)
     assert rc == 0, err
     rep = tmp_path / "rep"
-    old = {p.name: p.read_bytes() for p in rep.iterdir()}
+    # the report's files (shards/ holds the latest job's finished shards, for --resume)
+    old = {p.name: p.read_bytes() for p in rep.iterdir() if p.is_file()}
     p = subprocess.Popen([*CLI, "compare", "--n", "200", "--controllers", "pid,lqr", "--out",
                           "rep"], cwd=tmp_path, env=cli_env(), stdout=subprocess.DEVNULL,
                          stderr=subprocess.DEVNULL)
@@ -450,7 +452,7 @@ def test_compare_reports_are_one_run_or_none(tmp_path):
         p.wait(timeout=30)
     finally:
         p.kill()
-    assert {p.name: p.read_bytes() for p in rep.iterdir()} == old
+    assert {p.name: p.read_bytes() for p in rep.iterdir() if p.is_file()} == old
     with run_lock(rep):
         rc, out, err = run("compare", "--n", 1, "--controllers", "pid", "--out", "rep",
                            cwd=tmp_path)

@@ -7,6 +7,8 @@ entry of it is checked against what the library really raises."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 import pytest
 
@@ -208,11 +210,21 @@ def _raises(call):
     return str(e.value).partition(": ")[0]
 
 
+def _resume_of_another_job():
+    import tempfile
+
+    from agiletrack.experiments.report import run_comparison
+    store = Path(tempfile.mkdtemp()) / "shards"
+    run_comparison(["pid"], n=1, store=store)
+    run_comparison(["pid"], n=2, store=store, resume=True)
+
+
 def _cases():
     """(field, a library call that fails on it) for every entry of FIELD_FLAGS."""
     from agiletrack.core.response import step_response
     from agiletrack.core.sim import SimConfig
     from agiletrack.experiments.avoid import AvoidConfig, run_trials
+    from agiletrack.experiments.cluster import ClusterConfig
     from agiletrack.experiments.report import run_comparison
     from agiletrack.experiments.swarm import make_scenario, schedule
     from agiletrack.learning.train import PPOTrainConfig, RunControl
@@ -233,6 +245,9 @@ def _cases():
         "min_gap_s": lambda: schedule(_swarm_scenario().trajectories, (2.0, 2.0, 1.0), -1.0),
         "AvoidConfig.density_per_m2": lambda: AvoidConfig(density_per_m2=-1.0),
         "run_trials.trials": lambda: run_trials(None, 0),
+        "ClusterConfig.address": lambda: ClusterConfig(backend="ray", address="head:port"),
+        "ClusterConfig.shard_runs": lambda: ClusterConfig(shard_runs=0),
+        "resume": _resume_of_another_job,
         "PPOTrainConfig.total_steps": lambda: PPOTrainConfig(total_steps=0),
         "PPOTrainConfig.n_envs": lambda: PPOTrainConfig(n_envs=0),
         "PPOTrainConfig.eval_every_steps": lambda: PPOTrainConfig(eval_every_steps=0),

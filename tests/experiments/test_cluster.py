@@ -171,6 +171,9 @@ def test_the_store_writes_arrays_and_data_and_reads_them_back(tmp_path):
     with pytest.raises(ConfigError, match="may not hold"):
         s.save("k.0002", {"__array__": 1})
     assert C.ShardStore(tmp_path / "s", {"job": "t"}, "f0").kept(resume=True)
+    (tmp_path / "s" / "k.0003.npz").write_bytes(b"not a zip")  # a damaged file
+    with pytest.raises(ConfigError, match=r"k\.0003\.npz: unreadable .*remove it"):
+        s.load("k.0003")
     with pytest.raises(ConfigError, match="another job"):
         C.ShardStore(tmp_path / "s", {"job": "u"}, "f1").kept(resume=True)
 

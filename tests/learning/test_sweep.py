@@ -113,3 +113,22 @@ def test_a_grid_sweep_on_ray_writes_run_folders_a_table_and_the_best_policy(tmp_
     assert np.isfinite([r["x_cm"] for r in rows]).all()
     with pytest.raises(ConfigError, match="a sweep writes into a new or empty folder"):
         run_sweep(s, out)
+
+
+@pytest.mark.slow
+def test_an_optuna_search_on_ray_samples_inside_its_ranges(tmp_path):
+    pytest.importorskip("ray")
+    pytest.importorskip("optuna")
+    pytest.importorskip("torch")
+    from agiletrack.learning.sweep import run_sweep
+    s = load_sweep(write(tmp_path, 'search = "optuna"\ntrials = 2\nsampler_seed = 1\n'
+                         + TINY_FIXED + "[space]\nlearning_rate = { low = 1e-4, high = 1e-3, "
+                         "log = true }\nseed = [0, 1]\n"))
+    doc = run_sweep(s, tmp_path / "out")
+    rows = doc["trials"]
+    assert len(rows) == 2
+    for r in rows:
+        assert 1e-4 <= r["learning_rate"] <= 1e-3 and r["seed"] in (0, 1)
+        assert (tmp_path / "out" / "trials" / r["trial"] / "best_policy.npz").is_file()
+    assert (tmp_path / "out" / "best_policy.npz").is_file()
+    assert "| trial |" in (tmp_path / "out" / "summary.md").read_text()

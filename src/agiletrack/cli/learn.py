@@ -270,7 +270,7 @@ def _sweep(sweep_file, out, address, as_json) -> None:
     names = list(doc["space"])
     print_table(f"training sweep ({doc['search']}): best validation per trial", [
         ["trial", *names, "score", "x [cm]", "y [cm]", "crash/OOB"],
-        *[[r["trial"][:3] + (" *" if r["trial"] == doc["best"] else ""),
+        *[[r["trial"].split("_")[0] + (" *" if r["trial"] == doc["best"] else ""),
            *[str(r[n]) for n in names], f"{r['score']:.2f}", f"{r['x_cm']:.2f}",
            f"{r['y_cm']:.2f}", f"{r['crashed']}/{r['out_of_bounds']}"] for r in doc["trials"]]])
     click.echo(f"best trial {doc['best']}: its policy is {doc['best_policy']} (fly it with "

@@ -420,7 +420,8 @@ def cluster_options(f):
     f = click.option("--address", default=None, metavar="HOST:PORT",
                      help="A running Ray head to join (ray start --head); default: Ray "
                           "starts on this machine and stops afterwards.")(f)
-    f = option("--backend", type=LibraryChoice(f"{CLUSTER}:BACKEND_NAMES"), default="local",
+    f = option("--backend", type=LibraryChoice(f"{CLUSTER}:BACKEND_NAMES"),
+               default=LibraryDefault(f"{CLUSTER}:ClusterConfig.backend", lambda b: b.value),
                show_default=True,
                help="local: this process; ray: shards as Ray tasks "
                     '(pip install "agiletrack[cluster]").')(f)

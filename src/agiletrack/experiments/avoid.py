@@ -535,6 +535,8 @@ def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfi
     )
     if not isinstance(trials, (int, np.integer)) or trials < 1:
         raise ConfigError(f"run_trials.trials: must be a positive integer, got {trials!r}")
+    for i in range(int(trials)):  # every field can be made: refused before any flight
+        check_field(make_field(config, first_seed + i), config)
     cluster = cluster if cluster is not None else LOCAL
     cfg = sim_config if sim_config is not None else SimConfig()
     cuts = split_runs(int(trials), cluster.shard_size(int(trials)))

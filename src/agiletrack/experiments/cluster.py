@@ -35,6 +35,7 @@ import re
 import shutil
 import socket
 import time
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,6 +62,10 @@ DEFAULT_RAY_SHARD_RUNS = 100
 CONNECT_TIMEOUT_S = 5.0  # decision: a head that does not answer a TCP connect in 5 s is down
 PROBE_TIMEOUT_S = 120.0  # a node's first import of agiletrack (numba cache loads included)
 RAY_DEFAULT_PORT = 6379
+#: what a node must import before it is given a shard: every job's module (and so numba,
+#: scipy and the trackers)
+PROBE_IMPORTS = ("agiletrack.experiments.report", "agiletrack.experiments.robustness",
+                 "agiletrack.experiments.avoid")
 
 
 class ClusterError(AgiletrackError):
@@ -274,14 +279,18 @@ class ShardStore:
         return False
 
     def start(self) -> None:
-        """An empty store for the job (any earlier shards removed)."""
-        job = self.folder / "job.json"
+        """An empty store for the job: any earlier shards removed; the folder and its
+        ``job.json`` made with the first shard saved (a job that fails before any shard
+        finishes leaves no folder)."""
         if self.folder.exists():
             shutil.rmtree(self.folder)
-        self.folder.mkdir(parents=True)
-        write_text(job, json.dumps({"format": STORE_FORMAT, "fingerprint": self.fingerprint,
-                                    "description": self.description}, indent=1,
-                                   default=str))
+
+    def _open(self) -> None:
+        if not (self.folder / "job.json").is_file():
+            self.folder.mkdir(parents=True, exist_ok=True)
+            write_text(self.folder / "job.json", json.dumps(
+                {"format": STORE_FORMAT, "fingerprint": self.fingerprint,
+                 "description": self.description}, indent=1, default=str))
 
     def _path(self, key: str) -> Path:
         return self.folder / f"{key}.npz"
@@ -291,12 +300,17 @@ class ShardStore:
         path = self._path(key)
         if not path.is_file():
             return None
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files if k != "__doc__"}
-            doc = json.loads(str(z["__doc__"]))
-        return _decode(doc, arrays)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files if k != "__doc__"}
+                doc = json.loads(str(z["__doc__"]))
+            return _decode(doc, arrays)
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+            raise ConfigError(f"resume: {path}: unreadable ({type(e).__name__}: {e}); remove "
+                              "it (its shard runs again) or run without --resume") from None
 
     def save(self, key: str, result: dict) -> None:
+        self._open()
         arrays: dict = {}
         doc = _encode(result, arrays)
         with atomic_path(self._path(key)) as tmp, open(tmp, "wb") as f:
@@ -323,10 +337,14 @@ def _ray_task(fn, payload) -> dict:
 
 
 def _probe() -> dict:
-    """What a node answers before the job: its host and agiletrack's version."""
+    """What a node answers before the job: its host and agiletrack's version, once it
+    has imported what a shard needs (numba, scipy: a node missing one is named)."""
+    import importlib
     import sys
 
     import agiletrack
+    for name in PROBE_IMPORTS:
+        importlib.import_module(name)
     return {"host": socket.gethostname(), "version": agiletrack.__version__,
             "python": sys.version.split()[0]}
 
@@ -446,7 +464,11 @@ class ray_session:
                 raise ClusterError(f"--address {c.address}: Ray could not join that "
                                    f"cluster: {str(e).splitlines()[0]}") from None
         else:
-            ray.init(num_cpus=c.num_cpus or os.cpu_count() or 1, **opts)
+            try:
+                ray.init(num_cpus=c.num_cpus or os.cpu_count() or 1, **opts)
+            except (ConnectionError, RuntimeError, OSError) as e:  # its daemons did not start
+                raise ClusterError(f"Ray could not start on this machine: "
+                                   f"{str(e).splitlines()[0]}") from None
         self.ray = ray
         try:
             _check_nodes(ray)
@@ -485,7 +507,10 @@ def _check_nodes(ray) -> None:
             text = str(e)
             missing = re.findall(r"No module named '([\w.]+)'", text)
             if missing:
-                raise ClusterError(f"{where}: cannot import agiletrack (no module named "
+                top = missing[-1].split(".")[0]
+                what = ("agiletrack" if top == "agiletrack" else
+                        f"{top}, which agiletrack needs")
+                raise ClusterError(f"{where}: cannot import {what} (no module named "
                                    f"{missing[-1]!r} there); install agiletrack[cluster] "
                                    f"{agiletrack.__version__} on every node") from None
             raise ClusterError(f"{where}: did not answer ({text.splitlines()[0]})") from None

@@ -174,11 +174,12 @@ def trial_config(sweep: Sweep, point: dict) -> PPOTrainConfig:
         raise ConfigError(f"PPOTrainConfig: {e}") from None
 
 
-def trial_name(index: int, point: dict) -> str:
-    """A trial's folder name: its number and searched values."""
+def trial_name(index, point: dict) -> str:
+    """A trial's folder name: its number (or the searcher's id) and searched values."""
     parts = [f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in point.items()]
     text = "_".join(parts).replace("/", "-").replace(" ", "")
-    return f"{index:03d}_{text}"[:120]
+    head = f"{index:03d}" if isinstance(index, int) else str(index)
+    return f"{head}_{text}"[:120]
 
 
 def _trainable(config: dict) -> None:
@@ -190,9 +191,11 @@ def _trainable(config: dict) -> None:
     point = {k: v for k, v in config.items() if not k.startswith("_")}
     sweep = Sweep(**config["_sweep"])
     cfg = trial_config(sweep, point)
-    # Tune numbers its trials in the order it makes them ("<run>_00003")
-    index = int(tune.get_context().get_trial_id().rsplit("_", 1)[-1])
-    folder = Path(config["_out"]) / TRIAL_FOLDER / trial_name(index, point)
+    # a grid's trials are numbered in the order Tune makes them ("<run>_00003"); a
+    # searcher's have ids of their own ("940c151c")
+    tag = tune.get_context().get_trial_id().rsplit("_", 1)[-1]
+    folder = Path(config["_out"]) / TRIAL_FOLDER / trial_name(
+        int(tag) if tag.isdigit() else tag, point)
     resume = bool(earlier_run(folder)) and (folder / "checkpoints").is_dir()
     record = train(None if resume else cfg, folder, resume=resume, overwrite=not resume)
     best = record["best"]
