@@ -63,3 +63,16 @@ def free_port() -> int:
             continue
         return p
     raise RuntimeError("no free UDP port pair")
+
+
+def comparison_figures(doc: dict) -> dict:
+    """A comparison document without what may differ between two runs of the same job:
+    its timings (``control_ms``) and its ``cluster`` record (docs/cluster.md)."""
+    import json
+    doc = json.loads(json.dumps(doc))
+    doc.pop("cluster")
+    for c in doc["controllers"].values():
+        c.pop("control_ms")
+        for r in c["runs"]:
+            r.pop("control_ms")
+    return doc

@@ -2,10 +2,10 @@
 every figure but the timings is the same; finished shards are kept and a resumed job
 runs only the missing ones. The Ray backend is tested in test_cluster_ray.py."""
 
-import json
 
 import numpy as np
 import pytest
+from helpers import comparison_figures as figures
 
 from agiletrack.control import CONTROLLERS
 from agiletrack.core._io import report_folder
@@ -18,17 +18,6 @@ from agiletrack.experiments.report import run_comparison
 from agiletrack.experiments.robustness import STANDARD_SET, run_robustness
 
 REALISTIC_CFG = SimConfig(plant=REALISTIC)  # every run's own plant and noise draws
-
-
-def figures(doc: dict) -> dict:
-    """A comparison document without its timings and its cluster record."""
-    doc = json.loads(json.dumps(doc))
-    doc.pop("cluster")
-    for c in doc["controllers"].values():
-        c.pop("control_ms")
-        for r in c["runs"]:
-            r.pop("control_ms")
-    return doc
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,7 @@ pytest.importorskip("ray")
 psutil = pytest.importorskip("psutil")  # a dependency of Ray's
 
 from helpers import CLI, cli_env, cli_error_line, run_cli
+from helpers import comparison_figures as figures
 
 from agiletrack.core.plant import REALISTIC
 from agiletrack.core.sim import SimConfig
@@ -27,16 +28,6 @@ pytestmark = pytest.mark.e2e  # Ray's own processes, sockets on loopback
 RAY = str(Path(sys.executable).parent / "ray")
 CFG = SimConfig(plant=REALISTIC)
 STEP_TIMEOUT_S = 120.0
-
-
-def figures(doc: dict) -> dict:
-    doc = json.loads(json.dumps(doc))
-    doc.pop("cluster")
-    for c in doc["controllers"].values():
-        c.pop("control_ms")
-        for r in c["runs"]:
-            r.pop("control_ms")
-    return doc
 
 
 def ray_processes() -> list:
