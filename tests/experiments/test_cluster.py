@@ -75,7 +75,8 @@ def test_a_resumed_comparison_runs_only_the_missing_shards(whole, tmp_path):
 
 @pytest.mark.parametrize("change, field", [
     ({"n": 8}, "n"), ({"seed": 5}, "seed"), ({"config": SimConfig()}, "plant"),
-    ({"cluster": C.ClusterConfig(shard_runs=2)}, "shard_runs")])
+    ({"cluster": C.ClusterConfig(shard_runs=2)},
+     "cut into other shards: .*--shard-runs it had, 3")])
 def test_resume_refuses_the_shards_of_another_job(tmp_path, change, field):
     kw = {"n": 7, "seed": 4, "config": REALISTIC_CFG, "store": tmp_path / "s",
           "cluster": C.ClusterConfig(shard_runs=3)}
@@ -84,6 +85,19 @@ def test_resume_refuses_the_shards_of_another_job(tmp_path, change, field):
     with pytest.raises(ConfigError, match=f"resume: .* another job .*{field}"):
         run_comparison(["pid"], **(kw | change), resume=True)
     assert sorted(p.name for p in (tmp_path / "s").iterdir()) == before
+
+
+def test_a_robustness_study_resumed_with_another_cut_is_refused(tmp_path):
+    """Shards are ranges of a batch: resumed with another --shard-runs, the stored ones
+    would land on the wrong runs (the same count of shards is not enough)."""
+    from agiletrack.reference.suites import thesis_suite
+    kw = {"trackers": ["pid"], "n_runs": 4, "seed": 1, "perturbations": ["latency"],
+          "trajectories": thesis_suite(4, first_seed=1), "store": tmp_path / "s"}
+    run_robustness(**kw, cluster=C.ClusterConfig(shard_runs=3))
+    with pytest.raises(ConfigError, match="cut into other shards: give the --shard-runs it had, 3"):
+        run_robustness(**kw, cluster=C.ClusterConfig(shard_runs=2), resume=True)
+    again = run_robustness(**kw, cluster=C.ClusterConfig(shard_runs=3), resume=True)
+    assert again.cluster["ran"] == 0 and again.cluster["reused"] == again.cluster["shards"]
 
 
 def test_resume_tells_two_policies_apart_by_their_bits(tmp_path):

@@ -69,12 +69,29 @@ def test_an_optuna_search_takes_ranges_and_choices(tmp_path):
     ("[space]\nlearning_rate = [-1.0]\n", "PPOTrainConfig.learning_rate: must be > 0"),
     ("[space]\nseed = 3\n", "space.seed: must be a list of values or a range"),
     ("[space\n", "not TOML"),
+    ("[space]\nseed = [1979-05-27]\n", "space.seed: values are numbers, strings"),
+    ('search = "optuna"\ntrials = 2\n[space]\nobservation = ["feedforward", "bogus"]\n',
+     "PPOTrainConfig.observation"),  # a later choice, checked with the others at their first
 ])
 def test_a_bad_sweep_file_is_one_error_naming_the_file_and_key(tmp_path, text, problem):
     p = write(tmp_path, text)
     with pytest.raises(ConfigError, match=problem) as e:
         load_sweep(p)
     assert str(e.value).startswith(str(p))
+
+
+def test_a_file_that_is_not_utf8_is_one_error(tmp_path):
+    p = tmp_path / "sweep.toml"
+    p.write_bytes(b"[space]\nseed = [0]\n# \xff\n")
+    with pytest.raises(ConfigError, match="not UTF-8 text"):
+        load_sweep(p)
+
+
+def test_a_plant_file_is_made_absolute_where_the_sweep_starts(tmp_path, monkeypatch):
+    (tmp_path / "p.toml").write_text('format = "agiletrack.plant/1"\nname = "mine"\n')
+    monkeypatch.chdir(tmp_path)
+    s = load_sweep(write(tmp_path, '[fixed]\nplant = "p.toml"\n[space]\nseed = [0]\n'))
+    assert s.fixed["plant"] == str(tmp_path / "p.toml")
 
 
 def test_a_missing_sweep_file_is_an_error_naming_it(tmp_path):

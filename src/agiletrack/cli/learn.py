@@ -271,7 +271,9 @@ def _sweep(sweep_file, out, address, as_json) -> None:
     print_table(f"training sweep ({doc['search']}): best validation per trial", [
         ["trial", *names, "score", "x [cm]", "y [cm]", "crash/OOB"],
         *[[r["trial"].split("_")[0] + (" *" if r["trial"] == doc["best"] else ""),
-           *[str(r[n]) for n in names], f"{r['score']:.2f}", f"{r['x_cm']:.2f}",
-           f"{r['y_cm']:.2f}", f"{r['crashed']}/{r['out_of_bounds']}"] for r in doc["trials"]]])
+           *[str(r[n]) for n in names],
+           *(["failed", "-", "-", "-"] if r["error"] is not None else
+             [f"{r['score']:.2f}", f"{r['x_cm']:.2f}", f"{r['y_cm']:.2f}",
+              f"{r['crashed']}/{r['out_of_bounds']}"])] for r in doc["trials"]]])
     click.echo(f"best trial {doc['best']}: its policy is {doc['best_policy']} (fly it with "
                f"--policy); wrote sweep.json, summary.md, trials/ in {out}")

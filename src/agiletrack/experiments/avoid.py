@@ -547,7 +547,7 @@ def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfi
     if store is not None:
         what = {"job": "avoid", "trials": int(trials), "first_seed": first_seed,
                 "vehicle": cfg.params.vehicle.value, "firmware": cfg.firmware.name.value,
-                "record": bool(record), "shard_runs": len(cuts[0])}
+                "record": bool(record), "shard_runs": cluster.shard_runs}
         shard_store = ShardStore(store, what, job_fingerprint(
             what, repr(config).encode(), repr(cfg).encode(),
             pickle.dumps(controller_factory())))

@@ -31,6 +31,7 @@ import enum
 import hashlib
 import json
 import os
+import pickle
 import re
 import shutil
 import socket
@@ -84,7 +85,7 @@ class ClusterConfig:
     shard_runs        1      runs per shard; ``None``: the whole batch on
                              ``local``, :data:`DEFAULT_RAY_SHARD_RUNS` on ``ray``
     num_cpus          1      CPUs of an embedded Ray (``None``: this machine's)
-    max_retries       1      times a shard whose worker died is run again
+    max_retries       1      times a shard whose worker died is run again (>= 0)
     ================  =====  ======================================================
     """
 
@@ -219,7 +220,6 @@ def _encode(obj, arrays: dict):
         return obj
     # decision: an object that is not data (a recording's trajectories) is pickled; a
     # store is read back only by --resume of the same job, in a folder the user wrote
-    import pickle
     name = f"p{len(arrays)}"
     arrays[name] = np.frombuffer(pickle.dumps(obj), dtype=np.uint8)
     return {_PICKLE: name}
@@ -230,7 +230,6 @@ def _decode(obj, arrays):
         if set(obj) == {_ARRAY}:
             return arrays[obj[_ARRAY]]
         if set(obj) == {_PICKLE}:
-            import pickle
             return pickle.loads(arrays[obj[_PICKLE]].tobytes())
         return {k: _decode(v, arrays) for k, v in obj.items()}
     if isinstance(obj, list):
@@ -249,13 +248,26 @@ def job_fingerprint(description: dict, *parts: bytes) -> str:
 
 class ShardStore:
     """Finished shards of one job in ``folder``: ``job.json`` (the job's description and
-    fingerprint) and one ``<key>.npz`` per shard (arrays, plus the rest as JSON; no
-    pickle), each written to a temporary file and renamed."""
+    fingerprint) and one ``<key>.npz`` per shard (arrays, the rest as JSON, and pickled
+    only what is not data), each written to a temporary file and renamed.
+
+    The description gains the store's format and agiletrack's version (a shard of
+    another version may hold other bits), and :func:`run_shards` adds the job's cut
+    (:meth:`bind`): a shard is kept only by the same job cut the same way."""
 
     def __init__(self, folder, description: dict, fingerprint: str):
+        import agiletrack
         self.folder = Path(folder)
-        self.description = description
-        self.fingerprint = fingerprint
+        self.description = {**description, "format": STORE_FORMAT,
+                            "agiletrack": agiletrack.__version__}
+        self.fingerprint = job_fingerprint(self.description, fingerprint.encode())
+
+    def bind(self, tasks) -> None:
+        """Make the cut part of the job: every shard's key and number of runs."""
+        cut = [[t.key, t.runs] for t in tasks]
+        digest = hashlib.sha256(json.dumps(cut).encode()).hexdigest()
+        self.description = {**self.description, "shards": len(cut), "cut": digest[:16]}
+        self.fingerprint = job_fingerprint(self.description, self.fingerprint.encode())
 
     def kept(self, resume: bool) -> bool:
         """Whether the folder's shards are kept: with ``resume``, those of this same job
@@ -271,8 +283,14 @@ class ShardStore:
                 was = old.get("description", {})
                 diff = sorted(k for k in set(was) | set(self.description)
                               if was.get(k) != self.description.get(k))
-                why = (f"it differs in {', '.join(diff)}" if diff else
-                       "its settings or inputs differ")
+                cut = {"cut", "shards", "shard_runs"}
+                if diff and set(diff) <= cut:
+                    why = ("it was cut into other shards: give the --shard-runs it had, "
+                           f"{was.get('shard_runs')}")
+                elif diff:  # the settings that differ (the cut follows from them)
+                    why = f"it differs in {', '.join(k for k in diff if k not in cut)}"
+                else:
+                    why = "its settings or inputs differ"
                 raise ConfigError(f"resume: {self.folder} holds the shards of another job "
                                   f"({why}); run without --resume to start afresh")
             return True
@@ -305,7 +323,8 @@ class ShardStore:
                 arrays = {k: z[k] for k in z.files if k != "__doc__"}
                 doc = json.loads(str(z["__doc__"]))
             return _decode(doc, arrays)
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, ImportError,
+                AttributeError, pickle.UnpicklingError) as e:
             raise ConfigError(f"resume: {path}: unreadable ({type(e).__name__}: {e}); remove "
                               "it (its shard runs again) or run without --resume") from None
 
@@ -336,14 +355,14 @@ def _ray_task(fn, payload) -> dict:
     return answer
 
 
-def _probe() -> dict:
+def _probe(imports=PROBE_IMPORTS) -> dict:
     """What a node answers before the job: its host and agiletrack's version, once it
     has imported what a shard needs (numba, scipy: a node missing one is named)."""
     import importlib
     import sys
 
     import agiletrack
-    for name in PROBE_IMPORTS:
+    for name in imports:
         importlib.import_module(name)
     return {"host": socket.gethostname(), "version": agiletrack.__version__,
             "python": sys.version.split()[0]}
@@ -368,6 +387,8 @@ def run_shards(tasks: list[ShardTask], cluster: ClusterConfig | None = None, *,
                    backend=cluster.backend.value)
     total = sum(t.runs for t in tasks)
     done = 0.0
+    if store is not None:
+        store.bind(tasks)
     keep = store is not None and store.kept(resume)
     if keep:
         for i, t in enumerate(tasks):
@@ -433,8 +454,9 @@ class ray_session:
     ``sys.stdout`` from a thread of its own, and a ``--json`` document must be the only
     text on stdout; agiletrack itself writes nothing while a job runs."""
 
-    def __init__(self, cluster: ClusterConfig):
+    def __init__(self, cluster: ClusterConfig, probe=PROBE_IMPORTS):
         self.cluster = cluster
+        self.probe = tuple(probe)
         self.ray = None
         self._stdout = None
 
@@ -471,7 +493,7 @@ class ray_session:
                                    f"{str(e).splitlines()[0]}") from None
         self.ray = ray
         try:
-            _check_nodes(ray)
+            _check_nodes(ray, self.probe)
         except BaseException:
             ray.shutdown()
             raise
@@ -486,9 +508,9 @@ class ray_session:
         return False
 
 
-def _check_nodes(ray) -> None:
-    """Every alive node with CPUs imports agiletrack, of this version: else one line
-    naming the node."""
+def _check_nodes(ray, imports=PROBE_IMPORTS) -> None:
+    """Every alive node with CPUs imports agiletrack, of this version, and ``imports``:
+    else one line naming the node."""
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
     import agiletrack
@@ -498,7 +520,7 @@ def _check_nodes(ray) -> None:
         raise ClusterError("the Ray cluster has no node with a CPU to run shards on")
     probe = ray.remote(num_cpus=0, max_retries=0)(_probe)
     refs = [probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(
-        n["NodeID"], soft=False)).remote() for n in nodes]
+        n["NodeID"], soft=False)).remote(tuple(imports)) for n in nodes]
     for n, ref in zip(nodes, refs, strict=True):
         where = f"Ray node {n.get('NodeManagerAddress')} ({n['NodeID'][:12]})"
         try:
@@ -536,10 +558,13 @@ def _run_on_ray(ray, tasks, index, cluster: ClusterConfig, finish) -> None:
                     if isinstance(cause, AgiletrackError):
                         raise cause from None
                     raise
-                except (ray.exceptions.WorkerCrashedError,
-                        ray.exceptions.NodeDiedError) as e:
+                except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError,
+                        ray.exceptions.OutOfMemoryError) as e:
                     raise ClusterError(f"shard {i}: its worker died {cluster.max_retries + 1} "
                                        f"times ({type(e).__name__}); giving up") from None
+                except (ray.exceptions.ObjectLostError, ray.exceptions.RaySystemError) as e:
+                    raise ClusterError(f"shard {i}: the cluster lost it ({type(e).__name__}: "
+                                       f"{str(e).splitlines()[0]})") from None
                 finish(i, answer)
     finally:
         for ref in pending:

@@ -213,7 +213,7 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # 
         import pickle
         what = {"job": "compare", "controllers": names, "n": n, "seed": seed, "suite": suite,
                 "vehicle": cfg.params.vehicle.value, "firmware": cfg.firmware.name.value,
-                "plant": plant_record(cfg.plant, seed), "shard_runs": len(cuts[0]),
+                "plant": plant_record(cfg.plant, seed), "shard_runs": cluster.shard_runs,
                 "figure_run": rep}
         shard_store = ShardStore(store, what, job_fingerprint(
             what, repr(cfg).encode(), *[pickle.dumps(c) for c in ctrls]))

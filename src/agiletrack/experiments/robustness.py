@@ -54,6 +54,7 @@ from agiletrack.experiments.cluster import (
 )
 from agiletrack.experiments.report import markdown_table
 from agiletrack.experiments.runner import run_batch
+from agiletrack.reference.files import trajectory_text
 from agiletrack.reference.suites import thesis_suite
 
 #: the trackers :func:`run_robustness` flies when none is named (the command line's
@@ -299,9 +300,11 @@ def run_robustness(trackers=DEFAULT_TRACKERS, n_runs: int = DEFAULT_N, seed: int
         import pickle
         what = {"job": "robustness", "trackers": names, "n_runs": n_runs, "seed": seed,
                 "vehicle": base.params.vehicle.value, "firmware": base.firmware.name.value,
-                "blocks": list(blocks), "shards": len(tasks)}
+                "blocks": list(blocks), "shard_runs": cluster.shard_runs}
         shard_store = ShardStore(store, what, job_fingerprint(
-            what, repr(base).encode(), repr(blocks).encode(), pickle.dumps(trajs),
+            what, repr(base).encode(), repr(blocks).encode(),
+            # the trajectories as their files (a pickle would hold their evaluation caches)
+            *[trajectory_text(t, "bspline").encode() for t in trajs],
             *[pickle.dumps(c) for c in ctrls.values()]))
     ran = run_shards(tasks, cluster, store=shard_store, resume=resume, progress=progress)
 

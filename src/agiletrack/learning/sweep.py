@@ -32,8 +32,8 @@ import tomllib
 from pathlib import Path
 
 from agiletrack.core._io import atomic_path, run_lock, write_text
-from agiletrack.core.errors import ConfigError, MissingExtraError
-from agiletrack.experiments.cluster import ClusterConfig, ray_session
+from agiletrack.core.errors import AgiletrackError, ConfigError, MissingExtraError
+from agiletrack.experiments.cluster import PROBE_IMPORTS, ClusterConfig, ClusterError, ray_session
 from agiletrack.experiments.report import markdown_table
 from agiletrack.learning.train import PPOTrainConfig, _score, earlier_run
 
@@ -45,6 +45,9 @@ RESERVED = ("torch_threads",)
 SWEEP_FILES = ("sweep.json", "summary.md", "best_policy.npz")
 TRIAL_FOLDER = "trials"
 TUNE_FOLDER = "tune"  # Ray Tune's own experiment state
+#: what every node must import before a trial: the shards' modules, training, torch, SB3
+SWEEP_IMPORTS = (*PROBE_IMPORTS, "agiletrack.learning.train", "torch", "stable_baselines3")
+_VALUE_TYPES = (str, int, float, bool)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,7 +62,8 @@ class Sweep:
     sampler_seed: int = 0
 
     def grid(self) -> list[dict]:
-        """Every combination of the grid's values, in the file's order."""
+        """Every combination of the grid's values (the last field fastest; Tune runs
+        them in an order of its own)."""
         names = list(self.space)
         return [dict(zip(names, combo, strict=True))
                 for combo in itertools.product(*(self.space[n] for n in names))]
@@ -83,9 +87,11 @@ def load_sweep(path) -> Sweep:
     path = Path(path)
     where = f"{path}"
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except OSError as e:
         raise ConfigError(f"{where}: cannot be read ({e.strerror or e})") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{where}: not UTF-8 text ({e.reason} at byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{where}: not TOML ({e})") from None
     unknown = sorted(set(data) - set(SWEEP_KEYS))
@@ -106,6 +112,22 @@ def load_sweep(path) -> Sweep:
                 known = ", ".join(sorted(set(fields) - set(RESERVED)))
                 raise ConfigError(f"{where}: {key}.{name}: not a training configuration "
                                   f"field (known: {known})")
+    for key, table in (("fixed", fixed), ("space", space)):
+        for name, v in table.items():
+            values = (v if isinstance(v, list) else list(v.values()) if isinstance(v, dict)
+                      else [v])
+            flat = [w for x in values for w in (x if isinstance(x, list) else [x])]
+            if not all(isinstance(w, _VALUE_TYPES) for w in flat):
+                raise ConfigError(f"{where}: {key}.{name}: values are numbers, strings, "
+                                  f"booleans or lists of them, got {v!r}")
+    # a plant file named relative to where the sweep is started: made absolute, so a
+    # trial (in a folder of its own, maybe on another node) reads the same file
+    for table in (fixed, space):
+        if isinstance(table.get("plant"), str) and Path(table["plant"]).suffix:
+            table["plant"] = str(Path(table["plant"]).resolve())
+        elif isinstance(table.get("plant"), list):
+            table["plant"] = [str(Path(v).resolve()) if isinstance(v, str) and Path(v).suffix
+                              else v for v in table["plant"]]
     both = sorted(set(fixed) & set(space))
     if both:
         raise ConfigError(f"{where}: {', '.join(both)}: both fixed and searched")
@@ -148,10 +170,18 @@ def load_sweep(path) -> Sweep:
         raise ConfigError(f"{where}: sampler_seed: must be an integer >= 0, got {seed!r}")
     sweep = Sweep(search=search, fixed=dict(fixed), space=dict(space), trials=trials,
                   sampler_seed=seed)
-    # every grid point (optuna: every range's ends, every choice) is a valid configuration
-    probes = sweep.grid() if search == "grid" else [
-        {n: (r[0] if isinstance(r, list) else _cast(r, r["low"])) for n, r in space.items()},
-        {n: (r[-1] if isinstance(r, list) else _cast(r, r["high"])) for n, r in space.items()}]
+    # every grid point is a valid configuration; optuna: both ends of every range and
+    # every choice, each with the other fields at their first value (a combination
+    # that is still bad fails its own trial, which the table records)
+    if search == "grid":
+        probes = sweep.grid()
+    else:
+        first = {n: (r[0] if isinstance(r, list) else _cast(r, r["low"]))
+                 for n, r in space.items()}
+        probes = [first]
+        for n, r in space.items():
+            for v in (r if isinstance(r, list) else [_cast(r, r["low"]), _cast(r, r["high"])]):
+                probes.append({**first, n: v})
     for point in probes:
         try:
             trial_config(sweep, point)
@@ -178,7 +208,7 @@ def trial_name(index, point: dict) -> str:
     """A trial's folder name: its number (or the searcher's id) and searched values."""
     parts = [f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in point.items()]
     text = "_".join(parts).replace("/", "-").replace(" ", "")
-    head = f"{index:03d}" if isinstance(index, int) else str(index)
+    head = f"{index:04d}" if isinstance(index, int) else str(index)
     return f"{head}_{text}"[:120]
 
 
@@ -190,14 +220,18 @@ def _trainable(config: dict) -> None:
     from agiletrack.learning.train import train
     point = {k: v for k, v in config.items() if not k.startswith("_")}
     sweep = Sweep(**config["_sweep"])
-    cfg = trial_config(sweep, point)
     # a grid's trials are numbered in the order Tune makes them ("<run>_00003"); a
     # searcher's have ids of their own ("940c151c")
     tag = tune.get_context().get_trial_id().rsplit("_", 1)[-1]
     folder = Path(config["_out"]) / TRIAL_FOLDER / trial_name(
         int(tag) if tag.isdigit() else tag, point)
-    resume = bool(earlier_run(folder)) and (folder / "checkpoints").is_dir()
-    record = train(None if resume else cfg, folder, resume=resume, overwrite=not resume)
+    try:
+        cfg = trial_config(sweep, point)
+        resume = bool(earlier_run(folder)) and (folder / "checkpoints").is_dir()
+        record = train(None if resume else cfg, folder, resume=resume, overwrite=not resume)
+    except AgiletrackError as e:  # this trial's configuration: recorded, not retried
+        tune.report({"score": math.inf, "error": str(e), "folder": str(folder)})
+        return
     best = record["best"]
     tune.report({"score": _score(best), "x_cm": best["x_cm"], "y_cm": best["y_cm"],
                  "crashed": best["crashed"], "out_of_bounds": best["out_of_bounds"],
@@ -247,10 +281,13 @@ def run_sweep(sweep: Sweep, out, cluster: ClusterConfig | None = None) -> dict:
     out = Path(out).resolve()
     with run_lock(out):
         check_out(out)
-        with ray_session(dataclasses.replace(cluster, backend="ray")):
+        with ray_session(dataclasses.replace(cluster, backend="ray"), probe=SWEEP_IMPORTS):
             rows = _tune(sweep, out)
         rows.sort(key=lambda r: r["trial"])
-        best = min(rows, key=lambda r: (r["score"], r["trial"]))
+        done = [r for r in rows if r["error"] is None]
+        if not done:
+            raise ClusterError(f"every trial of the sweep failed; the first: {rows[0]['error']}")
+        best = min(done, key=lambda r: (r["score"], r["trial"]))
         doc = {"format": "agiletrack.sweep/1", "search": sweep.search,
                "fixed": sweep.fixed, "space": sweep.space, "trials": rows,
                "best": best["trial"], "best_policy": str(out / "best_policy.npz")}
@@ -283,10 +320,10 @@ def _tune(sweep: Sweep, out: Path) -> list[dict]:
             raise r.error
         m = r.metrics
         point = {k: v for k, v in r.config.items() if not k.startswith("_")}
+        keys = ("score", "x_cm", "y_cm", "crashed", "out_of_bounds", "best_steps", "wall_s")
         rows.append({"trial": Path(m["folder"]).name, **point,
-                     **{k: m[k] for k in ("score", "x_cm", "y_cm", "crashed", "out_of_bounds",
-                                          "best_steps", "wall_s")},
-                     "folder": m["folder"]})
+                     **{k: None if m.get("error") else m.get(k) for k in keys},
+                     "error": m.get("error"), "folder": m["folder"]})
     return rows
 
 
@@ -294,10 +331,16 @@ def summary_markdown(doc: dict) -> str:
     names = list(doc["space"])
     head = ["trial", *names, "score", "x [cm]", "y [cm]", "crashed / OOB", "best at step",
             "wall [s]"]
-    body = [[r["trial"] + (" (best)" if r["trial"] == doc["best"] else ""),
-             *[str(r[n]) for n in names], f"{r['score']:.2f}", f"{r['x_cm']:.2f}",
-             f"{r['y_cm']:.2f}", f"{r['crashed']} / {r['out_of_bounds']}",
-             f"{r['best_steps']:,}", f"{r['wall_s']:.0f}"] for r in doc["trials"]]
+    body = []
+    for r in doc["trials"]:
+        cells = [r["trial"] + (" (best)" if r["trial"] == doc["best"] else ""),
+                 *[str(r[n]) for n in names]]
+        if r["error"] is not None:
+            body.append([*cells, f"failed: {r['error']}", "-", "-", "-", "-", "-"])
+            continue
+        body.append([*cells, f"{r['score']:.2f}", f"{r['x_cm']:.2f}", f"{r['y_cm']:.2f}",
+                     f"{r['crashed']} / {r['out_of_bounds']}", f"{r['best_steps']:,}",
+                     f"{r['wall_s']:.0f}"])
     return (f"# agiletrack training sweep: {doc['search']}, {len(doc['trials'])} trials\n\n"
             "Score: the best validation's x + y RMS [cm], plus 100 per crashed or "
             "out-of-bounds run (lower is better).\n\n" + markdown_table([head, *body]))
