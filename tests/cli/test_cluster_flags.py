@@ -40,6 +40,20 @@ def test_bad_cluster_flags_are_one_line(args, flag, tmp_path):
     assert not (tmp_path / "rep").exists()
 
 
+def test_a_port_is_never_guessed(tmp_path):
+    r = run_cli("compare", "--controllers", "pid", "--n", "2", "--backend", "ray", "--address",
+                "127.0.0.1", "--out", tmp_path / "rep")
+    assert "--address" in cli_error_line(r, code=2) and "HOST:PORT" in r.stderr
+
+
+def test_a_resumed_job_says_what_it_kept(tmp_path):
+    out = tmp_path / "rep"
+    assert run_cli("compare", "--controllers", "pid", "--n", "2", "--out", out).returncode == 0
+    r = run_cli("compare", "--controllers", "pid", "--n", "2", "--out", out, "--resume")
+    assert r.returncode == 0, r.stderr
+    assert "agiletrack: resumed: 1 of 1 shards kept from the report folder, 0 run" in r.stderr
+
+
 def test_resume_of_another_job_is_one_line_and_keeps_the_report(tmp_path):
     out = tmp_path / "rep"
     assert run_cli("compare", "--controllers", "pid", "--n", "2", "--out", out).returncode == 0
@@ -68,7 +82,9 @@ def test_a_sweep_takes_no_configuration_flag(tmp_path):
     f = tmp_path / "sweep.toml"
     f.write_text("[space]\nseed = [0]\n")
     r = run_cli("train", "ppo", "--sweep", f, "--steps", "1000", "--out", tmp_path / "sw")
-    assert "put --steps under its [fixed] table" in cli_error_line(r, code=2)
+    assert "put --steps as total_steps under its [fixed] table" in cli_error_line(r, code=2)
+    r = run_cli("train", "ppo", "--sweep", f, "--overwrite", "--out", tmp_path / "sw")
+    assert "--overwrite: not for a sweep" in cli_error_line(r, code=2)
     r = run_cli("train", "ppo", "--sweep", f, "--address", _dead_address(),
                 "--out", tmp_path / "sw")
     assert "no Ray head answers there" in cli_error_line(r, code=2)

@@ -203,7 +203,8 @@ def test_shard_sizes_and_cuts():
     assert C.ClusterConfig(backend="ray").shard_size(500) == C.DEFAULT_RAY_SHARD_RUNS
     assert C.ClusterConfig(backend="ray").shard_size(30) == 30
     assert C.ClusterConfig(shard_runs=64).shard_size(10) == 10
-    assert C.parse_address("head") == ("head", C.RAY_DEFAULT_PORT)
+    with pytest.raises(ConfigError, match="must be HOST:PORT"):
+        C.parse_address("head")  # no port guessed
     assert C.parse_address("10.0.0.2:6380") == ("10.0.0.2", 6380)
 
 

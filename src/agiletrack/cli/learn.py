@@ -113,13 +113,19 @@ def train_ppo(out, steps, resume, overwrite, override, checkpoint_every_s, obser
 
     if sweep_file is not None:
         ctx = click.get_current_context()
-        given = [f"--{p.name.replace('_', '-')}" for p in ctx.command.params
+        given = [p for p in ctx.command.params
                  if p.name not in ("out", "sweep_file", "address", "as_json")
                  and ctx.get_parameter_source(p.name).name != "DEFAULT"]
+        runs = [p.opts[0] for p in given if p.name in _RUN_FLAGS]
+        if runs:
+            raise click.BadParameter(f"{', '.join(runs)}: not for a sweep (it writes into a "
+                                     "new or empty --out; each trial checkpoints and resumes "
+                                     "on its own)", param_hint="--sweep")
         if given:
+            fields = ", ".join(f"{p.opts[0]} as {_SWEEP_FIELD.get(p.name, p.name)}"
+                               for p in given)
             raise click.BadParameter(f"a sweep takes its configuration from the file; put "
-                                     f"{', '.join(given)} under its [fixed] table",
-                                     param_hint="--sweep")
+                                     f"{fields} under its [fixed] table", param_hint="--sweep")
         _sweep(sweep_file, out, address, as_json)
         return
     if address is not None:
@@ -252,6 +258,13 @@ def train_ppo(out, steps, resume, overwrite, override, checkpoint_every_s, obser
                f"{outp / 'curve.png'}, {outp / 'checkpoints'}/")
 
 
+# train ppo's flags as a sweep file's [fixed] keys (the rest are the field's own name)
+_SWEEP_FIELD = {"steps": "total_steps", "eval_every": "eval_every_steps",
+                "no_advantage_norm": "normalize_advantage = false", "plant_file": "plant",
+                "domain": "plant"}
+_RUN_FLAGS = ("resume", "overwrite", "override", "checkpoint_every_s")  # a run's, not a config's
+
+
 def _sweep(sweep_file, out, address, as_json) -> None:
     """``train ppo --sweep``: check the file, Ray and torch, then run every trial."""
     from agiletrack.cli.options import cluster_config
@@ -270,7 +283,7 @@ def _sweep(sweep_file, out, address, as_json) -> None:
     names = list(doc["space"])
     print_table(f"training sweep ({doc['search']}): best validation per trial", [
         ["trial", *names, "score", "x [cm]", "y [cm]", "crash/OOB"],
-        *[[r["trial"].split("_")[0] + (" *" if r["trial"] == doc["best"] else ""),
+        *[[r["trial"] + (" *" if r["trial"] == doc["best"] else ""),
            *[str(r[n]) for n in names],
            *(["failed", "-", "-", "-"] if r["error"] is not None else
              [f"{r['score']:.2f}", f"{r['x_cm']:.2f}", f"{r['y_cm']:.2f}",

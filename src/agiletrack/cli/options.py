@@ -414,8 +414,8 @@ def cluster_options(f):
                      help="Keep the finished shards of the same job (the report folder's "
                           "shards/) and run only the missing ones.")(f)
     f = option("--shard-runs", type=click.IntRange(min=1), default=None,
-               help="Runs per shard, one batched simulator call each (default: a whole "
-                    "batch on local, {} on ray).",
+               help="Runs (avoid: trials) per shard, one batched simulator call each "
+                    "(default: a whole batch on local, {} on ray).",
                help_default=LibraryDefault(f"{CLUSTER}:DEFAULT_RAY_SHARD_RUNS"))(f)
     f = click.option("--address", default=None, metavar="HOST:PORT",
                      help="A running Ray head to join (ray start --head); default: Ray "

@@ -133,6 +133,12 @@ def runs_bar(bars, description: str):
     return progress
 
 
+def resume_note(cluster: dict) -> str:
+    """The line a resumed job prints on stderr: how many shards it kept and ran."""
+    return (f"agiletrack: resumed: {cluster['reused']} of {cluster['shards']} shards kept from "
+            f"the report folder, {cluster['ran']} run")
+
+
 def run_columns():
     """The columns of a sharded job's bar: done / total runs, runs per second, ETA."""
     from rich.progress import BarColumn, ProgressColumn, TextColumn, TimeRemainingColumn

@@ -68,7 +68,7 @@ def robustness(controllers, n, seed, vehicle, firmware, perturbations, out, no_f
     that leaves the box."""
     from pathlib import Path
 
-    from agiletrack.cli.output import console, run_columns, runs_bar
+    from agiletrack.cli.output import console, resume_note, run_columns, runs_bar
     from agiletrack.core._io import report_folder
     from agiletrack.experiments.robustness import (
         DEFAULT_TRACKERS,
@@ -87,12 +87,14 @@ def robustness(controllers, n, seed, vehicle, firmware, perturbations, out, no_f
     cluster = cluster_config(backend, address, shard_runs)
     with report_folder(out, REPORT_FILES, keep=(SHARD_FOLDER,)) as tmp, \
             LazyProgress(*run_columns(), console=console(), transient=True) as bars:
-        progress = runs_bar(bars, f"robustness: {len(names)} trackers")
+        progress = runs_bar(bars, f"robustness: {len(names)} tracker{'s' * (len(names) != 1)}")
         result = run_robustness(names, n_runs=n, seed=seed, firmware=firmware,
                                 progress=progress, perturbations=perturbations,
                                 vehicle=vehicle, cluster=cluster,
                                 store=Path(out) / SHARD_FOLDER, resume=resume)
         write_report(result, tmp, figure=not no_figure)
+    if resume:
+        click.echo(resume_note(result.cluster), err=True)
     if as_json:
         emit_json(result.as_dict())
         return

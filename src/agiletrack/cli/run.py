@@ -33,6 +33,7 @@ from agiletrack.cli.output import (
     OutputPath,
     emit_json,
     print_table,
+    resume_note,
     run_columns,
     runs_bar,
 )
@@ -203,12 +204,14 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
     cluster = cluster_config(backend, address, shard_runs)
     with report_folder(out, REPORT_FILES, keep=(SHARD_FOLDER,)) as tmp, \
             LazyProgress(*run_columns(), console=console(), transient=True) as bars:
-        progress = runs_bar(bars, f"{len(names)} trackers x {n} runs")
+        progress = runs_bar(bars, f"{len(names)} tracker{'s' * (len(names) != 1)} x {n} runs")
         doc = run_comparison(names, n=n, seed=seed, out=tmp, progress=progress, config=config,
                              controller_options={name: policy_option(name, policy)
                                                  for name in takers},
                              suite=suite, figure_run=figure_run, html=html_file,
                              cluster=cluster, store=Path(out) / SHARD_FOLDER, resume=resume)
+    if resume:
+        click.echo(resume_note(doc["cluster"]), err=True)
     if as_json:
         emit_json(doc)
         return

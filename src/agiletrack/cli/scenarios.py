@@ -26,7 +26,7 @@ from agiletrack.cli.options import (
     vehicle_model,
     vehicle_option,
 )
-from agiletrack.cli.output import LazyProgress, OutputPath, emit_json, print_table
+from agiletrack.cli.output import LazyProgress, OutputPath, emit_json, print_table, resume_note
 
 SWARM_FILES = ("report.json", "top_view.png", "xyz.png")  # what a report folder holds
 AVOID_FILES = ("report.json", "avoid.png", "avoid_trials.png")
@@ -171,6 +171,8 @@ def avoid(trials, controller, density, seed, out, show, html_file, vehicle, firm
                              record=True, cluster=cluster, store=Path(out) / SHARD_FOLDER,
                              resume=resume)
         doc["controller"] = controller
+        if resume:
+            click.echo(resume_note(doc["cluster"]), err=True)
         recorded = [dict(r) for r in doc["runs"]]
         for r in doc["runs"]:
             r.pop("recording")

@@ -130,12 +130,14 @@ LOCAL = ClusterConfig()
 
 
 def parse_address(address: str) -> tuple[str, int]:
-    """``HOST:PORT`` (or ``HOST``, port 6379) as ``(host, port)``."""
+    """``HOST:PORT`` as ``(host, port)`` (the port is never guessed: a head started
+    with ``ray start --head`` listens on 6379 unless told otherwise)."""
     if not isinstance(address, str) or not address.strip():
         raise ConfigError(f"ClusterConfig.address: must be HOST:PORT, got {address!r}")
     host, sep, port = address.strip().rpartition(":")
     if not sep:
-        host, port = address.strip(), str(RAY_DEFAULT_PORT)
+        raise ConfigError(f"ClusterConfig.address: must be HOST:PORT (a Ray head's port, "
+                          f"{RAY_DEFAULT_PORT} by default), got {address!r}")
     if not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ConfigError(f"ClusterConfig.address: must be HOST:PORT with a port in "
                           f"1..65535, got {address!r}")
@@ -150,8 +152,8 @@ def check_reachable(address: str) -> None:
         socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S).close()
     except OSError as e:
         raise ClusterError(f"--address {address}: no Ray head answers there "
-                           f"({e.strerror or e}); start one with `ray start --head "
-                           f"--port {port}`") from None
+                           f"({e.strerror or e}); start one with: ray start --head "
+                           f"--port {port}") from None
 
 
 def split_runs(n: int, size: int) -> list[range]:

@@ -27,6 +27,7 @@ import dataclasses
 import itertools
 import json
 import math
+import os
 import shutil
 import tomllib
 from pathlib import Path
@@ -307,6 +308,22 @@ def _tune(sweep: Sweep, out: Path) -> list[dict]:
         from ray.tune.search.optuna import OptunaSearch
         search_alg = OptunaSearch(metric="score", mode="min", seed=sweep.sampler_seed)
     space = {**space, **common}
+    # decision: Tune's own console output (an experiment box, a TensorBoard hint into
+    # the embedded session's temporary folder) is off; agiletrack prints the table
+    quiet = {"RAY_AIR_NEW_OUTPUT": "0", "TUNE_DISABLE_AUTO_CALLBACK_LOGGERS": "1"}
+    saved = {k: os.environ.get(k) for k in quiet}
+    os.environ.update(quiet)
+    try:
+        return _fit(tune, sweep, space, search_alg, out)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _fit(tune, sweep: Sweep, space: dict, search_alg, out: Path) -> list[dict]:
     tuner = tune.Tuner(
         tune.with_resources(_trainable, {"cpu": 1}), param_space=space,
         tune_config=tune.TuneConfig(metric="score", mode="min", search_alg=search_alg,
