@@ -90,6 +90,11 @@ def test_a_worker_killed_mid_job_has_its_shard_retried(local_doc, tmp_path):
     assert doc["cluster"]["shards"] == doc["cluster"]["ran"] == 12
 
 
+def _shards(out) -> list:
+    """The finished shards in a report folder (not a temporary file being written)."""
+    return [p for p in (out / "shards").glob("*.npz") if not p.name.startswith(".")]
+
+
 def test_an_interrupted_driver_resumes_with_only_the_missing_shards(local_doc, tmp_path):
     """The driver killed (SIGKILL, local backend: nothing to stop it cleanly) once some
     shards are in the report folder; --resume runs only the others."""
@@ -98,14 +103,14 @@ def test_an_interrupted_driver_resumes_with_only_the_missing_shards(local_doc, t
                             stderr=subprocess.DEVNULL, env=cli_env())
     deadline = time.monotonic() + STEP_TIMEOUT_S
     try:
-        while len(list((out / "shards").glob("*.npz"))) < 3 and time.monotonic() < deadline:
+        while len(_shards(out)) < 3 and time.monotonic() < deadline:
             time.sleep(0.02)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    kept = len(list((out / "shards").glob("*.npz")))
+    kept = len(_shards(out))
     assert 3 <= kept < 12
     assert not (out / "metrics.json").exists()
     r = subprocess.run(_compare_args(out, "--resume", "--backend", "ray"), check=False,
@@ -116,6 +121,7 @@ def test_an_interrupted_driver_resumes_with_only_the_missing_shards(local_doc, t
     assert (doc["cluster"]["reused"], doc["cluster"]["ran"]) == (kept, 12 - kept)
     assert figures(doc) == figures(local_doc)
     assert json.loads((out / "metrics.json").read_text())["suite"]["n"] == 6
+    assert not [p for p in (out / "shards").iterdir() if p.name.startswith(".")]  # tidied
 
 
 # ------------------------------------------------------------------ a two-node cluster

@@ -305,6 +305,12 @@ class ShardStore:
         if self.folder.exists():
             shutil.rmtree(self.folder)
 
+    def tidy(self) -> None:
+        """Remove the temporary files a killed run left (a shard it was writing)."""
+        for p in self.folder.glob(".*"):
+            if p.is_file():
+                p.unlink(missing_ok=True)
+
     def _open(self) -> None:
         if not (self.folder / "job.json").is_file():
             self.folder.mkdir(parents=True, exist_ok=True)
@@ -416,6 +422,8 @@ def run_shards(tasks: list[ShardTask], cluster: ClusterConfig | None = None, *,
     def begin() -> None:
         if store is not None and not keep:
             store.start()
+        elif keep:
+            store.tidy()
         if progress is not None:
             progress(done, total)
 
