@@ -158,7 +158,7 @@ def test_avoid_trials_cut_into_shards_are_the_same_trials(tmp_path):
 
 # ------------------------------------------------------------------ the parts
 def test_the_store_writes_arrays_and_data_and_reads_them_back(tmp_path):
-    s = C.ShardStore(tmp_path / "s", {"job": "t"}, "f0")
+    s = C.ShardStore(tmp_path / "s", {"job": "t"}, b"f0")
     assert not s.kept(resume=True)  # nothing there yet
     s.start()
     value = {"a": np.arange(5.0), "b": [1, 2.5, "x", None, True], "c": {"d": np.int64(3)},
@@ -173,12 +173,12 @@ def test_the_store_writes_arrays_and_data_and_reads_them_back(tmp_path):
     assert not list((tmp_path / "s").glob(".*"))  # no temporary file left
     with pytest.raises(ConfigError, match="may not hold"):
         s.save("k.0002", {"__array__": 1})
-    assert C.ShardStore(tmp_path / "s", {"job": "t"}, "f0").kept(resume=True)
+    assert C.ShardStore(tmp_path / "s", {"job": "t"}, b"f0").kept(resume=True)
     (tmp_path / "s" / "k.0003.npz").write_bytes(b"not a zip")  # a damaged file
     with pytest.raises(ConfigError, match=r"k\.0003\.npz: unreadable .*remove it"):
         s.load("k.0003")
     with pytest.raises(ConfigError, match="another job"):
-        C.ShardStore(tmp_path / "s", {"job": "u"}, "f1").kept(resume=True)
+        C.ShardStore(tmp_path / "s", {"job": "u"}, b"f1").kept(resume=True)
 
 
 @pytest.mark.parametrize("kwargs, field", [

@@ -268,7 +268,7 @@ _RUN_FLAGS = ("resume", "overwrite", "override", "checkpoint_every_s")  # a run'
 def _sweep(sweep_file, out, address, as_json) -> None:
     """``train ppo --sweep``: check the file, Ray and torch, then run every trial."""
     from agiletrack.cli.options import cluster_config
-    from agiletrack.learning.sweep import check_out, load_sweep, run_sweep
+    from agiletrack.learning.sweep import check_out, load_sweep, run_sweep, table
     from agiletrack.learning.train import require_torch
     sweep = load_sweep(sweep_file)
     check_out(out)
@@ -280,13 +280,6 @@ def _sweep(sweep_file, out, address, as_json) -> None:
     if as_json:
         emit_json(doc)
         return
-    names = list(doc["space"])
-    print_table(f"training sweep ({doc['search']}): best validation per trial", [
-        ["trial", *names, "score", "x [cm]", "y [cm]", "crash/OOB"],
-        *[[r["trial"] + (" *" if r["trial"] == doc["best"] else ""),
-           *[str(r[n]) for n in names],
-           *(["failed", "-", "-", "-"] if r["error"] is not None else
-             [f"{r['score']:.2f}", f"{r['x_cm']:.2f}", f"{r['y_cm']:.2f}",
-              f"{r['crashed']}/{r['out_of_bounds']}"])] for r in doc["trials"]]])
+    print_table(f"training sweep ({doc['search']}): best validation per trial", table(doc))
     click.echo(f"best trial {doc['best']}: its policy is {doc['best_policy']} (fly it with "
                f"--policy); wrote sweep.json, summary.md, trials/ in {out}")

@@ -139,17 +139,17 @@ def resume_note(cluster: dict) -> str:
             f"the report folder, {cluster['ran']} run")
 
 
-def run_columns():
-    """The columns of a sharded job's bar: done / total runs, runs per second, ETA."""
+def run_columns(unit: str = "runs"):
+    """The columns of a sharded job's bar: done / total ``unit``, per second, ETA."""
     from rich.progress import BarColumn, ProgressColumn, TextColumn, TimeRemainingColumn
     from rich.text import Text
 
     class Rate(ProgressColumn):
         def render(self, task):
-            return Text("" if task.speed is None else f"{task.speed:,.1f} runs/s")
+            return Text("" if task.speed is None else f"{task.speed:,.1f} {unit}/s")
 
     return (TextColumn("{task.description}"), BarColumn(),
-            TextColumn("{task.completed:,.0f}/{task.total:,.0f} runs"), Rate(),
+            TextColumn(f"{{task.completed:,.0f}}/{{task.total:,.0f}} {unit}"), Rate(),
             TimeRemainingColumn())
 
 

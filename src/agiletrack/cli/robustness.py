@@ -70,11 +70,11 @@ def robustness(controllers, n, seed, vehicle, firmware, perturbations, out, no_f
 
     from agiletrack.cli.output import console, resume_note, run_columns, runs_bar
     from agiletrack.core._io import report_folder
+    from agiletrack.experiments.cluster import SHARD_FOLDER
     from agiletrack.experiments.robustness import (
         DEFAULT_TRACKERS,
         REALISTIC_ROW,
         REPORT_FILES,
-        SHARD_FOLDER,
         run_robustness,
         tables,
         write_report,

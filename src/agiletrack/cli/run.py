@@ -176,11 +176,11 @@ def compare(controllers, n, seed, out, mass_scale, drag_scale, policy, suite, fi
     from agiletrack.cli.output import console
     from agiletrack.control import CONTROLLERS, POLICY_TRACKERS
     from agiletrack.core._io import report_folder
+    from agiletrack.experiments.cluster import SHARD_FOLDER
     from agiletrack.experiments.report import (
         DEFAULT_N,
         LARGE_COMPARISON_N,
         REPORT_FILES,
-        SHARD_FOLDER,
         comparison_estimate,
         run_comparison,
     )

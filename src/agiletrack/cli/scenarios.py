@@ -26,7 +26,15 @@ from agiletrack.cli.options import (
     vehicle_model,
     vehicle_option,
 )
-from agiletrack.cli.output import LazyProgress, OutputPath, emit_json, print_table, resume_note
+from agiletrack.cli.output import (
+    LazyProgress,
+    OutputPath,
+    emit_json,
+    print_table,
+    resume_note,
+    run_columns,
+    runs_bar,
+)
 
 SWARM_FILES = ("report.json", "top_view.png", "xyz.png")  # what a report folder holds
 AVOID_FILES = ("report.json", "avoid.png", "avoid_trials.png")
@@ -140,13 +148,12 @@ def avoid(trials, controller, density, seed, out, show, html_file, vehicle, firm
     """Collision avoidance through a random obstacle field with a 1 m, 20 deg sensor (§3.2.1)."""
     from pathlib import Path
 
-    from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
-
     from agiletrack.cli.output import console
     from agiletrack.control import make_controller
     from agiletrack.core._io import report_folder, write_text
     from agiletrack.experiments import figures as plots
-    from agiletrack.experiments.avoid import SHARD_FOLDER, AvoidConfig, run_trials
+    from agiletrack.experiments.avoid import AvoidConfig, run_trials
+    from agiletrack.experiments.cluster import SHARD_FOLDER
     check_seed(seed)
     if show is not None and not seed <= show < seed + trials:
         raise click.BadParameter(f"must be a trial's seed, {seed}..{seed + trials - 1}, got "
@@ -157,14 +164,8 @@ def avoid(trials, controller, density, seed, out, show, html_file, vehicle, firm
     belief = vehicle_model(vehicle)
     cluster = cluster_config(backend, address, shard_runs)
     with report_folder(out, AVOID_FILES, keep=(SHARD_FOLDER,)) as tmp:
-        with LazyProgress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn(),
-                          console=console(), transient=True) as bars:
-            tasks = []
-
-            def progress(done, total):
-                if not tasks:
-                    tasks.append(bars.bar.add_task(f"avoid x {trials} trials", total=trials))
-                bars.bar.update(tasks[0], completed=done)
+        with LazyProgress(*run_columns("trials"), console=console(), transient=True) as bars:
+            progress = runs_bar(bars, f"avoid x {trials} trials")
             doc = run_trials(lambda: make_controller(controller, model_params=belief), trials,
                              cfg,
                              first_seed=seed, progress=progress, sim_config=sim_config,

@@ -496,17 +496,15 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
 
 
 def _trials_shard(payload, progress=None) -> dict:
-    """Trials of seeds ``seeds`` (one shard of :func:`run_trials`)."""
-    factory, config, seeds, sim_config, record = payload
+    """Trials of seeds ``seeds`` in their fields (one shard of :func:`run_trials`)."""
+    factory, config, seeds, fields, sim_config, record = payload
     runs = []
-    for j, s in enumerate(seeds):
-        runs.append(run_trial(factory(), config, s, sim_config=sim_config, record=record))
+    for j, (s, f) in enumerate(zip(seeds, fields, strict=True)):
+        runs.append(run_trial(factory(), config, s, obstacles=f, sim_config=sim_config,
+                              record=record))
         if progress is not None:
             progress((j + 1) / len(seeds))
     return {"runs": runs}
-
-
-SHARD_FOLDER = "shards"  # a report folder's finished shards (run_trials's ``store``)
 
 
 def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfig(),  # noqa: PLR0913
@@ -525,32 +523,27 @@ def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfi
     ``progress(done, trials)`` counts trials."""
     import pickle
 
-    from agiletrack.experiments.cluster import (
-        LOCAL,
-        ShardStore,
-        ShardTask,
-        job_fingerprint,
-        run_shards,
-        split_runs,
-    )
+    from agiletrack.experiments.cluster import LOCAL, ShardStore, ShardTask, run_shards, split_runs
     if not isinstance(trials, (int, np.integer)) or trials < 1:
         raise ConfigError(f"run_trials.trials: must be a positive integer, got {trials!r}")
-    for i in range(int(trials)):  # every field can be made: refused before any flight
-        check_field(make_field(config, first_seed + i), config)
+    # every field made and checked before any flight (each trial flies the one made here)
+    fields = [make_field(config, first_seed + i) for i in range(int(trials))]
+    for f in fields:
+        check_field(f, config)
     cluster = cluster if cluster is not None else LOCAL
     cfg = sim_config if sim_config is not None else SimConfig()
     cuts = split_runs(int(trials), cluster.shard_size(int(trials)))
     tasks = [ShardTask(f"trials.{j:04d}", _trials_shard,
-                       (controller_factory, config, [first_seed + i for i in s], sim_config,
-                        record), len(s)) for j, s in enumerate(cuts)]
+                       (controller_factory, config, [first_seed + i for i in s],
+                        fields[s.start:s.stop], sim_config, record), len(s))
+             for j, s in enumerate(cuts)]
     shard_store = None
     if store is not None:
         what = {"job": "avoid", "trials": int(trials), "first_seed": first_seed,
                 "vehicle": cfg.params.vehicle.value, "firmware": cfg.firmware.name.value,
                 "record": bool(record), "shard_runs": cluster.shard_runs}
-        shard_store = ShardStore(store, what, job_fingerprint(
-            what, repr(config).encode(), repr(cfg).encode(),
-            pickle.dumps(controller_factory())))
+        shard_store = ShardStore(store, what, repr(config).encode(), repr(cfg).encode(),
+                                 pickle.dumps(controller_factory()))
     ran = run_shards(tasks, cluster, store=shard_store, resume=resume, progress=progress)
     runs = [r for res in ran.results for r in res["runs"]]
     succ = [r["success"] for r in runs]
@@ -558,12 +551,10 @@ def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfi
     # every call of every trial, pooled (and dropped from the per-trial reports)
     wall = np.concatenate([r.pop("planner_calls_ms") for r in runs])
     cpu = np.concatenate([r.pop("planner_calls_cpu_ms") for r in runs])
-    sim_config = sim_config if sim_config is not None else SimConfig()
-    plant = sim_config.plant
     return {"trials": trials, "first_seed": first_seed,
-            "vehicle": sim_config.params.vehicle.value,
-            "firmware": sim_config.firmware.name.value,
-            "plant": plant_record(plant),
+            "vehicle": cfg.params.vehicle.value,
+            "firmware": cfg.firmware.name.value,
+            "plant": plant_record(cfg.plant),
             "success_rate": float(np.mean(succ)),
             "collisions": int(sum(r["collided"] for r in runs)),
             "crashes": int(sum(r["crashed"] for r in runs)),

@@ -57,12 +57,14 @@ class Backend(enum.Enum):
 
 BACKEND_NAMES = tuple(b.value for b in Backend)
 #: runs per shard on Ray when none is given: measured on our 2-core machine
-#: (docs/cluster.md#shard-size): per-task overhead ~ ms, per-step Python overhead of a
-#: small batch is what a shard pays; 100 runs keep it within a few per cent
+#: (docs/cluster.md#shard-size-and-scaling): a Ray task costs 0.6 ms, a shard's pass over
+#: the control steps about 0.4 s; 100 runs cost 1.09-1.26x one batch, and give tens of
+#: workers enough shards
 DEFAULT_RAY_SHARD_RUNS = 100
 CONNECT_TIMEOUT_S = 5.0  # decision: a head that does not answer a TCP connect in 5 s is down
 PROBE_TIMEOUT_S = 120.0  # a node's first import of agiletrack (numba cache loads included)
 RAY_DEFAULT_PORT = 6379
+SHARD_FOLDER = "shards"  # a report folder's finished shards (the ``store`` of a job)
 #: what a node must import before it is given a shard: every job's module (and so numba,
 #: scipy and the trackers)
 PROBE_IMPORTS = ("agiletrack.experiments.report", "agiletrack.experiments.robustness",
@@ -240,8 +242,7 @@ def _decode(obj, arrays):
 
 
 def job_fingerprint(description: dict, *parts: bytes) -> str:
-    """sha256 of a job: its description (JSON) and any bytes that decide its results
-    (a pickled controller, a configuration's repr)."""
+    """sha256 of a job: its description (JSON) and any bytes that decide its results."""
     h = hashlib.sha256(json.dumps(description, sort_keys=True, default=str).encode())
     for p in parts:
         h.update(hashlib.sha256(p).digest())
@@ -253,16 +254,19 @@ class ShardStore:
     fingerprint) and one ``<key>.npz`` per shard (arrays, the rest as JSON, and pickled
     only what is not data), each written to a temporary file and renamed.
 
-    The description gains the store's format and agiletrack's version (a shard of
-    another version may hold other bits), and :func:`run_shards` adds the job's cut
-    (:meth:`bind`): a shard is kept only by the same job cut the same way."""
+    The fingerprint is over the description (JSON, shown in a refusal) and ``inputs``,
+    the bytes of whatever else decides the results (a pickled controller, a
+    configuration's repr). The description gains the store's format and agiletrack's
+    version (a shard of another version may hold other bits), and :func:`run_shards`
+    adds the job's cut (:meth:`bind`): a shard is kept only by the same job cut the
+    same way."""
 
-    def __init__(self, folder, description: dict, fingerprint: str):
+    def __init__(self, folder, description: dict, *inputs: bytes):
         import agiletrack
         self.folder = Path(folder)
         self.description = {**description, "format": STORE_FORMAT,
                             "agiletrack": agiletrack.__version__}
-        self.fingerprint = job_fingerprint(self.description, fingerprint.encode())
+        self.fingerprint = job_fingerprint(self.description, *inputs)
 
     def bind(self, tasks) -> None:
         """Make the cut part of the job: every shard's key and number of runs."""
@@ -350,7 +354,7 @@ def _run_one(fn, payload, progress=None) -> dict:
     t0 = time.perf_counter()
     result = fn(payload, progress)
     return {"result": result, "seconds": time.perf_counter() - t0,
-            "host": socket.gethostname(), "pid": os.getpid()}
+            "host": socket.gethostname()}
 
 
 def _ray_task(fn, payload) -> dict:
@@ -367,13 +371,11 @@ def _probe(imports=PROBE_IMPORTS) -> dict:
     """What a node answers before the job: its host and agiletrack's version, once it
     has imported what a shard needs (numba, scipy: a node missing one is named)."""
     import importlib
-    import sys
 
     import agiletrack
     for name in imports:
         importlib.import_module(name)
-    return {"host": socket.gethostname(), "version": agiletrack.__version__,
-            "python": sys.version.split()[0]}
+    return {"host": socket.gethostname(), "version": agiletrack.__version__}
 
 
 def run_shards(tasks: list[ShardTask], cluster: ClusterConfig | None = None, *,
@@ -440,7 +442,7 @@ def run_shards(tasks: list[ShardTask], cluster: ClusterConfig | None = None, *,
     else:
         with ray_session(cluster) as ray:
             begin()
-            _run_on_ray(ray, [tasks[i] for i in todo], todo, cluster, finish)
+            _run_on_ray(ray, tasks, todo, cluster, finish)
     out.wall_s = time.perf_counter() - t0
     return out
 
@@ -552,10 +554,12 @@ def _check_nodes(ray, imports=PROBE_IMPORTS) -> None:
                                "install the same version on every node")
 
 
-def _run_on_ray(ray, tasks, index, cluster: ClusterConfig, finish) -> None:
+def _run_on_ray(ray, tasks, todo, cluster: ClusterConfig, finish) -> None:
+    """Tasks ``todo`` (indices of ``tasks``) as Ray tasks; ``finish(i, answer)`` as each
+    completes, in any order."""
     remote = ray.remote(num_cpus=1, max_retries=cluster.max_retries,
                         retry_exceptions=False)(_ray_task)
-    pending = {remote.remote(t.fn, t.payload): i for t, i in zip(tasks, index, strict=True)}
+    pending = {remote.remote(tasks[i].fn, tasks[i].payload): i for i in todo}
     try:
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)

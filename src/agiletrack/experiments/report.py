@@ -19,7 +19,6 @@ from agiletrack.experiments.cluster import (
     ClusterConfig,
     ShardStore,
     ShardTask,
-    job_fingerprint,
     run_shards,
     split_runs,
 )
@@ -146,9 +145,6 @@ def _compare_shard(payload, progress=None) -> dict:
     return r.to_data()
 
 
-SHARD_FOLDER = "shards"  # a report folder's finished shards (run_comparison's ``store``)
-
-
 def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # noqa: PLR0913
                    config: SimConfig | None = None, progress=None,
                    controller_options: dict | None = None, suite: str = "thesis",
@@ -215,8 +211,8 @@ def run_comparison(controllers, n: int = DEFAULT_N, seed: int = 0, out=None,  # 
                 "vehicle": cfg.params.vehicle.value, "firmware": cfg.firmware.name.value,
                 "plant": plant_record(cfg.plant, seed), "shard_runs": cluster.shard_runs,
                 "figure_run": rep}
-        shard_store = ShardStore(store, what, job_fingerprint(
-            what, repr(cfg).encode(), *[pickle.dumps(c) for c in ctrls]))
+        shard_store = ShardStore(store, what, repr(cfg).encode(),
+                                 *[pickle.dumps(c) for c in ctrls])
     ran = run_shards(tasks, cluster, store=shard_store, resume=resume, progress=progress)
     results, k = {}, 0
     for name in names:

@@ -48,7 +48,6 @@ from agiletrack.experiments.cluster import (
     ClusterConfig,
     ShardStore,
     ShardTask,
-    job_fingerprint,
     run_shards,
     split_runs,
 )
@@ -63,7 +62,6 @@ DEFAULT_TRACKERS = ("pid", "lqr", "lqi", "geometric", "cem", "ppo")
 DEFAULT_N = 100
 SPAN_GROUPS = 2  # batches per plant group, by trajectory duration (see module doc)
 REALISTIC_ROW = "realistic"
-SHARD_FOLDER = "shards"  # a report folder's finished shards (run_robustness's ``store``)
 METRIC_KEYS = ("pos_cm", "x_cm", "y_cm", "z_cm")
 
 
@@ -282,7 +280,7 @@ def run_robustness(trackers=DEFAULT_TRACKERS, n_runs: int = DEFAULT_N, seed: int
     cluster = cluster if cluster is not None else LOCAL
 
     # the batches (a group of blocks over a span of runs), each cut into shards
-    batches = []  # (tracker, keys, span, slice of the batch's vehicles)
+    batches = []  # per shard: (tracker, keys, each vehicle's block index, each one's run)
     tasks = []
     for name, ctrl in ctrls.items():
         for g, keys in enumerate(groups.values()):
@@ -290,8 +288,11 @@ def run_robustness(trackers=DEFAULT_TRACKERS, n_runs: int = DEFAULT_N, seed: int
             for j, s in enumerate(spans):
                 draw = PlantDraw.concat([draws[k].take(s) for k in keys])
                 batch = [trajs[i] for i in s] * len(keys)
+                block_of = np.repeat(np.arange(len(keys)), s.size)  # vehicle v: block, run
+                run_of = np.tile(s, len(keys))
                 for c, cut in enumerate(split_runs(len(batch), cluster.shard_size(len(batch)))):
-                    batches.append((name, keys, s, cut))
+                    batches.append((name, keys, block_of[cut.start:cut.stop],
+                                    run_of[cut.start:cut.stop]))
                     payload = (ctrl, batch[cut.start:cut.stop], config, seed, draw.take(cut))
                     tasks.append(ShardTask(f"{name}.{g:02d}.{j:02d}.{c:04d}", _shard, payload,
                                            len(cut)))
@@ -301,27 +302,24 @@ def run_robustness(trackers=DEFAULT_TRACKERS, n_runs: int = DEFAULT_N, seed: int
         what = {"job": "robustness", "trackers": names, "n_runs": n_runs, "seed": seed,
                 "vehicle": base.params.vehicle.value, "firmware": base.firmware.name.value,
                 "blocks": list(blocks), "shard_runs": cluster.shard_runs}
-        shard_store = ShardStore(store, what, job_fingerprint(
-            what, repr(base).encode(), repr(blocks).encode(),
+        shard_store = ShardStore(
+            store, what, repr(base).encode(), repr(blocks).encode(),
             # the trajectories as their files (a pickle would hold their evaluation caches)
             *[trajectory_text(t, "bspline").encode() for t in trajs],
-            *[pickle.dumps(c) for c in ctrls.values()]))
+            *[pickle.dumps(c) for c in ctrls.values()])
     ran = run_shards(tasks, cluster, store=shard_store, resume=resume, progress=progress)
 
     out = {name: {key: {"pos": np.empty(n_runs), "xyz": np.empty((n_runs, 3)),
                         "crashed": np.empty(n_runs, bool), "oob": np.empty(n_runs, bool)}
                   for key in blocks} for name in names}
     wall = dict.fromkeys(names, 0.0)
-    for (name, keys, s, cut), res, sec in zip(batches, ran.results, ran.seconds, strict=True):
+    for (name, keys, block_of, run_of), res, sec in zip(batches, ran.results, ran.seconds,
+                                                        strict=True):
         wall[name] += 0.0 if sec is None else sec
-        for b, key in enumerate(keys):  # vehicle v of the batch: block v // |s|, run s[v % |s|]
-            v = np.arange(b * s.size, (b + 1) * s.size)
-            mine = (v >= cut.start) & (v < cut.stop)
-            if not mine.any():
-                continue
-            runs, local = s[v[mine] - b * s.size], v[mine] - cut.start
+        for b, key in enumerate(keys):
+            mine = block_of == b
             for field_name in ("pos", "xyz", "crashed", "oob"):
-                out[name][key][field_name][runs] = np.asarray(res[field_name])[local]
+                out[name][key][field_name][run_of[mine]] = np.asarray(res[field_name])[mine]
     per_run = {name: {k: _metrics(o["pos"], o["xyz"], o["crashed"], o["oob"])
                       for k, o in out[name].items()} for name in names}
 

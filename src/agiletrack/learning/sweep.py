@@ -344,7 +344,8 @@ def _fit(tune, sweep: Sweep, space: dict, search_alg, out: Path) -> list[dict]:
     return rows
 
 
-def summary_markdown(doc: dict) -> str:
+def table(doc: dict) -> list[list[str]]:
+    """The sweep's table, one row per trial (``summary.md``, the command line's)."""
     names = list(doc["space"])
     head = ["trial", *names, "score", "x [cm]", "y [cm]", "crashed / OOB", "best at step",
             "wall [s]"]
@@ -358,6 +359,10 @@ def summary_markdown(doc: dict) -> str:
         body.append([*cells, f"{r['score']:.2f}", f"{r['x_cm']:.2f}", f"{r['y_cm']:.2f}",
                      f"{r['crashed']} / {r['out_of_bounds']}", f"{r['best_steps']:,}",
                      f"{r['wall_s']:.0f}"])
+    return [head, *body]
+
+
+def summary_markdown(doc: dict) -> str:
     return (f"# agiletrack training sweep: {doc['search']}, {len(doc['trials'])} trials\n\n"
             "Score: the best validation's x + y RMS [cm], plus 100 per crashed or "
-            "out-of-bounds run (lower is better).\n\n" + markdown_table([head, *body]))
+            "out-of-bounds run (lower is better).\n\n" + markdown_table(table(doc)))
