@@ -36,6 +36,45 @@ ENVELOPE = "agiletrack.hardware.fly:SafetyEnvelope"
 OPTIONS = "agiletrack.hardware.fly:FlightOptions"
 
 
+def _check_mission_flags(swarm, avoiding, uri, uris, traj_file, bodies, avoid_file,
+                         obstacle_bodies, mocap, goal) -> None:
+    """Which mission: one trajectory (--uri, --trajectory), the pass (--swarm, --uris)
+    or the avoidance (--uri, --avoid or --obstacle-bodies); each flag with its mission."""
+    def bad(text, hint):
+        raise click.BadParameter(text, param_hint=hint)
+    if swarm and avoiding:
+        bad("fly one mission: --swarm or the avoidance, not both", "--swarm")
+    if swarm:
+        if uris is None:
+            bad("--swarm needs --uris URI,URI,...", "--uris")
+        for flag, v in (("--uri", uri), ("--trajectory", traj_file)):
+            if v is not None:
+                bad("not with --swarm (the plan is swarm's; the vehicles are --uris)", flag)
+        if bodies is not None and mocap is None:
+            bad("--bodies needs --mocap TYPE:HOST", "--bodies")
+        if mocap is not None and bodies is None:
+            bad("--swarm with --mocap needs --bodies NAME,NAME,... (one per URI)", "--bodies")
+    else:
+        for flag, v in (("--uris", uris), ("--bodies", bodies)):
+            if v is not None:
+                bad("only with --swarm", flag)
+        if uri is None:
+            bad("missing: the vehicle's URI", "--uri")
+    if avoiding:
+        if traj_file is not None:
+            bad("not with --avoid (the trajectory is re-planned from the obstacles)",
+                "--trajectory")
+        if avoid_file is not None and obstacle_bodies is not None:
+            bad("the obstacles come from --avoid FILE or --obstacle-bodies, not both",
+                "--obstacle-bodies")
+        if obstacle_bodies is not None and mocap is None:
+            bad("--obstacle-bodies needs --mocap TYPE:HOST", "--obstacle-bodies")
+    elif goal is not None:
+        bad("only with --avoid or --obstacle-bodies", "--goal")
+    if not swarm and not avoiding and traj_file is None:
+        bad("missing: the trajectory to fly (or --swarm, or --avoid FILE)", "--trajectory")
+
+
 def firmware_line(preset) -> str:
     """A preset in one line: ``current (2026.08, commit 54f31e24)``."""
     return f"{preset.name.value} ({preset.tag.replace(' (', ', ').removesuffix(')')})"
@@ -68,6 +107,18 @@ def _coordinates(value: str, n: int, what: str, hint: str):
         help="x,y [m] of vehicle 0 on the ground; vehicle i is SPACING further along +y.")
 @option("--spacing-m", type=float, default=LibraryDefault(f"{SITL}.spacing_m"),
         show_default=True)
+@click.option("--layout", type=click.Choice(["line", "swarm"]), default="line",
+              show_default=True,
+              help="line: from --start, SPACING apart along +y; swarm: below the starts of "
+                   "`agiletrack swarm --n N --seed LAYOUT_SEED --meeting-point P` (for fly "
+                   "--swarm).")
+@click.option("--layout-seed", type=int, default=0, show_default=True,
+              help="With --layout swarm: swarm's --seed.")
+@click.option("--meeting-point", type=str, default="2,2,1", show_default=True,
+              help="With --layout swarm: swarm's --meeting-point, X,Y,Z [m].")
+@click.option("--obstacles", "obstacles_file", type=str, default=None,
+              help="Obstacle file (fly --avoid's; docs/spec.md): a vehicle touching a "
+                   "cylinder is a collision event, counted in the summary.")
 @vehicle_option(help_text="The virtual vehicles: cf21 or cf21-brushless (that one needs "
                           "arming: fly arms it). Pass the same --vehicle to fly.")
 @firmware_option(help_text="Firmware preset the virtual vehicles run: their attitude stack and "
@@ -94,7 +145,8 @@ def _coordinates(value: str, n: int, what: str, hint: str):
         help="Seed of the plant's draw per vehicle and of its sensing noise (with --plant "
              "or --domain).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON document.")
-def sitl(port, host, n, start_xy, spacing_m, vehicle, firmware, duration_s, pose_loss_after_s,
+def sitl(port, host, n, start_xy, spacing_m, layout, layout_seed, meeting_point,
+         obstacles_file, vehicle, firmware, duration_s, pose_loss_after_s,
          pose_offset_after_s, pose_offset_m, summary_file, log_file, plant_file, domain, seed,
          as_json):
     """Virtual Crazyflies that cflib connects to over UDP (udp://HOST:PORT), in real time."""
@@ -117,6 +169,16 @@ def sitl(port, host, n, start_xy, spacing_m, vehicle, firmware, duration_s, pose
                                  param_hint="--spacing-m")
     check_seed(seed)
     config = vehicle_config(vehicle, firmware, plant=plant_choice(plant_file, domain))
+    ground = None
+    if layout == "swarm":
+        from agiletrack.experiments.swarm import make_scenario
+        check_seed(layout_seed, "--layout-seed")
+        point = _coordinates(meeting_point, 3, "X,Y,Z", "--meeting-point")
+        ground = make_scenario(n, point, seed=layout_seed).starts_m[:, :2]
+    obstacles = None
+    if obstacles_file is not None:
+        from agiletrack.experiments.avoid import load_obstacles
+        obstacles = load_obstacles(obstacles_file).field
     out = sys.stderr if as_json else sys.stdout
 
     def say(text):
@@ -132,7 +194,7 @@ def sitl(port, host, n, start_xy, spacing_m, vehicle, firmware, duration_s, pose
                             config=config, seed=seed,
                             pose_loss_after_s=pose_loss_after_s,
                             pose_offset_after_s=pose_offset_after_s, pose_offset_m=offset,
-                            log=log_file is not None,
+                            log=log_file is not None, ground_xy_m=ground, obstacles=obstacles,
                             on_event=lambda i, t, text: say(f"t={t:8.3f} s  vehicle {i}: {text}"))
     stop = []
 
@@ -144,8 +206,13 @@ def sitl(port, host, n, start_xy, spacing_m, vehicle, firmware, duration_s, pose
         say(f"firmware: {firmware_line(srv.config.firmware)}")
         if not srv.config.plant.nominal:
             say(f"plant: {srv.config.plant.name} (seed {seed}; 'plant' in the summary)")
+        if obstacles is not None:
+            say(f"obstacles: {obstacles.centers_m.shape[0]} from {obstacles_file} (vehicle "
+                f"radius {srv.vehicle_radius_m:g} m)")
         for i, u in enumerate(uris):
-            say(f"vehicle {i}: {u} (pose stream: udp port {port + i + POSE_PORT_OFFSET})")
+            at = srv.sim.state[i]
+            say(f"vehicle {i}: {u} (pose stream: udp port {port + i + POSE_PORT_OFFSET}) at "
+                f"({at[0]:.2f}, {at[1]:.2f}) m")
         say("ready")
 
     try:
@@ -168,9 +235,33 @@ def sitl(port, host, n, start_xy, spacing_m, vehicle, firmware, duration_s, pose
 
 
 @click.command()
-@click.option("--uri", required=True,
+@click.option("--uri", default=None,
               help="cflib URI: radio://0/80/2M/E7E7E7E7E7, or udp://127.0.0.1:19850 (sitl).")
-@click.option("--trajectory", "traj_file", required=True, help="Trajectory file (JSON or CSV).")
+@click.option("--trajectory", "traj_file", default=None,
+              help="Trajectory file (JSON or CSV): fly it.")
+@click.option("--swarm", is_flag=True,
+              help="Fly the synchronised pass (swarm's plan from the vehicles' measured "
+                   "starts) with the vehicles of --uris.")
+@click.option("--uris", default=None, help="With --swarm: the vehicles' URIs, comma-separated.")
+@click.option("--bodies", default=None,
+              help="With --swarm and --mocap: their rigid bodies, comma-separated, in "
+                   "--uris' order.")
+@click.option("--meeting-point", type=str, default="2,2,1", show_default=True,
+              help="With --swarm: centre of the 20 cm circle, X,Y,Z [m].")
+@click.option("--min-gap", type=float, default=1.0, show_default=True,
+              help="With --swarm: least time between two passes [s].")
+@click.option("--timing", type=click.Choice(["tracker", "reference"]), default="tracker",
+              show_default=True, help="With --swarm: as swarm's --timing.")
+@click.option("--avoid", "avoid_file", default=None,
+              help="Obstacle file (docs/spec.md): fly avoid's re-planned flight from where "
+                   "the vehicle stands to --goal.")
+@click.option("--obstacle-bodies", default=None,
+              help="With --mocap: obstacles at these rigid bodies, comma-separated (instead "
+                   "of --avoid FILE).")
+@click.option("--obstacle-radius-m", type=float, default=0.05, show_default=True,
+              help="With --obstacle-bodies: the cylinders' radius [m].")
+@click.option("--goal", default=None,
+              help="With --avoid: the goal X,Y [m] (default: the file's goal_m, else 3.5,3.5).")
 @click.option("--controller", type=TRACKER, default="lqi", show_default=True,
               help="Tracker for the trajectory.")
 @click.option("--mocap", default=None,
@@ -221,27 +312,33 @@ def sitl(port, host, n, start_xy, spacing_m, vehicle, firmware, duration_s, pose
               help="Folder for metrics.json and tracking.png (the trajectory leg).")
 @html_option("the whole flight, in the geofence")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thrust_pwm,
+def fly(uri, traj_file, swarm, uris, bodies, meeting_point, min_gap, timing,
+        avoid_file, obstacle_bodies, obstacle_radius_m, goal,
+        controller, mocap, body, geofence, max_tilt_deg, max_thrust_pwm,
         pose_timeout_s, descent_speed_m_s, trip_tilt_deg, max_yawrate_deg_s, hold_s,
         transit_controller, transit_speed_m_s, velocity_tau_s, vehicle, firmware,
         connect_timeout_s,
         dry_run, allow_infeasible, log_file, out, html_file, as_json):
-    """Fly a trajectory on a Crazyflie (or the sitl) through cflib: take off, track, land."""
+    """Fly a trajectory on a Crazyflie (or the sitl) through cflib: take off, track, land.
+
+    With --swarm, several vehicles through the synchronised pass; with --avoid, the
+    avoidance flight through an obstacle field."""
     import signal
     from pathlib import Path
 
     from agiletrack.core._io import write_text
     from agiletrack.core.sim import SimConfig
     from agiletrack.hardware import fly as fl
+    avoiding = avoid_file is not None or obstacle_bodies is not None
+    _check_mission_flags(swarm, avoiding, uri, uris, traj_file, bodies, avoid_file,
+                         obstacle_bodies, mocap, goal)
     # the flight options and the link take these unchecked
     if not (hold_s >= 0 and hold_s < float("inf")):
         raise click.BadParameter(f"must be >= 0, got {hold_s}", param_hint="--hold-s")
     if not (connect_timeout_s > 0 and connect_timeout_s <= MAX_CONNECT_TIMEOUT_S):
         raise click.BadParameter(f"must be in (0, {MAX_CONNECT_TIMEOUT_S:g}] s, got "
                                  f"{connect_timeout_s}", param_hint="--connect-timeout-s")
-    fl.check_uri(uri)
     check_vehicle_firmware(vehicle, firmware)
-    traj, _ = load_checked(traj_file, allow_infeasible, vehicle_model(vehicle))
     env = fl.SafetyEnvelope(geofence=fl.Geofence.parse(geofence), max_tilt_deg=max_tilt_deg,
                             max_thrust_pwm=max_thrust_pwm, pose_timeout_s=pose_timeout_s,
                             descent_speed_m_s=descent_speed_m_s, trip_tilt_deg=trip_tilt_deg,
@@ -254,6 +351,23 @@ def fly(uri, traj_file, controller, mocap, body, geofence, max_tilt_deg, max_thr
                             velocity_tau_s=velocity_tau_s, dry_run=dry_run, firmware=firmware,
                             vehicle=vehicle)
     fl.PoseEstimator(velocity_tau_s)  # validates the time constant
+    if swarm:
+        from agiletrack.cli.missions import fly_swarm_command
+        return fly_swarm_command(
+            uris=uris, bodies=bodies, mocap=mocap, controller=controller, env=env, opts=opts,
+            meeting_point=_coordinates(meeting_point, 3, "X,Y,Z", "--meeting-point"),
+            min_gap=min_gap, timing=timing, connect_timeout_s=connect_timeout_s,
+            log_file=log_file, out=out, html_file=html_file, as_json=as_json)
+    if avoiding:
+        from agiletrack.cli.missions import fly_avoid_command
+        return fly_avoid_command(
+            uri=uri, mocap=mocap, body=body, avoid_file=avoid_file,
+            obstacle_bodies=obstacle_bodies, obstacle_radius_m=obstacle_radius_m,
+            goal=None if goal is None else _coordinates(goal, 2, "X,Y", "--goal"),
+            controller=controller, env=env, opts=opts, connect_timeout_s=connect_timeout_s,
+            log_file=log_file, out=out, html_file=html_file, as_json=as_json)
+    fl.check_uri(uri)
+    traj, _ = load_checked(traj_file, allow_infeasible, vehicle_model(vehicle))
     fl.check_trajectory_in_fence(traj, env.geofence, SimConfig().control_dt_s)
     fl.check_trajectory_yaw_rate(traj, env.max_yawrate_deg_s, SimConfig().control_dt_s)
     err = sys.stderr

@@ -235,11 +235,11 @@ def positive_int(ctx, param, value):
     return value
 
 
-def check_seed(seed: int) -> None:
+def check_seed(seed: int, flag: str = "--seed") -> None:
     """``--seed`` >= 0: ``thesis_trajectory`` refuses a negative seed in words that name
     no field, swarm's and avoid's random generators with numpy's own error."""
     if seed < 0:
-        raise click.BadParameter(f"must be >= 0, got {seed}", param_hint="--seed")
+        raise click.BadParameter(f"must be >= 0, got {seed}", param_hint=flag)
 
 
 def parse_floats(text: str, n: int) -> list[float] | None:

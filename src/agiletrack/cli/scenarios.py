@@ -138,13 +138,16 @@ def swarm(n, controller, meeting_point, seed, min_gap, timing, mass_scale, drag_
               help="The trial (its seed) avoid.png draws; default: the first that failed, "
                    "else the first.")
 @html_option("that trial")
+@click.option("--save-fields", "fields_dir", type=OutputPath(folder=True), default=None,
+              help="Also write every trial's obstacle field to this folder, "
+                   "field-SEED.json (fly --avoid's and sitl --obstacles' file).")
 @vehicle_option
 @firmware_option()
 @plant_options
 @cluster_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-def avoid(trials, controller, density, seed, out, show, html_file, vehicle, firmware,
-          plant_file, domain, backend, address, shard_runs, resume, as_json):
+def avoid(trials, controller, density, seed, out, show, html_file, fields_dir, vehicle,
+          firmware, plant_file, domain, backend, address, shard_runs, resume, as_json):
     """Collision avoidance through a random obstacle field with a 1 m, 20 deg sensor (§3.2.1)."""
     from pathlib import Path
 
@@ -185,6 +188,11 @@ def avoid(trials, controller, density, seed, out, show, html_file, vehicle, firm
     if html_file:
         from agiletrack.experiments.replay import scene_from_avoid, write_replay_html
         write_replay_html(scene_from_avoid(recorded[pick - seed], controller), html_file)
+    if fields_dir is not None:
+        from agiletrack.experiments.avoid import save_obstacles
+        for r in recorded:
+            save_obstacles(Path(fields_dir) / f"field-{r['seed']}.json",
+                           r["recording"]["obstacles"])
     if as_json:
         emit_json(doc)
         return
@@ -205,4 +213,5 @@ def avoid(trials, controller, density, seed, out, show, html_file, vehicle, firm
                f"{doc['planner_cpu_ms_all_max']:.2f} ms CPU")
     outp = Path(out)
     click.echo(f"wrote {outp / 'report.json'}, {outp / 'avoid.png'} (seed {pick}), "
-               f"{outp / 'avoid_trials.png'}" + (f", {html_file}" if html_file else ""))
+               f"{outp / 'avoid_trials.png'}" + (f", {html_file}" if html_file else "")
+               + (f", {trials} fields in {fields_dir}" if fields_dir else ""))

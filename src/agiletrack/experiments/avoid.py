@@ -120,8 +120,30 @@ class AvoidConfig:
 
 @dataclass(frozen=True)
 class ObstacleField:
+    """Vertical cylinders, floor to ceiling: axes ``centers_m`` ``(M, 2)`` [m] (x, y),
+    radius ``radius_m`` [m]; where the radii differ, ``radii_m`` ``(M,)`` holds each one's
+    and ``radius_m`` is the largest (a field read from a file, :func:`load_obstacles`)."""
+
     centers_m: np.ndarray  # (M, 2)
     radius_m: float
+    radii_m: np.ndarray | None = None  # (M,), where the radii differ
+
+    @property
+    def radii(self):
+        """Each obstacle's radius: ``radius_m`` (a float) or ``radii_m`` ``(M,)``."""
+        return self.radius_m if self.radii_m is None else self.radii_m
+
+    def excess_m(self, radius_m: float) -> np.ndarray | None:
+        """Each radius less ``radius_m`` ``(M,)`` (the planner's contact distance is for
+        obstacles of ``radius_m``), or ``None`` where every one is ``radius_m``."""
+        if self.radii_m is None and self.radius_m == radius_m:
+            return None
+        return np.broadcast_to(np.asarray(self.radii, dtype=float),
+                               (self.centers_m.shape[0],)) - radius_m
+
+    def surface_distance_m(self, pos_xy) -> np.ndarray:
+        """Horizontal distance [m] from ``pos_xy`` to each cylinder's surface ``(M,)``."""
+        return np.linalg.norm(self.centers_m - np.asarray(pos_xy, float), axis=1) - self.radii
 
 
 def make_field(config: AvoidConfig, seed: int) -> ObstacleField:
@@ -151,13 +173,22 @@ def make_field(config: AvoidConfig, seed: int) -> ObstacleField:
     return ObstacleField(np.array(pts).reshape(-1, 2), config.obstacle_radius_m)
 
 
-def check_field(obstacles: ObstacleField, config: AvoidConfig) -> None:
-    """Refuse fields whose obstacles cover the start or the goal."""
-    for name, p in (("start", START_M), ("goal", GOAL_M)):
+def check_field(obstacles: ObstacleField, config: AvoidConfig, start_xy=START_M,
+                goal_xy=GOAL_M, source: str = "obstacle field") -> None:
+    """Refuse fields whose obstacles cover the start or the goal (a vehicle there would
+    touch one: closer than ``vehicle_radius_m`` to its surface)."""
+    for name, p in (("start", start_xy), ("goal", goal_xy)):
         if obstacles.centers_m.size:
+            excess = obstacles.excess_m(config.obstacle_radius_m)
             d = np.linalg.norm(obstacles.centers_m - np.asarray(p), axis=1)
-            if np.any(d < config.contact_m):
-                raise ConfigError(f"obstacle field: an obstacle covers the {name} {list(p)} m")
+            if excess is not None:
+                d = d - excess
+            hit = np.flatnonzero(d < config.contact_m)
+            if hit.size:
+                c = obstacles.centers_m[hit[0]]
+                raise ConfigError(f"{source}: obstacle {int(hit[0])} at "
+                                  f"({c[0]:.2f}, {c[1]:.2f}) m covers the {name} "
+                                  f"({float(p[0]):.2f}, {float(p[1]):.2f}) m")
 
 
 def sense(pos_xy, heading_xy, obstacles: ObstacleField, range_m: float, fov_deg: float):
@@ -168,7 +199,7 @@ def sense(pos_xy, heading_xy, obstacles: ObstacleField, range_m: float, fov_deg:
     c = obstacles.centers_m
     if c.size == 0:
         return np.zeros(0, dtype=int)
-    r = obstacles.radius_m
+    r = obstacles.radii
     h = np.asarray(heading_xy, float)
     hn = np.linalg.norm(h)
     if hn < 1e-9:
@@ -187,7 +218,8 @@ def sense(pos_xy, heading_xy, obstacles: ObstacleField, range_m: float, fov_deg:
             if j == i or dist[j] >= dist[i]:
                 continue
             along = rel[j] @ u
-            if along > 0 and np.linalg.norm(rel[j] - along * u) < r:
+            if along > 0 and np.linalg.norm(rel[j] - along * u) < (r if np.ndim(r) == 0
+                                                                   else r[j]):
                 hidden = True
                 break
         if not hidden:
@@ -196,11 +228,12 @@ def sense(pos_xy, heading_xy, obstacles: ObstacleField, range_m: float, fov_deg:
 
 
 def straight_line(config: AvoidConfig, params: CrazyflieParams = CRAZYFLIE,
-                  n_inner: int = 10) -> Trajectory:
-    """Rest-to-rest degree-5 B-spline from start to goal, time-scaled so its peak
-    horizontal acceleration is ``peak_accel_ratio`` of ``a_max(v)``."""
-    a = np.array([*START_M, ALTITUDE_M])
-    b = np.array([*GOAL_M, ALTITUDE_M])
+                  n_inner: int = 10, start_xy=START_M, goal_xy=GOAL_M,
+                  altitude_m: float = ALTITUDE_M) -> Trajectory:
+    """Rest-to-rest degree-5 B-spline from start to goal at ``altitude_m``, time-scaled
+    so its peak horizontal acceleration is ``peak_accel_ratio`` of ``a_max(v)``."""
+    a = np.array([*start_xy, altitude_m], dtype=float)
+    b = np.array([*goal_xy, altitude_m], dtype=float)
     fr = np.r_[np.zeros(3), np.linspace(0, 1, n_inner + 2)[1:-1], np.ones(3)]
     cp = a + fr[:, None] * (b - a)
     n_int = len(cp) - DEGREE - 1
@@ -248,6 +281,9 @@ class Planner:
         p = traj.evaluate(t)[:, 0:2]
         c = self.obstacles.centers_m[list(idx)]
         d = np.linalg.norm(p[:, None, :] - c[None, :, :], axis=2)  # (T, M)
+        excess = self.obstacles.excess_m(self.config.obstacle_radius_m)
+        if excess is not None:  # a larger obstacle is nearer by its extra radius
+            d = d - excess[list(idx)][None, :]
         k = np.unravel_index(int(np.argmin(d)), d.shape)
         self._last_clearance = (t, d.min(axis=1))  # for the re-planner's conflict stretch
         return float(d[k]), float(t[k[0]])
@@ -348,13 +384,16 @@ class Planner:
         tangent = v_c / max(np.linalg.norm(v_c), 1e-9)
         normal = np.array([-tangent[1], tangent[0]])
         near = self.obstacles.centers_m[list(self.known)]
+        excess = self.obstacles.excess_m(c.obstacle_radius_m)
+        # each obstacle's own clearance from its axis: need plus its extra radius
+        need_each = need if excess is None else need + excess[list(self.known)]
         k = int(np.argmin(np.linalg.norm(near - p_c, axis=1)))
         away = -1.0 if (near[k] - p_c) @ normal > 0 else 1.0
         seg_lo, seg_hi = float(sup_lo[movable].min()), float(sup_hi[movable].max())
         t_seg = np.arange(seg_lo, seg_hi, 0.01)
         if not plateau:
             return self._search(spl, movable, w, basis_m(t_seg) @ w, t_seg, normal, away,
-                                near, need, (seg_lo, seg_hi))
+                                near, need_each, (seg_lo, seg_hi))
         # fallback: a plateau over the whole conflict stretch, fitted by the movable
         # control points (least squares), with smooth ramps of window_s on either side
         t, d_t = self._last_clearance  # the reference ahead, as update() checked it
@@ -371,7 +410,7 @@ class Planner:
         g = _plateau(t_seg, lo, t_in, t_out, hi)
         w = np.linalg.lstsq(basis_m(t_seg), g, rcond=None)[0]
         return self._search(spl, movable, w, basis_m(t_seg) @ w, t_seg, normal, away, near,
-                            need, (seg_lo, seg_hi))
+                            need_each, (seg_lo, seg_hi))
 
     def _search(self, spl, movable, w, bump, t_seg, normal, away, near, need,  # noqa: PLR0913
                 window):
@@ -385,13 +424,16 @@ class Planner:
         rel = spl(t_seg)[:, None, 0:2] - near[None, :, :]  # (T, M, 2)
         e0 = np.einsum("tmk,tmk->tm", rel, rel)
         e1 = rel @ normal  # (T, M)
-        ti, mi = np.nonzero(e1 * e1 - e0 + need * need > 0)
+        ti, mi = np.nonzero(e1 * e1 - e0 + need * need > 0)  # need: a float or (M,)
         e0, e1, b = e0[ti, mi], e1[ti, mi], bump[ti]  # (K,): the pairs a move can hit
+        if np.ndim(need):
+            need = need[mi]  # each pair's own
         sizes = np.arange(1, CANDIDATE_STEPS + 1) * c.replan_step_m
         for side in (away, -away):
             off = side * sizes[:, None] * b[None, :]  # (D, K)
             d2 = e0[None] + 2.0 * off * e1[None] + off ** 2
-            ok = d2.min(axis=1, initial=np.inf) >= need * need
+            ok = (d2.min(axis=1, initial=np.inf) >= need * need if np.ndim(need) == 0
+                  else np.all(d2 >= need * need, axis=1))
             clear = np.flatnonzero(ok)
             if clear.size == 0:
                 continue
@@ -428,6 +470,7 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
     sim_config = sim_config if sim_config is not None else SimConfig()
     traj0 = straight_line(config)
     planner = Planner(traj0, obstacles, config)
+    excess = obstacles.excess_m(config.obstacle_radius_m)
     loop = ClosedLoop(controller, sim_config, seed=seed)
     obs = loop.reset([traj0])
     sim = loop.sim
@@ -453,7 +496,10 @@ def run_trial(controller, config: AvoidConfig = AvoidConfig(), seed: int = 0,
         states[k + 1] = x
         refs[k + 1] = tr.evaluate(t + dt)[0]
         if obstacles.centers_m.size:
-            d = np.min(np.linalg.norm(obstacles.centers_m - x[POS_XY], axis=1)) - config.contact_m
+            axis = np.linalg.norm(obstacles.centers_m - x[POS_XY], axis=1)
+            if excess is not None:
+                axis = axis - excess
+            d = np.min(axis) - config.contact_m
             if d < min_clear:
                 min_clear, closest = float(d), k + 1
         if sim.status[0] != ExitStatus.FLYING or k == n_max - 1:
@@ -578,3 +624,132 @@ def run_trials(controller_factory, trials: int, config: AvoidConfig = AvoidConfi
             "median_peak_accel_m_s2": float(np.median([r["peak_accel_m_s2"] for r in runs])),
             "cluster": ran.as_dict(),
             "runs": runs}
+
+
+# ------------------------------------------------------------------ obstacle files
+OBSTACLES_FORMAT = "agiletrack-obstacles"
+OBSTACLES_VERSION = 1
+
+
+class ObstacleFileError(ConfigError):
+    """A bad obstacle file: ``str(err) == f"{source}: {field}: {problem}"``, one line."""
+
+    def __init__(self, source, field: str, problem: str):
+        self.source, self.field, self.problem = str(source), field, problem
+        super().__init__(f"{source}: {field}: {problem}")
+
+    def __reduce__(self):
+        return (type(self), (self.source, self.field, self.problem))
+
+
+@dataclass(frozen=True)
+class ObstacleMap:
+    """An obstacle file's content: the field, and the start and goal it was made for
+    (``None`` where the file names none)."""
+
+    field: ObstacleField
+    start_m: tuple | None = None  # (x, y)
+    goal_m: tuple | None = None  # (x, y)
+    source: str = "<memory>"
+
+
+def obstacles_document(obstacles: ObstacleField, start_m=None, goal_m=None) -> dict:
+    """The obstacle file's JSON document (docs/spec.md#obstacle-files)."""
+    radii = np.broadcast_to(np.asarray(obstacles.radii, dtype=float),
+                            (obstacles.centers_m.shape[0],))
+    doc = {"format": OBSTACLES_FORMAT, "version": OBSTACLES_VERSION,
+           "obstacles": [{"center_m": [float(c[0]), float(c[1])], "radius_m": float(r)}
+                         for c, r in zip(obstacles.centers_m, radii, strict=True)]}
+    if start_m is not None:
+        doc["start_m"] = [float(v) for v in start_m]
+    if goal_m is not None:
+        doc["goal_m"] = [float(v) for v in goal_m]
+    return doc
+
+
+def save_obstacles(path, obstacles: ObstacleField, start_m=START_M, goal_m=GOAL_M) -> None:
+    """Write an obstacle file (atomically)."""
+    import json
+
+    from agiletrack.core._io import write_text
+    write_text(path, json.dumps(obstacles_document(obstacles, start_m, goal_m), indent=1))
+
+
+def _xy(value, source, field) -> tuple:
+    if (not isinstance(value, list) or len(value) != 2
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+            or not all(math.isfinite(v) for v in value)):
+        raise ObstacleFileError(source, field, f"expected [x, y], two finite numbers in "
+                                               f"metres, got {value!r}")
+    return float(value[0]), float(value[1])
+
+
+def parse_obstacles(doc, source: str = "<memory>") -> ObstacleMap:
+    """An obstacle file's document, checked field by field (one line per problem)."""
+    if not isinstance(doc, dict):
+        raise ObstacleFileError(source, "document", "expected a JSON object")
+    if doc.get("format") != OBSTACLES_FORMAT:
+        raise ObstacleFileError(source, "format", f"expected {OBSTACLES_FORMAT!r}, got "
+                                                  f"{doc.get('format')!r}")
+    if doc.get("version") != OBSTACLES_VERSION:
+        raise ObstacleFileError(source, "version", f"this agiletrack reads version "
+                                                   f"{OBSTACLES_VERSION}, got "
+                                                   f"{doc.get('version')!r}")
+    unknown = sorted(set(doc) - {"format", "version", "obstacles", "start_m", "goal_m"})
+    if unknown:
+        raise ObstacleFileError(source, unknown[0], "unknown field (fields: format, version, "
+                                                    "obstacles, start_m, goal_m)")
+    items = doc.get("obstacles")
+    if not isinstance(items, list):
+        raise ObstacleFileError(source, "obstacles", "expected a list of {center_m, radius_m}")
+    centers, radii = [], []
+    for i, o in enumerate(items):
+        where = f"obstacles[{i}]"
+        if not isinstance(o, dict) or set(o) != {"center_m", "radius_m"}:
+            raise ObstacleFileError(source, where, "expected {\"center_m\": [x, y], "
+                                                   "\"radius_m\": r}")
+        centers.append(_xy(o["center_m"], source, f"{where}.center_m"))
+        r = o["radius_m"]
+        if (not isinstance(r, (int, float)) or isinstance(r, bool) or not math.isfinite(r)
+                or not r > 0):
+            raise ObstacleFileError(source, f"{where}.radius_m",
+                                    f"expected a radius > 0 m, got {r!r}")
+        radii.append(float(r))
+    c = np.array(centers, dtype=float).reshape(-1, 2)
+    r = np.array(radii, dtype=float)
+    uniform = r.size == 0 or bool(np.all(r == r[0]))
+    field_ = ObstacleField(c, float(r.max()) if r.size else AvoidConfig().obstacle_radius_m,
+                           None if uniform else r)
+    start = _xy(doc["start_m"], source, "start_m") if "start_m" in doc else None
+    goal = _xy(doc["goal_m"], source, "goal_m") if "goal_m" in doc else None
+    return ObstacleMap(field_, start, goal, str(source))
+
+
+def load_obstacles(path) -> ObstacleMap:
+    """Read an obstacle file (docs/spec.md#obstacle-files)."""
+    import json
+    try:
+        text = open(path, encoding="utf-8").read()  # noqa: SIM115
+    except UnicodeDecodeError:
+        raise ObstacleFileError(path, "file", "not UTF-8 text") from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ObstacleFileError(path, "file", f"not JSON: {e.msg} at line {e.lineno}, "
+                                              f"column {e.colno}") from None
+    return parse_obstacles(doc, str(path))
+
+
+def check_obstacles_in_box(obstacles: ObstacleField, lo_m, hi_m, source: str) -> None:
+    """Every cylinder wholly inside the box's x, y faces."""
+    if not obstacles.centers_m.size:
+        return
+    r = np.broadcast_to(np.asarray(obstacles.radii, dtype=float), (obstacles.centers_m.shape[0],))
+    lo, hi = np.asarray(lo_m, float)[:2], np.asarray(hi_m, float)[:2]
+    out = np.flatnonzero(np.any(obstacles.centers_m - r[:, None] < lo, axis=1)
+                         | np.any(obstacles.centers_m + r[:, None] > hi, axis=1))
+    if out.size:
+        c = obstacles.centers_m[out[0]]
+        raise ConfigError(f"{source}: obstacle {int(out[0])} at ({c[0]:.2f}, {c[1]:.2f}) m, "
+                          f"radius {float(r[out[0]]):.2f} m, is not inside the geofence "
+                          f"x, y {lo.tolist()}..{hi.tolist()} m")

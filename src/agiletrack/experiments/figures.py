@@ -255,8 +255,9 @@ def avoid_figure(trial: dict, path, config=None) -> None:
     fig, ax = plt.subplots(figsize=(7, 6.5))
     obs = rec["obstacles"]
     known = set(rec["known"])
+    radii = np.broadcast_to(np.asarray(obs.radii, dtype=float), (obs.centers_m.shape[0],))
     for i, c in enumerate(obs.centers_m):
-        ax.add_patch(plt.Circle(c, obs.radius_m, color="r", alpha=0.9 if i in known else 0.3,
+        ax.add_patch(plt.Circle(c, radii[i], color="r", alpha=0.9 if i in known else 0.3,
                                 label=None))
     ax.plot([], [], "o", color="r", alpha=0.9, label="obstacle, seen")
     ax.plot([], [], "o", color="r", alpha=0.3, label="obstacle, never seen")
@@ -290,12 +291,17 @@ def avoid_figure(trial: dict, path, config=None) -> None:
     ax.plot(rec["state"][:, X], rec["state"][:, Y], color="orange", lw=1.2, ls="--",
             label="flown")
     ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal",
-           title=f"seed {trial['seed']}: {_outcome(trial)}, "
+           title=f"{_trial_name(trial)}: {_outcome(trial)}, "
            f"min clearance {100 * trial['min_clearance_m']:.0f} cm")
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)
+
+
+def _trial_name(trial: dict) -> str:
+    """A trial's name in a title: ``seed S``, or a flight's own (``name``)."""
+    return trial["name"] if "name" in trial else f"seed {trial['seed']}"
 
 
 def _outcome(trial: dict) -> str:
@@ -319,8 +325,9 @@ def avoid_trials_figure(trials: list[dict], path, max_panels: int = 30) -> None:
     for a, trial in zip(axes.ravel(), shown, strict=False):
         rec = trial["recording"]
         obs = rec["obstacles"]
-        for c in obs.centers_m:
-            a.add_patch(plt.Circle(c, obs.radius_m, color="r", alpha=0.6))
+        radii = np.broadcast_to(np.asarray(obs.radii, dtype=float), (obs.centers_m.shape[0],))
+        for c, r in zip(obs.centers_m, radii, strict=True):
+            a.add_patch(plt.Circle(c, r, color="r", alpha=0.6))
         a.plot(rec["ref_m"][:, 0], rec["ref_m"][:, 1], "-", color="0.45", lw=0.8)
         color = "tab:green" if trial["success"] else "tab:red"
         a.plot(rec["state"][:, X], rec["state"][:, Y], color=color, lw=1.4, ls="--")

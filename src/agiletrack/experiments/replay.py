@@ -176,6 +176,10 @@ def scene_from_swarm(report: dict) -> ReplayScene:
         rings=((f"{M_TO_CM * r:.0f} cm circle", m, r),))
 
 
+def _trial_name(trial: dict) -> str:
+    return trial["name"] if "name" in trial else f"seed {trial['seed']}"
+
+
 def scene_from_avoid(trial: dict, controller: str = "") -> ReplayScene:
     """A scene of one avoidance trial (:func:`agiletrack.experiments.avoid.run_trial`
     with its recording): the flight against its re-planned reference, the obstacles
@@ -194,7 +198,7 @@ def scene_from_avoid(trial: dict, controller: str = "") -> ReplayScene:
                "crashed" if trial["crashed"] else "missed the goal")
     who = f"{controller}, " if controller else ""
     return ReplayScene(
-        title=f"avoid: {who}seed {trial['seed']}, {outcome}",
+        title=f"avoid: {who}{_trial_name(trial)}, {outcome}",
         paths=(ReplayPath(name=controller or "flown", t_s=rec["t_s"], flown_m=flown,
                           yaw_rad=rec["state"][:, PSI],
                           ref_m=rec["ref_m"][:, :3]),),

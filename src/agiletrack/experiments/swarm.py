@@ -124,6 +124,58 @@ def make_scenario(n: int, meeting_point_m=(2.0, 2.0, 1.0), *, radius_min_m: floa
     return SwarmScenario(meeting_point_m=m, trajectories=trajs, starts_m=starts)
 
 
+def scenario_from_ground(ground_xy_m, meeting_point_m=(2.0, 2.0, 1.0), *,
+                         altitude_spread_m: float = 0.5, box_m=THESIS_BOX_M,
+                         params: CrazyflieParams = CRAZYFLIE) -> SwarmScenario:
+    """The pass planned from where the vehicles stand (``fly --swarm``): vehicle ``i``
+    climbs above ``ground_xy_m[i]`` (``(N, 2)``) and flies through the meeting point to
+    the mirrored point, as :func:`make_scenario` plans its own layout.  Altitude layers go
+    by the vehicles' order around the meeting point (the direction of each start from it),
+    so the starts of ``make_scenario(n, ...)`` give back its own scenario, bit for bit.
+
+    Refused (:class:`ConfigError`, naming the vehicle) where no synchronised plan exists:
+    two starts (hence two end points) closer than ``MIN_SEPARATION_M``, a start closer
+    than ``SEPARATION_PLAN_M`` to the meeting point (no pass through it), or a start or
+    end point outside ``box_m`` (``(2, 3)``: low and high corners)."""
+    m = _check_meeting_point(meeting_point_m)
+    g = np.asarray(ground_xy_m, dtype=float)
+    if g.ndim != 2 or g.shape[1] != 2 or not 1 <= g.shape[0] <= MAX_VEHICLES:
+        raise ConfigError(f"start layout: expected 1..{MAX_VEHICLES} positions x, y, got "
+                          f"shape {g.shape}")
+    n = g.shape[0]
+    rel = g - m[:2]
+    for i in range(n):
+        d = float(np.hypot(*rel[i]))
+        if d < SEPARATION_PLAN_M:
+            raise ConfigError(f"start layout: vehicle {i} stands {d:.2f} m from the meeting "
+                              f"point {m[:2].tolist()} (x, y); no pass through it can be "
+                              f"planned closer than {SEPARATION_PLAN_M} m")
+        for j in range(i):
+            dij = float(np.hypot(*(g[i] - g[j])))
+            if dij < MIN_SEPARATION_M:
+                raise ConfigError(f"start layout: vehicles {j} and {i} stand {dij:.2f} m "
+                                  f"apart, less than the separation {MIN_SEPARATION_M} m "
+                                  "(they take off and land side by side)")
+    rank = np.empty(n, dtype=int)
+    rank[np.argsort(np.arctan2(rel[:, 1], rel[:, 0]), kind="stable")] = np.arange(n)
+    k = altitude_levels(n)
+    levels = (np.linspace(-altitude_spread_m, altitude_spread_m, k) if k > 1
+              else np.zeros(1))
+    z = m[2] + levels[rank % k]
+    starts = np.column_stack([g, z])
+    ends = np.column_stack([2 * m[0] - g[:, 0], 2 * m[1] - g[:, 1], z])
+    lo, hi = (np.asarray(b, dtype=float) for b in box_m)
+    for what, pts in (("start", starts), ("end", ends)):
+        for i, p in enumerate(pts):
+            if np.any(p < lo) or np.any(p > hi):
+                raise ConfigError(f"start layout: vehicle {i}'s {what} point "
+                                  f"{np.round(p, 3).tolist()} m lies outside the flight box "
+                                  f"{lo.tolist()}..{hi.tolist()} m (the pass ends at the "
+                                  "start mirrored through the meeting point)")
+    trajs = [path_through(s0, m, e0, params) for s0, e0 in zip(starts, ends, strict=True)]
+    return SwarmScenario(meeting_point_m=m, trajectories=trajs, starts_m=starts)
+
+
 def passing_time(traj: Trajectory, point_m, dt_s: float = 1e-2) -> tuple[float, float]:
     """Time [s] and distance [m] of the trajectory's closest approach to a point
     (sampled, then refined by Brent's method between the neighbouring samples)."""

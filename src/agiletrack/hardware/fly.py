@@ -383,18 +383,29 @@ class MocapPoseSource:
     """A rigid body from the ``motioncapture`` package (VICON, OptiTrack,
     Qualisys, ... as that package names them), read by a background thread.
     The motion-capture frame must be z-up, x and y as the flight's NWU frame,
-    metres.  Time stamps are the arrival times."""
+    metres.  Time stamps are the arrival times.
 
-    def __init__(self, kind: str, host: str, body: str):
+    ``bodies`` (default ``[body]``): every rigid body the flight needs, read from one
+    connection (``fly --swarm --bodies``, ``fly --avoid --obstacle-bodies``);
+    :meth:`open` waits until each has been seen, :meth:`view` is one body's pose
+    source, :meth:`positions` the bodies' newest positions."""
+
+    def __init__(self, kind: str, host: str, body: str, *, bodies=None, flag: str = "--body"):
         self.kind, self.host, self.body = kind, host, body
+        self.bodies = list(bodies) if bodies is not None else [body]
+        self.flag = flag
         self.name = f"{kind} motion capture at {host}"
         self._cond = threading.Condition()
-        self._latest: PoseSample | None = None
+        self._poses: dict[str, PoseSample] = {}
         self._seen: set[str] = set()
         self._error: str | None = None
         self._frames = 0
         self._stop = False
-        self._seq = 0
+        self._seq: dict[str, int] = {}
+
+    @property
+    def _latest(self) -> PoseSample | None:
+        return self._poses.get(self.body)
 
     def _run(self) -> None:
         try:
@@ -418,14 +429,16 @@ class MocapPoseSource:
             with self._cond:
                 self._frames += 1
                 self._seen.update(bodies.keys())
-                rb = bodies.get(self.body)
-                if rb is not None:
+                for name in self.bodies:
+                    rb = bodies.get(name)
+                    if rb is None:
+                        continue
                     q = rb.rotation
                     pos = np.array(rb.position, dtype=float)
                     quat = np.array([q.w, q.x, q.y, q.z], dtype=float)
                     if np.all(np.isfinite(pos)) and np.all(np.isfinite(quat)):
-                        self._seq += 1
-                        self._latest = PoseSample(self._seq, now, pos, quat, now)
+                        seq = self._seq[name] = self._seq.get(name, 0) + 1
+                        self._poses[name] = PoseSample(seq, now, pos, quat, now)
                 self._cond.notify_all()
 
     def open(self, timeout_s: float) -> PoseSample:
@@ -438,7 +451,7 @@ class MocapPoseSource:
         self._thread.start()
         until = time.perf_counter() + timeout_s
         with self._cond:
-            while self._latest is None and self._error is None:
+            while len(self._poses) < len(set(self.bodies)) and self._error is None:
                 remaining = until - time.perf_counter()
                 if remaining <= 0:
                     break
@@ -449,23 +462,35 @@ class MocapPoseSource:
                                    "(types as the motioncapture package names them, e.g. "
                                    "vicon, optitrack, qualisys, vrpn, nokov, motionanalysis)")
                 raise FlyError(f"--mocap: {self.name}: {self._error}")
-            if self._latest is None:
+            missing = [b for b in self.bodies if b not in self._poses]
+            if missing:
                 self._stop = True
                 if self._frames == 0:
                     raise FlyError(f"--mocap: no frames from {self.name} within {timeout_s:g} s")
                 seen = ", ".join(sorted(self._seen)) or "none"
-                raise FlyError(f"--body: rigid body {self.body!r} is not in the frames of "
+                raise FlyError(f"{self.flag}: rigid body {missing[0]!r} is not in the frames of "
                                f"{self.name} (bodies seen: {seen})")
-            return self._latest
+            return self._latest if self._latest is not None else self._poses[self.bodies[0]]
 
-    def wait(self, after_seq: int, until_s: float) -> PoseSample | None:
+    def wait(self, after_seq: int, until_s: float, body: str | None = None) -> PoseSample | None:
+        body = self.body if body is None else body
         with self._cond:
-            while self._latest is None or self._latest.seq <= after_seq:
+            while body not in self._poses or self._poses[body].seq <= after_seq:
                 remaining = until_s - time.perf_counter()
                 if remaining <= 0 or self._error is not None:
                     return None
                 self._cond.wait(remaining)
-            return self._latest
+            return self._poses[body]
+
+    def latest(self, body: str) -> PoseSample:
+        """The newest pose of ``body`` (after :meth:`open`)."""
+        with self._cond:
+            return self._poses[body]
+
+    def view(self, body: str) -> MocapBody:
+        """``body``'s pose source on this connection (its ``close`` leaves the connection
+        open: close this)."""
+        return MocapBody(self, body)
 
     def close(self) -> None:
         """Stop the reader; it must leave the C++ library before the interpreter exits."""
@@ -473,6 +498,23 @@ class MocapPoseSource:
         th = getattr(self, "_thread", None)
         if th is not None:
             th.join(timeout=2.0)
+
+
+class MocapBody:
+    """One rigid body of a :class:`MocapPoseSource` read for several (a pose source)."""
+
+    def __init__(self, rig: MocapPoseSource, body: str):
+        self.rig, self.body = rig, body
+        self.name = f"{rig.name}, body {body!r}"
+
+    def wait(self, after_seq: int, until_s: float) -> PoseSample | None:
+        return self.rig.wait(after_seq, until_s, self.body)
+
+    def latest(self) -> PoseSample:
+        return self.rig.latest(self.body)
+
+    def close(self) -> None:
+        """The connection is the rig's to close."""
 
 
 class PoseEstimator:
@@ -532,8 +574,9 @@ class CflibLink:
     """cflib's ``Crazyflie`` on one URI: connect with a time-out, send setpoints,
     notice a lost link."""
 
-    def __init__(self, uri: str, arm: bool = False):
+    def __init__(self, uri: str, arm: bool = False, flag: str = "--uri"):
         self.uri = uri
+        self.flag = flag  # the option that named the URI, for the messages
         self.arm = bool(arm)  # send cflib's arming request after connecting, disarm at close
         self.lost = threading.Event()
         self.lost_reason = ""
@@ -573,13 +616,13 @@ class CflibLink:
         cf.open_link(self.uri)
         if not done.wait(timeout_s):
             cf.close_link()
-            raise FlyError(f"--uri {self.uri}: no answer within {timeout_s:g} s "
+            raise FlyError(f"{self.flag} {self.uri}: no answer within {timeout_s:g} s "
                            "(vehicle on? radio or address right?)")
         if failure:
             reason = failure[0]
             if "refused" in "".join(failure).lower() or "Error communicating" in reason:
                 reason = "nothing answers there (connection refused)"
-            raise FlyError(f"--uri {self.uri}: cannot connect: {reason}")
+            raise FlyError(f"{self.flag} {self.uri}: cannot connect: {reason}")
         self.cf = cf
         if self.arm:
             self._arming(cf, True)
@@ -600,10 +643,12 @@ class CflibLink:
             self.cf.commander.send_setpoint(roll_deg, pitch_deg, yawrate_deg_s, thrust_pwm)
             self.sent += 1
 
-    def close(self) -> None:
+    def close(self, send_stop: bool = True) -> None:
+        """Stop the motors (commander-generic ``STOP``; not with ``send_stop=False``: a
+        set-up that failed sends nothing) and close the link."""
         if self.cf is not None:
             cf, self.cf = self.cf, None
-            if not self.lost.is_set():
+            if not self.lost.is_set() and send_stop:
                 cf.commander.send_stop_setpoint()
                 if self.arm:
                     self._arming(cf, False)
@@ -617,8 +662,48 @@ class Leg:
     controller_name: str
     traj: object
     n_cycles: int
-    ref: np.ndarray  # (n_cycles, 5, 3)
+    ref: np.ndarray  # (n_cycles, 5, 3); a live leg's: (capacity, 5, 3), the rows flown
     controller: object = None
+    # a live leg (fly --avoid): its reference is re-planned every cycle by this planner
+    # (``update(t_s, pos_xy, vel_xy)``, ``trajectory``), ``extra_cycles`` held after its end
+    live: object = None
+    extra_cycles: int = 0
+
+
+# decision: a stopped tracked segment (the swarm's separation guard) brakes at this
+# deceleration, the blind descent's (g tan 30 deg = 5.7 m/s^2), then holds where it stopped
+BRAKE_TILT_DEG = 30.0
+
+
+def _brake_profile_peak() -> float:
+    """The peak of ``|f''(s)|`` on ``[0, 1]`` for the brake's degree-5 Bezier profile
+    ``f`` (control values ``0, 1/5, 2/5, 1/2, 1/2, 1/2``: unit speed at the start, at rest
+    at ``1/2`` with no acceleration at either end): the brake of speed ``v`` over ``T``
+    peaks at ``v / T`` times this."""
+    from math import comb
+    c = np.array([0.0, 0.2, 0.4, 0.5, 0.5, 0.5])
+    s = np.linspace(0.0, 1.0, 2001)
+    d2 = 20.0 * sum(comb(3, i) * s ** i * (1 - s) ** (3 - i) * (c[i + 2] - 2 * c[i + 1] + c[i])
+                    for i in range(4))
+    return float(np.max(np.abs(d2)))
+
+
+BRAKE_PROFILE_PEAK = _brake_profile_peak()
+
+
+def brake_trajectory(pos_m, vel_m_s, accel_m_s2: float, t0_s: float = 0.0,
+                     yaw_rad: float = 0.0) -> Trajectory:
+    """From ``pos_m`` at ``vel_m_s`` (no acceleration) to rest at
+    ``pos_m + vel_m_s T / 2``, no acceleration there (a degree-5 Bezier: control points
+    ``p, p + vT/5, p + 2vT/5, q, q, q``), over ``T`` such that the deceleration peaks at
+    ``accel_m_s2`` (at least ``TRANSIT_MIN_S / 5``); then it holds there."""
+    p = np.asarray(pos_m, dtype=float)
+    v = np.asarray(vel_m_s, dtype=float)
+    T = max(0.2 * TRANSIT_MIN_S, BRAKE_PROFILE_PEAK * float(np.linalg.norm(v)) / accel_m_s2)
+    q = p + 0.5 * T * v
+    return Trajectory([t0_s] * 6 + [t0_s + T] * 6,
+                      [p, p + 0.2 * T * v, p + 0.4 * T * v, q, q, q], yaw_rad=yaw_rad,
+                      source="<brake>")
 
 
 def min_jerk(a_m, b_m, peak_speed_m_s: float, t0_s: float = 0.0, yaw_rad: float = 0.0):
@@ -634,12 +719,31 @@ def min_jerk(a_m, b_m, peak_speed_m_s: float, t0_s: float = 0.0, yaw_rad: float 
                       source="<leg>")
 
 
-def _leg(name, controller_name, traj, extra_s, dt, config) -> Leg:
-    n = math.floor(traj.duration_s / dt + 1e-9) + 1 + round(extra_s / dt)
+def _span_cycles(traj, dt: float) -> int:
+    """Control cycles of a trajectory's span, its end included."""
+    return math.floor(traj.duration_s / dt + 1e-9) + 1
+
+
+def _leg(name, controller_name, traj, extra_s, dt, config, n_cycles: int | None = None) -> Leg:
+    """A leg flying ``traj`` then holding its end for ``extra_s`` (or ``n_cycles`` in all)."""
+    n = _span_cycles(traj, dt) + round(extra_s / dt) if n_cycles is None else n_cycles
     ref = traj.evaluate_all(traj.t_start_s + np.arange(n) * dt)
     ctrl = make_controller(controller_name, model_params=config.params)
     ctrl.reset(1, config, [traj])
     return Leg(name, controller_name, traj, n, ref, ctrl)
+
+
+def _live_leg(name, controller_name, planner, extra_s, dt, config) -> Leg:
+    """The tracked leg of ``fly --avoid``: ``planner.trajectory`` re-planned every cycle,
+    room for it slowed by ``planner.config.max_slowdown`` in all."""
+    traj = planner.trajectory
+    extra = round(extra_s / dt)
+    slow = float(getattr(planner.config, "max_slowdown", 1.0))
+    capacity = math.floor(traj.duration_s * slow / dt + 1e-9) + 1 + extra
+    leg = _leg(name, controller_name, traj, 0.0, dt, config, n_cycles=capacity)
+    leg.n_cycles = _span_cycles(traj, dt) + extra
+    leg.live, leg.extra_cycles = planner, extra
+    return leg
 
 
 def warm_up(controller_name: str, traj, config, params: CrazyflieParams = CRAZYFLIE) -> None:
@@ -662,9 +766,17 @@ def warm_up(controller_name: str, traj, config, params: CrazyflieParams = CRAZYF
                                           fw), params, fw)
 
 
-def plan_mission(ground_m, traj, controller: str, options: FlightOptions, config) -> list[Leg]:
-    """Take-off, move, trajectory, landing legs (module docstring)."""
+def plan_mission(ground_m, traj, controller: str, options: FlightOptions, config, *,
+                 hold_before_cycles: int | None = None, hold_after_cycles: int | None = None,
+                 planner=None) -> list[Leg]:
+    """Take-off, move, trajectory, landing legs (module docstring).  ``hold_before_cycles``
+    and ``hold_after_cycles`` (default: ``options.hold_s``'s) are the holds before and
+    after the trajectory in control cycles (``fly --swarm`` pads them so that every
+    vehicle's trajectory starts, and its landing begins, in the same cycle); ``planner``
+    makes the trajectory leg live (:func:`_live_leg`, ``fly --avoid``; ``traj`` is then its
+    first reference)."""
     dt = config.control_dt_s
+    after_s = options.hold_s if hold_after_cycles is None else hold_after_cycles * dt
     g = np.asarray(ground_m, dtype=float)
     start = traj.evaluate(traj.t_start_s, 0)[0]
     end = traj.evaluate(traj.t_end_s, 0)[0]
@@ -678,10 +790,15 @@ def plan_mission(ground_m, traj, controller: str, options: FlightOptions, config
     if np.linalg.norm(start - above) > 0.01:
         legs.append(_leg("move", options.transit_controller,
                          min_jerk(above, start, v, yaw_rad=yaw0), 0.0, dt, config))
-    if options.hold_s > 0:  # settle, with no integral wound up in the climb
+    if hold_before_cycles is None and options.hold_s > 0:  # settle, with no integral
         legs.append(_leg("hold", controller, hover_trajectory(start, options.hold_s, yaw0),
-                         0.0, dt, config))
-    legs.append(_leg("track", controller, traj, options.hold_s, dt, config))
+                         0.0, dt, config))  # wound up in the climb
+    elif hold_before_cycles:
+        legs.append(_leg("hold", controller,
+                         hover_trajectory(start, max(hold_before_cycles - 1, 1) * dt, yaw0),
+                         0.0, dt, config, n_cycles=hold_before_cycles))
+    legs.append(_leg("track", controller, traj, after_s, dt, config) if planner is None
+                else _live_leg("track", controller, planner, after_s, dt, config))
     land = np.array([end[0], end[1], g[2] - LAND_BELOW_M])
     legs.append(_leg("land", options.transit_controller, min_jerk(end, land, v, yaw_rad=yaw1),
                      LAND_SETTLE_S, dt, config))
@@ -907,9 +1024,10 @@ class FlightLoop:
     the poses' ``recv_s``, so a test can run the loop on a clock of its own.
     """
 
-    def __init__(self, traj, controller: str, envelope: SafetyEnvelope | None = None,
+    def __init__(self, traj, controller: str, envelope: SafetyEnvelope | None = None,  # noqa: PLR0913
                  options: FlightOptions | None = None, *, first_pose: PoseSample,
-                 on_event=None, clock=time.perf_counter):
+                 on_event=None, clock=time.perf_counter, hold_before_cycles: int | None = None,
+                 hold_after_cycles: int | None = None, planner=None, unlock_s: float = UNLOCK_S):
         self.envelope = env = envelope if envelope is not None else SafetyEnvelope()
         self.options = opt = options if options is not None else FlightOptions()
         self.firmware = opt.firmware
@@ -927,13 +1045,17 @@ class FlightLoop:
         self.estimator = PoseEstimator(opt.velocity_tau_s)
         self.estimator.update(first_pose.t_s, first_pose.pos_m, first_pose.quat_wxyz)
         self.ground_m = first_pose.pos_m.copy()
-        self.legs = plan_mission(self.ground_m, traj, controller, opt, self.config)
+        self.legs = plan_mission(self.ground_m, traj, controller, opt, self.config,
+                                 hold_before_cycles=hold_before_cycles,
+                                 hold_after_cycles=hold_after_cycles, planner=planner)
+        self.planner = planner
         self._check_legs_in_fence()
         warm_up(controller, traj, self.config, self.params)
-        self.n_unlock = round(UNLOCK_S / dt)
+        self.n_unlock = round(unlock_s / dt)
         self.n_stop = max(1, round(STOP_S / dt))
         #: cycles the log holds: the planned mission and MARGIN_S for descents and stops
-        self.n_max = self.n_unlock + sum(leg.n_cycles for leg in self.legs) + round(MARGIN_S / dt)
+        self.n_max = (self.n_unlock + sum(leg.ref.shape[0] for leg in self.legs)
+                      + round(MARGIN_S / dt))
         self.events: list = []
         self.mode = Mode.UNLOCK
         self.k = 0  # the cycle number
@@ -995,12 +1117,17 @@ class FlightLoop:
         self.flags = PoseFlag(sample.flags)
 
     # ---- the control period
-    def step(self, sample: PoseSample | None, now_s: float, stop_requests: int = 0) -> Cycle:
+    def step(self, sample: PoseSample | None, now_s: float, stop_requests: int = 0, *,
+             fresh: bool | None = None) -> Cycle:
         """One control period: ``sample`` the pose that came (``None``: none), ``now_s``
         the cycle's start on the poses' ``recv_s`` clock, ``stop_requests`` how many
-        stop requests have come so far.  Sets :attr:`done` when the loop has ended."""
+        stop requests have come so far.  Sets :attr:`done` when the loop has ended.
+        ``fresh``: a caller that took this cycle's pose itself (:meth:`take_pose`, to
+        look at every vehicle first: ``fly --swarm``) passes ``None`` as ``sample`` and
+        whether a new pose came."""
         if sample is not None:
             self.take_pose(sample)
+        fresh = sample is not None if fresh is None else fresh
         t_s = self.k * self.dt_s
         x = self.estimator.state
         self._check_safety(x, now_s - self.last_recv_s, stop_requests, t_s)
@@ -1016,7 +1143,7 @@ class FlightLoop:
                       yawrate_deg_s=float(sp[2]), thrust_pwm=thrust, mode=self.mode,
                       leg=self.leg_i if self.mode == Mode.MISSION else -1, ref=ref,
                       state=x.copy(), flags=self.flags, pose_recv_s=self.last_recv_s,
-                      control_s=control_s, fresh=sample is not None,
+                      control_s=control_s, fresh=fresh,
                       ref_yaw_rad=self.ref_yaw_rad if ref is not None else math.nan)
         self.k += 1
         if self.mode == Mode.STOP:
@@ -1069,6 +1196,43 @@ class FlightLoop:
             self._flag("geofence")
             self._start_descent(f"geofence crossed at ({x[X]:.2f}, {x[Y]:.2f}, {x[Z]:.2f}) m",
                                 t_s)
+
+    @property
+    def tracking(self) -> bool:
+        """On the mission's trajectory leg now (the next cycle flies it)."""
+        return (self.mode == Mode.MISSION and not self.done
+                and self.legs[self.leg_i].name == "track")
+
+    def brake_and_hold(self, reason: str) -> bool:
+        """Stop the trajectory leg where the vehicle is (``fly --swarm``'s separation
+        guard): the transit controller brakes from the measured position and velocity
+        (:func:`brake_trajectory`, peak ``g tan BRAKE_TILT_DEG``), then holds where it
+        stopped until the trajectory leg would have ended, so that the landing still
+        begins in its planned cycle.  A safety event; returns whether the vehicle was on
+        its trajectory leg (nothing changes otherwise)."""
+        if not self.tracking:
+            return False
+        t_s = self.k * self.dt_s
+        x = self.estimator.state
+        leg = self.legs[self.leg_i]
+        left = max(leg.n_cycles - self.leg_j, 1)
+        accel = self.params.gravity_m_s2 * math.tan(math.radians(BRAKE_TILT_DEG))
+        tr = brake_trajectory(x[POS], x[VEL], accel, yaw_rad=float(x[PSI]))
+        brake = _leg("brake", self.options.transit_controller, tr, 0.0, self.dt_s, self.config,
+                     n_cycles=max(left, _span_cycles(tr, self.dt_s)))
+        leg.n_cycles = self.leg_j  # the trajectory leg ends here
+        self.legs.insert(self.leg_i + 1, brake)
+        self._flag("separation guard")
+        self._event(t_s, f"{reason}: brake from ({x[X]:.2f}, {x[Y]:.2f}, {x[Z]:.2f}) m at "
+                         f"{float(np.linalg.norm(x[VEL])):.2f} m/s, then hold")
+        self.leg_i, self.leg_j = self.leg_i + 1, 0
+        return True
+
+    def abort(self, reason: str) -> None:
+        """Motors off now (``fly --swarm``'s ready check, before any take-off)."""
+        self._flag("not ready")
+        if self.mode != Mode.STOP:
+            self._start_stop(reason, self.k * self.dt_s)
 
     def link_lost(self, reason: str) -> None:
         """The link reported a loss: the loop ends (the vehicle's watchdog acts)."""
@@ -1134,6 +1298,8 @@ class FlightLoop:
         leg = self._current_leg(x, t_s)
         if leg is None:
             return np.zeros(4), None
+        if leg.live is not None:
+            self._replan(leg, x)
         ref = leg.ref[self.leg_j]
         tr, t_leg = leg.traj, self.leg_j * self.dt_s
         yaw = tr.yaw(tr.t_start_s + t_leg)
@@ -1148,6 +1314,19 @@ class FlightLoop:
             sp = np.zeros(4)
         self.leg_j += 1
         return sp, ref
+
+    def _replan(self, leg: Leg, x) -> None:
+        """A live leg's cycle: its planner senses and re-plans from the estimated state,
+        the reference of this cycle is the new trajectory's (it changes only ahead of
+        now: no jump), and the leg lasts to the new trajectory's end."""
+        planner = leg.live
+        t_traj = planner.trajectory.t_start_s + self.leg_j * self.dt_s
+        planner.update(t_traj, x[POS][:2], x[VEL][:2])
+        tr = leg.traj = planner.trajectory
+        leg.ref[self.leg_j] = tr.evaluate_all(t_traj)[0]
+        leg.n_cycles = min(leg.ref.shape[0], _span_cycles(tr, self.dt_s) + leg.extra_cycles)
+        if self.leg_j + 1 < leg.ref.shape[0]:  # the rows ahead hold the newest plan
+            leg.ref[self.leg_j + 1] = tr.evaluate_all(t_traj + self.dt_s)[0]
 
     def _current_leg(self, x, t_s: float) -> Leg | None:
         """The leg this cycle flies: the current one; the next one when it is done; or
@@ -1350,7 +1529,7 @@ def _stats_ms(a) -> dict:
 def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = None,  # noqa: PLR0913
         options: FlightOptions | None = None, *, first_pose: PoseSample,
         stop_requests=None, on_event=None, clock=time.perf_counter,
-        sleep=time.sleep) -> FlightResult:
+        sleep=time.sleep, planner=None) -> FlightResult:
     """Fly ``traj`` with ``controller`` (see the module docstring).
 
     ``link`` sends setpoints (:class:`CflibLink`), ``source`` gives poses
@@ -1358,9 +1537,11 @@ def fly(link, source, traj, controller: str, envelope: SafetyEnvelope | None = N
     ``source.open`` returned.  ``stop_requests()`` returns how many stop
     requests (Ctrl-C) have come; ``on_event(t_s, text)`` reports events.
     ``clock`` and ``sleep`` are the wall clock the poses' ``recv_s`` use and its wait.
+    ``planner``: the trajectory is re-planned on line (``fly --avoid``; ``traj`` is its
+    first reference, ``planner.trajectory``).
     """
     loop = FlightLoop(traj, controller, envelope, options, first_pose=first_pose,
-                      on_event=on_event, clock=clock)
+                      on_event=on_event, clock=clock, planner=planner)
     fresh = source.wait(loop.last_seq, clock() + 10 * loop.envelope.pose_timeout_s)
     if fresh is None:
         raise FlyError(f"no pose from {source.name} after the set-up")

@@ -507,8 +507,14 @@ class VirtualCrazyflies:
     its motors first receive thrust; ``pose_offset_after_s`` likewise shifts the
     streamed position by ``pose_offset_m`` (a motion-capture glitch).
     ``on_event(vehicle, t_s, text)`` is called for each event (unlock, first
-    thrust, watchdog, lock until restart, crash, pose fault).  ``seed``: the draw
-    of the plant model ``config.plant`` and its sensing noise (module doc).
+    thrust, watchdog, lock until restart, crash, pose fault, collision).  ``seed``: the
+    draw of the plant model ``config.plant`` and its sensing noise (module doc).
+    ``ground_xy_m`` (``(n, 2)``): where each vehicle stands instead (``sitl --layout
+    swarm``).  ``obstacles`` (an :class:`~agiletrack.experiments.avoid.ObstacleField`):
+    vertical cylinders the vehicles may hit; a vehicle's true centre closer than
+    ``vehicle_radius_m`` to a cylinder's surface is a collision, an event when the contact
+    begins and counted in the summary (the simulation flies on: a contact's dynamics are
+    not modelled).
     """
 
     def __init__(self, n: int = 1, *, host: str = DEFAULT_HOST,  # noqa: PLR0913
@@ -516,7 +522,8 @@ class VirtualCrazyflies:
                  start_m=(0.0, 0.0), spacing_m: float = 0.5, config=None,
                  pose_loss_after_s: float | None = None, pose_offset_after_s: float | None = None,
                  pose_offset_m=(0.0, 0.0, 0.0), log: bool = False, on_event=None,
-                 seed: int = 0):
+                 seed: int = 0, ground_xy_m=None, obstacles=None,
+                 vehicle_radius_m: float | None = None):
         if n < 1:
             raise ConfigError(f"sitl: number of vehicles must be >= 1, got {n}")
         if not (port >= 1 and port + n - 1 + POSE_PORT_OFFSET <= 65535):
@@ -533,8 +540,23 @@ class VirtualCrazyflies:
             raise ConfigError("sitl: the pose offset must be 3 finite numbers [m]")
         self.on_event = on_event
         start = np.zeros((n, 3))
-        start[:, X] = float(start_m[0])
-        start[:, Y] = float(start_m[1]) + spacing_m * np.arange(n)
+        if ground_xy_m is not None:
+            g = np.asarray(ground_xy_m, dtype=float)
+            if g.shape != (n, 2) or not np.all(np.isfinite(g)):
+                raise ConfigError(f"sitl: the ground positions must be ({n}, 2) finite "
+                                  f"numbers, got shape {g.shape}")
+            start[:, X], start[:, Y] = g[:, 0], g[:, 1]
+        else:
+            start[:, X] = float(start_m[0])
+            start[:, Y] = float(start_m[1]) + spacing_m * np.arange(n)
+        self.obstacles = obstacles
+        if vehicle_radius_m is None:
+            from agiletrack.experiments.avoid import AvoidConfig
+            vehicle_radius_m = AvoidConfig().vehicle_radius_m
+        self.vehicle_radius_m = float(vehicle_radius_m)
+        self._in_contact = np.zeros(n, dtype=bool)
+        self.collisions = np.zeros(n, dtype=int)
+        self.min_clearance_m = np.full(n, np.inf)
         self.seed = seed
         self.sim = Simulator(n, self.config, seed=seed)
         self.sim.reset(start)
@@ -660,6 +682,8 @@ class VirtualCrazyflies:
         else:
             obs = self.sim.step(sp)
         self.seq += 1
+        if self.obstacles is not None:
+            self._collisions(self.sim.state)
         # the pose streamed: the plant model's observation (its sensing), else the truth
         x = obs if self.sim.plant is not None else self.sim.state
         q = euler_to_quat(x[:, PHI], x[:, THETA], x[:, PSI])
@@ -699,6 +723,27 @@ class VirtualCrazyflies:
                     v.pose.sendto(pkt, addr)
                 except OSError:
                     v.subscribers.pop(addr, None)
+
+    def _collisions(self, state) -> None:
+        """Contacts of the true positions with the obstacles (class docstring)."""
+        f = self.obstacles
+        if not f.centers_m.size:
+            return
+        r = np.broadcast_to(np.asarray(f.radii, dtype=float), (f.centers_m.shape[0],))
+        d = (np.linalg.norm(state[:, None, 0:2] - f.centers_m[None, :, :], axis=2) - r
+             - self.vehicle_radius_m)  # (n, M)
+        near = d.min(axis=1)
+        self.min_clearance_m = np.minimum(self.min_clearance_m, near)
+        for v in self.vehicles:
+            i = v.index
+            hit = bool(near[i] < 0)
+            if hit and not self._in_contact[i]:
+                self.collisions[i] += 1
+                k = int(np.argmin(d[i]))
+                c = f.centers_m[k]
+                self._event(v, f"collision with obstacle {k} at ({c[0]:.2f}, {c[1]:.2f}) m "
+                               f"(centre {-near[i] * 100:.1f} cm inside the contact distance)")
+            self._in_contact[i] = hit
 
     def _events_for(self, v: VehicleLink, f: PoseFlag, sp) -> None:
         old = v.last_flags
@@ -777,11 +822,20 @@ class VirtualCrazyflies:
                                             "p99": float(np.percentile(rtt, 99)),
                                             "n": int(rtt.size)} if rtt.size else None),
             })
+            if self.obstacles is not None:
+                mc = float(self.min_clearance_m[v.index])
+                out[-1]["collisions"] = int(self.collisions[v.index])
+                out[-1]["min_clearance_m"] = mc if math.isfinite(mc) else None
         plant = self.config.plant
-        return {"t_s": round(self.t_s, 4), "vehicle": self.config.params.vehicle.value,
-                "firmware": self.config.firmware.name.value,
-                "plant": plant_record(plant, self.seed),
-                "overruns": self.overruns, "vehicles": out}
+        doc = {"t_s": round(self.t_s, 4), "vehicle": self.config.params.vehicle.value,
+               "firmware": self.config.firmware.name.value,
+               "plant": plant_record(plant, self.seed),
+               "overruns": self.overruns, "vehicles": out}
+        if self.obstacles is not None:
+            doc["obstacles"] = int(self.obstacles.centers_m.shape[0])
+            doc["vehicle_radius_m"] = self.vehicle_radius_m
+            doc["collisions"] = int(self.collisions.sum())
+        return doc
 
     def _log_max_steps(self) -> int:
         return round(LOG_MAX_S * self.config.control_hz)
