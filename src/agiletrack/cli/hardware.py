@@ -153,7 +153,9 @@ def sitl(port, host, n, start_xy, spacing_m, layout, layout_seed, meeting_point,
     import signal
 
     from agiletrack.core._io import write_text
+    from agiletrack.core._jit import real_time_threads
     from agiletrack.hardware.sitl import POSE_PORT_OFFSET, VirtualCrazyflies
+    real_time_threads()
     # the start and the fault times go unchecked into the virtual vehicles
     start = _coordinates(start_xy, 2, "x,y", "--start")
     offset = parse_floats(pose_offset_m, 3)
@@ -327,8 +329,10 @@ def fly(uri, traj_file, swarm, uris, bodies, meeting_point, min_gap, timing,
     from pathlib import Path
 
     from agiletrack.core._io import write_text
+    from agiletrack.core._jit import real_time_threads
     from agiletrack.core.sim import SimConfig
     from agiletrack.hardware import fly as fl
+    real_time_threads()
     avoiding = avoid_file is not None or obstacle_bodies is not None
     _check_mission_flags(swarm, avoiding, uri, uris, traj_file, bodies, avoid_file,
                          obstacle_bodies, mocap, goal)

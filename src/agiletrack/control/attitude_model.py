@@ -85,7 +85,26 @@ def identify_attitude_response(params: CrazyflieParams = CRAZYFLIE,
 
 
 # ------------------------------------------------------------ observer
+_GAINS: dict = {}  # observer_gain's results by its arguments (a pure function)
+GAINS_KEPT = 32
+
+
 def observer_gain(a_arx: np.ndarray, meas_noise_rad: float, model_noise_rad: float) -> np.ndarray:
+    """:func:`_observer_gain`, kept for the same arguments (each flatness tracker's
+    reset asks for it: two Riccati solutions, 14 ms here; a flight re-plans legs in
+    flight).  A copy: the caller may change it."""
+    a = np.ascontiguousarray(a_arx, dtype=float)
+    key = (a.shape, a.tobytes(), float(meas_noise_rad), float(model_noise_rad))
+    gain = _GAINS.get(key)
+    if gain is None:
+        if len(_GAINS) >= GAINS_KEPT:
+            _GAINS.clear()
+        gain = _GAINS[key] = _observer_gain(a, meas_noise_rad, model_noise_rad)
+    return gain.copy()
+
+
+def _observer_gain(a_arx: np.ndarray, meas_noise_rad: float, model_noise_rad: float
+                   ) -> np.ndarray:
     """Steady-state Kalman gain ``(2, ARX_ORDER)`` of each axis's ARX model for
     angles measured with white noise of std ``meas_noise_rad`` when the model's
     one-step prediction errs by ``model_noise_rad`` (std, white; it stands for

@@ -116,3 +116,13 @@ def row(fn):
     that hands twenty arrays over costs more than the row's work (each array is
     passed as its whole descriptor)."""
     return njit(**_LEAF_OPTIONS, inline="always")(fn)
+
+
+def real_time_threads() -> None:
+    """One kernel thread for this process: a real-time process (``sitl``, ``fly``) steps
+    a few vehicles every 10 ms beside other processes.  A threaded kernel's workers wait
+    for each other at every call; on a machine whose cores are taken (the sitl and fly
+    on 2 cores) a worker descheduled mid-call stalls the others: the sitl serving 10
+    vehicles took both cores, and fly's plan of the pass took 64 s instead of 5 s (the
+    figures: docs/hardware.md).  The kernels' results do not depend on the thread count."""
+    numba.set_num_threads(1)

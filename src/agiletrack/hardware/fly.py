@@ -724,11 +724,15 @@ def _span_cycles(traj, dt: float) -> int:
     return math.floor(traj.duration_s / dt + 1e-9) + 1
 
 
-def _leg(name, controller_name, traj, extra_s, dt, config, n_cycles: int | None = None) -> Leg:
-    """A leg flying ``traj`` then holding its end for ``extra_s`` (or ``n_cycles`` in all)."""
+def _leg(name, controller_name, traj, extra_s, dt, config, n_cycles: int | None = None,
+         controller=None) -> Leg:
+    """A leg flying ``traj`` then holding its end for ``extra_s`` (or ``n_cycles`` in all);
+    ``controller``: a ``controller_name`` tracker made before, reset here (making one
+    solves its Riccati equations: about 20 ms, too long inside a control period)."""
     n = _span_cycles(traj, dt) + round(extra_s / dt) if n_cycles is None else n_cycles
     ref = traj.evaluate_all(traj.t_start_s + np.arange(n) * dt)
-    ctrl = make_controller(controller_name, model_params=config.params)
+    ctrl = (make_controller(controller_name, model_params=config.params) if controller is None
+            else controller)
     ctrl.reset(1, config, [traj])
     return Leg(name, controller_name, traj, n, ref, ctrl)
 
@@ -1049,6 +1053,9 @@ class FlightLoop:
                                  hold_before_cycles=hold_before_cycles,
                                  hold_after_cycles=hold_after_cycles, planner=planner)
         self.planner = planner
+        # transit trackers for a descent and a brake, made now (not inside a period)
+        self._spares = [make_controller(opt.transit_controller, model_params=self.params)
+                        for _ in range(2)]
         self._check_legs_in_fence()
         warm_up(controller, traj, self.config, self.params)
         self.n_unlock = round(unlock_s / dt)
@@ -1203,30 +1210,44 @@ class FlightLoop:
         return (self.mode == Mode.MISSION and not self.done
                 and self.legs[self.leg_i].name == "track")
 
-    def brake_and_hold(self, reason: str) -> bool:
-        """Stop the trajectory leg where the vehicle is (``fly --swarm``'s separation
-        guard): the transit controller brakes from the measured position and velocity
-        (:func:`brake_trajectory`, peak ``g tan BRAKE_TILT_DEG``), then holds where it
-        stopped until the trajectory leg would have ended, so that the landing still
-        begins in its planned cycle.  A safety event; returns whether the vehicle was on
-        its trajectory leg (nothing changes otherwise)."""
+    def brake_and_hold(self, reason: str, flag: str = "separation guard") -> bool:
+        """Stop the trajectory leg (``fly --swarm``'s separation guard): the transit
+        controller brakes from the reference's position and velocity of this cycle
+        (:func:`brake_trajectory`, peak ``g tan BRAKE_TILT_DEG``; the reference does not
+        jump, and a glitch of the pose, which may be what tripped the guard, does not
+        set the brake's course), then holds where it stopped until the trajectory leg
+        would have ended, so that the landing still begins in its planned cycle.  A
+        safety event (``flag`` names it); returns whether the vehicle was on its trajectory leg (nothing
+        changes otherwise)."""
         if not self.tracking:
             return False
         t_s = self.k * self.dt_s
         x = self.estimator.state
         leg = self.legs[self.leg_i]
         left = max(leg.n_cycles - self.leg_j, 1)
+        here = leg.ref[min(self.leg_j, leg.ref.shape[0] - 1)]
         accel = self.params.gravity_m_s2 * math.tan(math.radians(BRAKE_TILT_DEG))
-        tr = brake_trajectory(x[POS], x[VEL], accel, yaw_rad=float(x[PSI]))
+        yaw = float(leg.traj.yaw(leg.traj.t_start_s + self.leg_j * self.dt_s)[0])
+        tr = brake_trajectory(here[0], here[1], accel, yaw_rad=yaw)
         brake = _leg("brake", self.options.transit_controller, tr, 0.0, self.dt_s, self.config,
-                     n_cycles=max(left, _span_cycles(tr, self.dt_s)))
+                     n_cycles=max(left, _span_cycles(tr, self.dt_s)),
+                     controller=self._spare_transit())
         leg.n_cycles = self.leg_j  # the trajectory leg ends here
         self.legs.insert(self.leg_i + 1, brake)
-        self._flag("separation guard")
-        self._event(t_s, f"{reason}: brake from ({x[X]:.2f}, {x[Y]:.2f}, {x[Z]:.2f}) m at "
-                         f"{float(np.linalg.norm(x[VEL])):.2f} m/s, then hold")
+        self._flag(flag)
+        p = here[0]
+        self._event(t_s, f"{reason}: brake from ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m at "
+                         f"{float(np.linalg.norm(here[1])):.2f} m/s, then hold (the vehicle "
+                         f"at ({x[X]:.2f}, {x[Y]:.2f}, {x[Z]:.2f}) m)")
         self.leg_i, self.leg_j = self.leg_i + 1, 0
         return True
+
+    def _spare_transit(self):
+        """A transit tracker made before the flight (a descent or a brake starts inside a
+        control period), or a new one once those are used."""
+        if self._spares:
+            return self._spares.pop()
+        return make_controller(self.options.transit_controller, model_params=self.params)
 
     def abort(self, reason: str) -> None:
         """Motors off now (``fly --swarm``'s ready check, before any take-off)."""
@@ -1253,7 +1274,8 @@ class FlightLoop:
         self.descent = _leg("descent", self.options.transit_controller,
                             min_jerk(pos, target, self.envelope.descent_speed_m_s,
                                      yaw_rad=float(self.estimator.state[PSI])),
-                            LAND_SETTLE_S, self.dt_s, self.config)
+                            LAND_SETTLE_S, self.dt_s, self.config,
+                            controller=self._spare_transit())
         self.leg_j, self.mode = 0, Mode.DESCENT
         self._event(t_s, f"{reason}: controlled descent from "
                          f"({pos[0]:.2f}, {pos[1]:.2f}, {pos[2]:.2f}) m")
@@ -1350,7 +1372,7 @@ class FlightLoop:
                 "land", leg.controller_name,
                 min_jerk(x[POS], target, self.options.transit_speed_m_s,
                          yaw_rad=leg.traj.yaw_rad), LAND_SETTLE_S,
-                self.dt_s, self.config)
+                self.dt_s, self.config, controller=leg.controller)  # never stepped yet
         self._event(t_s, f"{leg.name} ({leg.controller_name})")
         return leg
 

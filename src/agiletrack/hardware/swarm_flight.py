@@ -18,8 +18,10 @@ vehicles' reference times are the same ``k dt``.
 Ready check (before take-off): the first :data:`READY_CHECK_S` of the flight send zero
 thrust (the firmware's unlock) while every cycle does a flight cycle's work (every pose
 in, a throwaway tracker's command per vehicle, every setpoint out).  If the loop period's
-99th percentile over it exceeds :data:`MAX_PERIOD_P99_S` (15 ms), the flight stops there,
-no motor having run: this machine cannot keep 100 Hz for that many links.
+99th percentile over it exceeds :data:`MAX_PERIOD_P99_S` (15 ms), or a cycle's work (its
+start to its last send) exceeds :data:`MAX_WORK_P99_SHARE` of the period at its 99th
+percentile, the flight stops there, no motor having run: this machine cannot keep 100 Hz
+for that many links.
 
 Separation guard (across vehicles, on top of each one's envelope): every cycle, for each
 pair of airborne vehicles of which at least one is on its trajectory, the measured
@@ -72,6 +74,11 @@ READY_CHECK_S = 1.0  # zero-thrust cycles timed before take-off
 READY_SKIP_CYCLES = 5  # the first periods (the links' first packets) are not judged
 # the issue's bound: a loop that keeps 100 Hz has its 99th-percentile period under 15 ms
 MAX_PERIOD_P99_S = 0.015
+# decision: and the check's work (a cycle's start to its last send) leaves a fifth of the
+# period free at its 99th percentile: a flight cycle works about 1 ms more than a check
+# cycle at 10 vehicles (the trackers' references, the log), and a loop with no headroom
+# misses periods at the first hiccup of the machine (docs/hardware.md)
+MAX_WORK_P99_SHARE = 0.8
 # decision: the guard trips at the scenario's required separation (0.3 m) measured, or at
 # 0.2 m predicted 0.3 s ahead at constant velocity (0.3 s: the brake's first 0.15 m at
 # 2 m/s, with the attitude loop's lag).  The plan keeps 0.4 m (SEPARATION_PLAN_M); over the
@@ -79,6 +86,8 @@ MAX_PERIOD_P99_S = 0.015
 GUARD_MEASURED_M = MIN_SEPARATION_M
 GUARD_PREDICTED_M = 0.2
 GUARD_HORIZON_S = 0.3
+SWARM_STOPPED = "swarm stopped"  # the safety event of a vehicle stopped for another's
+SWARM_STOPS = ("separation guard", SWARM_STOPPED)
 
 
 @dataclass(frozen=True)
@@ -239,7 +248,8 @@ def fly_swarm(links, sources, plan: SwarmFlightPlan, controller: str,  # noqa: P
     slots = SlotClock(max(fresh), dt)
     logs = [FlightLog(lp.n_max) for lp in loops]
     n_check = loops[0].n_unlock - 1  # judged on the cycle before the first take-off
-    cycle_s = np.zeros(max(lp.n_max for lp in loops) + 1)  # every cycle's start
+    cycle_s = np.zeros(max(lp.n_max for lp in loops) + 1)  # every cycle's start ...
+    work_s = np.zeros_like(cycle_s)  # ... and its work: from its start to the last send
     refused = None
     left_mission: set = set()
     k = 0
@@ -263,12 +273,9 @@ def fly_swarm(links, sources, plan: SwarmFlightPlan, controller: str,  # noqa: P
             for lp, probe in zip(loops, probes, strict=True):
                 _probe(probe, lp.state)
             if k == n_check:
-                p99 = float(np.percentile(np.diff(cycle_s[READY_SKIP_CYCLES:k + 1]), 99))
-                if p99 > MAX_PERIOD_P99_S:
-                    refused = (f"cannot keep {config.control_hz:g} Hz with {n} vehicles here: "
-                               f"the loop period's p99 was {p99 * 1e3:.1f} ms over "
-                               f"{READY_CHECK_S:g} s of zero thrust (at most "
-                               f"{MAX_PERIOD_P99_S * 1e3:g} ms); nothing took off")
+                refused = _ready_verdict(cycle_s[READY_SKIP_CYCLES:k + 1],
+                                         work_s[READY_SKIP_CYCLES:k], dt, n, config.control_hz)
+                if refused is not None:
                     for lp in loops:
                         lp.abort(refused)
         _guard(loops, left_mission)
@@ -288,6 +295,7 @@ def fly_swarm(links, sources, plan: SwarmFlightPlan, controller: str,  # noqa: P
             log.record(c, t_cycle, clock())
             if lp.done:
                 lp.finish(link_lost=False)
+        work_s[min(k, work_s.size - 1)] = clock() - t_cycle
         k += 1
     results = [lp.result(log.as_dict(), setpoints_sent=link.sent, missed_frames=slots.missed,
                          resyncs=slots.resyncs)
@@ -297,10 +305,30 @@ def fly_swarm(links, sources, plan: SwarmFlightPlan, controller: str,  # noqa: P
     report["loop"] = {"rate_hz": config.control_hz, "cycles": k, "vehicles": n,
                       "period_ms": _stats_ms(periods),
                       "ready_check_period_ms": _stats_ms(periods[READY_SKIP_CYCLES:n_check]),
+                      "work_ms": _stats_ms(work_s[n_check + 1:min(k, work_s.size)]),
+                      "ready_check_work_ms": _stats_ms(work_s[READY_SKIP_CYCLES:n_check]),
                       "missed_frames": int(slots.missed), "resyncs": int(slots.resyncs)}
     report["refused"] = refused
     return SwarmFlightResult(report, [r.log for r in results], [r.events for r in results],
                              [r.legs for r in results], bool(report["completed"]), refused)
+
+
+def _ready_verdict(cycle_s, work_s, dt: float, n: int, rate_hz) -> str | None:
+    """The ready check's refusal (module docstring), or ``None``."""
+    p99 = float(np.percentile(np.diff(cycle_s), 99))
+    w99 = float(np.percentile(work_s, 99))
+    why = None
+    if p99 > MAX_PERIOD_P99_S:
+        why = (f"the loop period's p99 was {p99 * 1e3:.1f} ms (at most "
+               f"{MAX_PERIOD_P99_S * 1e3:g} ms)")
+    elif w99 > MAX_WORK_P99_SHARE * dt:
+        why = (f"a cycle's work took {w99 * 1e3:.1f} ms at its p99, more than "
+               f"{100 * MAX_WORK_P99_SHARE:.0f} % of the {dt * 1e3:g} ms period")
+    if why is None:
+        return None
+    return (f"cannot keep {rate_hz:g} Hz with {n} vehicles here: {why} over {READY_CHECK_S:g} "
+            "s of zero thrust; nothing took off (fly fewer vehicles, or from a faster "
+            "machine)")
 
 
 def _stats_ms(a) -> dict:
@@ -330,11 +358,12 @@ def _guard(loops, left_mission: set) -> None:
     for i, lp in enumerate(loops):
         if i in left_mission:
             continue
-        if lp.safety_event is not None and lp.safety_event != "separation guard":
+        if lp.safety_event is not None and lp.safety_event not in SWARM_STOPS:
             left_mission.add(i)
             for j, other in enumerate(loops):
                 if j != i:
-                    other.brake_and_hold(f"vehicle {i} left its mission ({lp.safety_event})")
+                    other.brake_and_hold(f"vehicle {i} left its mission ({lp.safety_event})",
+                                         flag=SWARM_STOPPED)
     pos = np.stack([lp.state[POS] for lp in loops])
     vel = np.stack([lp.state[VEL] for lp in loops])
     for i, j, now, ahead in guard_pairs(pos, vel, airborne):
