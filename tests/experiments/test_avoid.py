@@ -185,3 +185,70 @@ def test_a_trial_on_the_closed_loop_flies_as_the_loop_written_by_hand():
     assert np.array_equal(rec["final"].knots_s, planner.trajectory.knots_s)
     assert rep["replans"] == planner.replans and rep["n_seen"] == len(planner.known)
     assert rep["duration_s"] == (len(states) - 1) * SimConfig().control_dt_s
+
+
+# ------------------------------------------------------------------ obstacle files
+def test_an_obstacle_file_round_trips_a_field_exactly(tmp_path):
+    from agiletrack.experiments.avoid import load_obstacles, save_obstacles
+    f = make_field(AvoidConfig(), 4)
+    save_obstacles(tmp_path / "f.json", f)
+    m = load_obstacles(tmp_path / "f.json")
+    assert np.array_equal(m.field.centers_m, f.centers_m) and m.field.radius_m == f.radius_m
+    assert m.field.radii_m is None and m.start_m == (0.0, 0.0) and m.goal_m == (3.5, 3.5)
+
+
+@pytest.mark.parametrize("doc, expect", [
+    ([], "document: expected a JSON object"),
+    ({"format": "x", "version": 1, "obstacles": []}, "format: expected 'agiletrack-obstacles'"),
+    ({"format": "agiletrack-obstacles", "version": 2, "obstacles": []}, "version: this"),
+    ({"format": "agiletrack-obstacles", "version": 1}, "obstacles: expected a list"),
+    ({"format": "agiletrack-obstacles", "version": 1, "obstacles": [], "size": 1},
+     "size: unknown field"),
+    ({"format": "agiletrack-obstacles", "version": 1,
+      "obstacles": [{"center_m": [1, 2], "radius_m": -1}]}, "obstacles[0].radius_m: expected"),
+    ({"format": "agiletrack-obstacles", "version": 1,
+      "obstacles": [{"center_m": [1, "a"], "radius_m": 0.1}]}, "obstacles[0].center_m"),
+    ({"format": "agiletrack-obstacles", "version": 1,
+      "obstacles": [{"center": [1, 1], "radius_m": 0.1}]}, "obstacles[0]: expected"),
+    ({"format": "agiletrack-obstacles", "version": 1, "obstacles": [], "goal_m": [1, None]},
+     "goal_m: expected [x, y]"),
+])
+def test_a_bad_obstacle_file_is_one_line_naming_the_field(doc, expect, tmp_path):
+    import json
+
+    from agiletrack.experiments.avoid import ObstacleFileError, load_obstacles
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ObstacleFileError) as e:
+        load_obstacles(p)
+    assert str(e.value).startswith(f"{p}: ") and expect in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+def test_per_obstacle_radii_equal_to_the_default_fly_the_same_bits():
+    """A field given radius by radius (a file's) takes the per-obstacle path of the
+    planner and the collision check; radii all equal to the default give the default
+    path's bits."""
+    from agiletrack.experiments.avoid import ObstacleField
+    cfg = AvoidConfig()
+    f = make_field(cfg, 2)
+    each = ObstacleField(f.centers_m, f.radius_m, np.full(len(f.centers_m), f.radius_m))
+    assert each.excess_m(cfg.obstacle_radius_m) is not None  # the other path
+    a = run_trial(make_controller("lqi"), cfg, 2, obstacles=f, record=True)
+    b = run_trial(make_controller("lqi"), cfg, 2, obstacles=each, record=True)
+    assert np.array_equal(a["recording"]["state"], b["recording"]["state"])
+    assert a["min_clearance_m"] == b["min_clearance_m"] and a["replans"] == b["replans"]
+
+
+def test_a_larger_obstacle_is_cleared_by_its_own_radius():
+    """One obstacle on the straight line, 0.15 m radius (three times the default): the
+    planner keeps the vehicle off its surface, not off a default-sized disk."""
+    from agiletrack.experiments.avoid import ObstacleField
+    cfg = AvoidConfig()
+    big = ObstacleField(np.array([[1.75, 1.75]]), 0.15, np.array([0.15]))
+    r = run_trial(make_controller("lqi"), cfg, 0, obstacles=big, record=True)
+    x = r["recording"]["state"][:, 0:2]
+    surface = np.linalg.norm(x - big.centers_m[0], axis=1) - 0.15
+    assert r["success"] and not r["collided"]
+    assert r["min_clearance_m"] == pytest.approx(surface.min() - cfg.vehicle_radius_m)
+    assert surface.min() > cfg.vehicle_radius_m

@@ -154,3 +154,24 @@ def test_cli_impossible_scenarios_fail_in_one_line(args, match, capsys, tmp_path
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and match in err and "Traceback" not in err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("n, seed", [(1, 0), (2, 3), (3, 0), (5, 1), (10, 0), (10, 2)])
+def test_planning_from_the_ground_gives_swarms_own_scenario_bit_for_bit(n, seed):
+    """``fly --swarm`` plans from where the vehicles stand: below swarm's starts, the
+    starts (altitude layers included) and every trajectory are swarm's own."""
+    from agiletrack.experiments.swarm import scenario_from_ground
+    a = make_scenario(n, seed=seed)
+    b = scenario_from_ground(a.starts_m[::-1, :2][::-1])  # the order is the vehicles'
+    assert np.array_equal(a.starts_m, b.starts_m)
+    for x, y in zip(a.trajectories, b.trajectories, strict=True):
+        assert np.array_equal(x.knots_s, y.knots_s)
+        assert np.array_equal(x.control_points_m, y.control_points_m)
+
+
+def test_altitude_layers_follow_the_order_around_the_meeting_point():
+    from agiletrack.experiments.swarm import scenario_from_ground
+    a = make_scenario(4, seed=1)
+    perm = [2, 0, 3, 1]
+    b = scenario_from_ground(a.starts_m[perm, :2])
+    assert np.array_equal(b.starts_m, a.starts_m[perm])  # each vehicle keeps its layer

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from fly_fakes import DT_S, FakeClock, SimVehicle
 
-from agiletrack.experiments.swarm import CIRCLE_RADIUS_M, MIN_SEPARATION_M, make_scenario
-from agiletrack.experiments.swarm import fly as swarm_fly
 from agiletrack.control import make_controller
 from agiletrack.core.sim import SimConfig
+from agiletrack.experiments.swarm import CIRCLE_RADIUS_M, MIN_SEPARATION_M, make_scenario
+from agiletrack.experiments.swarm import fly as swarm_fly
 from agiletrack.hardware.fly import FlightOptions, FlyError, Mode, SafetyEnvelope
 from agiletrack.hardware.swarm_flight import (
     GUARD_HORIZON_S,
@@ -107,7 +107,7 @@ def test_guard_distances_and_trips():
 
 
 def test_three_simulated_vehicles_fly_the_pass_as_swarm_does():
-    res, vehicles, events, plan = _fly(3)
+    res, vehicles, events, _plan = _fly(3)
     rep = res.report
     assert res.completed and res.refused is None
     assert not rep["guard"]["tripped"]
@@ -139,7 +139,7 @@ def test_a_near_miss_stops_both_trajectories_and_they_land_together():
                 return vehicles[1].position_m + np.array([0.1, 0.0, 0.0]), euler
             return pos, euler
         return fault
-    res, vehicles, events, plan = _fly(3, fault_of=fault_of)
+    res, vehicles, events, _plan = _fly(3, fault_of=fault_of)
     rep = res.report
     assert rep["guard"]["tripped"] and not res.completed
     guard = [(i, text) for i, t, text in events if text.startswith("separation guard")]
@@ -156,7 +156,7 @@ def test_a_vehicle_that_leaves_its_mission_stops_the_others():
             return None
         return lambda since, pos, euler: None if since is not None and since > 6.0 else \
             (pos, euler)
-    res, vehicles, events, plan = _fly(3, fault_of=fault_of)
+    res, vehicles, events, _plan = _fly(3, fault_of=fault_of)
     texts = [(i, text) for i, t, text in events]
     assert any(i == 2 and "blind descent" in text for i, text in texts)
     assert {i for i, text in texts if "vehicle 2 left its mission" in text} == {0, 1}

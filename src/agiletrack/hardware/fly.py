@@ -1217,8 +1217,8 @@ class FlightLoop:
         jump, and a glitch of the pose, which may be what tripped the guard, does not
         set the brake's course), then holds where it stopped until the trajectory leg
         would have ended, so that the landing still begins in its planned cycle.  A
-        safety event (``flag`` names it); returns whether the vehicle was on its trajectory leg (nothing
-        changes otherwise)."""
+        safety event (``flag`` names it); returns whether the vehicle was on its trajectory
+        leg (nothing changes otherwise)."""
         if not self.tracking:
             return False
         t_s = self.k * self.dt_s

@@ -275,9 +275,9 @@ def fly_swarm(links, sources, plan: SwarmFlightPlan, controller: str,  # noqa: P
             if k == n_check:
                 refused = _ready_verdict(cycle_s[READY_SKIP_CYCLES:k + 1],
                                          work_s[READY_SKIP_CYCLES:k], dt, n, config.control_hz)
-                if refused is not None:
+                if refused is not None:  # said once, by the caller
                     for lp in loops:
-                        lp.abort(refused)
+                        lp.abort("the ready check refused the flight")
         _guard(loops, left_mission)
         for i, (lp, link, log) in enumerate(zip(loops, links, logs, strict=True)):
             if lp.done:  # landed: zero thrust until all are down (no watchdog lock)
