@@ -382,15 +382,8 @@ def fly(uri, traj_file, swarm, uris, bodies, meeting_point, min_gap, timing,
 
     source = link = None
     try:
-        first = None
-        if mocap is not None:
-            kind, host = fl.parse_mocap(mocap)
-            if not body:
-                raise click.BadParameter("--mocap needs --body NAME", param_hint="--body")
-            source = fl.MocapPoseSource(kind, host, body)
-            first = source.open(connect_timeout_s)
-        else:
-            source = fl.SitlPoseSource(*fl.sitl_pose_address(uri))
+        from agiletrack.cli.missions import pose_source
+        source, first = pose_source(uri, mocap, body, connect_timeout_s)
         link = fl.CflibLink(uri, arm=opts.requires_arming)
         link.open(connect_timeout_s)
         # after the set-up's checks (bad input stays one line), before anything is sent

@@ -30,6 +30,25 @@ def _names(text: str, flag: str) -> list[str]:
     return items
 
 
+def pose_source(uri, mocap, body, timeout_s: float, more_bodies=None):
+    """The vehicle's pose source and, from motion capture, its first pose (opened here,
+    ``more_bodies`` read on the same connection); the sitl's stream is opened later, after
+    the link (``None``)."""
+    from agiletrack.hardware import fly as fl
+    if mocap is None:
+        return fl.SitlPoseSource(*fl.sitl_pose_address(uri)), None
+    kind, host = fl.parse_mocap(mocap)
+    if not body:
+        raise click.BadParameter("--mocap needs --body NAME", param_hint="--body")
+    source = fl.MocapPoseSource(kind, host, body, bodies=[body, *(more_bodies or [])],
+                                flag="--body/--obstacle-bodies" if more_bodies else "--body")
+    try:
+        return source, source.open(timeout_s)
+    except BaseException:
+        source.close()
+        raise
+
+
 def _stop_counter():
     import signal
     stops: list = []
@@ -172,22 +191,11 @@ def fly_avoid_command(*, uri, mocap, body, avoid_file, obstacle_bodies,
         af.obstacles_from_bodies({}, obstacle_radius_m, "--obstacle-bodies")  # the radius
     source = link = None
     try:
-        first = None
-        if mocap is not None:
-            kind, host = fl.parse_mocap(mocap)
-            if not body:
-                raise click.BadParameter("--mocap needs --body NAME", param_hint="--body")
-            source = fl.MocapPoseSource(kind, host, body,
-                                        bodies=[body, *(obstacle_names or [])],
-                                        flag="--body" if not obstacle_names else
-                                        "--body/--obstacle-bodies")
-            first = source.open(connect_timeout_s)
-            if obstacle_names is not None:
-                obstacles = af.obstacles_from_bodies(
-                    {b: source.latest(b).pos_m for b in obstacle_names}, obstacle_radius_m,
-                    f"--obstacle-bodies ({source.name})")
-        else:
-            source = fl.SitlPoseSource(*fl.sitl_pose_address(uri))
+        source, first = pose_source(uri, mocap, body, connect_timeout_s, obstacle_names)
+        if obstacle_names is not None:
+            obstacles = af.obstacles_from_bodies(
+                {b: source.latest(b).pos_m for b in obstacle_names}, obstacle_radius_m,
+                f"--obstacle-bodies ({source.name})")
         link = fl.CflibLink(uri, arm=opts.requires_arming)
         link.open(connect_timeout_s)
         if first is None:
