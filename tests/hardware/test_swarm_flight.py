@@ -53,6 +53,17 @@ def _fly(n: int, *, fault_of=None, sleep=None, seed: int = 0):
     return res, vehicles, events, plan
 
 
+def _pose_lost(vehicle: int, after_s: float):
+    """``_fly``'s ``fault_of``: ``vehicle``'s pose stream stops ``after_s`` after its first
+    thrust."""
+    def fault_of(i, vehicles):
+        if i != vehicle:
+            return None
+        return lambda since, pos, euler: (None if since is not None and since > after_s
+                                          else (pos, euler))
+    return fault_of
+
+
 def test_the_plan_from_the_swarm_layout_is_swarms_own():
     """From the ground below swarm's starts, the pass planned is swarm's: the same
     trajectories, slots and lag-compensated references, bit for bit."""
@@ -148,15 +159,17 @@ def test_a_near_miss_stops_both_trajectories_and_they_land_together():
     lands = {round(t, 3) for i, t, text in events if text.startswith("land")}
     assert len(lands) == 1  # every landing in its planned cycle
     assert all(not v.crashed for v in vehicles)
+    # the third vehicle stopped too (the plan is off), and every braked vehicle came
+    # straight down from where it held, not across the others to its planned end
+    assert any(i == 2 and "stopped (separation guard)" in text for i, t, text in events)
+    for k in range(3):
+        log, legs = res.logs[k], res.legs[k]
+        held = log["x"][(log["leg"] == legs.index("brake")) & (log["mode"] == Mode.MISSION)]
+        assert np.linalg.norm(vehicles[k].position_m[:2] - held[-1, :2]) < 0.05
 
 
 def test_a_vehicle_that_leaves_its_mission_stops_the_others():
-    def fault_of(i, vehicles):
-        if i != 2:
-            return None
-        return lambda since, pos, euler: None if since is not None and since > 6.0 else \
-            (pos, euler)
-    res, vehicles, events, _plan = _fly(3, fault_of=fault_of)
+    res, vehicles, events, _plan = _fly(3, fault_of=_pose_lost(2, after_s=6.0))
     texts = [(i, text) for i, t, text in events]
     assert any(i == 2 and "blind descent" in text for i, text in texts)
     assert {i for i, text in texts if "vehicle 2 left its mission" in text} == {0, 1}
@@ -188,3 +201,13 @@ def test_a_loop_that_cannot_keep_100_hz_refuses_before_take_off():
         assert v.position_m[2] == pytest.approx(0.0, abs=1e-6)
     for log in res.logs:
         assert not np.any(log["mode"] == Mode.MISSION)
+
+
+def test_a_vehicle_lost_in_the_take_off_keeps_the_others_off_their_trajectories():
+    res, vehicles, events, _plan = _fly(3, fault_of=_pose_lost(1, after_s=0.8))
+    assert not any(text.startswith("track") for i, t, text in events)
+    assert {i for i, t, text in events if "vehicle 1 left its mission" in text} == {0, 2}
+    assert [v["safety_event"] for v in res.report["vehicles"]] == [
+        "swarm stopped", "pose lost", "swarm stopped"]
+    assert not vehicles[0].crashed and not vehicles[2].crashed
+    assert vehicles[0].position_m[2] < 0.05 and vehicles[2].position_m[2] < 0.05

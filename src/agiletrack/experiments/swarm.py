@@ -56,11 +56,11 @@ class SwarmScenario:
     starts_m: np.ndarray  # (N, 3)
 
 
-def _check_meeting_point(point) -> np.ndarray:
+def _check_meeting_point(point, box_m=THESIS_BOX_M) -> np.ndarray:
     m = np.asarray(point, dtype=float)
     if m.shape != (3,) or not np.all(np.isfinite(m)):
         raise ConfigError(f"meeting point: must be three finite numbers, got {point!r}")
-    lo, hi = THESIS_BOX_M
+    lo, hi = (np.asarray(b, dtype=float) for b in box_m)
     if np.any(m <= lo) or np.any(m >= hi):
         raise ConfigError(f"meeting point: {m.tolist()} lies outside the flight box "
                          f"{lo.tolist()}..{hi.tolist()} m")
@@ -137,7 +137,7 @@ def scenario_from_ground(ground_xy_m, meeting_point_m=(2.0, 2.0, 1.0), *,
     two starts (hence two end points) closer than ``MIN_SEPARATION_M``, a start closer
     than ``SEPARATION_PLAN_M`` to the meeting point (no pass through it), or a start or
     end point outside ``box_m`` (``(2, 3)``: low and high corners)."""
-    m = _check_meeting_point(meeting_point_m)
+    m = _check_meeting_point(meeting_point_m, box_m)
     g = np.asarray(ground_xy_m, dtype=float)
     if g.ndim != 2 or g.shape[1] != 2 or not 1 <= g.shape[0] <= MAX_VEHICLES:
         raise ConfigError(f"start layout: expected 1..{MAX_VEHICLES} positions x, y, got "

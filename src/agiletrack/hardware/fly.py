@@ -648,9 +648,10 @@ class CflibLink:
         set-up that failed sends nothing) and close the link."""
         if self.cf is not None:
             cf, self.cf = self.cf, None
-            if not self.lost.is_set() and send_stop:
-                cf.commander.send_stop_setpoint()
-                if self.arm:
+            if not self.lost.is_set():
+                if send_stop:
+                    cf.commander.send_stop_setpoint()
+                if self.arm:  # armed in open(): disarmed whatever happened since
                     self._arming(cf, False)
             cf.close_link()
 
@@ -1249,6 +1250,21 @@ class FlightLoop:
             return self._spares.pop()
         return make_controller(self.options.transit_controller, model_params=self.params)
 
+    def land_now(self, reason: str, flag: str) -> None:
+        """Leave the mission now (``fly --swarm``, another vehicle left its own): on the
+        ground, motors off; airborne before or after the trajectory, a controlled descent
+        from where the vehicle is; on the trajectory, :meth:`brake_and_hold`."""
+        if self.done or self.mode == Mode.STOP:
+            return
+        if self.tracking:
+            self.brake_and_hold(reason, flag)
+            return
+        self._flag(flag)
+        if self.mode == Mode.UNLOCK:
+            self._start_stop(reason, self.k * self.dt_s)
+        elif self.mode == Mode.MISSION:
+            self._start_descent(reason, self.k * self.dt_s)
+
     def abort(self, reason: str) -> None:
         """Motors off now (``fly --swarm``'s ready check, before any take-off)."""
         self._flag("not ready")
@@ -1367,7 +1383,9 @@ class FlightLoop:
         self.leg_i, self.leg_j = self.leg_i + 1, 0
         leg = self.legs[self.leg_i]
         if leg.name == "land":  # from where the vehicle is, not where it should be
-            target = leg.ref[-1, 0]
+            target = leg.ref[-1, 0].copy()
+            if self.legs[self.leg_i - 1].name == "brake":  # stopped short: straight down
+                target[:2] = x[POS][:2]
             leg = self.legs[self.leg_i] = _leg(
                 "land", leg.controller_name,
                 min_jerk(x[POS], target, self.options.transit_speed_m_s,

@@ -29,9 +29,11 @@ distance and the distance predicted at constant velocity over :data:`GUARD_HORIZ
 If the measured one falls under :data:`GUARD_MEASURED_M` or the predicted one under
 :data:`GUARD_PREDICTED_M`, both vehicles stop their trajectory
 (:meth:`~agiletrack.hardware.fly.FlightLoop.brake_and_hold`: brake, hold where they
-stopped, land in the common landing cycle).  A vehicle that leaves its mission (any safety
-event of its own: descent, blind descent, motors off, link lost) stops every other
-vehicle's trajectory the same way: the plan is no longer what the others fly around.
+stopped, land straight down in the common landing cycle), and so does every other vehicle
+on its trajectory: the plan is no longer what they fly around.  A vehicle that leaves its
+mission (a descent, a blind descent, motors off, a lost link) stops the others the same
+way (:meth:`~agiletrack.hardware.fly.FlightLoop.land_now`): before take-off they never take
+off, in the take-off or a hold they descend where they are, on the trajectory they brake.
 """
 
 from __future__ import annotations
@@ -87,7 +89,6 @@ GUARD_MEASURED_M = MIN_SEPARATION_M
 GUARD_PREDICTED_M = 0.2
 GUARD_HORIZON_S = 0.3
 SWARM_STOPPED = "swarm stopped"  # the safety event of a vehicle stopped for another's
-SWARM_STOPS = ("separation guard", SWARM_STOPPED)
 
 
 @dataclass(frozen=True)
@@ -163,9 +164,14 @@ def open_links(uris, make_link, timeout_s: float) -> list:
     """Connect every link at once (each one's own threads); any that fails closes them
     all, sending nothing, and raises its one line (the first URI's that failed)."""
     links = [make_link(u) for u in uris]
-    with concurrent.futures.ThreadPoolExecutor(max_workers=len(links)) as pool:
-        futures = [pool.submit(link.open, timeout_s) for link in links]
-        errors = [f.exception() for f in futures]
+    try:
+        with concurrent.futures.ThreadPoolExecutor(max_workers=len(links)) as pool:
+            futures = [pool.submit(link.open, timeout_s) for link in links]
+            errors = [f.exception() for f in futures]
+    except BaseException:  # Ctrl-C while connecting: close what connected
+        for link in links:
+            link.close(send_stop=False)
+        raise
     bad = [e for e in errors if e is not None]
     if bad:
         for link in links:
@@ -289,6 +295,7 @@ def fly_swarm(links, sources, plan: SwarmFlightPlan, controller: str,  # noqa: P
                 continue
             if log.full:
                 lp.log_full()
+                lp.finish(link_lost=False)
                 continue
             c = lp.step(None, t_cycle, stops, fresh=samples[i] is not None)
             link.send(c.roll_deg, c.pitch_deg, c.yawrate_deg_s, c.thrust_pwm)
@@ -349,21 +356,28 @@ def _probe(probe, state) -> None:
                      Reference.from_samples(0.0, probe.ref[None, 0], [probe.traj.yaw_rad]))
 
 
+def _left(lp: FlightLoop) -> bool:
+    """The vehicle left its mission: a descent, a blind descent, motors off or a lost link
+    (ended), before completing it; not a vehicle stopped for the swarm, still flying it."""
+    if lp.completed:
+        return False
+    return lp.done or lp.mode in (Mode.DESCENT, Mode.BLIND, Mode.STOP)
+
+
 def _guard(loops, left_mission: set) -> None:
     """The separation guard and the stop of the others (module docstring)."""
-    airborne = np.array([lp.mode in AIRBORNE_MODES and not lp.done for lp in loops])
+    for i, lp in enumerate(loops):
+        if i in left_mission or not _left(lp):
+            continue
+        left_mission.add(i)
+        why = f"vehicle {i} left its mission ({lp.safety_event or lp.mode.label})"
+        for j, other in enumerate(loops):
+            if j != i:
+                other.land_now(why, SWARM_STOPPED)
     tracking = np.array([lp.tracking for lp in loops])
     if not tracking.any():
         return
-    for i, lp in enumerate(loops):
-        if i in left_mission:
-            continue
-        if lp.safety_event is not None and lp.safety_event not in SWARM_STOPS:
-            left_mission.add(i)
-            for j, other in enumerate(loops):
-                if j != i:
-                    other.brake_and_hold(f"vehicle {i} left its mission ({lp.safety_event})",
-                                         flag=SWARM_STOPPED)
+    airborne = np.array([lp.mode in AIRBORNE_MODES and not lp.done for lp in loops])
     pos = np.stack([lp.state[POS] for lp in loops])
     vel = np.stack([lp.state[VEL] for lp in loops])
     for i, j, now, ahead in guard_pairs(pos, vel, airborne):
@@ -373,6 +387,10 @@ def _guard(loops, left_mission: set) -> None:
                f"predicted within {GUARD_HORIZON_S:g} s")
         loops[i].brake_and_hold(why)
         loops[j].brake_and_hold(why)
+        for k, other in enumerate(loops):  # the plan is no longer what the others fly
+            if k not in (i, j):
+                other.brake_and_hold(f"vehicles {i} and {j} stopped (separation guard)",
+                                     flag=SWARM_STOPPED)
 
 
 def swarm_report(plan: SwarmFlightPlan, controller: str, loops, results, options) -> dict:
@@ -393,7 +411,6 @@ def swarm_report(plan: SwarmFlightPlan, controller: str, loops, results, options
         ref[:have.size, i] = log["ref"][have, 0]
     t = np.arange(span) * dt
     vehicles = []
-    seps = []
     for i, (lp, r) in enumerate(zip(loops, results, strict=True)):
         log = r.log
         track_i = next(j for j, leg in enumerate(lp.legs) if leg.name == "track")
@@ -434,7 +451,6 @@ def swarm_report(plan: SwarmFlightPlan, controller: str, loops, results, options
             if c:
                 d = np.linalg.norm(xi[:c] - xj[:c], axis=1)
                 kk = int(np.nanargmin(d))
-                seps.append(float(d[kk]))
                 if d[kk] < min_sep:
                     min_sep, pair = float(d[kk]), (i, j, float(results[i].log["t_s"][kk]))
     errs = [v["timing_error_s"] for v in vehicles if v["timing_error_s"] is not None]
