@@ -133,17 +133,24 @@ class ObstacleField:
         """Each obstacle's radius: ``radius_m`` (a float) or ``radii_m`` ``(M,)``."""
         return self.radius_m if self.radii_m is None else self.radii_m
 
+    @property
+    def each_radius_m(self) -> np.ndarray:
+        """Each obstacle's radius as an array ``(M,)`` (read-only)."""
+        return np.broadcast_to(np.asarray(self.radii, dtype=float), (self.centers_m.shape[0],))
+
     def excess_m(self, radius_m: float) -> np.ndarray | None:
         """Each radius less ``radius_m`` ``(M,)`` (the planner's contact distance is for
         obstacles of ``radius_m``), or ``None`` where every one is ``radius_m``."""
         if self.radii_m is None and self.radius_m == radius_m:
             return None
-        return np.broadcast_to(np.asarray(self.radii, dtype=float),
-                               (self.centers_m.shape[0],)) - radius_m
+        return self.each_radius_m - radius_m
 
-    def surface_distance_m(self, pos_xy) -> np.ndarray:
-        """Horizontal distance [m] from ``pos_xy`` to each cylinder's surface ``(M,)``."""
-        return np.linalg.norm(self.centers_m - np.asarray(pos_xy, float), axis=1) - self.radii
+    def surface_distances_m(self, pos_xy_m) -> np.ndarray:
+        """Horizontal distance [m] from each of ``pos_xy_m`` ``(T, 2)`` to each cylinder's
+        surface ``(T, M)``."""
+        p = np.asarray(pos_xy_m, dtype=float)
+        return (np.linalg.norm(p[:, None, :] - self.centers_m[None, :, :], axis=2)
+                - self.each_radius_m)
 
 
 def make_field(config: AvoidConfig, seed: int) -> ObstacleField:
@@ -655,8 +662,7 @@ class ObstacleMap:
 
 def obstacles_document(obstacles: ObstacleField, start_m=None, goal_m=None) -> dict:
     """The obstacle file's JSON document (docs/spec.md#obstacle-files)."""
-    radii = np.broadcast_to(np.asarray(obstacles.radii, dtype=float),
-                            (obstacles.centers_m.shape[0],))
+    radii = obstacles.each_radius_m
     doc = {"format": OBSTACLES_FORMAT, "version": OBSTACLES_VERSION,
            "obstacles": [{"center_m": [float(c[0]), float(c[1])], "radius_m": float(r)}
                          for c, r in zip(obstacles.centers_m, radii, strict=True)]}
@@ -744,7 +750,7 @@ def check_obstacles_in_box(obstacles: ObstacleField, lo_m, hi_m, source: str) ->
     """Every cylinder wholly inside the box's x, y faces."""
     if not obstacles.centers_m.size:
         return
-    r = np.broadcast_to(np.asarray(obstacles.radii, dtype=float), (obstacles.centers_m.shape[0],))
+    r = obstacles.each_radius_m
     lo, hi = np.asarray(lo_m, float)[:2], np.asarray(hi_m, float)[:2]
     out = np.flatnonzero(np.any(obstacles.centers_m - r[:, None] < lo, axis=1)
                          | np.any(obstacles.centers_m + r[:, None] > hi, axis=1))

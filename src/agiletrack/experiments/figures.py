@@ -255,7 +255,7 @@ def avoid_figure(trial: dict, path, config=None) -> None:
     fig, ax = plt.subplots(figsize=(7, 6.5))
     obs = rec["obstacles"]
     known = set(rec["known"])
-    radii = np.broadcast_to(np.asarray(obs.radii, dtype=float), (obs.centers_m.shape[0],))
+    radii = obs.each_radius_m
     for i, c in enumerate(obs.centers_m):
         ax.add_patch(plt.Circle(c, radii[i], color="r", alpha=0.9 if i in known else 0.3,
                                 label=None))
@@ -325,7 +325,7 @@ def avoid_trials_figure(trials: list[dict], path, max_panels: int = 30) -> None:
     for a, trial in zip(axes.ravel(), shown, strict=False):
         rec = trial["recording"]
         obs = rec["obstacles"]
-        radii = np.broadcast_to(np.asarray(obs.radii, dtype=float), (obs.centers_m.shape[0],))
+        radii = obs.each_radius_m
         for c, r in zip(obs.centers_m, radii, strict=True):
             a.add_patch(plt.Circle(c, r, color="r", alpha=0.6))
         a.plot(rec["ref_m"][:, 0], rec["ref_m"][:, 1], "-", color="0.45", lw=0.8)

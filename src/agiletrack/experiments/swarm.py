@@ -299,6 +299,23 @@ def flown_passing(t_s: np.ndarray, pos_m: np.ndarray, point_m) -> tuple[np.ndarr
     return t_act, np.sqrt(np.maximum(d_sq, 0.0))
 
 
+def closest_pair(t_s: np.ndarray, pos_m: np.ndarray):
+    """The least distance [m] between two vehicles at equal times, and ``(i, j, t_s)``:
+    ``pos_m (T, N, 3)`` sampled at ``t_s (T,)``, NaN where a vehicle has no sample;
+    ``(inf, None)`` with fewer than two vehicles."""
+    min_sep, pair = math.inf, None
+    n = pos_m.shape[1]
+    for i in range(n):
+        for j in range(i + 1, n):
+            dd = np.linalg.norm(pos_m[:, i] - pos_m[:, j], axis=1)
+            if np.all(np.isnan(dd)):
+                continue
+            k = int(np.nanargmin(dd))
+            if dd[k] < min_sep:
+                min_sep, pair = float(dd[k]), (i, j, float(t_s[k]))
+    return min_sep, pair
+
+
 LAG_TOLERANCE_S = 5e-3  # stop once every predicted crossing is this close to its slot
 LAG_ITERATIONS = 4  # predictions at most (pid, 3 vehicles: worst 185, 26, 3 ms: done at the 3rd)
 
@@ -402,14 +419,7 @@ def fly_schedule(controller, scenario: SwarmScenario, sched: Schedule, *,
         }
         for i in range(n)
     ]
-    min_sep = math.inf
-    pair = None
-    for i in range(n):
-        for j in range(i + 1, n):
-            dd = np.linalg.norm(pos[:, i] - pos[:, j], axis=1)
-            k = int(np.argmin(dd))
-            if dd[k] < min_sep:
-                min_sep, pair = float(dd[k]), (i, j, float(t[k]))
+    min_sep, pair = closest_pair(t, pos)
     errs = [v["timing_error_s"] for v in vehicles]
     cfg = config if config is not None else SimConfig()
     return {

@@ -88,9 +88,7 @@ def clearance_m(pos_xy_m: np.ndarray, field: ObstacleField, vehicle_radius_m: fl
     radius (negative: a collision)."""
     if not field.centers_m.size:
         return np.full(pos_xy_m.shape[0], np.inf)
-    r = np.broadcast_to(np.asarray(field.radii, dtype=float), (field.centers_m.shape[0],))
-    d = np.linalg.norm(pos_xy_m[:, None, :] - field.centers_m[None, :, :], axis=2) - r
-    return d.min(axis=1) - vehicle_radius_m
+    return field.surface_distances_m(pos_xy_m).min(axis=1) - vehicle_radius_m
 
 
 def contacts(clear_m: np.ndarray) -> int:

@@ -388,7 +388,7 @@ class MocapPoseSource:
     ``bodies`` (default ``[body]``): every rigid body the flight needs, read from one
     connection (``fly --swarm --bodies``, ``fly --avoid --obstacle-bodies``);
     :meth:`open` waits until each has been seen, :meth:`view` is one body's pose
-    source, :meth:`positions` the bodies' newest positions."""
+    source, :meth:`latest` a body's newest pose."""
 
     def __init__(self, kind: str, host: str, body: str, *, bodies=None, flag: str = "--body"):
         self.kind, self.host, self.body = kind, host, body
@@ -671,9 +671,10 @@ class Leg:
     extra_cycles: int = 0
 
 
-# decision: a stopped tracked segment (the swarm's separation guard) brakes at this
-# deceleration, the blind descent's (g tan 30 deg = 5.7 m/s^2), then holds where it stopped
-BRAKE_TILT_DEG = 30.0
+# decision: a stopped tracked segment (the swarm's separation guard) brakes at the blind
+# descent's deceleration (g tan 30 deg = 5.7 m/s^2), then holds where it stopped
+BRAKE_TILT_DEG = BLIND_BRAKE_TILT_DEG
+SEPARATION_GUARD = "separation guard"  # the safety event of a vehicle the guard stopped
 
 
 def _brake_profile_peak() -> float:
@@ -763,12 +764,19 @@ def warm_up(controller_name: str, traj, config, params: CrazyflieParams = CRAZYF
     (the flight's own controllers never see it), then the thrust <-> setpoint
     conversions of ``config.firmware`` run once."""
     leg = _leg("warm-up", controller_name, traj, 0.0, config.control_dt_s, config)
-    state = np.zeros((1, N_STATE))
-    state[0, POS] = leg.ref[0, 0]
-    leg.controller(state, Reference.from_samples(0.0, leg.ref[None, 0], [traj.yaw_rad]))
+    state = np.zeros(N_STATE)
+    state[POS] = leg.ref[0, 0]
+    throwaway_step(leg, state)
     fw = config.firmware
     setpoint_to_thrust(thrust_to_setpoint(np.array([params.mass_kg * params.gravity_m_s2]), params,
                                           fw), params, fw)
+
+
+def throwaway_step(leg: Leg, state) -> None:
+    """One command of ``leg``'s tracker at its first reference sample from ``state``
+    ``(12,)`` (a tracker never flown again: :func:`warm_up`, ``fly --swarm``'s ready check)."""
+    leg.controller(np.asarray(state, dtype=float)[None, :].copy(),
+                   Reference.from_samples(0.0, leg.ref[None, 0], [leg.traj.yaw_rad]))
 
 
 def plan_mission(ground_m, traj, controller: str, options: FlightOptions, config, *,
@@ -1053,7 +1061,6 @@ class FlightLoop:
         self.legs = plan_mission(self.ground_m, traj, controller, opt, self.config,
                                  hold_before_cycles=hold_before_cycles,
                                  hold_after_cycles=hold_after_cycles, planner=planner)
-        self.planner = planner
         # transit trackers for a descent and a brake, made now (not inside a period)
         self._spares = [make_controller(opt.transit_controller, model_params=self.params)
                         for _ in range(2)]
@@ -1206,12 +1213,17 @@ class FlightLoop:
                                 t_s)
 
     @property
+    def track_index(self) -> int:
+        """The trajectory leg's index in :attr:`legs` (the log's ``leg`` value)."""
+        return next(i for i, leg in enumerate(self.legs) if leg.name == "track")
+
+    @property
     def tracking(self) -> bool:
         """On the mission's trajectory leg now (the next cycle flies it)."""
         return (self.mode == Mode.MISSION and not self.done
                 and self.legs[self.leg_i].name == "track")
 
-    def brake_and_hold(self, reason: str, flag: str = "separation guard") -> bool:
+    def brake_and_hold(self, reason: str, flag: str = SEPARATION_GUARD) -> bool:
         """Stop the trajectory leg (``fly --swarm``'s separation guard): the transit
         controller brakes from the reference's position and velocity of this cycle
         (:func:`brake_trajectory`, peak ``g tan BRAKE_TILT_DEG``; the reference does not
@@ -1455,7 +1467,7 @@ class FlightLoop:
                resyncs: int) -> FlightResult:
         """The flight's metrics document (``track``'s, plus the outcome and the loop's
         timing) from its log (:meth:`FlightLog.as_dict`)."""
-        track_i = next(i for i, leg in enumerate(self.legs) if leg.name == "track")
+        track_i = self.track_index
         metrics = flight_metrics(log, self.legs[track_i], track_i, self.controller_name,
                                  self.dt_s)
         metrics.update({

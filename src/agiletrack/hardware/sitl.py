@@ -729,9 +729,7 @@ class VirtualCrazyflies:
         f = self.obstacles
         if not f.centers_m.size:
             return
-        r = np.broadcast_to(np.asarray(f.radii, dtype=float), (f.centers_m.shape[0],))
-        d = (np.linalg.norm(state[:, None, 0:2] - f.centers_m[None, :, :], axis=2) - r
-             - self.vehicle_radius_m)  # (n, M)
+        d = f.surface_distances_m(state[:, 0:2]) - self.vehicle_radius_m  # (n, M)
         near = d.min(axis=1)
         self.min_clearance_m = np.minimum(self.min_clearance_m, near)
         for v in self.vehicles:

@@ -52,6 +52,7 @@ from agiletrack.experiments.swarm import (
     MIN_SEPARATION_M,
     Schedule,
     SwarmScenario,
+    closest_pair,
     compensate_lag,
     flown_passing,
     scenario_from_ground,
@@ -59,6 +60,7 @@ from agiletrack.experiments.swarm import (
 )
 from agiletrack.hardware.fly import (
     AIRBORNE_MODES,
+    SEPARATION_GUARD,
     FlightLog,
     FlightLoop,
     FlightOptions,
@@ -68,8 +70,9 @@ from agiletrack.hardware.fly import (
     SlotClock,
     _leg,
     _span_cycles,
-    flight_metrics,
+    _stats_ms,
     plan_mission,
+    throwaway_step,
 )
 
 READY_CHECK_S = 1.0  # zero-thrust cycles timed before take-off
@@ -122,20 +125,16 @@ def plan_pass(ground_m, controller: str, options: FlightOptions, envelope: Safet
     ground = np.asarray(ground_m, dtype=float)
     fence = envelope.geofence
     params = vehicle_params(options.vehicle)
+    config = SimConfig(params=params, firmware=options.firmware)  # the trackers' belief
     try:
         scenario = scenario_from_ground(ground[:, :2], meeting_point_m,
                                         box_m=(fence.lo_m, fence.hi_m), params=params)
         sched = schedule(scenario.trajectories, scenario.meeting_point_m, min_gap_s)
         if timing == "tracker":
             sched = compensate_lag(make_controller(controller, model_params=params), sched,
-                                   scenario.meeting_point_m,
-                                   config=SimConfig(params=params, firmware=options.firmware),
-                                   params=params)
-    except FlyError:
-        raise
+                                   scenario.meeting_point_m, config=config, params=params)
     except ConfigError as e:
         raise FlyError(f"no synchronised plan: {e}") from None
-    config = SimConfig(params=params, firmware=options.firmware)
     before, after = align_holds(ground, sched.trajectories, controller, options, config)
     return SwarmFlightPlan(scenario, sched, before, after, timing)
 
@@ -277,7 +276,7 @@ def fly_swarm(links, sources, plan: SwarmFlightPlan, controller: str,  # noqa: P
         cycle_s[min(k, cycle_s.size - 1)] = t_cycle
         if k <= n_check:
             for lp, probe in zip(loops, probes, strict=True):
-                _probe(probe, lp.state)
+                throwaway_step(probe, lp.state)
             if k == n_check:
                 refused = _ready_verdict(cycle_s[READY_SKIP_CYCLES:k + 1],
                                          work_s[READY_SKIP_CYCLES:k], dt, n, config.control_hz)
@@ -338,22 +337,9 @@ def _ready_verdict(cycle_s, work_s, dt: float, n: int, rate_hz) -> str | None:
             "machine)")
 
 
-def _stats_ms(a) -> dict:
-    from agiletrack.hardware.fly import _stats_ms as stats
-    return stats(a)
-
-
 def _track_start(loop: FlightLoop) -> int:
     """The cycle in which ``loop``'s trajectory leg starts."""
-    i = next(j for j, leg in enumerate(loop.legs) if leg.name == "track")
-    return loop.n_unlock + sum(leg.n_cycles for leg in loop.legs[:i])
-
-
-def _probe(probe, state) -> None:
-    """A throwaway tracker's command on the measured state (the ready check's work)."""
-    from agiletrack.control.base import Reference
-    probe.controller(state[None, :].copy(),
-                     Reference.from_samples(0.0, probe.ref[None, 0], [probe.traj.yaw_rad]))
+    return loop.n_unlock + sum(leg.n_cycles for leg in loop.legs[:loop.track_index])
 
 
 def _left(lp: FlightLoop) -> bool:
@@ -413,8 +399,7 @@ def swarm_report(plan: SwarmFlightPlan, controller: str, loops, results, options
     vehicles = []
     for i, (lp, r) in enumerate(zip(loops, results, strict=True)):
         log = r.log
-        track_i = next(j for j, leg in enumerate(lp.legs) if leg.name == "track")
-        sel = np.flatnonzero((log["leg"] == track_i) & (log["mode"] == Mode.MISSION))
+        sel = np.flatnonzero((log["leg"] == lp.track_index) & (log["mode"] == Mode.MISSION))
         # the crossing of a trajectory flown whole (a stopped one has none)
         if sel.size >= _span_cycles(plan.trajectories[i], dt):
             t_i = (sel - k0) * dt
@@ -442,17 +427,12 @@ def swarm_report(plan: SwarmFlightPlan, controller: str, loops, results, options
             "safety_event": met["safety_event"], "setpoints_sent": met["setpoints_sent"],
             "events": r.events,
         })
-    # the closest two vehicles came over the whole flight, at equal cycles
-    min_sep, pair = math.inf, None
-    for i in range(n):
-        for j in range(i + 1, n):
-            xi, xj = results[i].log["x"][:, POS], results[j].log["x"][:, POS]
-            c = min(xi.shape[0], xj.shape[0])
-            if c:
-                d = np.linalg.norm(xi[:c] - xj[:c], axis=1)
-                kk = int(np.nanargmin(d))
-                if d[kk] < min_sep:
-                    min_sep, pair = float(d[kk]), (i, j, float(results[i].log["t_s"][kk]))
+    # the closest two vehicles came over the whole flight, at equal cycles (a log that
+    # ended early: NaN after its end); the log's row k is cycle k, of time k dt
+    whole = np.full((max(r.log["t_s"].shape[0] for r in results), n, 3), np.nan)
+    for i, r in enumerate(results):
+        whole[:r.log["t_s"].shape[0], i] = r.log["x"][:, POS]
+    min_sep, pair = closest_pair(np.arange(whole.shape[0]) * dt, whole)
     errs = [v["timing_error_s"] for v in vehicles if v["timing_error_s"] is not None]
     return {
         "controller": controller, "n_vehicles": n, "timing": plan.timing,
@@ -468,7 +448,7 @@ def swarm_report(plan: SwarmFlightPlan, controller: str, loops, results, options
                                                           "time_s": pair[2]},
         "guard": {"measured_m": GUARD_MEASURED_M, "predicted_m": GUARD_PREDICTED_M,
                   "horizon_s": GUARD_HORIZON_S,
-                  "tripped": any(lp.safety_event == "separation guard" for lp in loops)},
+                  "tripped": any(lp.safety_event == SEPARATION_GUARD for lp in loops)},
         "completed": all(v["completed"] for v in vehicles),
         "recording": {"t_s": t, "state": state, "ref_pos_m": ref},
     }
@@ -476,5 +456,5 @@ def swarm_report(plan: SwarmFlightPlan, controller: str, loops, results, options
 
 __all__ = ["GUARD_HORIZON_S", "GUARD_MEASURED_M", "GUARD_PREDICTED_M", "MAX_PERIOD_P99_S",
            "READY_CHECK_S", "SwarmFlightPlan", "SwarmFlightResult", "align_holds",
-           "flight_metrics", "fly_swarm", "guard_pairs", "open_links", "pair_distances",
+           "fly_swarm", "guard_pairs", "open_links", "pair_distances",
            "plan_pass"]
